@@ -1,0 +1,139 @@
+"""Configuration: plain dataclasses with a docstring per field, and four named presets.
+
+Presets, used by every command:
+
+- ``tiny``: tests; seconds per stage.
+- ``quickstart``: the whole pipeline in at most 20 minutes on 2 CPU cores.
+- ``default``: the whole pipeline, data to evaluation, in at most 3 hours on 2 CPU cores.
+- ``paper``: the paper's scale (1,800 pick & place subtasks x 8 demos, 160x128 images), for GPUs.
+
+Every command writes its resolved config as JSON beside its outputs (:func:`save_json`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+EMBODIMENTS = ("robot", "demonstrator")
+TEXTURE_SPLITS = ("train", "test")
+
+
+@dataclass
+class EnvConfig:
+    """How an environment looks and moves."""
+
+    image_size: tuple[int, int] = (64, 64)
+    """Observation image (height, width) in pixels, each 16 to 640."""
+    embodiment: str = "robot"
+    """``robot`` (the Sawyer) or ``demonstrator`` (a hand of its own; video only)."""
+    texture_split: str = "train"
+    """Textures tasks are sampled from: ``train`` or ``test`` (held out)."""
+    camera: str = "front"
+    """Name of the fixed camera in the scene."""
+    frame_skip: int = 10
+    """Physics steps of 2.5 ms per control step (10: a 25 ms control period)."""
+    action_scale: float = 0.035
+    """Metres the end effector's target moves per unit action and control step."""
+    max_steps_per_primitive: int = 150
+    """Episode length limit, per primitive of the task (truncation)."""
+    render_size: tuple[int, int] | None = None
+    """Size of ``env.render()`` frames (for videos); None means ``image_size``."""
+
+    def __post_init__(self) -> None:
+        self.image_size = tuple(int(s) for s in self.image_size)
+        if len(self.image_size) != 2 or not all(16 <= s <= 640 for s in self.image_size):
+            raise ValueError(f"image_size must be (height, width) with each in [16, 640], got {self.image_size}")
+        if self.render_size is not None:
+            self.render_size = tuple(int(s) for s in self.render_size)
+            if len(self.render_size) != 2 or not all(16 <= s <= 640 for s in self.render_size):
+                raise ValueError(f"render_size must be (height, width) in [16, 640], got {self.render_size}")
+        if self.embodiment not in EMBODIMENTS:
+            raise ValueError(f"unknown embodiment {self.embodiment!r}; choose from {EMBODIMENTS}")
+        if self.texture_split not in TEXTURE_SPLITS:
+            raise ValueError(f"unknown texture split {self.texture_split!r}; choose from {TEXTURE_SPLITS}")
+        if self.frame_skip < 1 or self.action_scale <= 0 or self.max_steps_per_primitive < 1:
+            raise ValueError("frame_skip, action_scale and max_steps_per_primitive must be positive")
+
+
+@dataclass
+class DataConfig:
+    """How much primitive and compound data a preset generates."""
+
+    pick_place_subtasks: int = 200
+    """Distinct pick & place subtasks (objects, textures, receptacle) to demonstrate."""
+    push_subtasks: int = 40
+    """Distinct push subtasks."""
+    demos_per_subtask: int = 4
+    """Demonstrations per subtask, for each embodiment, each from a new placement."""
+    compound_tasks: int = 20
+    """Compound tasks per suite for validation and for test."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            if getattr(self, f.name) < 1:
+                raise ValueError(f"{f.name} must be at least 1, got {getattr(self, f.name)}")
+        if self.demos_per_subtask < 2:
+            raise ValueError("demos_per_subtask must be at least 2 (one to adapt on, one to score)")
+
+
+@dataclass
+class Preset:
+    """A named bundle of every stage's settings."""
+
+    name: str
+    """The preset's name."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """Environment settings."""
+    data: DataConfig = field(default_factory=DataConfig)
+    """Data-generation sizes."""
+
+
+PRESETS: dict[str, Preset] = {
+    "tiny": Preset("tiny", EnvConfig(image_size=(32, 32)), DataConfig(4, 2, 2, 2)),
+    "quickstart": Preset("quickstart", EnvConfig(), DataConfig(60, 12, 3, 5)),
+    "default": Preset("default", EnvConfig(), DataConfig(400, 60, 4, 20)),
+    "paper": Preset("paper", EnvConfig(image_size=(128, 160)), DataConfig(1800, 56, 8, 20)),
+}
+
+
+def get_preset(name: str) -> Preset:
+    """A fresh copy of the named preset."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
+    return dataclasses.replace(PRESETS[name])
+
+
+def to_dict(obj: Any) -> Any:
+    """A dataclass tree as plain JSON-able values."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_json(path: str | os.PathLike, obj: Any) -> None:
+    """Write a dataclass tree or plain value as indented JSON, atomically."""
+    atomic_write_text(path, json.dumps(to_dict(obj), indent=2, sort_keys=False) + "\n")
