@@ -12,6 +12,7 @@ from ohil.experts.plan import Stage, move_steps
 from ohil.experts.style import Style
 from ohil.sim import scene
 from ohil.sim.env import TabletopEnv
+from ohil.sim.tasks import CONTAINER_PUSH, INSIDE_SLOTS, slot_offset
 
 GRASP_Z = 0.05
 """Hand height for a grasp: the 9 cm finger pads then reach 5 mm above the table."""
@@ -34,18 +35,20 @@ def _hold(name, p, steps, grip) -> Stage:
 
 
 def drop_point(env: TabletopEnv, receptacle: str) -> np.ndarray:
-    """The free spot inside ``receptacle`` farthest from the objects already in it."""
+    """Where to release an object: the quadrant spot farthest from what is already inside.
+
+    An empty container gets its centre; the bin, which takes up to three objects, is
+    filled spot by spot so objects do not land on each other.
+    """
     centre = env.receptacle_xy(receptacle)
-    r = scene.BIN if receptacle == "bin" else scene.CONTAINER
-    reach = r.half_inner - 0.028
     occupied = [env.object_pos(i)[:2] for i in range(len(env.task.objects)) if env.inside(i, receptacle)]
-    if not occupied:
+    if receptacle != "bin" and not occupied:
         return centre
-    grid = np.linspace(-reach, reach, 5)
-    candidates = centre + np.array([(x, y) for x in grid for y in grid])
-    gaps = np.min(np.linalg.norm(candidates[:, None] - np.array(occupied)[None], axis=-1), axis=1)
-    # Prefer the centre among nearly-equal spots: dropping near a wall risks the rim.
-    gaps -= 0.15 * np.linalg.norm(candidates - centre, axis=1)
+    candidates = centre + INSIDE_SLOTS * slot_offset(receptacle)
+    if not occupied:
+        gaps = -np.linalg.norm(candidates - env.hand_target()[:2], axis=1)
+    else:
+        gaps = np.min(np.linalg.norm(candidates[:, None] - np.array(occupied)[None], axis=-1), axis=1)
     return candidates[int(np.argmax(gaps))]
 
 
@@ -73,15 +76,13 @@ def pick_place_stages(env: TabletopEnv, obj: int, receptacle: str, style: Style,
         _move("carry", lift, carry, _speed(style, style.speed, rng), CLOSE, scale),
         _move("lower", carry, release, fine, CLOSE, scale),
         _hold("release", release, style.open_steps, OPEN),
-        _move("retreat", release, np.r_[drop, RELEASE_Z + 0.03], fine, OPEN, scale),
+        _move("retreat", release, np.r_[drop, style.carry_z + 0.03], fine, OPEN, scale),
     ]
     return stages
 
 
 def push_direction(env: TabletopEnv, receptacle: str) -> tuple[np.ndarray, float]:
     """Unit push direction in the table plane and the distance to push."""
-    from ohil.sim.tasks import CONTAINER_PUSH
-
     start = env.receptacle_xy(receptacle)
     if receptacle == "bin":
         delta = env.bin_target() - start
@@ -110,7 +111,7 @@ def push_stages(env: TabletopEnv, receptacle: str, style: Style, rng) -> list[St
     stages += [
         _move("reach", p0, start_top, fast, CLOSE, scale),
         _move("descend", start_top, low, fine, CLOSE, scale),
-        _move("push", low, push_end, _speed(style, style.fine_speed * 0.8, rng), CLOSE, scale),
+        _move("push", low, push_end, _speed(style, style.fine_speed * 0.6, rng), CLOSE, scale),
         _move("retreat", push_end, push_end + np.r_[-direction * 0.02, 0.07], fine, CLOSE, scale),
     ]
     return stages

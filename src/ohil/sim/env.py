@@ -31,7 +31,11 @@ from ohil.sim.textures import texture
 TaskSampler = Callable[[np.random.Generator, str], TaskSpec]
 
 _PARK_OBJECT = [(0.6, 0.3 + 0.1 * i) for i in range(scene.MAX_OBJECTS)]
-_PARK_RECEPTACLE = {"bin": (scene.PARK_X, 0.86), "container0": (-scene.PARK_X, 0.45), "container1": (-scene.PARK_X, 0.7)}
+_PARK_RECEPTACLE = {
+    "bin": (scene.PARK_X, 0.86),
+    "container0": (-scene.PARK_X, 0.45),
+    "container1": (-scene.PARK_X, 0.7),
+}
 _RECEPTACLE = {"bin": scene.BIN, "container0": scene.CONTAINER, "container1": scene.CONTAINER}
 _OBJECT_DENSITY = 600.0
 
@@ -74,7 +78,7 @@ class TabletopEnv(gym.Env):
         self.observation_space = gym.spaces.Dict(
             {
                 "image": gym.spaces.Box(0, 255, (h, w, 3), np.uint8),
-                "state": gym.spaces.Box(-np.inf, np.inf, (4,), np.float32),
+                "state": gym.spaces.Box(np.array([-1, -1, -1, 0], np.float32), np.array([1, 2, 1, 1], np.float32)),
             }
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
@@ -293,9 +297,7 @@ class TabletopEnv(gym.Env):
         wanted = {i: self.task.holder for i in self.task.preplaced}
         wanted.update({p.obj: p.receptacle for p in self.task.primitives if p.kind == "pick-place"})
         used = [n for n in _RECEPTACLE if n == "bin"] if self.task.layout == "bin" else ["container0", "container1"]
-        return sum(
-            1 for i in range(len(self.task.objects)) for n in used if self.inside(i, n) and wanted.get(i) != n
-        )
+        return sum(1 for i in range(len(self.task.objects)) for n in used if self.inside(i, n) and wanted.get(i) != n)
 
     def _success(self, each: list[bool]) -> bool:
         task = self.task

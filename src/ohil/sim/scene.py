@@ -45,7 +45,7 @@ class Receptacle:
     mass: float
 
 
-BIN = Receptacle("bin", half_inner=0.065, wall_height=0.045, wall_thickness=0.008, mass=0.8)
+BIN = Receptacle("bin", half_inner=0.075, wall_height=0.045, wall_thickness=0.008, mass=0.8)
 CONTAINER = Receptacle("container", half_inner=0.05, wall_height=0.03, wall_thickness=0.008, mass=0.5)
 FLOOR_THICKNESS = 0.006
 
@@ -72,7 +72,12 @@ def _receptacle_xml(name: str, r: Receptacle, pos: tuple[float, float]) -> str:
         f'pos="0 0 {FLOOR_THICKNESS / 2}" material="mat_{name}"/>'
     ]
     for k, (x, y, sx, sy) in enumerate(
-        [(h + t / 2, 0, t / 2, outer), (-h - t / 2, 0, t / 2, outer), (0, h + t / 2, h, t / 2), (0, -h - t / 2, h, t / 2)]
+        [
+            (h + t / 2, 0, t / 2, outer),
+            (-h - t / 2, 0, t / 2, outer),
+            (0, h + t / 2, h, t / 2),
+            (0, -h - t / 2, h, t / 2),
+        ]
     ):
         geoms.append(
             f'<geom name="{name}_wall{k}" type="box" size="{sx} {sy} {w / 2}" pos="{x} {y} {w / 2}" '
@@ -81,8 +86,8 @@ def _receptacle_xml(name: str, r: Receptacle, pos: tuple[float, float]) -> str:
     inertia = r.mass * (2 * outer) ** 2 / 6
     return f"""
     <body name="{name}" pos="{pos[0]} {pos[1]} 0">
-      <joint name="{name}_x" type="slide" axis="1 0 0" damping="12" frictionloss="0.4" limited="false"/>
-      <joint name="{name}_y" type="slide" axis="0 1 0" damping="12" frictionloss="0.4" limited="false"/>
+      <joint name="{name}_x" type="slide" axis="1 0 0" damping="30" frictionloss="0.4" limited="false"/>
+      <joint name="{name}_y" type="slide" axis="0 1 0" damping="30" frictionloss="0.4" limited="false"/>
       <inertial pos="0 0 {w / 3}" mass="{r.mass}" diaginertia="{inertia} {inertia} {inertia}"/>
       {"".join(geoms)}
     </body>"""
@@ -151,7 +156,12 @@ def _add_demonstrator_body(spec: mujoco.MjSpec) -> None:
     visual = dict(contype=0, conaffinity=0, group=DEMONSTRATOR_GROUP, density=0)
     hand = spec.body("hand")
     hand.add_geom(
-        name="demo_palm", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.018, 0.06, 0.03], pos=[-0.062, 0, 0], rgba=skin, **visual
+        name="demo_palm",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.018, 0.06, 0.03],
+        pos=[-0.062, 0, 0],
+        rgba=skin,
+        **visual,
     )
     hand.add_geom(
         name="demo_forearm",

@@ -22,10 +22,11 @@ RECEPTACLES = ("bin", "container0", "container1")
 PRIMITIVE_KINDS = ("pick-place", "push")
 
 # Where things may start, metres in the world frame (the table top is z = 0).
-OBJECT_REGION = {"bin": ((-0.22, 0.22), (0.46, 0.60)), "containers": ((-0.22, 0.22), (0.45, 0.53))}
-BIN_REGION = ((-0.10, 0.10), (0.71, 0.75))
+# Objects keep clear of the receptacles by more than a finger pad's reach (5.6 cm along y).
+OBJECT_REGION = {"bin": ((-0.21, 0.21), (0.475, 0.58)), "containers": ((-0.21, 0.21), (0.465, 0.52))}
+BIN_REGION = ((-0.10, 0.10), (0.73, 0.77))
 BIN_PUSH_DISTANCE = (0.10, 0.15)
-CONTAINER_SLOTS = (((-0.12, -0.03), (0.625, 0.655)), ((0.06, 0.14), (0.79, 0.82)))
+CONTAINER_SLOTS = (((-0.12, -0.03), (0.655, 0.675)), ((0.06, 0.14), (0.80, 0.83)))
 CONTAINER_PUSH = 0.14
 """How far the expert pushes a container toward the robot's left (-x)."""
 MIN_OBJECT_GAP = 0.075
@@ -218,7 +219,14 @@ def _sample_points(
     raise RuntimeError(f"cannot place {n} objects {gap} m apart in {region}")
 
 
-INSIDE_SLOTS = np.array([[-0.032, -0.032], [0.032, 0.032], [-0.032, 0.032], [0.032, -0.032]])
+INSIDE_SLOTS = np.array([[-1, -1], [1, 1], [-1, 1], [1, -1]], dtype=float)
+"""Quadrant spots inside a receptacle, in units of :func:`slot_offset`."""
+
+
+def slot_offset(receptacle: str) -> float:
+    """Distance along x and y from a receptacle's centre to its quadrant spots."""
+    r = scene.BIN if receptacle == "bin" else scene.CONTAINER
+    return r.half_inner - 0.035
 
 
 def sample_placement(rng: np.random.Generator, spec: TaskSpec) -> Placement:
@@ -226,7 +234,7 @@ def sample_placement(rng: np.random.Generator, spec: TaskSpec) -> Placement:
     on_table = [i for i in range(len(spec.objects)) if i not in spec.preplaced]
     pts = _sample_points(rng, len(on_table), OBJECT_REGION[spec.layout], MIN_OBJECT_GAP)
     objects = np.zeros((len(spec.objects), 3))
-    for i, p in zip(on_table, pts):
+    for i, p in zip(on_table, pts, strict=True):
         objects[i, :2] = p
     objects[:, 2] = rng.uniform(-0.3, 0.3, len(spec.objects))
     receptacles: dict[str, np.ndarray] = {}
@@ -235,18 +243,17 @@ def sample_placement(rng: np.random.Generator, spec: TaskSpec) -> Placement:
         b = np.array([rng.uniform(*BIN_REGION[0]), rng.uniform(*BIN_REGION[1])])
         receptacles["bin"] = b
         step = rng.uniform(*BIN_PUSH_DISTANCE)
-        sign = 1.0 if b[0] + step <= 0.24 and (b[0] - step < -0.24 or rng.random() < 0.5) else -1.0
+        sign = 1.0 if b[0] + step <= 0.22 and (b[0] - step < -0.22 or rng.random() < 0.5) else -1.0
         bin_target = b + np.array([sign * step, rng.uniform(-0.02, 0.02)])
     else:
         order = rng.permutation(2)
-        for name, slot in zip(("container0", "container1"), order):
+        for name, slot in zip(("container0", "container1"), order, strict=True):
             (x0, x1), (y0, y1) = CONTAINER_SLOTS[slot]
             receptacles[name] = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
     inside = {}
     slots = rng.permutation(len(INSIDE_SLOTS))
     for k, i in enumerate(spec.preplaced):
-        off = INSIDE_SLOTS[slots[k]] * (0.6 if spec.layout == "containers" else 1.0)
-        inside[i] = off + rng.uniform(-0.004, 0.004, 2)
+        inside[i] = INSIDE_SLOTS[slots[k]] * slot_offset(spec.holder) + rng.uniform(-0.004, 0.004, 2)
     above = spec.start_above
     if above is not None:
         hand = np.r_[receptacles[above] + rng.uniform(-0.02, 0.02, 2), rng.uniform(0.12, 0.2)]

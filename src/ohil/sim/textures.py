@@ -53,7 +53,7 @@ def _checker(rotated: bool) -> Pattern:
     def f(u, v, rng, scale):
         a, b = (u + v, u - v) if rotated else (u, v)
         phase = rng.random(2)
-        return ((np.floor(a * scale / 2 + phase[0]) + np.floor(b * scale / 2 + phase[1])) % 2)
+        return (np.floor(a * scale / 2 + phase[0]) + np.floor(b * scale / 2 + phase[1])) % 2
 
     return f
 
@@ -126,9 +126,7 @@ def _sawtooth(u, v, rng, scale):
 def _crosses(u, v, rng, scale):
     n = max(2, round(scale / 2))
     x, y = (u * n + rng.random()) % 1 - 0.5, (v * n + rng.random()) % 1 - 0.5
-    return (((np.abs(x) < 0.1) & (np.abs(y) < 0.35)) | ((np.abs(y) < 0.1) & (np.abs(x) < 0.35))).astype(
-        float
-    )
+    return (((np.abs(x) < 0.1) & (np.abs(y) < 0.35)) | ((np.abs(y) < 0.1) & (np.abs(x) < 0.35))).astype(float)
 
 
 def _spiral(u, v, rng, scale):

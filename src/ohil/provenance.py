@@ -1,0 +1,41 @@
+"""Where a result came from: the command, the git revision, the seed and the preset."""
+
+from __future__ import annotations
+
+import shlex
+import subprocess
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+
+
+def git_rev() -> str:
+    """The current commit (with ``-dirty`` if the tree has changes), or ``unknown``."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
+        ).stdout.strip()
+        return rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def command_line() -> str:
+    """The command as the user typed it (``ohil ...``)."""
+    argv = list(sys.argv)
+    if argv and Path(argv[0]).name in ("ohil", "__main__.py", "cli.py"):
+        argv[0] = "ohil"
+    return shlex.join(argv)
+
+
+def provenance(seed: int | None, preset: str | None = None, command: str | None = None) -> dict:
+    """The fields every JSON in ``results/`` carries beside its numbers."""
+    out = {"command": command or command_line(), "git_rev": git_rev(), "seed": seed}
+    if preset is not None:
+        out["preset"] = preset
+    out["created"] = datetime.now(UTC).isoformat(timespec="seconds")
+    return out

@@ -1,0 +1,136 @@
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from ohil.sim import tasks
+from ohil.sim.textures import split_ids
+
+
+def test_registry_and_errors(sim):
+    assert {
+        "pick-place",
+        "push",
+        "order-fulfillment-1",
+        "order-fulfillment-2",
+        "order-fulfillment-3",
+        "serving-same",
+        "serving-different",
+    } <= set(sim.ENVS)
+    with pytest.raises(ValueError, match="unknown env 'pick-n-place'"):
+        sim.make("pick-n-place")
+    with pytest.raises(ValueError, match="image_size"):
+        sim.make("push", image_size=(4, 4))
+    with pytest.raises(ValueError, match="embodiment"):
+        sim.make("push", embodiment="human")
+    with pytest.raises(ValueError, match="bad option"):
+        sim.make("push", colour="red")
+
+
+@pytest.mark.parametrize("name", ["pick-place", "push", "order-fulfillment-2", "serving-different"])
+def test_check_env_passes(sim, name):
+    env = sim.make(name, image_size=(32, 32))
+    check_env(env, skip_render_check=False)
+    env.close()
+
+
+def test_same_seed_same_observations(sim):
+    def run(seed):
+        env = sim.make("order-fulfillment-2", embodiment="demonstrator")
+        obs, _ = env.reset(seed=seed)
+        frames, states = [obs["image"]], [obs["state"]]
+        rng = np.random.default_rng(0)
+        for _ in range(8):
+            obs, *_ = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+            frames.append(obs["image"])
+            states.append(obs["state"])
+        env.close()
+        return np.stack(frames), np.stack(states)
+
+    f1, s1 = run(5)
+    f2, s2 = run(5)
+    f3, _ = run(6)
+    np.testing.assert_array_equal(f1, f2)
+    np.testing.assert_array_equal(s1, s2)
+    assert not np.array_equal(f1[0], f3[0])
+
+
+def test_observations_fit_spaces(sim):
+    env = sim.make("serving-same", image_size=(48, 80))
+    obs, info = env.reset(seed=1)
+    assert obs["image"].shape == (48, 80, 3) and obs["image"].dtype == np.uint8
+    assert env.observation_space.contains(obs)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+    assert set(info) >= {"success", "primitive_index", "primitive_success", "wrong_objects"}
+    assert info["num_primitives"] == 2 and info["success"] is False
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3))
+    env.close()
+
+
+@pytest.mark.parametrize("embodiment", ["robot", "demonstrator"])
+def test_frames_are_upright(sim, embodiment):
+    """Lifting an object straight up must move it up the image (lower row index)."""
+    import mujoco
+
+    env = sim.make("pick-place", embodiment=embodiment, image_size=(64, 64))
+    env.reset(seed=0)
+    env._set_object(0, (0.6, 0.3, 0.03), 0.0)  # park it: the empty scene
+    mujoco.mj_forward(env.model, env.data)
+    empty = env.render_image((64, 64)).astype(int)
+    rows = []
+    for z in (0.03, 0.2):
+        env._set_object(0, (0.1, 0.55, z), 0.0)
+        mujoco.mj_forward(env.model, env.data)
+        diff = np.abs(env.render_image((64, 64)).astype(int) - empty).sum(-1) > 40
+        assert diff.sum() > 10, "the object is not visible"
+        rows.append(np.nonzero(diff)[0].mean())
+    assert rows[1] < rows[0] - 3
+    # The table fills the lower half: its rows are wood-coloured (red > blue).
+    img = empty[32:]
+    assert (img[..., 0] > img[..., 2]).mean() > 0.8
+    env.close()
+
+
+def test_demonstrator_shows_no_sawyer(sim):
+    robot = sim.make("push")
+    demo = sim.make("push", embodiment="demonstrator")
+    a, _ = robot.reset(seed=2)
+    b, _ = demo.reset(seed=2)
+    red = lambda im: ((im[..., 0] > 120) & (im[..., 1] < 50) & (im[..., 2] < 50)).sum()  # noqa: E731
+    assert red(a["image"]) > 20 and red(b["image"]) < 5  # the Sawyer's red links
+    robot.close()
+    demo.close()
+
+
+@pytest.mark.parametrize("name", ["pick-place", "push", "order-fulfillment-3", "serving-same"])
+def test_held_out_textures_never_in_training_tasks(name, sim):
+    sampler = sim.ENVS[name]
+    train, test = set(split_ids()["train"]), set(split_ids()["test"])
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        spec = sampler(rng, "train")
+        used = {o.texture for o in spec.objects} | set(spec.receptacle_textures)
+        assert used <= train
+        spec = sampler(rng, "test")
+        assert {o.texture for o in spec.objects} | set(spec.receptacle_textures) <= test
+
+
+def test_a_task_can_be_reset_to_new_placements(sim):
+    env = sim.make("order-fulfillment-1")
+    env.reset(seed=0)
+    task, first = env.task, env.placement
+    env.reset(seed=1, options={"task": task})
+    assert env.task is task
+    assert not np.allclose(env.placement.objects, first.objects)
+    env.close()
+
+
+def test_task_specs_validate():
+    obj = tasks.ObjectSpec("box", (0.02, 0.02, 0.02), 0)
+    with pytest.raises(ValueError, match="shape"):
+        tasks.ObjectSpec("sphere", (0.02, 0.02, 0.02), 0)
+    with pytest.raises(ValueError, match="not part of"):
+        tasks.TaskSpec("bin", (obj,), (tasks.Primitive("push", "container0"),), (0, 1, 2))
+    with pytest.raises(ValueError, match="names an object"):
+        tasks.Primitive("pick-place", "bin")
