@@ -70,6 +70,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="results/env_speed.json")
     args = parser.parse_args()
+    origin = provenance(args.seed, command=f"python benchmarks/env_speed.py --steps {args.steps} --out {args.out}")
     rows = {
         "ours_order_fulfillment_2_robot_render64": _ours(args.steps, "robot", True, args.seed),
         "ours_order_fulfillment_2_demonstrator_render64": _ours(args.steps, "demonstrator", True, args.seed),
@@ -79,7 +80,7 @@ def main() -> None:
     }
     ours, mw = rows["ours_order_fulfillment_2_robot_render64"], rows["metaworld_pick_place_v3_render64"]
     result = {
-        **provenance(args.seed, command=f"python benchmarks/env_speed.py --steps {args.steps} --out {args.out}"),
+        **origin,
         "steps": args.steps,
         "rows": rows,
         "ratio_steps_per_second_ours_over_metaworld": ours["steps_per_second"] / mw["steps_per_second"],

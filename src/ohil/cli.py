@@ -112,8 +112,9 @@ def bench_experts_cmd(
         _fail(f"unknown env(s) {unknown}; choose from {sorted(sim.ENVS)}")
     if episodes < 1:
         _fail("--episodes must be at least 1")
+    origin = provenance(seed)  # before the run: the revision the numbers come from
     result = bench_experts(names, episodes, seed=seed, workers=workers)
-    save_json(out, {**provenance(seed), **result})
+    save_json(out, {**origin, **result})
     for r in result["rows"]:
         typer.echo(
             f"{r['env']:22s} {r['embodiment']:12s} {r['texture_split']:5s} "
