@@ -8,9 +8,18 @@ from typing import Annotated, Optional
 
 import typer
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="One-shot hierarchical imitation learning.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="One-shot hierarchical imitation learning.",
+)
 bench_app = typer.Typer(no_args_is_help=True, help="Measure the benchmark's parts.")
 app.add_typer(bench_app, name="bench")
+generate_app = typer.Typer(no_args_is_help=True, help="Generate demonstration data (sharded, resumable).")
+app.add_typer(generate_app, name="generate")
+data_app = typer.Typer(no_args_is_help=True, help="Inspect and check data sets.")
+app.add_typer(data_app, name="data")
 
 
 def _fail(message: str) -> None:
@@ -121,6 +130,128 @@ def bench_experts_cmd(
             f"success {r['success_rate']:6.1%}  mean length {r['mean_length']:6.1f}"
         )
     typer.echo(f"wrote {out}")
+
+
+def _run_generation(units, job, out: Path, preset: str, seed: int, workers: int, shard: int, num_shards: int):
+    from ohil.config import save_json
+    from ohil.data.generate import generate
+    from ohil.provenance import provenance
+
+    origin = provenance(seed, preset)
+    save_json(out.with_name(out.stem + ".config.json"), {**origin, "job": job, "units": len(units)})
+    summary = generate(units, job, out, origin, workers=workers, shard=shard, num_shards=num_shards)
+    typer.echo(
+        f"{summary['units_done_now']} units generated now ({summary['frames']} frames, "
+        f"{summary['expert_failures']} expert failures discarded)"
+    )
+    if summary["merged"]:
+        typer.echo(f"wrote {out}")
+    else:
+        typer.echo(f"shard {shard}/{num_shards} done; {out} is written once every shard has finished")
+
+
+@generate_app.command("primitives")
+def generate_primitives(
+    out: Annotated[Path, typer.Option(help="HDF5 file to write.")],
+    preset: Annotated[str, typer.Option(help="tiny, quickstart, default or paper.")] = "default",
+    split: Annotated[str, typer.Option(help="train (training textures) or test (held-out textures).")] = "train",
+    seed: Annotated[int, typer.Option(help="Base seed of the data set.")] = 0,
+    workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 1,
+    shard: Annotated[int, typer.Option(help="This shard's index (for cluster schedulers).")] = 0,
+    num_shards: Annotated[int, typer.Option(help="Number of shards.")] = 1,
+) -> None:
+    """Primitive demonstrations: K by the robot and K by the demonstrator per subtask."""
+    from ohil.config import get_preset, to_dict
+    from ohil.data.generate import Job, primitive_units
+    from ohil.data.store import DataError
+
+    if split not in ("train", "test"):
+        _fail(f"--split must be train or test, got {split!r}")
+    try:
+        p = get_preset(preset)
+        job = Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split)
+        _run_generation(primitive_units(p, split, seed), job, out, preset, seed, workers, shard, num_shards)
+    except (ValueError, DataError) as err:
+        _fail(str(err))
+
+
+@generate_app.command("compound")
+def generate_compound(
+    suite: Annotated[str, typer.Option(help="order-fulfillment-1/2/3, serving-same or serving-different.")],
+    out: Annotated[Path, typer.Option(help="HDF5 file to write.")],
+    count: Annotated[Optional[int], typer.Option(help="Tasks; default: the preset's compound_tasks.")] = None,
+    preset: Annotated[str, typer.Option(help="Preset (image size and count).")] = "default",
+    split: Annotated[str, typer.Option(help="validation (training textures) or test (held out).")] = "test",
+    seed: Annotated[int, typer.Option(help="Base seed.")] = 0,
+    workers: Annotated[int, typer.Option(help="Worker processes.")] = 1,
+    shard: Annotated[int, typer.Option(help="This shard's index.")] = 0,
+    num_shards: Annotated[int, typer.Option(help="Number of shards.")] = 1,
+) -> None:
+    """Compound demonstrations for evaluation: one continuous episode per embodiment per task."""
+    from ohil import sim
+    from ohil.config import get_preset, to_dict
+    from ohil.data.generate import Job, compound_units
+    from ohil.data.store import DataError
+
+    if suite not in sim.COMPOUND_ENVS:
+        _fail(f"unknown compound suite {suite!r}; choose from {list(sim.COMPOUND_ENVS)}")
+    if split not in ("validation", "test"):
+        _fail(f"--split must be validation or test, got {split!r}")
+    try:
+        p = get_preset(preset)
+        n = count if count is not None else p.data.compound_tasks
+        if n < 1:
+            _fail("--count must be at least 1")
+        texture_split = "train" if split == "validation" else "test"
+        job = Job("compound", to_dict(p.env), 1, texture_split)
+        _run_generation(compound_units(suite, n, split, seed), job, out, preset, seed, workers, shard, num_shards)
+    except (ValueError, DataError) as err:
+        _fail(str(err))
+
+
+@data_app.command("info")
+def data_info(path: Annotated[Path, typer.Argument(help="A data set.")]) -> None:
+    """Counts, sizes, lengths and splits."""
+    import json
+
+    from ohil.data.inspect import info
+    from ohil.data.store import DataError
+
+    try:
+        typer.echo(json.dumps(info(path), indent=2))
+    except DataError as err:
+        _fail(str(err))
+
+
+@data_app.command("validate")
+def data_validate(path: Annotated[Path, typer.Argument(help="A data set.")]) -> None:
+    """Run every check the loaders rely on; exit non-zero with the reason on a bad file."""
+    from ohil.data.inspect import validate
+    from ohil.data.store import DataError
+
+    try:
+        summary = validate(path)
+    except DataError as err:
+        _fail(str(err))
+    typer.echo(
+        f"{path}: ok ({summary['kind']}, {summary.get('demos', summary.get('tasks'))} entries, {summary['frames']} frames)"
+    )
+
+
+@data_app.command("show")
+def data_show(
+    path: Annotated[Path, typer.Argument(help="A data set.")],
+    demo: Annotated[str, typer.Option(help="demo_000012, its number, or task_000003/robot.")],
+    out: Annotated[Path, typer.Option(help=".gif, .mp4 or .png strip.")],
+) -> None:
+    """Write one demonstration with its phase drawn along the bottom."""
+    from ohil.data.inspect import show
+    from ohil.data.store import DataError
+
+    try:
+        typer.echo(f"wrote {show(path, demo, out)}")
+    except (DataError, ValueError) as err:
+        _fail(str(err))
 
 
 def main() -> None:

@@ -8,6 +8,7 @@ independent placements), for k in ``range(episodes)``; workers change nothing.
 from __future__ import annotations
 
 import itertools
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -45,7 +46,7 @@ def bench_experts(envs: list[str], episodes: int, seed: int = 0, workers: int = 
     results = []
     with tqdm(total=len(jobs), desc="expert episodes", unit="ep") as bar:
         if workers > 1:
-            with ProcessPoolExecutor(workers) as pool:
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
                 for r in pool.map(_run, jobs, chunksize=8):
                     results.append(r)
                     bar.update()

@@ -38,6 +38,7 @@ _PARK_RECEPTACLE = {
 }
 _RECEPTACLE = {"bin": scene.BIN, "container0": scene.CONTAINER, "container1": scene.CONTAINER}
 _OBJECT_DENSITY = 600.0
+_PARKED_SPEC = tasks.ObjectSpec("box", (0.022, 0.022, 0.025), 0)
 
 
 class TabletopEnv(gym.Env):
@@ -170,7 +171,9 @@ class TabletopEnv(gym.Env):
         mujoco.mj_resetData(m, d)
         d.qpos[self._arm_qpos] = self._home_qpos
         self._park_all()
-        for i, spec in enumerate(task.objects):
+        for i in range(scene.MAX_OBJECTS):
+            # Unused slots get a fixed shape too, so an episode never depends on the last one.
+            spec = task.objects[i] if i < len(task.objects) else _PARKED_SPEC
             self._apply_object_spec(i, spec)
             self._set_texture(i, spec.texture)
         for k, tex in enumerate(task.receptacle_textures):

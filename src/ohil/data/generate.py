@@ -1,0 +1,292 @@
+"""Sharded, resumable generation of primitive and compound demonstration data.
+
+Work is cut into *units*: one primitive subtask (K demos by each embodiment) or one
+compound task (one demo by each). Each unit is a pure function of (config, base seed,
+split, unit index), written to its own part file ``OUT.parts/unit-000123.h5`` through a
+temporary file and a rename, so a killed run leaves only whole parts behind and a rerun
+of the same command does only what is missing. ``--shard i --num-shards n`` takes the
+units with ``index % n == i``; ``--workers`` spreads them over processes. When every part
+exists, they are merged (again atomically) into ``OUT``. The same seed gives the same
+bytes of data whatever the number of workers or shards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+from tqdm import tqdm
+
+from ohil.config import EnvConfig, Preset, to_dict
+from ohil.data import store
+from ohil.data.store import DataError
+
+SEED_RANGES = {"train": 0, "test": 1, "validation": 2, "compound-test": 3}
+"""Disjoint seed streams: primitive train / test data and compound validation / test tasks."""
+MAX_ATTEMPTS = 5
+"""Expert episodes tried per wanted demo before the unit fails (only successes are kept)."""
+VALID_FRACTION = 0.1
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One piece of work: a primitive subtask or a compound task."""
+
+    index: int
+    env: str
+    """Env whose sampler makes the task (``pick-place``, ``push`` or a compound suite)."""
+    seed: int
+
+
+@dataclass(frozen=True)
+class Job:
+    """Everything a worker needs; the same for every unit of a run."""
+
+    kind: str
+    """``primitives`` or ``compound``."""
+    env_config: dict
+    demos: int
+    """Demos per embodiment per unit."""
+    texture_split: str
+
+
+def derive_seed(*keys: int) -> int:
+    return int(np.random.SeedSequence([int(k) for k in keys]).generate_state(1)[0])
+
+
+def primitive_units(preset: Preset, split: str, seed: int) -> list[Unit]:
+    d = preset.data
+    kinds = ["pick-place"] * d.pick_place_subtasks + ["push"] * d.push_subtasks
+    stream = SEED_RANGES[split]
+    return [Unit(j, env, derive_seed(seed, stream, j)) for j, env in enumerate(kinds)]
+
+
+def compound_units(suite: str, count: int, split: str, seed: int) -> list[Unit]:
+    stream = SEED_RANGES["validation" if split == "validation" else "compound-test"]
+    return [Unit(j, suite, derive_seed(seed, stream, j)) for j in range(count)]
+
+
+# ------------------------------------------------------------------ one unit
+_ENVS: dict = {}
+
+
+def _env(name: str, job: Job, embodiment: str):
+    from ohil import sim
+
+    key = (name, embodiment, json.dumps(job.env_config, sort_keys=True))
+    if key not in _ENVS:
+        cfg = {**job.env_config, "embodiment": embodiment, "texture_split": job.texture_split}
+        cfg.pop("render_size", None)
+        _ENVS[key] = sim.make(name, **cfg)
+    return _ENVS[key]
+
+
+def _successful_episodes(env, spec, base_seed: int, code: int, count: int):
+    """``count`` successful expert episodes of ``spec``, each from a new placement."""
+    from ohil.experts import run_expert
+
+    episodes, failures = [], 0
+    for k in range(count):
+        for attempt in range(MAX_ATTEMPTS):
+            seed = derive_seed(base_seed, code, k, attempt)
+            ep = run_expert(env, seed=seed, options={"task": spec})
+            if ep.success:
+                episodes.append((seed, ep, env.placement))
+                break
+            failures += 1
+        else:
+            raise RuntimeError(f"the expert failed {MAX_ATTEMPTS} times in a row on {spec.name} (seed {base_seed})")
+    return episodes, failures
+
+
+def run_unit(unit: Unit, job: Job, path: Path) -> tuple[int, int]:
+    """Generate ``unit`` into the part file ``path``; return (frames, expert failures)."""
+    from ohil import sim
+
+    spec = sim.ENVS[unit.env](np.random.default_rng(unit.seed), job.texture_split)
+    tmp = store.tmp_path_for(path)
+    frames = failures = 0
+    with h5py.File(tmp, "w") as f:
+        f.attrs["task"] = store.task_to_json(spec)
+        f.attrs["env"] = unit.env
+        f.attrs["seed"] = unit.seed
+        for code, embodiment in enumerate(("robot", "demonstrator")):
+            env = _env(unit.env, job, embodiment)
+            episodes, failed = _successful_episodes(env, spec, unit.seed, code, job.demos)
+            failures += failed
+            for k, (seed, ep, placement) in enumerate(episodes):
+                g = f.create_group(f"{embodiment}_{k}")
+                robot = embodiment == "robot"
+                store.write_episode(
+                    g,
+                    ep.images,
+                    ep.phases,
+                    states=ep.states if robot else None,
+                    actions=ep.actions if robot else None,
+                    primitives=ep.primitives if job.kind == "compound" else None,
+                )
+                g.attrs.update(seed=seed, embodiment=embodiment, length=len(ep.images))
+                g.attrs["placement"] = store.placement_to_json(placement)
+                g.attrs["boundaries"] = json.dumps(ep.boundaries)
+                frames += len(ep.images)
+        f.attrs["failures"] = failures
+        f.attrs["complete"] = True
+    store.finish_atomically(tmp, path)
+    return frames, failures
+
+
+def _worker(args: tuple[Unit, Job, str]) -> tuple[int, int, int]:
+    unit, job, path = args
+    frames, failures = run_unit(unit, job, Path(path))
+    return unit.index, frames, failures
+
+
+# ------------------------------------------------------------------ a whole run
+def part_path(parts: Path, index: int) -> Path:
+    return parts / f"unit-{index:06d}.h5"
+
+
+def _part_ok(path: Path) -> bool:
+    try:
+        with h5py.File(path, "r") as f:
+            return bool(f.attrs.get("complete", False))
+    except OSError:
+        return False
+
+
+def _check_or_save_run_config(parts: Path, run_config: dict) -> None:
+    cfg_path = parts / "run.json"
+    if cfg_path.exists():
+        old = json.loads(cfg_path.read_text())
+        if old != run_config:
+            raise DataError(
+                f"{parts} holds parts made with another configuration ({cfg_path}); "
+                "delete that folder or choose another --out"
+            )
+    else:
+        from ohil.config import atomic_write_text
+
+        atomic_write_text(cfg_path, json.dumps(run_config, indent=2) + "\n")
+
+
+def generate(
+    units: list[Unit],
+    job: Job,
+    out: Path,
+    root_attrs: dict,
+    workers: int = 1,
+    shard: int = 0,
+    num_shards: int = 1,
+) -> dict:
+    """Generate the units of this shard, then merge every part into ``out`` if all exist.
+
+    Returns a summary: units done now, frames, expert failures, and whether ``out`` was written.
+    """
+    if not 0 <= shard < num_shards:
+        raise ValueError(f"--shard must be in [0, {num_shards}), got {shard}")
+    if workers < 1:
+        raise ValueError("--workers must be at least 1")
+    out = Path(out)
+    parts = out.with_name(out.name + ".parts")
+    parts.mkdir(parents=True, exist_ok=True)
+    run_config = {"job": dataclasses.asdict(job), "units": [dataclasses.asdict(u) for u in units]}
+    _check_or_save_run_config(parts, run_config)
+    for stale in parts.glob(".*.tmp"):
+        stale.unlink()
+    mine = [u for u in units if u.index % num_shards == shard]
+    todo = [u for u in mine if not _part_ok(part_path(parts, u.index))]
+    frames = failures = 0
+    args = [(u, job, str(part_path(parts, u.index))) for u in todo]
+    with tqdm(total=len(mine), initial=len(mine) - len(todo), desc=f"generate {job.kind}", unit="unit") as bar:
+        for _, f, fail in _map(_worker, args, workers):
+            frames += f
+            failures += fail
+            bar.update()
+            bar.set_postfix(frames=frames, expert_failures=failures)
+    merged = False
+    if all(_part_ok(part_path(parts, u.index)) for u in units):
+        merge(units, job, parts, out, root_attrs)
+        merged = True
+    return {"units_done_now": len(todo), "frames": frames, "expert_failures": failures, "merged": merged}
+
+
+def _map(fn, args: list, workers: int):
+    """``map`` over worker processes (spawned: no GL state is inherited), in order."""
+    if workers <= 1 or len(args) <= 1:
+        yield from map(fn, args)
+        return
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        yield from pool.map(fn, args)
+
+
+def _valid_subtasks(units: list[Unit], seed: int) -> set[int]:
+    """Validation subtasks: ~10% of each primitive's subtasks (at least one where there are two)."""
+    rng = np.random.default_rng(derive_seed(seed, 99))
+    chosen = set()
+    for env in sorted({u.env for u in units}):
+        idx = [u.index for u in units if u.env == env]
+        n = max(1, round(VALID_FRACTION * len(idx))) if len(idx) >= 2 else 0
+        chosen.update(int(i) for i in rng.choice(idx, n, replace=False))
+    return chosen
+
+
+def merge(units: list[Unit], job: Job, parts: Path, out: Path, root_attrs: dict) -> None:
+    """Merge all part files into ``out`` (written to a temporary file, then renamed)."""
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    valid = _valid_subtasks(units, root_attrs.get("seed", 0)) if job.kind == "primitives" else set()
+    names = {"train": [], "valid": []}
+    total_failures = 0
+    with h5py.File(tmp, "w") as f:
+        data = f.create_group("data")
+        n = 0
+        for u in units:
+            with h5py.File(part_path(parts, u.index), "r") as part:
+                total_failures += int(part.attrs["failures"])
+                if job.kind == "compound":
+                    g = data.create_group(f"task_{u.index:06d}")
+                    g.attrs.update(suite=u.env, task=part.attrs["task"], seed=u.seed)
+                    for emb in ("demonstrator", "robot"):
+                        part.copy(part[f"{emb}_0"], g, name=emb)
+                    continue
+                for key in sorted(part.keys()):
+                    name = f"demo_{n:06d}"
+                    part.copy(part[key], data, name=name)
+                    primitive = json.loads(part.attrs["task"])["primitives"][0]
+                    data[name].attrs.update(
+                        subtask=u.index,
+                        primitive=primitive["kind"],
+                        receptacle=primitive["receptacle"],
+                        target=-1 if primitive["obj"] is None else primitive["obj"],
+                        task=part.attrs["task"],
+                    )
+                    names["valid" if u.index in valid else "train"].append(name)
+                    n += 1
+        if job.kind == "primitives":
+            mask = f.create_group("mask")
+            for split, demo_names in names.items():
+                mask.create_dataset(split, data=np.array(demo_names, dtype="S"))
+        h, w = job.env_config["image_size"]
+        attrs = {
+            "schema_version": store.SCHEMA_VERSION,
+            "kind": job.kind,
+            "texture_split": job.texture_split,
+            "env_config": job.env_config,
+            "image_shape": [h, w, 3],
+            "action_dim": 4,
+            "state_dim": 4,
+            "expert_failures": total_failures,
+            **root_attrs,
+        }
+        store.write_root_attrs(f, attrs)
+    store.finish_atomically(tmp, out)
+
+
+def env_config_dict(cfg: EnvConfig) -> dict:
+    return to_dict(cfg)

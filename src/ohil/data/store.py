@@ -1,0 +1,157 @@
+"""The on-disk demonstration store: one HDF5 file per data set, in the robomimic manner.
+
+Layout of a **primitive** data set (``kind = "primitives"``)::
+
+    /                         attrs: schema_version, kind, texture_split, env_config (JSON),
+                                     command, git_rev, seed, preset, image_shape, action_dim,
+                                     state_dim, expert_failures, created
+    /data/demo_000123/        attrs: subtask, primitive, embodiment, receptacle, target,
+                                     task (JSON TaskSpec), seed, length
+        obs/image             (T, H, W, 3) uint8, chunked per 8 frames, LZF-compressed
+        obs/state             (T, S) float32            robot demos only
+        actions               (T, A) float32            robot demos only
+        phase                 (T,) float32: ground-truth t / T, t = 1..T
+    /mask/train, /mask/valid  demo names, split by subtask (never by demo)
+
+A **compound** data set (``kind = "compound"``) holds evaluation tasks instead::
+
+    /data/task_000007/        attrs: suite, task (JSON), seed
+        demonstrator/         obs/image, phase, primitive (T,) int16; attrs boundaries, placement
+        robot/                obs/image, obs/state, actions, phase, primitive; attrs likewise
+
+Compound files are for evaluation only: :func:`open_primitives` refuses them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ohil.sim.tasks import ObjectSpec, Placement, Primitive, TaskSpec
+
+SCHEMA_VERSION = 1
+KINDS = ("primitives", "compound")
+IMAGE_CHUNK = 8
+
+
+class DataError(ValueError):
+    """A data file is missing, corrupt or not what the caller needs; the message says which."""
+
+
+# ------------------------------------------------------------------ (de)serialising specs
+def task_to_json(spec: TaskSpec) -> str:
+    return json.dumps(asdict(spec))
+
+
+def task_from_json(text: str) -> TaskSpec:
+    d = json.loads(text)
+    d["objects"] = tuple(ObjectSpec(o["shape"], tuple(o["half_size"]), o["texture"]) for o in d["objects"])
+    d["primitives"] = tuple(Primitive(**p) for p in d["primitives"])
+    d["receptacle_textures"] = tuple(d["receptacle_textures"])
+    d["preplaced"] = tuple(d["preplaced"])
+    return TaskSpec(**d)
+
+
+def placement_to_json(p: Placement) -> str:
+    return json.dumps(
+        {
+            "objects": p.objects.tolist(),
+            "receptacles": {k: v.tolist() for k, v in p.receptacles.items()},
+            "bin_target": None if p.bin_target is None else p.bin_target.tolist(),
+            "hand": p.hand.tolist(),
+            "inside": {str(k): v.tolist() for k, v in p.inside.items()},
+        }
+    )
+
+
+def placement_from_json(text: str) -> Placement:
+    d = json.loads(text)
+    return Placement(
+        objects=np.asarray(d["objects"], float),
+        receptacles={k: np.asarray(v, float) for k, v in d["receptacles"].items()},
+        bin_target=None if d["bin_target"] is None else np.asarray(d["bin_target"], float),
+        hand=np.asarray(d["hand"], float),
+        inside={int(k): np.asarray(v, float) for k, v in d["inside"].items()},
+    )
+
+
+# ------------------------------------------------------------------ writing
+def write_episode(group: h5py.Group, images, phases, states=None, actions=None, primitives=None) -> None:
+    """Write one episode's arrays into ``group`` (images chunked and compressed)."""
+    images = np.asarray(images, np.uint8)
+    t, h, w, c = images.shape
+    obs = group.create_group("obs")
+    obs.create_dataset("image", data=images, chunks=(min(IMAGE_CHUNK, t), h, w, c), compression="lzf")
+    group.create_dataset("phase", data=np.asarray(phases, np.float32))
+    if states is not None:
+        obs.create_dataset("state", data=np.asarray(states, np.float32))
+    if actions is not None:
+        group.create_dataset("actions", data=np.asarray(actions, np.float32))
+    if primitives is not None:
+        group.create_dataset("primitive", data=np.asarray(primitives, np.int16))
+
+
+def write_root_attrs(f: h5py.File, attrs: dict) -> None:
+    for k, v in attrs.items():
+        f.attrs[k] = json.dumps(v) if isinstance(v, (dict, list, tuple)) else v
+
+
+def tmp_path_for(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp")
+
+
+def finish_atomically(tmp: Path, path: Path) -> None:
+    """Flush ``tmp`` to disk and move it over ``path`` in one rename."""
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------ reading and checking
+def open_store(path: str | os.PathLike, kind: str | None = None) -> h5py.File:
+    """Open a data set read-only after checking its schema; raise :class:`DataError` if bad."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: no such data set; make one with `ohil generate primitives --out {path}`")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as err:
+        raise DataError(
+            f"{path}: not a readable HDF5 file ({err}); it may be truncated: regenerate it "
+            "(rerunning the same `ohil generate` command resumes)"
+        ) from err
+    try:
+        version = f.attrs.get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise DataError(
+                f"{path}: schema version {version} but this ohil reads {SCHEMA_VERSION}; regenerate the data "
+                "with this version of ohil"
+            )
+        found = f.attrs.get("kind")
+        if found not in KINDS:
+            raise DataError(f"{path}: unknown data-set kind {found!r}")
+        if kind is not None and found != kind:
+            if found == "compound":
+                raise DataError(
+                    f"{path}: this is a compound (evaluation) data set; training reads primitive data only. "
+                    "Pass a file made by `ohil generate primitives`"
+                )
+            raise DataError(f"{path}: a {found} data set, but a {kind} data set is needed")
+        if "data" not in f:
+            raise DataError(f"{path}: missing group 'data'; the file is incomplete: regenerate it")
+    except BaseException:
+        f.close()
+        raise
+    return f
+
+
+def root_attr(f: h5py.File, key: str):
+    v = f.attrs[key]
+    if isinstance(v, str) and v[:1] in "[{":
+        return json.loads(v)
+    return v.item() if isinstance(v, np.generic) else v

@@ -1,0 +1,196 @@
+"""Primitive and compound data: generation, determinism, resume, the store's checks, samplers."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from ohil.config import get_preset, to_dict
+from ohil.data import generate as gen
+from ohil.data.dataset import MetaBatchSampler, PhaseBatchSampler, PrimitiveDataset
+from ohil.data.inspect import validate
+from ohil.data.store import DataError
+from ohil.sim.textures import split_ids
+
+
+def _make(out, workers=1, shard=0, num_shards=1, split="train"):
+    p = get_preset("tiny")
+    job = gen.Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split)
+    units = gen.primitive_units(p, split, seed=0)
+    attrs = {"command": "test", "git_rev": "test", "seed": 0, "preset": "tiny"}
+    return gen.generate(units, job, out, attrs, workers=workers, shard=shard, num_shards=num_shards)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "tiny.h5"
+    summary = _make(out)
+    assert summary["merged"] and summary["expert_failures"] == 0
+    return out
+
+
+def _arrays(path):
+    """Every dataset and attribute of a store, for byte-for-byte comparison."""
+    out = {}
+    with h5py.File(path, "r") as f:
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                out[name] = obj[()]
+            out[name + "@"] = {k: v for k, v in obj.attrs.items() if k not in ("command", "created")}
+
+        f.visititems(visit)
+    return out
+
+
+def _assert_same(a, b):
+    x, y = _arrays(a), _arrays(b)
+    assert x.keys() == y.keys()
+    for k in x:
+        if k.endswith("@"):
+            assert {kk: str(v) for kk, v in x[k].items()} == {kk: str(v) for kk, v in y[k].items()}, k
+        else:
+            np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+
+
+def test_tiny_generation_end_to_end(tiny):
+    summary = validate(tiny)
+    p = get_preset("tiny").data
+    assert summary["subtasks"] == p.pick_place_subtasks + p.push_subtasks
+    assert summary["demos"] == summary["subtasks"] * p.demos_per_subtask * 2
+    ds = PrimitiveDataset(tiny)
+    assert ds.action_dim == 4 and ds.state_dim == 4 and ds.image_shape == (32, 32)
+    robot = ds.read(ds.demo_names("train", "robot")[0])
+    demo = ds.read(ds.demo_names("train", "demonstrator")[0])
+    assert robot["action"].shape == (len(robot["image"]), 4) and "action" not in demo
+    t = len(demo["phase"])
+    np.testing.assert_allclose(demo["phase"], np.arange(1, t + 1) / t, rtol=1e-6)
+    with h5py.File(tiny) as f:
+        assert f.attrs["schema_version"] == 1 and f.attrs["kind"] == "primitives"
+        g = f["data/demo_000000"]
+        assert {"subtask", "primitive", "embodiment", "task", "seed", "length"} <= set(g.attrs)
+        assert g["obs/image"].compression == "lzf" and g["obs/image"].chunks[0] <= 8
+
+
+def test_splits_disjoint_by_subtask_and_textures_held_out(tiny, tmp_path):
+    ds = PrimitiveDataset(tiny)
+    train, valid = ds.subtasks("train"), ds.subtasks("valid")
+    assert train and valid and not set(train) & set(valid)
+    test_ids = set(split_ids()["test"])
+    import json
+
+    with h5py.File(tiny) as f:
+        for g in f["data"].values():
+            task = json.loads(g.attrs["task"])
+            used = {o["texture"] for o in task["objects"]} | set(task["receptacle_textures"])
+            assert not used & test_ids
+
+
+def test_same_data_whatever_the_workers_and_shards(tiny, tmp_path):
+    _make(tmp_path / "w2.h5", workers=2)
+    _assert_same(tiny, tmp_path / "w2.h5")
+    first = _make(tmp_path / "sh.h5", shard=0, num_shards=2)
+    assert not first["merged"] and not (tmp_path / "sh.h5").exists()
+    assert _make(tmp_path / "sh.h5", shard=1, num_shards=2)["merged"]
+    _assert_same(tiny, tmp_path / "sh.h5")
+
+
+def test_resume_after_kill(tiny, tmp_path):
+    out = tmp_path / "killed.h5"
+    cmd = [sys.executable, "-m", "ohil.cli", "generate", "primitives", "--preset", "tiny", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    parts = out.with_name(out.name + ".parts")
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(parts.glob("unit-*.h5"))) < 2:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = sorted(parts.glob("unit-*.h5"))
+    assert 2 <= len(done) < 6 and not out.exists()
+    (parts / ".unit-000005.h5.tmp").write_bytes(b"half-written")  # what a kill can leave
+    before = {p: p.stat().st_mtime_ns for p in done}
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert all(p.stat().st_mtime_ns == t for p, t in before.items()), "finished parts were redone"
+    assert not list(parts.glob(".*.tmp"))
+    _assert_same(tiny, out)
+
+
+def test_rerun_with_another_config_is_refused(tiny, tmp_path):
+    _make(tmp_path / "a.h5")
+    with pytest.raises(DataError, match="another configuration"):
+        _make(tmp_path / "a.h5", split="test")
+
+
+def test_corruptions_are_caught(tiny, tmp_path):
+    import shutil
+
+    truncated = tmp_path / "truncated.h5"
+    truncated.write_bytes(tiny.read_bytes()[: tiny.stat().st_size // 3])
+    with pytest.raises(DataError, match="truncated"):
+        PrimitiveDataset(truncated)
+    old = tmp_path / "old.h5"
+    shutil.copy(tiny, old)
+    with h5py.File(old, "a") as f:
+        f.attrs["schema_version"] = 0
+    with pytest.raises(DataError, match="schema version 0"):
+        PrimitiveDataset(old)
+    missing = tmp_path / "missing.h5"
+    shutil.copy(tiny, missing)
+    with h5py.File(missing, "a") as f:
+        del f["data/demo_000003/phase"]
+    with pytest.raises(DataError, match="demo_000003 lacks obs/image or phase"):
+        PrimitiveDataset(missing)
+    with pytest.raises(DataError, match="lacks phase"):
+        validate(missing)
+    with pytest.raises(DataError, match="32x32 but the model expects 64x64"):
+        PrimitiveDataset(tiny, image_shape=(64, 64))
+    with pytest.raises(DataError, match="no such data set"):
+        PrimitiveDataset(tmp_path / "nothing.h5")
+
+
+def test_compound_data_is_refused_by_training_loaders(tmp_path):
+    p = get_preset("tiny")
+    out = tmp_path / "of1.h5"
+    job = gen.Job("compound", to_dict(p.env), 1, "test")
+    gen.generate(gen.compound_units("order-fulfillment-1", 1, "test", 0), job, out, {"seed": 0})
+    summary = validate(out)
+    assert summary["kind"] == "compound" and summary["tasks"] == 1
+    with h5py.File(out) as f:
+        g = f["data/task_000000"]
+        assert "actions" in g["robot"] and "actions" not in g["demonstrator"]
+        assert len(set(g["robot/primitive"][()])) == 2  # one pick & place, then the push
+        assert "placement" in g["robot"].attrs and "task" in g.attrs
+    with pytest.raises(DataError, match="compound .*evaluation"):
+        PrimitiveDataset(out)
+
+
+@pytest.mark.parametrize("inner", ["demonstrator", "robot"])
+def test_meta_batches(tiny, inner):
+    ds = PrimitiveDataset(tiny)
+    sampler = MetaBatchSampler(ds, batch_size=3, inner_demo=inner, frames=6, seed=1)
+    b = sampler.sample()
+    assert b["inner_image"].shape == (3, 6, 32, 32, 3) and b["inner_image"].dtype == np.uint8
+    assert b["outer_action"].shape == (3, 6, 4) and b["outer_state"].shape == (3, 6, 4)
+    assert ("inner_action" in b) == (inner == "robot")
+    again = MetaBatchSampler(ds, batch_size=3, inner_demo=inner, frames=6, seed=1).sample()
+    for k in b:
+        np.testing.assert_array_equal(b[k], again[k])
+
+
+def test_phase_batches_pad_and_mask(tiny):
+    ds = PrimitiveDataset(tiny)
+    sampler = PhaseBatchSampler(ds, "demonstrator", batch_size=4, seed=0)
+    b = sampler.sample()
+    lengths = b["mask"].sum(1)
+    assert b["image"].shape[:2] == b["phase"].shape == b["mask"].shape
+    for i, t in enumerate(lengths):
+        np.testing.assert_allclose(b["phase"][i, :t], np.arange(1, t + 1) / t, rtol=1e-6)
+        assert not b["mask"][i, t:].any() and not b["image"][i, t:].any()
