@@ -180,9 +180,13 @@ def test_meta_batches(tiny, inner):
     assert b["inner_image"].shape == (3, 6, 32, 32, 3) and b["inner_image"].dtype == np.uint8
     assert b["outer_action"].shape == (3, 6, 4) and b["outer_state"].shape == (3, 6, 4)
     assert ("inner_action" in b) == (inner == "robot")
-    again = MetaBatchSampler(ds, batch_size=3, inner_demo=inner, frames=6, seed=1).sample()
-    for k in b:
-        np.testing.assert_array_equal(b[k], again[k])
+    cached = PrimitiveDataset(tiny, cache=True)
+    for again in (
+        MetaBatchSampler(ds, batch_size=3, inner_demo=inner, frames=6, seed=1).sample(),
+        MetaBatchSampler(cached, batch_size=3, inner_demo=inner, frames=6, seed=1).sample(),
+    ):
+        for k in b:
+            np.testing.assert_array_equal(b[k], again[k])
 
 
 def test_phase_batches_pad_and_mask(tiny):

@@ -33,8 +33,12 @@ class DemoRef:
 class PrimitiveDataset:
     """Index of a primitive data set: demos by split, subtask and embodiment."""
 
-    def __init__(self, path: str | os.PathLike, image_shape: tuple[int, int] | None = None):
+    def __init__(self, path: str | os.PathLike, image_shape: tuple[int, int] | None = None, cache: bool = False):
+        """Index ``path``; with ``cache`` every demo stays in memory after its first read
+        (about 12 kB a 64x64 frame: 0.6 GB for the ``quickstart`` preset's data)."""
         self.path = Path(path)
+        self.cache = cache
+        self._cache: dict[str, dict[str, np.ndarray]] = {}
         with store.open_store(self.path, kind="primitives") as f:
             self.attrs = {k: store.root_attr(f, k) for k in f.attrs}
             self.image_shape = tuple(self.attrs["image_shape"][:2])
@@ -82,6 +86,7 @@ class PrimitiveDataset:
     def __getstate__(self):
         state = dict(self.__dict__)
         state["_file"] = None
+        state["_cache"] = {}
         return state
 
     def subtasks(self, split: str) -> dict[int, dict[str, list[str]]]:
@@ -97,11 +102,15 @@ class PrimitiveDataset:
 
     def read(self, name: str, frames: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Arrays of one demo, all frames or the given (sorted) frame indices."""
-        g = self.file["data"][name]
-        out = {"image": g["obs"]["image"][()], "phase": g["phase"][()]}
-        if "actions" in g:
-            out["action"] = g["actions"][()]
-            out["state"] = g["obs"]["state"][()]
+        out = self._cache.get(name)
+        if out is None:
+            g = self.file["data"][name]
+            out = {"image": g["obs"]["image"][()], "phase": g["phase"][()]}
+            if "actions" in g:
+                out["action"] = g["actions"][()]
+                out["state"] = g["obs"]["state"][()]
+            if self.cache:
+                self._cache[name] = out
         if frames is not None:
             # Whole chunks are decompressed anyway; numpy indexing allows repeats.
             out = {k: v[np.asarray(frames)] for k, v in out.items()}
