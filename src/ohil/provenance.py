@@ -9,16 +9,21 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 
+OUTPUT_FOLDERS = ("results/", "checkpoints/")
+"""Changes here are outputs of these very commands; they do not make the code dirty."""
+
+
 def git_rev() -> str:
-    """The current commit (with ``-dirty`` if the tree has changes), or ``unknown``."""
+    """The current commit (``-dirty`` if code has uncommitted changes), or ``unknown``."""
     root = Path(__file__).resolve().parents[2]
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
         ).stdout.strip()
-        dirty = subprocess.run(
+        status = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
-        ).stdout.strip()
+        ).stdout.splitlines()
+        dirty = [line for line in status if not line[3:].startswith(OUTPUT_FOLDERS)]
         return rev + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
