@@ -12,28 +12,12 @@ import h5py
 import numpy as np
 import pytest
 
-from ohil.config import get_preset, to_dict
-from ohil.data import generate as gen
+from conftest import make_tiny as _make
+from ohil.config import get_preset
 from ohil.data.dataset import MetaBatchSampler, PhaseBatchSampler, PrimitiveDataset
 from ohil.data.inspect import validate
 from ohil.data.store import DataError
 from ohil.sim.textures import split_ids
-
-
-def _make(out, workers=1, shard=0, num_shards=1, split="train"):
-    p = get_preset("tiny")
-    job = gen.Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split)
-    units = gen.primitive_units(p, split, seed=0)
-    attrs = {"command": "test", "git_rev": "test", "seed": 0, "preset": "tiny"}
-    return gen.generate(units, job, out, attrs, workers=workers, shard=shard, num_shards=num_shards)
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    out = tmp_path_factory.mktemp("data") / "tiny.h5"
-    summary = _make(out)
-    assert summary["merged"] and summary["expert_failures"] == 0
-    return out
 
 
 def _arrays(path):
@@ -156,11 +140,8 @@ def test_corruptions_are_caught(tiny, tmp_path):
         PrimitiveDataset(tmp_path / "nothing.h5")
 
 
-def test_compound_data_is_refused_by_training_loaders(tmp_path):
-    p = get_preset("tiny")
-    out = tmp_path / "of1.h5"
-    job = gen.Job("compound", to_dict(p.env), 1, "test")
-    gen.generate(gen.compound_units("order-fulfillment-1", 1, "test", 0), job, out, {"seed": 0})
+def test_compound_data_is_refused_by_training_loaders(tiny_compound):
+    out = tiny_compound
     summary = validate(out)
     assert summary["kind"] == "compound" and summary["tasks"] == 1
     with h5py.File(out) as f:

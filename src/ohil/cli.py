@@ -20,6 +20,10 @@ generate_app = typer.Typer(no_args_is_help=True, help="Generate demonstration da
 app.add_typer(generate_app, name="generate")
 data_app = typer.Typer(no_args_is_help=True, help="Inspect and check data sets.")
 app.add_typer(data_app, name="data")
+train_app = typer.Typer(no_args_is_help=True, help="Train models (resumable; DDP under torchrun).")
+app.add_typer(train_app, name="train")
+evaluate_app = typer.Typer(no_args_is_help=True, help="Measure trained models.")
+app.add_typer(evaluate_app, name="evaluate")
 
 
 def _fail(message: str) -> None:
@@ -252,6 +256,106 @@ def data_show(
         typer.echo(f"wrote {show(path, demo, out)}")
     except (DataError, ValueError) as err:
         _fail(str(err))
+
+
+@train_app.command("phase")
+def train_phase(
+    data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
+    embodiment: Annotated[str, typer.Option(help="demonstrator or robot: whose demos to learn from.")],
+    out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
+    preset: Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")] = "default",
+    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
+    max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
+    vgg16: Annotated[Optional[Path], typer.Option(help="Local VGG-16 state dict for the first conv layer.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of initialisation, batches and dropout.")] = 0,
+    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+) -> None:
+    """Train a phase predictor: conv + LSTM regressing t/T (MSE, Adam)."""
+    import torch
+
+    from ohil.config import get_preset
+    from ohil.data.dataset import PrimitiveDataset
+    from ohil.data.store import DataError
+    from ohil.models.phase import PhaseNetConfig
+    from ohil.train.loop import CheckpointError, LoopConfig, TrainingDiverged, train
+    from ohil.train.phase import PhaseTrainable, PhaseTrainConfig
+
+    if embodiment not in ("demonstrator", "robot"):
+        _fail(f"--embodiment must be demonstrator or robot, got {embodiment!r}")
+    torch.set_num_threads(threads)
+    try:
+        p = get_preset(preset).phase
+        dataset = PrimitiveDataset(data, cache=True)
+        net = PhaseNetConfig(image_size=dataset.image_shape, dropout=p.dropout)
+        task = PhaseTrainable(dataset, embodiment, net, PhaseTrainConfig(p.batch_size, p.shift), seed)
+        if vgg16 is not None:
+            task.model.load_vgg16_first_layer(vgg16)
+        loop = LoopConfig(steps=steps or p.steps, lr=p.lr, eval_every=min(p.eval_every, steps or p.steps), seed=seed)
+        summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
+    except (DataError, CheckpointError, ValueError, TrainingDiverged) as err:
+        _fail(str(err))
+    state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
+    typer.echo(f"{state} at step {summary['steps']}; best validation MSE {summary['best_val_loss']:.5f} -> {out}")
+
+
+@app.command("segment")
+def segment_cmd(
+    source: Annotated[Path, typer.Argument(help="Compound store (.h5), video file or folder of frames.")],
+    phase: Annotated[Path, typer.Option(help="Phase-predictor run folder or checkpoint.")],
+    out: Annotated[Path, typer.Option(help="Output folder.")],
+    eps: Annotated[float, typer.Option(help="Close a segment when the phase passes 1 - eps.")] = 0.03,
+    demo: Annotated[Optional[str], typer.Option(help="In a store: task_000003/demonstrator.")] = None,
+) -> None:
+    """Cut one video into primitives (Algorithm 1) and write segments, phase plot and strips."""
+    from ohil.data.store import DataError
+    from ohil.evaluate.segmentation import segment_to_dir
+    from ohil.train.loop import CheckpointError
+
+    try:
+        summary = segment_to_dir(source, phase, out, eps=eps, demo=demo)
+    except (DataError, CheckpointError, ValueError) as err:
+        _fail(str(err))
+    typer.echo(f"{len(summary['segments'])} segments {summary['segments']} -> {out}")
+
+
+@evaluate_app.command("segmentation")
+def evaluate_segmentation_cmd(
+    demonstrator_phase: Annotated[Path, typer.Option(help="Demonstrator phase-predictor run.")],
+    robot_phase: Annotated[Path, typer.Option(help="Robot phase-predictor run.")],
+    data: Annotated[list[Path], typer.Option(help="Held-out compound data (repeat per suite).")],
+    validation: Annotated[list[Path], typer.Option(help="Validation compound data (for eps).")],
+    out: Annotated[Path, typer.Option(help="JSON file to write.")] = Path("results/segmentation.json"),
+    primitives: Annotated[Optional[Path], typer.Option(help="Held-out primitive data (phase MSE).")] = None,
+    preset: Annotated[str, typer.Option(help="Preset the models were trained at (recorded).")] = "default",
+    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+) -> None:
+    """Segmentation quality on held-out compound videos, against a time-only baseline."""
+    import torch
+
+    from ohil.config import save_json
+    from ohil.data.store import DataError
+    from ohil.evaluate.segmentation import evaluate_segmentation
+    from ohil.provenance import provenance
+    from ohil.train.loop import CheckpointError
+
+    torch.set_num_threads(threads)
+    origin = provenance(None, preset)
+    try:
+        result = evaluate_segmentation(
+            {"demonstrator": demonstrator_phase, "robot": robot_phase}, data, validation, primitives
+        )
+    except (DataError, CheckpointError, ValueError) as err:
+        _fail(str(err))
+    save_json(out, {**origin, **result})
+    for emb, row in result["embodiments"].items():
+        for suite, s in row["suites"].items():
+            a, b = s["learned_chosen_eps"], s["time_only_baseline"]
+            typer.echo(
+                f"{emb:12s} {suite:20s} right count {a['right_count_share']:5.0%} "
+                f"(baseline {b['right_count_share']:5.0%}), mean boundary error {a['mean_boundary_error_frames']}"
+            )
+    typer.echo(f"wrote {out}")
 
 
 def main() -> None:

@@ -83,6 +83,28 @@ class DataConfig:
 
 
 @dataclass
+class PhaseConfig:
+    """Training of the two phase predictors."""
+
+    steps: int = 2000
+    """Optimiser steps."""
+    batch_size: int = 8
+    """Whole demos per step."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    eval_every: int = 200
+    """Validate and checkpoint every this many steps."""
+    shift: int = 2
+    """Random image shift in pixels (augmentation)."""
+    dropout: float = 0.5
+    """Dropout after each conv layer and on the LSTM (the paper's 0.5)."""
+
+    def __post_init__(self) -> None:
+        if min(self.steps, self.batch_size, self.eval_every) < 1 or self.lr <= 0:
+            raise ValueError("steps, batch_size, eval_every and lr must be positive")
+
+
+@dataclass
 class Preset:
     """A named bundle of every stage's settings."""
 
@@ -92,13 +114,17 @@ class Preset:
     """Environment settings."""
     data: DataConfig = field(default_factory=DataConfig)
     """Data-generation sizes."""
+    phase: PhaseConfig = field(default_factory=PhaseConfig)
+    """Phase-predictor training."""
 
 
 PRESETS: dict[str, Preset] = {
-    "tiny": Preset("tiny", EnvConfig(image_size=(32, 32)), DataConfig(4, 2, 2, 2)),
-    "quickstart": Preset("quickstart", EnvConfig(), DataConfig(60, 12, 3, 5)),
-    "default": Preset("default", EnvConfig(), DataConfig(400, 60, 4, 20)),
-    "paper": Preset("paper", EnvConfig(image_size=(128, 160)), DataConfig(1800, 56, 8, 20)),
+    "tiny": Preset("tiny", EnvConfig(image_size=(32, 32)), DataConfig(4, 2, 2, 2), PhaseConfig(8, 4, 1e-3, 4)),
+    "quickstart": Preset("quickstart", EnvConfig(), DataConfig(60, 12, 3, 5), PhaseConfig(500, 8, 1e-3, 100)),
+    "default": Preset("default", EnvConfig(), DataConfig(400, 60, 4, 20), PhaseConfig(2500, 8, 1e-3, 250)),
+    "paper": Preset(
+        "paper", EnvConfig(image_size=(128, 160)), DataConfig(1800, 56, 8, 20), PhaseConfig(20000, 16, 1e-3, 1000)
+    ),
 }
 
 

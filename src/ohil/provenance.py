@@ -8,7 +8,6 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
-
 OUTPUT_FOLDERS = ("results/", "checkpoints/")
 """Changes here are outputs of these very commands; they do not make the code dirty."""
 

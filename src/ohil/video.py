@@ -9,6 +9,8 @@ import imageio.v3 as iio
 import numpy as np
 
 FORMATS = (".gif", ".mp4", ".png")
+VIDEO_INPUTS = (".mp4", ".webm", ".gif", ".avi", ".mov", ".mkv")
+FRAME_INPUTS = (".png", ".jpg", ".jpeg")
 
 
 def strip(frames: np.ndarray, count: int = 10) -> np.ndarray:
@@ -37,3 +39,57 @@ def write_frames(path: str | os.PathLike, frames: np.ndarray, fps: int = 20) -> 
         iio.imwrite(tmp, frames, fps=fps, codec="libx264", macro_block_size=1)
     os.replace(tmp, path)
     return path
+
+
+def fit_frames(frames: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Centre-crop frames to the aspect ratio of ``size`` (height, width), then resize.
+
+    The crop keeps the middle of the longer side; the resize averages pixels (PIL's
+    area filter), so a 480x640 phone video becomes the 64x64 the models read.
+    """
+    from PIL import Image
+
+    frames = np.asarray(frames)
+    h, w = frames.shape[1:3]
+    th, tw = size
+    if (h, w) == (th, tw):
+        return frames.astype(np.uint8)
+    if h * tw > w * th:  # too tall
+        ch = round(w * th / tw)
+        y0, x0, ch, cw = (h - ch) // 2, 0, ch, w
+    else:
+        cw = round(h * tw / th)
+        y0, x0, ch, cw = 0, (w - cw) // 2, h, cw
+    out = [
+        np.asarray(Image.fromarray(f[y0 : y0 + ch, x0 : x0 + cw]).resize((tw, th), Image.Resampling.BOX))
+        for f in frames.astype(np.uint8)
+    ]
+    return np.stack(out)
+
+
+def read_frames(path: str | os.PathLike) -> np.ndarray:
+    """Frames (T, H, W, 3) uint8 of a video file or of a folder of images (sorted by name)."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"{path}: no such video or folder")
+    try:
+        if path.is_dir():
+            files = sorted(p for p in path.iterdir() if p.suffix.lower() in FRAME_INPUTS)
+            if not files:
+                raise ValueError(f"{path}: no {FRAME_INPUTS} frames in this folder")
+            frames = [np.asarray(iio.imread(p)) for p in files]
+        elif path.suffix.lower() in VIDEO_INPUTS:
+            frames = list(iio.imiter(path))
+        else:
+            raise ValueError(f"{path}: not a video ({VIDEO_INPUTS}) or a folder of frames")
+    except ValueError:
+        raise
+    except Exception as err:  # noqa: BLE001 - decoders raise many kinds on bad files
+        raise ValueError(f"{path}: cannot decode ({err}); is the file complete?") from err
+    frames = [f[..., :3] if f.ndim == 3 else np.repeat(f[..., None], 3, axis=-1) for f in frames]
+    if not frames:
+        raise ValueError(f"{path}: the video has no frames")
+    shapes = {f.shape for f in frames}
+    if len(shapes) > 1:
+        raise ValueError(f"{path}: frames of different sizes {sorted(shapes)}")
+    return np.stack(frames).astype(np.uint8)

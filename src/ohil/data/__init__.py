@@ -1,0 +1,1 @@
+"""Demonstration data: the HDF5 store, generation, loaders and samplers."""

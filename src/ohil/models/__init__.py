@@ -1,0 +1,1 @@
+"""Neural networks: the phase predictor, the DAML policy and the LSTM meta-learner."""

@@ -1,0 +1,1 @@
+"""The shared training loop and the per-model training tasks."""

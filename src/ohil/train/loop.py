@@ -1,0 +1,266 @@
+"""One training loop for every model: progress, logs, validation, checkpoints, resume, DDP.
+
+A model's training is described by a :class:`Trainable` (how to sample the global batch
+of a step, the loss, the validation metrics); :func:`train` does everything else:
+
+- a progress bar with rate and ETA, TensorBoard scalars and a ``metrics.jsonl`` log;
+- validation every ``eval_every`` steps, ``best.pt`` by validation loss;
+- atomic checkpoints (temporary file, then rename) holding the resolved config, the model
+  kind, the optimiser and every random state; the last ``keep_last`` are kept;
+- ``resume=True`` continues a killed run from ``last.pt`` exactly where it stopped;
+- a non-finite or exploding loss stops the run with an error naming the last good
+  checkpoint, which is left untouched;
+- ``max_minutes``: past the budget it checkpoints and returns cleanly;
+- under ``torchrun`` (``WORLD_SIZE`` > 1) the model is wrapped in DistributedDataParallel
+  (gloo on CPU, NCCL on GPUs); every rank draws the same global batch and keeps its own
+  slice, so N processes compute what one process does with the whole batch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+from tqdm import tqdm
+
+from ohil.config import atomic_write_text, save_json, to_dict
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became non-finite or exploded; the last good checkpoint is kept."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, corrupt, or of another kind of model."""
+
+
+@dataclass
+class LoopConfig:
+    """Settings of the shared training loop."""
+
+    steps: int = 1000
+    """Optimiser steps in all."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    eval_every: int = 100
+    """Validate (and checkpoint) every this many steps."""
+    keep_last: int = 3
+    """Periodic checkpoints kept besides ``last.pt`` and ``best.pt``."""
+    grad_clip: float = 10.0
+    """Clip the global gradient norm to this (0: no clipping)."""
+    explode_factor: float = 1e4
+    """Stop if a loss exceeds this many times the first loss."""
+    seed: int = 0
+    """Seeds model initialisation, batches and dropout."""
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.eval_every < 1 or self.keep_last < 1:
+            raise ValueError("steps, eval_every and keep_last must be at least 1")
+        if self.lr <= 0:
+            raise ValueError(f"lr must be positive, got {self.lr}")
+
+
+class Trainable(Protocol):
+    kind: str
+    model: nn.Module
+
+    def sample_batch(self, step: int) -> dict[str, Any]:
+        """The global batch of ``step`` (a pure function of the seed and step)."""
+
+    def loss(self, model: nn.Module, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+        """Mean loss over the batch and extra scalars to log."""
+
+    def validate(self, model: nn.Module) -> dict[str, float]:
+        """Validation metrics; must include ``val_loss``."""
+
+    def config(self) -> dict:
+        """The resolved configuration, saved beside the outputs and in every checkpoint."""
+
+
+def _dist_info() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def shard_batch(batch: dict[str, Any], rank: int, world: int) -> dict[str, Any]:
+    """This rank's slice of a global batch (split along the first axis)."""
+    if world == 1:
+        return batch
+    out = {}
+    for k, v in batch.items():
+        n = len(v)
+        if n % world:
+            raise ValueError(f"batch size {n} does not split over {world} processes")
+        out[k] = v[rank * n // world : (rank + 1) * n // world]
+    return out
+
+
+def _atomic_save(obj: dict, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
+    """Load a checkpoint (a file, or a run folder's ``best.pt`` / ``last.pt``), checking its kind."""
+    path = Path(path)
+    if path.is_dir():
+        path = next((p for p in (path / "best.pt", path / "last.pt") if p.exists()), path / "best.pt")
+    if not path.exists():
+        raise CheckpointError(f"{path}: no checkpoint; train one first (e.g. `ohil train phase --out RUN_DIR`)")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # noqa: BLE001 - torch raises many kinds on a bad file
+        raise CheckpointError(f"{path}: not a readable checkpoint ({err}); it may be truncated") from err
+    if not isinstance(ckpt, dict) or "kind" not in ckpt or "model" not in ckpt:
+        raise CheckpointError(f"{path}: not an ohil checkpoint")
+    if kind is not None and ckpt["kind"] != kind:
+        raise CheckpointError(f"{path}: a {ckpt['kind']!r} checkpoint, but a {kind!r} one is needed")
+    ckpt["path"] = str(path)
+    return ckpt
+
+
+def _rng_state() -> dict:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
+
+
+def train(
+    task: Trainable, loop: LoopConfig, out: str | Path, resume: bool = False, max_minutes: float | None = None
+) -> dict:
+    """Train ``task.model``; returns a summary (steps done, last and best validation loss)."""
+    out = Path(out)
+    rank, world = _dist_info()
+    main = rank == 0
+    model = task.model
+    optimizer = torch.optim.Adam(model.parameters(), lr=loop.lr)
+    config = {"kind": task.kind, "loop": to_dict(loop), "task": task.config()}
+    start_step, best, history, first_loss = 0, math.inf, [], None
+    last = out / "last.pt"
+    if last.exists() and not resume:
+        raise CheckpointError(
+            f"{out} already holds a run ({last}); pass --resume to continue it or choose another --out"
+        )
+    if resume and last.exists():
+        ckpt = load_checkpoint(last, task.kind)
+        if ckpt["config"]["task"] != config["task"]:
+            raise CheckpointError(
+                f"{last}: made with another configuration; resume needs the same data and model settings"
+            )
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        np.random.set_state(ckpt["rng"]["numpy"])
+        start_step, best, first_loss = ckpt["step"], ckpt["best_val"], ckpt.get("first_loss")
+        history = ckpt.get("history", [])
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
+        save_json(out / "config.json", config)
+    net = model
+    if world > 1:
+        net = nn.parallel.DistributedDataParallel(model)
+    writer = None
+    if main:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tb"), purge_step=start_step or None)
+
+    def checkpoint(step: int, val: float | None) -> None:
+        nonlocal best
+        if not main:
+            return
+        state = {
+            "kind": task.kind,
+            "config": config,
+            "step": step,
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "rng": _rng_state(),
+            "best_val": min(best, val) if val is not None else best,
+            "first_loss": first_loss,
+            "history": history,
+        }
+        periodic = out / "checkpoints" / f"step_{step:07d}.pt"
+        periodic.parent.mkdir(exist_ok=True)
+        _atomic_save(state, periodic)
+        for old in sorted(periodic.parent.glob("step_*.pt"))[: -loop.keep_last]:
+            old.unlink()
+        if val is not None and val < best:
+            best = val
+            state["best_val"] = best
+            _atomic_save(state, out / "best.pt")
+        _atomic_save(state, last)
+
+    started = time.monotonic()
+    step = start_step
+    stopped_early = False
+    bar = tqdm(total=loop.steps, initial=start_step, desc=task.kind, unit="step", disable=not main)
+    model.train()
+    while step < loop.steps:
+        torch.manual_seed(loop.seed * 1_000_003 + step * world + rank)  # dropout: reproducible per step
+        batch = shard_batch(task.sample_batch(step), rank, world)
+        loss, scalars = task.loss(net, batch)
+        value = float(loss.detach())
+        if first_loss is None:
+            first_loss = value
+        if not math.isfinite(value) or value > loop.explode_factor * max(first_loss, 1e-8):
+            good = f"{last} (step {history[-1]['step']})" if history and last.exists() else "none yet"
+            raise TrainingDiverged(
+                f"loss became {value:.4g} at step {step} (first loss {first_loss:.4g}); last good checkpoint: {good}. "
+                "Lower the learning rate (or check the data) and rerun with --resume"
+            )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = nn.utils.clip_grad_norm_(model.parameters(), loop.grad_clip if loop.grad_clip > 0 else math.inf)
+        optimizer.step()
+        step += 1
+        bar.update()
+        bar.set_postfix(loss=f"{value:.4f}")
+        if writer is not None:
+            writer.add_scalar("train/loss", value, step)
+            writer.add_scalar("train/grad_norm", float(grad_norm), step)
+            for k, v in scalars.items():
+                writer.add_scalar(f"train/{k}", v, step)
+        budget_hit = max_minutes is not None and (time.monotonic() - started) / 60 >= max_minutes
+        if step % loop.eval_every == 0 or step == loop.steps or budget_hit:
+            model.eval()
+            with torch.no_grad():
+                metrics = task.validate(model) if main else {}
+            model.train()
+            record = {"step": step, "train_loss": value, **metrics}
+            history.append(record)
+            if main:
+                for k, v in metrics.items():
+                    writer.add_scalar(f"val/{k}", v, step)
+                with open(out / "metrics.jsonl", "a") as f:
+                    f.write(json.dumps(record) + "\n")
+            checkpoint(step, metrics.get("val_loss"))
+        if budget_hit and step < loop.steps:
+            stopped_early = True
+            break
+    bar.close()
+    if writer is not None:
+        writer.close()
+    if world > 1:
+        dist.barrier()
+    summary = {
+        "steps": step,
+        "finished": step >= loop.steps,
+        "stopped_by_time_budget": stopped_early,
+        "best_val_loss": best,
+        "last": history[-1] if history else None,
+        "seconds": time.monotonic() - started,
+    }
+    if main:
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary

@@ -1,0 +1,61 @@
+import numpy as np
+import pytest
+import torch
+
+from ohil.models.phase import PhaseNetConfig, PhasePredictor, images_to_tensor
+from ohil.train.phase import masked_mse
+
+
+def _frames(t=7, size=32, seed=0):
+    return np.random.default_rng(seed).integers(0, 256, (t, size, size, 3), dtype=np.uint8)
+
+
+def test_streaming_equals_whole_prefix_and_resets():
+    torch.manual_seed(0)
+    net = PhasePredictor(PhaseNetConfig(image_size=(32, 32))).eval()
+    frames = _frames()
+    whole = net(images_to_tensor(frames)[None])[0]
+    net.reset()
+    streamed = torch.tensor([net.step(f) for f in frames])
+    torch.testing.assert_close(streamed, whole, rtol=1e-5, atol=1e-5)
+    net.reset()
+    again = torch.tensor([net.step(f) for f in frames[3:]])
+    torch.testing.assert_close(again, net(images_to_tensor(frames[3:])[None])[0], rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(again[0], whole[3])  # a reset really forgets
+
+
+def test_paper_architecture():
+    net = PhasePredictor(PhaseNetConfig(image_size=(64, 64)))
+    convs = [m for m in net.encoder if isinstance(m, torch.nn.Conv2d)]
+    assert len(convs) == 5 and all(c.out_channels == 64 and c.kernel_size == (3, 3) for c in convs)
+    assert net.lstm.hidden_size == 50 and net.lstm.input_size == net.features
+    assert any(isinstance(m, torch.nn.SiLU) for m in net.encoder)
+    assert sum(isinstance(m, torch.nn.Dropout) and m.p == 0.5 for m in net.encoder) == 5
+
+
+def test_masked_mse_ignores_padding():
+    pred = torch.tensor([[0.5, 1.0, 9.0]])
+    target = torch.tensor([[0.5, 1.0, 0.0]])
+    assert float(masked_mse(pred, target, torch.tensor([[True, True, False]]))) == 0.0
+
+
+def test_bad_frames_are_refused():
+    net = PhasePredictor(PhaseNetConfig(image_size=(32, 32)))
+    with pytest.raises(ValueError, match="48x48 but this phase predictor was built for 32x32"):
+        net.step(_frames(1, 48)[0])
+    with pytest.raises(ValueError, match="uint8"):
+        images_to_tensor(np.zeros((4, 32, 32, 3), np.float32))
+
+
+def test_vgg16_first_layer_from_a_local_file(tmp_path):
+    net = PhasePredictor(PhaseNetConfig(image_size=(32, 32)))
+    w, b = torch.randn(64, 3, 3, 3), torch.randn(64)
+    torch.save(
+        {"features.0.weight": w, "features.0.bias": b, "features.2.weight": torch.randn(64, 64, 3, 3)},
+        tmp_path / "vgg.pth",
+    )
+    net.load_vgg16_first_layer(tmp_path / "vgg.pth")
+    torch.testing.assert_close(net.encoder[0].weight, w)
+    torch.save({"features.0.weight": torch.randn(32, 3, 3, 3), "features.0.bias": b}, tmp_path / "bad.pth")
+    with pytest.raises(ValueError, match="expected \\(64, 3, 3, 3\\)"):
+        net.load_vgg16_first_layer(tmp_path / "bad.pth")

@@ -1,0 +1,89 @@
+"""The shared training loop: resume, divergence, time budget, checkpoint kinds, DDP."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from ddp_toy import Toy
+from ohil.train.loop import CheckpointError, LoopConfig, TrainingDiverged, load_checkpoint, train
+
+
+def _params(model):
+    return {k: v.clone() for k, v in model.state_dict().items()}
+
+
+def test_resume_continues_the_same_run(tmp_path):
+    full = Toy()
+    train(full, LoopConfig(steps=10, eval_every=5, lr=1e-2), tmp_path / "full")
+    part = Toy()
+    train(part, LoopConfig(steps=5, eval_every=5, lr=1e-2), tmp_path / "part")
+    resumed = Toy(seed=0)
+    with torch.no_grad():  # a fresh process would start from other weights: resume must restore them
+        for p in resumed.model.parameters():
+            p.add_(1.0)
+    summary = train(resumed, LoopConfig(steps=10, eval_every=5, lr=1e-2), tmp_path / "part", resume=True)
+    assert summary["steps"] == 10
+    for k, v in _params(full.model).items():
+        torch.testing.assert_close(resumed.model.state_dict()[k], v)
+    lines = (tmp_path / "part" / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    assert sorted(p.name for p in (tmp_path / "part" / "checkpoints").iterdir()) == [
+        "step_0000005.pt",
+        "step_0000010.pt",
+    ]
+
+
+def test_existing_run_needs_resume(tmp_path):
+    train(Toy(), LoopConfig(steps=2, eval_every=2), tmp_path)
+    with pytest.raises(CheckpointError, match="--resume"):
+        train(Toy(), LoopConfig(steps=2, eval_every=2), tmp_path)
+    with pytest.raises(CheckpointError, match="another configuration"):
+        train(Toy(batch_size=4), LoopConfig(steps=4, eval_every=2), tmp_path, resume=True)
+
+
+def test_nan_stops_with_the_last_good_checkpoint(tmp_path):
+    train(Toy(), LoopConfig(steps=4, eval_every=2), tmp_path)
+    before = (tmp_path / "last.pt").read_bytes()
+    with pytest.raises(TrainingDiverged, match=r"loss became nan at step 4.*last.pt \(step 4\)"):
+        train(Toy(nan_at=0), LoopConfig(steps=8, eval_every=2), tmp_path, resume=True)
+    assert (tmp_path / "last.pt").read_bytes() == before
+
+
+def test_time_budget_checkpoints_and_stops(tmp_path):
+    summary = train(Toy(), LoopConfig(steps=10_000, eval_every=5000), tmp_path, max_minutes=1e-6)
+    assert summary["stopped_by_time_budget"] and not summary["finished"] and summary["steps"] == 1
+    assert load_checkpoint(tmp_path / "last.pt")["step"] == 1
+
+
+def test_checkpoint_of_another_kind_is_refused(tmp_path):
+    train(Toy(), LoopConfig(steps=1, eval_every=1), tmp_path)
+    with pytest.raises(CheckpointError, match="a 'toy-regression' checkpoint, but a 'phase-predictor' one is needed"):
+        load_checkpoint(tmp_path, kind="phase-predictor")
+    (tmp_path / "broken.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "broken.pt")
+
+
+def test_ddp_two_gloo_processes_equal_one(tmp_path):
+    script = Path(__file__).with_name("ddp_toy.py")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(script.parent), os.environ.get("PYTHONPATH", "")])}
+    torchrun = shutil.which("torchrun") or str(Path(sys.executable).with_name("torchrun"))
+    for n, out in ((1, tmp_path / "one"), (2, tmp_path / "two")):
+        r = subprocess.run(
+            [torchrun, "--standalone", f"--nproc_per_node={n}", str(script), str(out), "6"],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=300,
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+    one, two = torch.load(tmp_path / "one" / "params.pt"), torch.load(tmp_path / "two" / "params.pt")
+    for k in one:
+        torch.testing.assert_close(one[k], two[k], rtol=1e-5, atol=1e-6)
