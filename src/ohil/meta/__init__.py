@@ -1,0 +1,1 @@
+"""Meta-learning: the DAML inner step and meta-objective as pure functions."""

@@ -1,0 +1,121 @@
+"""DAML's inner step and meta-objective: pure functions over parameter dicts.
+
+``adapt(policy, loss, params, psi, demo) -> params'`` is the one inner loop, used by
+meta-training and by evaluation alike: ``steps`` gradient steps of size ``alpha`` on the
+adaptation objective, each gradient clipped elementwise to ``[-clip, clip]``. With
+``first_order`` the step's gradient is treated as a constant (no second derivatives).
+Nothing is mutated: new tensors come out, the meta-parameters stay as they were.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch.func import functional_call
+from torch.nn import functional as F
+
+from ohil.models.policy import AdaptationLoss, DAMLPolicy
+
+Params = dict[str, torch.Tensor]
+
+
+@dataclass
+class AdaptConfig:
+    """The inner step."""
+
+    alpha: float = 0.05
+    """Step size (the paper's sim value)."""
+    steps: int = 1
+    """Gradient steps."""
+    clip: float = 10.0
+    """Elementwise gradient clip (0: none)."""
+    first_order: bool = False
+    """Drop second derivatives (about 3x cheaper on a CPU)."""
+
+    def __post_init__(self) -> None:
+        if self.steps < 0 or self.alpha < 0 or self.clip < 0:
+            raise ValueError("steps, alpha and clip must be non-negative")
+
+
+@dataclass
+class Demo:
+    """One demonstration as tensors: images (T, 3, H, W) float; states / actions (T, .) or None."""
+
+    images: torch.Tensor
+    states: torch.Tensor | None = None
+    actions: torch.Tensor | None = None
+
+
+def adaptation_objective(policy: DAMLPolicy, loss: AdaptationLoss, params: Params, psi: Params, demo: Demo) -> torch.Tensor:
+    """L_psi(theta, d): the learned loss of the inner pass (or BC with ``kind == "bc"``)."""
+    if loss.config.kind == "bc":
+        if demo.actions is None:
+            raise ValueError("the bc adaptation loss needs a robot demo with actions; use linear or temporal")
+        out, _ = functional_call(policy, params, (demo.images, demo.states))
+        return bc_loss(policy, out, demo.actions)
+    hidden, action, pose = functional_call(policy, params, (demo.images, None), {"inner": True})
+    return functional_call(loss, psi, (hidden, action, pose))
+
+
+def bc_loss(policy: DAMLPolicy, action_output: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Behaviour cloning: MSE, or cross-entropy over ``action_bins`` bins per dimension."""
+    bins = policy.config.action_bins
+    if not bins:
+        return F.mse_loss(action_output, actions)
+    logits = action_output.reshape(-1, policy.config.action_dim, bins)
+    target = ((actions.clamp(-1, 1) + 1) / 2 * (bins - 1)).round().long().reshape(-1, policy.config.action_dim)
+    return F.cross_entropy(logits.reshape(-1, bins), target.reshape(-1))
+
+
+def inner_step(objective: Callable[[Params], torch.Tensor], params: Params, cfg: AdaptConfig) -> Params:
+    """``cfg.steps`` clipped gradient steps of size ``alpha`` on ``objective(params)``."""
+    names = [k for k, v in params.items() if v.requires_grad]
+    for _ in range(cfg.steps):
+        value = objective(params)
+        grads = torch.autograd.grad(
+            value, [params[k] for k in names], create_graph=not cfg.first_order, allow_unused=True
+        )
+        new = dict(params)
+        for k, g in zip(names, grads, strict=True):
+            if g is None:
+                continue
+            if cfg.first_order:
+                g = g.detach()
+            if cfg.clip:
+                g = g.clamp(-cfg.clip, cfg.clip)
+            new[k] = params[k] - cfg.alpha * g
+        params = new
+    return params
+
+
+def adapt(policy: DAMLPolicy, loss: AdaptationLoss, params: Params, psi: Params, demo: Demo, cfg: AdaptConfig) -> Params:
+    """theta' = theta - alpha * clip(grad_theta L_psi(theta, demo)): the one inner loop."""
+    return inner_step(lambda p: adaptation_objective(policy, loss, p, psi, demo), params, cfg)
+
+
+def outer_loss(policy: DAMLPolicy, params: Params, demo: Demo, pose_weight: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
+    """(BC loss on the robot demo, auxiliary pose loss) with the given parameters."""
+    action_out, pose_out = functional_call(policy, params, (demo.images, demo.states))
+    return bc_loss(policy, action_out, demo.actions), F.mse_loss(pose_out, demo.states[:, : pose_out.shape[-1]]) * pose_weight
+
+
+def meta_objective(
+    policy: DAMLPolicy,
+    loss: AdaptationLoss,
+    params: Params,
+    psi: Params,
+    tasks: list[tuple[Demo, Demo]],
+    cfg: AdaptConfig,
+    pose_weight: float = 0.1,
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """Mean over tasks of BC(adapt(theta, inner demo), outer robot demo) (+ pose loss)."""
+    total, bc_post = 0.0, 0.0
+    for inner, outer in tasks:
+        adapted = adapt(policy, loss, params, psi, inner, cfg)
+        bc, pose = outer_loss(policy, adapted, outer, pose_weight)
+        total = total + bc + pose
+        bc_post += float(bc.detach())
+    n = len(tasks)
+    return total / n, {"bc_post_adaptation": bc_post / n}

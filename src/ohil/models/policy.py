@@ -1,0 +1,181 @@
+"""The DAML visuomotor policy and the learned adaptation loss L_psi.
+
+Policy (the paper's simulated network, numbers from the authors' code): 4 conv layers of
+24 5x5 filters with stride 2, layer norm and ReLU; a spatial soft-argmax turns each of the
+24 feature maps into an expected (x, y) image position; the 48 feature points are joined
+with the robot state and a learned bias-transformation vector and go through 3 fully
+connected layers of 200 units. Heads: the action and, as an auxiliary output, the
+end-effector pose (xyz + gripper opening). Bias transformation also appends learned
+constant channels to the image. Two-head: the adaptation (inner) pass reads its own final
+action and pose heads.
+
+All forward passes are written so that :func:`torch.func.functional_call` can run them
+with any parameter dict: nothing is stored on the module during a pass, and there is no
+BatchNorm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+@dataclass
+class PolicyConfig:
+    """Architecture of the DAML policy."""
+
+    image_size: tuple[int, int] = (64, 64)
+    """Input (height, width)."""
+    action_dim: int = 4
+    """Action size (read from the data)."""
+    state_dim: int = 4
+    """Robot-state size (read from the data)."""
+    pose_dim: int = 4
+    """Auxiliary pose output: end-effector xyz + gripper opening."""
+    filters: int = 24
+    conv_layers: int = 4
+    kernel: int = 5
+    hidden: int = 200
+    fc_layers: int = 3
+    bias_transform: int = 20
+    """Size of the learned vector appended to the fully connected input."""
+    bias_channels: int = 2
+    """Learned constant channels appended to the image."""
+    action_bins: int = 0
+    """0: continuous actions (MSE); > 0: each dimension discretised into this many bins."""
+
+    def __post_init__(self) -> None:
+        self.image_size = tuple(int(s) for s in self.image_size)
+        if min(self.action_dim, self.state_dim, self.filters, self.conv_layers, self.hidden, self.fc_layers) < 1:
+            raise ValueError("policy sizes must be positive")
+        if self.action_bins == 1 or self.action_bins < 0:
+            raise ValueError("action_bins must be 0 (continuous) or at least 2")
+
+
+def spatial_soft_argmax(features: torch.Tensor) -> torch.Tensor:
+    """(N, C, H, W) -> (N, 2C): expected x and y in [-1, 1] of each channel's softmax."""
+    n, c, h, w = features.shape
+    probs = F.softmax(features.flatten(2), dim=-1).reshape(n, c, h, w)
+    xs = torch.linspace(-1.0, 1.0, w, device=features.device, dtype=features.dtype)
+    ys = torch.linspace(-1.0, 1.0, h, device=features.device, dtype=features.dtype)
+    x = (probs.sum(2) * xs).sum(-1)
+    y = (probs.sum(3) * ys).sum(-1)
+    return torch.cat([x, y], dim=1)
+
+
+class DAMLPolicy(nn.Module):
+    """pi_theta(o_t, s_t) -> action; ``hidden`` gives the last hidden layer for L_psi."""
+
+    kind = "daml-policy"
+
+    def __init__(self, config: PolicyConfig | None = None):
+        super().__init__()
+        self.config = c = config or PolicyConfig()
+        self.image_bias = nn.Parameter(torch.zeros(c.bias_channels, 1, 1))
+        convs, norms, ch = [], [], 3 + c.bias_channels
+        for _ in range(c.conv_layers):
+            convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=2, padding=c.kernel // 2))
+            norms.append(nn.GroupNorm(1, c.filters))  # layer norm over (C, H, W)
+            ch = c.filters
+        self.convs, self.norms = nn.ModuleList(convs), nn.ModuleList(norms)
+        self.fc_bias = nn.Parameter(torch.zeros(c.bias_transform))
+        fcs, width = [], 2 * c.filters + c.state_dim + c.bias_transform
+        for _ in range(c.fc_layers):
+            fcs.append(nn.Linear(width, c.hidden))
+            width = c.hidden
+        self.fcs = nn.ModuleList(fcs)
+        out = c.action_dim * (c.action_bins or 1)
+        self.action_head = nn.Linear(c.hidden, out)
+        self.pose_head = nn.Linear(c.hidden, c.pose_dim)
+        # Two-head: the adaptation pass has final layers of its own.
+        self.inner_action_head = nn.Linear(c.hidden, out)
+        self.inner_pose_head = nn.Linear(c.hidden, c.pose_dim)
+
+    def hidden(self, images: torch.Tensor, states: torch.Tensor | None) -> torch.Tensor:
+        """Last hidden layer (N, hidden) for float images (N, 3, H, W) and states (N, S).
+
+        ``states=None`` (a video-only demonstration) feeds zeros in their place.
+        """
+        n, _, h, w = images.shape
+        if (h, w) != self.config.image_size:
+            raise ValueError(f"images are {h}x{w} but the policy was built for {self.config.image_size}")
+        x = torch.cat([images, self.image_bias.expand(-1, h, w).unsqueeze(0).expand(n, -1, -1, -1)], dim=1)
+        for conv, norm in zip(self.convs, self.norms, strict=True):
+            x = F.relu(norm(conv(x)))
+        points = spatial_soft_argmax(x)
+        if states is None:
+            states = images.new_zeros(n, self.config.state_dim)
+        z = torch.cat([points, states, self.fc_bias.expand(n, -1)], dim=1)
+        for fc in self.fcs:
+            z = F.relu(fc(z))
+        return z
+
+    def forward(self, images: torch.Tensor, states: torch.Tensor | None, inner: bool = False):
+        """The normal pass: (action output, pose output), the action output (N, A) or
+        (N, A * bins) logits. With ``inner=True``, the adaptation pass: (hidden, inner action
+        output, inner pose output) from the inner heads."""
+        z = self.hidden(images, states)
+        if inner:
+            return z, self.inner_action_head(z), self.inner_pose_head(z)
+        return self.action_head(z), self.pose_head(z)
+
+    def actions(self, action_output: torch.Tensor) -> torch.Tensor:
+        """Continuous actions in [-1, 1] from the action output (bin centres if discretised)."""
+        bins = self.config.action_bins
+        if not bins:
+            return action_output
+        logits = action_output.reshape(*action_output.shape[:-1], self.config.action_dim, bins)
+        centres = torch.linspace(-1.0, 1.0, bins, device=logits.device, dtype=logits.dtype)
+        return centres[logits.argmax(-1)]
+
+
+@dataclass
+class AdaptationLossConfig:
+    """The learned adaptation objective L_psi."""
+
+    kind: str = "linear"
+    """``linear`` (the paper's sim choice), ``temporal`` (3 temporal conv layers) or ``bc``
+    (behaviour cloning on the demo's own actions: robot demos only)."""
+    temporal_filters: int = 32
+    temporal_width: int = 10
+    temporal_layers: int = 3
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("linear", "temporal", "bc"):
+            raise ValueError(f"unknown adaptation loss {self.kind!r}; choose linear, temporal or bc")
+
+
+class AdaptationLoss(nn.Module):
+    """L_psi from the inner pass alone: the demo's frames, no actions, state or body pose."""
+
+    kind = "daml-adaptation-loss"
+
+    def __init__(self, config: AdaptationLossConfig, policy: PolicyConfig):
+        super().__init__()
+        self.config = config
+        outputs = policy.action_dim * (policy.action_bins or 1) + policy.pose_dim
+        if config.kind == "linear":
+            # A per-timestep linear head over the inner action and pose outputs.
+            self.head = nn.Linear(outputs, outputs)
+        elif config.kind == "temporal":
+            layers, ch = [], policy.hidden + outputs
+            for i in range(config.temporal_layers):
+                last = i == config.temporal_layers - 1
+                layers.append(nn.Conv1d(ch, outputs if last else config.temporal_filters, config.temporal_width, padding="same"))
+                ch = config.temporal_filters
+            self.temporal = nn.ModuleList(layers)
+
+    def forward(self, hidden: torch.Tensor, inner_action: torch.Tensor, inner_pose: torch.Tensor) -> torch.Tensor:
+        """Scalar loss for one demo: inputs are (T, ...) per frame of the demo."""
+        outputs = torch.cat([inner_action, inner_pose], dim=-1)
+        if self.config.kind == "linear":
+            return self.head(outputs).pow(2).mean()
+        x = torch.cat([hidden, outputs], dim=-1).T.unsqueeze(0)  # (1, C, T)
+        for i, conv in enumerate(self.temporal):
+            x = conv(x)
+            if i < len(self.temporal) - 1:
+                x = F.relu(x)
+        return x.pow(2).mean()

@@ -1,0 +1,124 @@
+"""Gradient tests of the DAML inner step and meta-objective (float64, tiny networks)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from ohil.meta.adapt import AdaptConfig, Demo, adapt, inner_step, meta_objective, outer_loss
+from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig
+
+torch.set_default_dtype(torch.float64)
+
+
+def _tiny(kind="linear", bins=0, action_dim=4):
+    torch.manual_seed(0)
+    cfg = PolicyConfig(image_size=(16, 16), filters=4, conv_layers=2, hidden=8, fc_layers=2, bias_transform=3, action_dim=action_dim, action_bins=bins)
+    policy = DAMLPolicy(cfg).double()
+    loss = AdaptationLoss(AdaptationLossConfig(kind), cfg).double()
+    return policy, loss
+
+
+def _demo(t=5, robot=True, seed=0, action_dim=4):
+    g = torch.Generator().manual_seed(seed)
+    images = torch.rand(t, 3, 16, 16, generator=g)
+    if not robot:
+        return Demo(images)
+    return Demo(images, torch.rand(t, 4, generator=g), torch.rand(t, action_dim, generator=g) * 2 - 1)
+
+
+def _params(module):
+    return {k: v for k, v in module.named_parameters()}
+
+
+def test_zero_steps_returns_the_same_parameters():
+    policy, loss = _tiny()
+    params = _params(policy)
+    out = adapt(policy, loss, params, _params(loss), _demo(robot=False), AdaptConfig(steps=0))
+    assert all(out[k] is params[k] for k in params)
+
+
+def test_one_step_on_a_linear_model_matches_the_hand_computed_update():
+    w = torch.tensor([0.5, -1.0], requires_grad=True)
+    x, y = torch.tensor([[1.0, 2.0], [3.0, -1.0]]), torch.tensor([1.0, 0.0])
+    out = inner_step(lambda p: ((x @ p["w"] - y) ** 2).mean(), {"w": w}, AdaptConfig(alpha=0.1, clip=0))
+    by_hand = w - 0.1 * (2 * x.T @ (x @ w - y) / 2)
+    torch.testing.assert_close(out["w"], by_hand)
+    clipped = inner_step(lambda p: 100 * (p["w"] ** 2).sum(), {"w": w}, AdaptConfig(alpha=0.1, clip=10))
+    torch.testing.assert_close(clipped["w"], w - 0.1 * torch.tensor([10.0, -10.0]))
+
+
+@pytest.mark.parametrize("kind", ["linear", "temporal"])
+def test_meta_gradients_reach_theta_and_psi(kind):
+    policy, loss = _tiny(kind)
+    tasks = [(_demo(robot=False, seed=1), _demo(seed=2)), (_demo(robot=False, seed=3), _demo(seed=4))]
+    value, _ = meta_objective(policy, loss, _params(policy), _params(loss), tasks, AdaptConfig())
+    value.backward()
+    # Every theta (the inner heads through the second-order path) and every psi.
+    for name, p in list(policy.named_parameters()) + list(loss.named_parameters()):
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def _grads(value, params):
+    out = torch.autograd.grad(value, list(params.values()), allow_unused=True)
+    return [torch.zeros_like(p) if g is None else g for p, g in zip(params.values(), out, strict=True)]
+
+
+def test_first_order_differs_from_second_order_and_matches_its_reference():
+    policy, loss = _tiny()
+    inner, outer = _demo(robot=False, seed=1), _demo(seed=2)
+    grads = {}
+    for first in (False, True):
+        params = {k: v.detach().clone().requires_grad_() for k, v in policy.named_parameters()}
+        value, _ = meta_objective(policy, loss, params, _params(loss), [(inner, outer)], AdaptConfig(first_order=first))
+        grads[first] = _grads(value, params)
+    assert any(not torch.allclose(a, b) for a, b in zip(grads[False], grads[True], strict=True))
+    # First order: the meta-gradient is the outer gradient at the adapted point.
+    params = {k: v.detach().clone().requires_grad_() for k, v in policy.named_parameters()}
+    adapted = adapt(policy, loss, params, _params(loss), inner, AdaptConfig(first_order=True))
+    leaf = {k: v.detach().requires_grad_() for k, v in adapted.items()}
+    bc, pose = outer_loss(policy, leaf, outer)
+    ref = _grads(bc + pose, leaf)
+    for a, b in zip(grads[True], ref, strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_adapt_never_changes_the_meta_parameters():
+    policy, loss = _tiny()
+    before = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+    adapted = adapt(policy, loss, _params(policy), _params(loss), _demo(robot=False), AdaptConfig(steps=3))
+    assert any(not torch.equal(adapted[k], before[k]) for k in adapted)
+    for k, v in policy.state_dict().items():
+        torch.testing.assert_close(v, before[k], rtol=0, atol=0)
+
+
+def test_bc_inner_loss_needs_actions():
+    policy, _ = _tiny()
+    bc = AdaptationLoss(AdaptationLossConfig("bc"), policy.config).double()
+    with pytest.raises(ValueError, match="robot demo"):
+        adapt(policy, bc, _params(policy), {}, _demo(robot=False), AdaptConfig())
+    adapted = adapt(policy, bc, _params(policy), {}, _demo(), AdaptConfig())
+    assert not torch.equal(adapted["action_head.weight"], policy.action_head.weight)
+
+
+def test_discretised_actions_and_other_action_sizes():
+    policy, loss = _tiny(bins=50, action_dim=7)
+    tasks = [(_demo(robot=False, seed=1), _demo(seed=2, action_dim=7))]
+    value, _ = meta_objective(policy, loss, _params(policy), _params(loss), tasks, AdaptConfig())
+    assert torch.isfinite(value)
+    out, _ = policy(_demo(action_dim=7).images, _demo(action_dim=7).states)
+    assert out.shape == (5, 7 * 50) and policy.actions(out).shape == (5, 7)
+
+
+def test_overfit_one_meta_batch():
+    policy, loss = _tiny()
+    tasks = [(_demo(robot=False, seed=s), _demo(seed=s + 10)) for s in range(2)]
+    opt = torch.optim.Adam(list(policy.parameters()) + list(loss.parameters()), lr=3e-3)
+    first = None
+    for _ in range(150):
+        value, _ = meta_objective(policy, loss, _params(policy), _params(loss), tasks, AdaptConfig(first_order=True))
+        first = first or float(value)
+        opt.zero_grad()
+        value.backward()
+        opt.step()
+    assert float(value) < 0.2 * first
