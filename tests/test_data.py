@@ -99,12 +99,13 @@ def test_resume_after_kill(tiny, tmp_path):
     done = sorted(parts.glob("unit-*.h5"))
     assert 2 <= len(done) < 6 and not out.exists()
     (parts / ".unit-000005.h5.tmp").write_bytes(b"half-written")  # what a kill can leave
-    before = {p: p.stat().st_mtime_ns for p in done}
     r = subprocess.run(cmd, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert all(p.stat().st_mtime_ns == t for p, t in before.items()), "finished parts were redone"
-    assert not list(parts.glob(".*.tmp"))
+    assert f"{6 - len(done)} units generated now" in r.stdout, "finished parts were redone"
+    assert not parts.exists()  # merged, then cleaned up
     _assert_same(tiny, out)
+    again = subprocess.run(cmd, capture_output=True, text=True)
+    assert again.returncode == 0 and "already complete" in again.stdout
 
 
 def test_rerun_with_another_config_is_refused(tiny, tmp_path):

@@ -13,7 +13,16 @@ torch.set_default_dtype(torch.float64)
 
 def _tiny(kind="linear", bins=0, action_dim=4):
     torch.manual_seed(0)
-    cfg = PolicyConfig(image_size=(16, 16), filters=4, conv_layers=2, hidden=8, fc_layers=2, bias_transform=3, action_dim=action_dim, action_bins=bins)
+    cfg = PolicyConfig(
+        image_size=(16, 16),
+        filters=4,
+        conv_layers=2,
+        hidden=8,
+        fc_layers=2,
+        bias_transform=3,
+        action_dim=action_dim,
+        action_bins=bins,
+    )
     policy = DAMLPolicy(cfg).double()
     loss = AdaptationLoss(AdaptationLossConfig(kind), cfg).double()
     return policy, loss

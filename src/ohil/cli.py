@@ -144,6 +144,9 @@ def _run_generation(units, job, out: Path, preset: str, seed: int, workers: int,
     origin = provenance(seed, preset)
     save_json(out.with_name(out.stem + ".config.json"), {**origin, "job": job, "units": len(units)})
     summary = generate(units, job, out, origin, workers=workers, shard=shard, num_shards=num_shards)
+    if summary.get("already_complete"):
+        typer.echo(f"{out} is already complete (same configuration); nothing to do")
+        return
     typer.echo(
         f"{summary['units_done_now']} units generated now ({summary['frames']} frames, "
         f"{summary['expert_failures']} expert failures discarded)"
@@ -297,6 +300,55 @@ def train_phase(
         _fail(str(err))
     state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
     typer.echo(f"{state} at step {summary['steps']}; best validation MSE {summary['best_val_loss']:.5f} -> {out}")
+
+
+@train_app.command("daml")
+def train_daml(
+    data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
+    out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
+    inner_demo: Annotated[str, typer.Option(help="Adapt from demonstrator videos or robot demos.")] = "demonstrator",
+    preset: Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")] = "default",
+    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
+    inner_loss: Annotated[Optional[str], typer.Option(help="linear, temporal or bc (robot demos only).")] = None,
+    first_order: Annotated[
+        Optional[bool], typer.Option("--first-order/--second-order", help="Inner-step order.")
+    ] = None,
+    resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
+    max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
+    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+) -> None:
+    """Meta-train the DAML one-shot imitator (theta and the learned loss psi)."""
+    import dataclasses
+
+    import torch
+
+    from ohil.config import get_preset
+    from ohil.data.dataset import PrimitiveDataset
+    from ohil.data.store import DataError
+    from ohil.train.daml import DAMLTrainable
+    from ohil.train.loop import CheckpointError, LoopConfig, TrainingDiverged, train
+
+    if inner_demo not in ("demonstrator", "robot"):
+        _fail(f"--inner-demo must be demonstrator or robot, got {inner_demo!r}")
+    torch.set_num_threads(threads)
+    try:
+        cfg = get_preset(preset).daml
+        overrides = {k: v for k, v in (("inner_loss", inner_loss), ("first_order", first_order)) if v is not None}
+        cfg = dataclasses.replace(cfg, **overrides)
+        dataset = PrimitiveDataset(data, cache=True)
+        task = DAMLTrainable(dataset, inner_demo, cfg, seed)
+        n = steps or cfg.steps
+        loop = LoopConfig(steps=n, lr=cfg.lr, eval_every=min(cfg.eval_every, n), seed=seed)
+        summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
+    except (DataError, CheckpointError, ValueError, TrainingDiverged) as err:
+        _fail(str(err))
+    last = summary["last"] or {}
+    state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
+    typer.echo(
+        f"{state} at step {summary['steps']}; validation BC after adaptation {last.get('val_loss', float('nan')):.4f}, "
+        f"before {last.get('val_bc_pre_adaptation', float('nan')):.4f} -> {out}"
+    )
 
 
 @app.command("segment")

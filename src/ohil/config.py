@@ -105,6 +105,36 @@ class PhaseConfig:
 
 
 @dataclass
+class DAMLConfig:
+    """Meta-training of the DAML one-shot imitator."""
+
+    steps: int = 6000
+    """Meta-training steps."""
+    meta_batch: int = 8
+    """Subtasks per meta-batch (each: one inner demo, one different robot demo)."""
+    frames: int = 15
+    """Frames subsampled from each demo for the inner and outer losses."""
+    lr: float = 1e-3
+    """Adam learning rate on theta and psi."""
+    alpha: float = 0.05
+    """Inner step size (the paper's sim value)."""
+    first_order: bool = False
+    """Drop second derivatives in the inner step."""
+    inner_loss: str = "linear"
+    """Adaptation objective: linear, temporal or bc (bc needs --inner-demo robot)."""
+    eval_every: int = 500
+    """Validate and checkpoint every this many steps."""
+    shift: int = 2
+    """Random image shift in pixels (augmentation)."""
+
+    def __post_init__(self) -> None:
+        if min(self.steps, self.meta_batch, self.frames, self.eval_every) < 1 or self.lr <= 0 or self.alpha < 0:
+            raise ValueError("steps, meta_batch, frames, eval_every and lr must be positive")
+        if self.inner_loss not in ("linear", "temporal", "bc"):
+            raise ValueError(f"unknown inner_loss {self.inner_loss!r}; choose linear, temporal or bc")
+
+
+@dataclass
 class Preset:
     """A named bundle of every stage's settings."""
 
@@ -116,14 +146,38 @@ class Preset:
     """Data-generation sizes."""
     phase: PhaseConfig = field(default_factory=PhaseConfig)
     """Phase-predictor training."""
+    daml: DAMLConfig = field(default_factory=DAMLConfig)
+    """DAML meta-training."""
 
 
 PRESETS: dict[str, Preset] = {
-    "tiny": Preset("tiny", EnvConfig(image_size=(32, 32)), DataConfig(4, 2, 2, 2), PhaseConfig(8, 4, 1e-3, 4)),
-    "quickstart": Preset("quickstart", EnvConfig(), DataConfig(60, 12, 3, 5), PhaseConfig(500, 8, 1e-3, 100)),
-    "default": Preset("default", EnvConfig(), DataConfig(400, 60, 4, 20), PhaseConfig(2500, 8, 1e-3, 250)),
+    "tiny": Preset(
+        "tiny",
+        EnvConfig(image_size=(32, 32)),
+        DataConfig(4, 2, 2, 2),
+        PhaseConfig(8, 4, 1e-3, 4),
+        DAMLConfig(steps=6, meta_batch=2, frames=4, eval_every=3, first_order=True),
+    ),
+    "quickstart": Preset(
+        "quickstart",
+        EnvConfig(),
+        DataConfig(60, 12, 3, 5),
+        PhaseConfig(500, 8, 1e-3, 100),
+        DAMLConfig(steps=800, meta_batch=8, frames=10, eval_every=200, first_order=True),
+    ),
+    "default": Preset(
+        "default",
+        EnvConfig(),
+        DataConfig(400, 60, 4, 20),
+        PhaseConfig(2500, 8, 1e-3, 250),
+        DAMLConfig(steps=6000, meta_batch=8, frames=15, eval_every=500),
+    ),
     "paper": Preset(
-        "paper", EnvConfig(image_size=(128, 160)), DataConfig(1800, 56, 8, 20), PhaseConfig(20000, 16, 1e-3, 1000)
+        "paper",
+        EnvConfig(image_size=(128, 160)),
+        DataConfig(1800, 56, 8, 20),
+        PhaseConfig(20000, 16, 1e-3, 1000),
+        DAMLConfig(steps=30000, meta_batch=15, frames=100, eval_every=1000),
     ),
 }
 

@@ -13,9 +13,11 @@ bytes of data whatever the number of workers or shards.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import multiprocessing
 import os
+import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -195,8 +197,16 @@ def generate(
         raise ValueError("--workers must be at least 1")
     out = Path(out)
     parts = out.with_name(out.name + ".parts")
-    parts.mkdir(parents=True, exist_ok=True)
     run_config = {"job": dataclasses.asdict(job), "units": [dataclasses.asdict(u) for u in units]}
+    run_hash = hashlib.sha256(json.dumps(run_config, sort_keys=True).encode()).hexdigest()
+    if out.exists() and not parts.exists():
+        with store.open_store(out) as f:
+            if f.attrs.get("run_hash") != run_hash:
+                raise DataError(
+                    f"{out} exists and was made with another configuration; delete it or choose another --out"
+                )
+        return {"units_done_now": 0, "frames": 0, "expert_failures": 0, "merged": True, "already_complete": True}
+    parts.mkdir(parents=True, exist_ok=True)
     _check_or_save_run_config(parts, run_config)
     for stale in parts.glob(".*.tmp"):
         stale.unlink()
@@ -212,7 +222,8 @@ def generate(
             bar.set_postfix(frames=frames, expert_failures=failures)
     merged = False
     if all(_part_ok(part_path(parts, u.index)) for u in units):
-        merge(units, job, parts, out, root_attrs)
+        merge(units, job, parts, out, {**root_attrs, "run_hash": run_hash})
+        shutil.rmtree(parts)  # everything is in ``out`` now; a rerun finds it complete
         merged = True
     return {"units_done_now": len(todo), "frames": frames, "expert_failures": failures, "merged": merged}
 

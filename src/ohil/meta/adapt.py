@@ -48,7 +48,9 @@ class Demo:
     actions: torch.Tensor | None = None
 
 
-def adaptation_objective(policy: DAMLPolicy, loss: AdaptationLoss, params: Params, psi: Params, demo: Demo) -> torch.Tensor:
+def adaptation_objective(
+    policy: DAMLPolicy, loss: AdaptationLoss, params: Params, psi: Params, demo: Demo
+) -> torch.Tensor:
     """L_psi(theta, d): the learned loss of the inner pass (or BC with ``kind == "bc"``)."""
     if loss.config.kind == "bc":
         if demo.actions is None:
@@ -90,15 +92,24 @@ def inner_step(objective: Callable[[Params], torch.Tensor], params: Params, cfg:
     return params
 
 
-def adapt(policy: DAMLPolicy, loss: AdaptationLoss, params: Params, psi: Params, demo: Demo, cfg: AdaptConfig) -> Params:
+def adapt(
+    policy: DAMLPolicy, loss: AdaptationLoss, params: Params, psi: Params, demo: Demo, cfg: AdaptConfig
+) -> Params:
     """theta' = theta - alpha * clip(grad_theta L_psi(theta, demo)): the one inner loop."""
     return inner_step(lambda p: adaptation_objective(policy, loss, p, psi, demo), params, cfg)
 
 
-def outer_loss(policy: DAMLPolicy, params: Params, demo: Demo, pose_weight: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
-    """(BC loss on the robot demo, auxiliary pose loss) with the given parameters."""
+def outer_loss(
+    policy: DAMLPolicy, params: Params, demo: Demo, pose_weight: float = 0.1
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(BC loss on the robot demo, auxiliary pose loss) with the given parameters.
+
+    The pose head predicts, from every frame, the end-effector pose at the END of the
+    primitive (as the authors' ``learn_final_eept``): where this primitive is going.
+    """
     action_out, pose_out = functional_call(policy, params, (demo.images, demo.states))
-    return bc_loss(policy, action_out, demo.actions), F.mse_loss(pose_out, demo.states[:, : pose_out.shape[-1]]) * pose_weight
+    final = demo.states[-1:, : pose_out.shape[-1]].expand_as(pose_out)
+    return bc_loss(policy, action_out, demo.actions), F.mse_loss(pose_out, final) * pose_weight
 
 
 def meta_objective(

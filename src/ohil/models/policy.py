@@ -164,7 +164,9 @@ class AdaptationLoss(nn.Module):
             layers, ch = [], policy.hidden + outputs
             for i in range(config.temporal_layers):
                 last = i == config.temporal_layers - 1
-                layers.append(nn.Conv1d(ch, outputs if last else config.temporal_filters, config.temporal_width, padding="same"))
+                layers.append(
+                    nn.Conv1d(ch, outputs if last else config.temporal_filters, config.temporal_width, padding="same")
+                )
                 ch = config.temporal_filters
             self.temporal = nn.ModuleList(layers)
 

@@ -168,7 +168,9 @@ def train(
         save_json(out / "config.json", config)
     net = model
     if world > 1:
-        net = nn.parallel.DistributedDataParallel(model)
+        net = nn.parallel.DistributedDataParallel(
+            model, find_unused_parameters=getattr(task, "find_unused_parameters", False)
+        )
     writer = None
     if main:
         from torch.utils.tensorboard import SummaryWriter

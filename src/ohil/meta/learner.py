@@ -1,0 +1,60 @@
+"""The meta-learner module: theta (the policy) and psi (the adaptation loss) together.
+
+Its ``forward`` is the meta-objective, so DistributedDataParallel can wrap it; its
+``adapt_to`` is what evaluation calls once per demonstration (then the adapted weights
+are cached and every control step is a plain forward pass).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+from torch.func import functional_call
+
+from ohil.meta.adapt import AdaptConfig, Demo, Params, adapt, meta_objective
+from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig
+
+
+@dataclass
+class MetaLearnerConfig:
+    """Everything that defines a DAML meta-learner."""
+
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    adaptation_loss: AdaptationLossConfig = field(default_factory=AdaptationLossConfig)
+    adapt: AdaptConfig = field(default_factory=AdaptConfig)
+    pose_weight: float = 0.1
+    """Weight of the auxiliary final-pose loss in the meta-objective."""
+
+
+class MetaLearner(nn.Module):
+    kind = "daml"
+
+    def __init__(self, config: MetaLearnerConfig):
+        super().__init__()
+        self.config = config
+        self.policy = DAMLPolicy(config.policy)
+        self.adaptation_loss = AdaptationLoss(config.adaptation_loss, config.policy)
+
+    def params(self) -> tuple[Params, Params]:
+        return dict(self.policy.named_parameters()), dict(self.adaptation_loss.named_parameters())
+
+    def forward(self, tasks: list[tuple[Demo, Demo]]):
+        theta, psi = self.params()
+        return meta_objective(
+            self.policy, self.adaptation_loss, theta, psi, tasks, self.config.adapt, self.config.pose_weight
+        )
+
+    def adapt_to(self, demo: Demo) -> Params:
+        """Adapted policy parameters for one demonstration (detached: ready to cache)."""
+        theta, psi = self.params()
+        with torch.enable_grad():
+            adapted = adapt(self.policy, self.adaptation_loss, theta, psi, demo, self.config.adapt)
+        return {k: v.detach() for k, v in adapted.items()}
+
+    @torch.no_grad()
+    def act(self, params: Params, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Actions (N, A) in [-1, 1] for images (N, 3, H, W) and states (N, S) under ``params``."""
+        out, _ = functional_call(self.policy, params, (image, state))
+        return self.policy.actions(out).clamp(-1.0, 1.0)

@@ -1,0 +1,95 @@
+"""Meta-training DAML: meta-batches from the sampler, Adam on theta and psi (shared loop)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ohil.config import DAMLConfig, to_dict
+from ohil.data.dataset import MetaBatchSampler, PrimitiveDataset
+from ohil.meta.adapt import AdaptConfig, Demo
+from ohil.meta.learner import MetaLearner, MetaLearnerConfig
+from ohil.models.phase import images_to_tensor
+from ohil.models.policy import AdaptationLossConfig, PolicyConfig
+from ohil.train.phase import random_shift
+
+
+def learner_config(dataset: PrimitiveDataset, cfg: DAMLConfig) -> MetaLearnerConfig:
+    """The meta-learner for ``dataset``: image, action and state sizes come from the data."""
+    return MetaLearnerConfig(
+        policy=PolicyConfig(image_size=dataset.image_shape, action_dim=dataset.action_dim, state_dim=dataset.state_dim),
+        adaptation_loss=AdaptationLossConfig(cfg.inner_loss),
+        adapt=AdaptConfig(alpha=cfg.alpha, first_order=cfg.first_order),
+    )
+
+
+def batch_to_tasks(batch: dict, shift: int) -> list[tuple[Demo, Demo]]:
+    """Meta-batch arrays -> per subtask (inner demo, outer robot demo) as tensors."""
+    tasks = []
+    for i in range(len(batch["outer_image"])):
+        demos = []
+        for prefix in ("inner", "outer"):
+            images = images_to_tensor(batch[f"{prefix}_image"][i])
+            if shift:
+                images = random_shift(images[None], batch[f"{prefix}_shift"][i : i + 1], shift)[0]
+            states = batch.get(f"{prefix}_state")
+            actions = batch.get(f"{prefix}_action")
+            demos.append(
+                Demo(
+                    images,
+                    None if states is None else torch.as_tensor(states[i]),
+                    None if actions is None else torch.as_tensor(actions[i]),
+                )
+            )
+        tasks.append((demos[0], demos[1]))
+    return tasks
+
+
+class DAMLTrainable:
+    kind = MetaLearner.kind
+    find_unused_parameters = True  # first-order steps leave the inner heads without gradients
+
+    def __init__(self, dataset: PrimitiveDataset, inner_demo: str, cfg: DAMLConfig, seed: int, val_batches: int = 4):
+        if cfg.inner_loss == "bc" and inner_demo != "robot":
+            raise ValueError("--inner-loss bc needs --inner-demo robot (demonstrator videos have no actions)")
+        self.dataset, self.inner_demo, self.cfg, self.seed = dataset, inner_demo, cfg, seed
+        torch.manual_seed(seed)
+        self.learner_cfg = learner_config(dataset, cfg)
+        self.model = MetaLearner(self.learner_cfg)
+        self.sampler = MetaBatchSampler(dataset, cfg.meta_batch, inner_demo, cfg.frames, "train", seed)
+        split = "valid" if dataset.subtasks("valid") else "train"
+        val = MetaBatchSampler(dataset, cfg.meta_batch, inner_demo, cfg.frames, split, seed + 1)
+        self.val_batches = [val.sample() for _ in range(val_batches)]
+
+    def config(self) -> dict:
+        return {
+            "data": str(self.dataset.path),
+            "inner_demo": self.inner_demo,
+            "daml": to_dict(self.cfg),
+            "learner": to_dict(self.learner_cfg),
+            "seed": self.seed,
+        }
+
+    def sample_batch(self, step: int) -> dict:
+        self.sampler.rng = np.random.default_rng([self.seed, step])
+        batch = self.sampler.sample()
+        for prefix in ("inner", "outer"):
+            batch[f"{prefix}_shift"] = self.sampler.rng.integers(0, 2 * self.cfg.shift + 1, (self.cfg.meta_batch, 2))
+        return batch
+
+    def loss(self, model, batch):
+        return model(batch_to_tasks(batch, self.cfg.shift))
+
+    def validate(self, model) -> dict[str, float]:
+        from ohil.meta.adapt import bc_loss, outer_loss
+
+        pre, post = [], []
+        for batch in self.val_batches:
+            for inner, outer in batch_to_tasks(batch, 0):
+                with torch.no_grad():
+                    out, _ = model.policy(outer.images, outer.states)
+                    pre.append(float(bc_loss(model.policy, out, outer.actions)))
+                adapted = model.adapt_to(inner)
+                with torch.no_grad():
+                    post.append(float(outer_loss(model.policy, adapted, outer)[0]))
+        return {"val_loss": float(np.mean(post)), "val_bc_pre_adaptation": float(np.mean(pre))}
