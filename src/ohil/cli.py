@@ -410,6 +410,48 @@ def evaluate_segmentation_cmd(
     typer.echo(f"wrote {out}")
 
 
+@evaluate_app.command("primitives")
+def evaluate_primitives_cmd(
+    policy: Annotated[Path, typer.Option(help="DAML run folder or checkpoint.")],
+    suite: Annotated[str, typer.Option(help="pick-place or push.")] = "pick-place",
+    split: Annotated[str, typer.Option(help="Texture split of the subtasks: test (held out) or train.")] = "test",
+    tasks: Annotated[int, typer.Option(help="Held-out subtasks.")] = 10,
+    trials: Annotated[int, typer.Option(help="Rollouts per subtask, each from a new placement.")] = 3,
+    out: Annotated[Path, typer.Option(help="JSON file to write.")] = Path("results/primitives.json"),
+    videos: Annotated[Optional[Path], typer.Option(help="Folder for rollout GIFs (first 2 tasks).")] = None,
+    preset: Annotated[str, typer.Option(help="Preset the policy was trained at (recorded).")] = "default",
+    seed: Annotated[int, typer.Option(help="Seed of the evaluation subtasks.")] = 0,
+    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+) -> None:
+    """One-shot primitive success: adapted from a demonstrator video, a robot demo, or not at all."""
+    import torch
+
+    from ohil.config import save_json
+    from ohil.evaluate.primitives import evaluate_primitives
+    from ohil.provenance import provenance
+    from ohil.train.loop import CheckpointError
+
+    if suite not in ("pick-place", "push"):
+        _fail(f"--suite must be pick-place or push, got {suite!r}")
+    if split not in ("train", "test") or tasks < 1 or trials < 1:
+        _fail("--split must be train or test; --tasks and --trials at least 1")
+    torch.set_num_threads(threads)
+    origin = provenance(seed, preset)
+    try:
+        result = evaluate_primitives(policy, suite, tasks, trials, seed=seed, video_dir=videos, split=split)
+    except (CheckpointError, ValueError) as err:
+        _fail(str(err))
+    save_json(out, {**origin, **result})
+    for row in result["rows"].values():
+        if row["trials"]:
+            lo, hi = row["wilson_95"]
+            typer.echo(
+                f"adapted from {row['adapted_from']:12s} {row['success_rate']:6.1%} [{lo:.2f}, {hi:.2f}] "
+                f"of {row['trials']}; failures {row['failures']}"
+            )
+    typer.echo(f"wrote {out}")
+
+
 def main() -> None:
     try:
         app()

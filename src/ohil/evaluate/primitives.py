@@ -1,0 +1,134 @@
+"""One-shot primitive success: adapt once from one demo, roll out from new placements.
+
+Three rows per suite: adapted from a demonstrator video, adapted from a robot demo, and no
+adaptation (theta as meta-trained). Held-out subtasks use held-out textures and seeds from
+their own stream, disjoint from every training seed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ohil.data.generate import derive_seed
+from ohil.evaluate.rollout import StageWatch, demo_tensors, policy_action, wilson
+
+EVAL_STREAM = 7
+ROWS = ("demonstrator", "robot", "none")
+
+
+def load_learner(path):
+    from ohil.meta.adapt import AdaptConfig
+    from ohil.meta.learner import MetaLearner, MetaLearnerConfig
+    from ohil.models.policy import AdaptationLossConfig, PolicyConfig
+    from ohil.train.loop import load_checkpoint
+
+    ckpt = load_checkpoint(path, kind=MetaLearner.kind)
+    c = ckpt["config"]["task"]["learner"]
+    cfg = MetaLearnerConfig(
+        PolicyConfig(**c["policy"]),
+        AdaptationLossConfig(**c["adaptation_loss"]),
+        AdaptConfig(**c["adapt"]),
+        c["pose_weight"],
+    )
+    learner = MetaLearner(cfg)
+    learner.load_state_dict(ckpt["model"])
+    learner.eval()
+    learner.checkpoint_path = ckpt["path"]
+    return learner, ckpt
+
+
+def evaluate_primitives(
+    policy_run,
+    suite: str,
+    tasks: int,
+    trials: int,
+    seed: int = 0,
+    videos: int = 2,
+    video_dir: Path | None = None,
+    split: str = "test",
+) -> dict:
+    from ohil import sim
+    from ohil.experts import run_expert
+    from ohil.video import write_frames
+
+    learner, ckpt = load_learner(policy_run)
+    size = learner.config.policy.image_size
+    envs = {e: sim.make(suite, embodiment=e, image_size=size, texture_split=split) for e in ("robot", "demonstrator")}
+    robot_env = envs["robot"]
+    bc_inner = learner.config.adaptation_loss.kind == "bc"
+    results = {row: [] for row in ROWS}
+    bar = tqdm(total=tasks * trials * len(ROWS), desc=f"evaluate {suite}", unit="trial")
+    for i in range(tasks):
+        task_seed = derive_seed(seed, EVAL_STREAM, i)
+        spec = sim.ENVS[suite](np.random.default_rng(task_seed), split)
+        demos = {
+            e: run_expert(envs[e], derive_seed(task_seed, 1, k), options={"task": spec}) for k, e in enumerate(envs)
+        }
+        params = {
+            "demonstrator": None if bc_inner else learner.adapt_to(demo_tensors(demos["demonstrator"], False)),
+            "robot": learner.adapt_to(demo_tensors(demos["robot"], True)),
+            "none": dict(learner.policy.named_parameters()),
+        }
+        budget = 3 * max(len(d.images) for d in demos.values())
+        for row in ROWS:
+            for k in range(trials):
+                if params[row] is None:
+                    bar.update()
+                    continue
+                obs, info = robot_env.reset(seed=derive_seed(task_seed, 2, k), options={"task": spec})
+                primitive = spec.primitives[0]
+                watch, frames = StageWatch(), [obs["image"]]
+                for _ in range(budget):
+                    with torch.no_grad():
+                        action = policy_action(learner, params[row], obs)
+                    obs, _, _, truncated, info = robot_env.step(action)
+                    watch.update(robot_env, primitive)
+                    frames.append(obs["image"])
+                    if info["success"] or truncated:
+                        break
+                failure = watch.failure(robot_env, primitive, info["success"])
+                results[row].append(
+                    {
+                        "task": i,
+                        "trial": k,
+                        "success": bool(info["success"]),
+                        "failure": failure,
+                        "steps": len(frames) - 1,
+                    }
+                )
+                if video_dir is not None and i < videos and k == 0:
+                    write_frames(Path(video_dir) / f"{suite}_task{i:02d}_{row}.gif", np.asarray(frames))
+                bar.update()
+    bar.close()
+    rows = {}
+    for row, trials_ in results.items():
+        n, s = len(trials_), sum(t["success"] for t in trials_)
+        breakdown = {}
+        for t in trials_:
+            if t["failure"]:
+                breakdown[t["failure"]] = breakdown.get(t["failure"], 0) + 1
+        rows[row] = {
+            "adapted_from": row,
+            "trials": n,
+            "successes": s,
+            "success_rate": s / n if n else None,
+            "wilson_95": wilson(s, n),
+            "failures": breakdown,
+            "per_trial": trials_,
+        }
+    for env in envs.values():
+        env.close()
+    return {
+        "suite": suite,
+        "split": split,
+        "tasks": tasks,
+        "trials_per_task": trials,
+        "checkpoint": learner.checkpoint_path,
+        "training_step": ckpt["step"],
+        "chance_level_pick_place": "about 1 / number of objects (3-5 here)",
+        "rows": rows,
+    }

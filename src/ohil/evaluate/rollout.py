@@ -1,0 +1,86 @@
+"""Rolling a policy out in an env, watching where a primitive fails, and confidence intervals."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ohil.models.phase import images_to_tensor
+
+
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass
+class StageWatch:
+    """Privileged bookkeeping during a rollout of one primitive, to name where it failed."""
+
+    near: bool = False
+    lifted: bool = False
+    above_receptacle: bool = False
+    others_lifted: bool = False
+    moved: float = 0.0
+    _start: dict = field(default_factory=dict)
+
+    def update(self, env, primitive) -> None:
+        if primitive.kind == "push":
+            if not self._start:
+                self._start["xy"] = env.receptacle_xy(primitive.receptacle)
+            self.moved = max(
+                self.moved, float(np.linalg.norm(env.receptacle_xy(primitive.receptacle) - self._start["xy"]))
+            )
+            return
+        hand = env.robot_state()[:3]
+        obj = env.object_pos(primitive.obj)
+        spec = env.task.objects[primitive.obj]
+        if np.linalg.norm(hand[:2] - obj[:2]) < 0.03 and hand[2] < 0.09:
+            self.near = True
+        if obj[2] > spec.half_size[2] + 0.03:
+            self.lifted = True
+            r = env.receptacle_xy(primitive.receptacle)
+            if np.all(np.abs(obj[:2] - r) < 0.07):
+                self.above_receptacle = True
+        for i, o in enumerate(env.task.objects):
+            if i != primitive.obj and env.object_pos(i)[2] > o.half_size[2] + 0.03:
+                self.others_lifted = True
+
+    def failure(self, env, primitive, done: bool) -> str | None:
+        """None on success, else one of reach, grasp, carry, release, wrong object, push."""
+        if done:
+            return None
+        if primitive.kind == "push":
+            return "reach" if self.moved < 0.01 else "push"
+        if self.others_lifted or env.wrong_objects():
+            return "wrong object"
+        if not self.near:
+            return "reach"
+        if not self.lifted:
+            return "grasp"
+        return "release" if self.above_receptacle else "carry"
+
+
+def policy_action(learner, params, obs) -> np.ndarray:
+    image = images_to_tensor(obs["image"])[None]
+    state = torch.as_tensor(obs["state"])[None]
+    return learner.act(params, image, state)[0].numpy()
+
+
+def demo_tensors(episode, with_actions: bool):
+    """An expert :class:`~ohil.experts.Episode` as a :class:`~ohil.meta.adapt.Demo`."""
+    from ohil.meta.adapt import Demo
+
+    images = images_to_tensor(episode.images)
+    if not with_actions:
+        return Demo(images)
+    return Demo(images, torch.as_tensor(episode.states), torch.as_tensor(episode.actions))
