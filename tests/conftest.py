@@ -44,3 +44,70 @@ def tiny_compound(tmp_path_factory):
     job = gen.Job("compound", to_dict(p.env), 1, "test")
     gen.generate(gen.compound_units("order-fulfillment-1", 1, "test", 0), job, out, {"seed": 0})
     return out
+
+
+def make_synthetic_store(path, subtasks=4, demos=3, length=6, size=16, action_dim=4, state_dim=4, seed=0):
+    """A primitive store in the documented layout, written without the simulator.
+
+    Subtask j's robot actions are a constant vector c_j; its demos' images show c_j as a
+    colour in the top half, so a demo tells which subtask it is. Returns ``path``.
+    """
+    import json
+
+    import h5py
+    import numpy as np
+
+    from ohil.data import store
+
+    rng = np.random.default_rng(seed)
+    names = {"train": [], "valid": []}
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        n = 0
+        for j in range(subtasks):
+            c = rng.uniform(-1, 1, action_dim).astype(np.float32)
+            colour = ((c[:3] + 1) * 127).astype(np.uint8)
+            for emb in ("robot", "demonstrator"):
+                for _ in range(demos):
+                    images = rng.integers(0, 30, (length, size, size, 3), dtype=np.uint8)
+                    images[:, : size // 2] = colour
+                    g = data.create_group(f"demo_{n:06d}")
+                    robot = emb == "robot"
+                    store.write_episode(
+                        g,
+                        images,
+                        np.arange(1, length + 1) / length,
+                        states=rng.uniform(-1, 1, (length, state_dim)) if robot else None,
+                        actions=np.tile(c, (length, 1)) if robot else None,
+                    )
+                    g.attrs.update(
+                        subtask=j,
+                        primitive="pick-place",
+                        embodiment=emb,
+                        length=length,
+                        seed=n,
+                        receptacle="bin",
+                        target=0,
+                        task=json.dumps({"synthetic": True}),
+                    )
+                    names["valid" if j == subtasks - 1 else "train"].append(g.name.split("/")[-1])
+                    n += 1
+        mask = f.create_group("mask")
+        for k, v in names.items():
+            mask.create_dataset(k, data=np.array(v, dtype="S"))
+        store.write_root_attrs(
+            f,
+            {
+                "schema_version": store.SCHEMA_VERSION,
+                "kind": "primitives",
+                "texture_split": "train",
+                "image_shape": [size, size, 3],
+                "action_dim": action_dim,
+                "state_dim": state_dim,
+                "env_config": {},
+                "command": "synthetic",
+                "git_rev": "test",
+                "seed": seed,
+            },
+        )
+    return path

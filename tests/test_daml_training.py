@@ -1,0 +1,47 @@
+"""DAML meta-training through the shared loop, on synthetic and tiny data."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from conftest import make_synthetic_store
+from ohil.config import get_preset
+from ohil.data.dataset import PrimitiveDataset
+from ohil.train.daml import DAMLTrainable
+from ohil.train.loop import LoopConfig, train
+
+
+def _cfg(**kw):
+    return dataclasses.replace(get_preset("tiny").daml, **kw)
+
+
+def test_seven_dimensional_actions_come_from_the_data(tmp_path):
+    path = make_synthetic_store(tmp_path / "seven.h5", action_dim=7, state_dim=6)
+    ds = PrimitiveDataset(path)
+    assert (ds.action_dim, ds.state_dim) == (7, 6)
+    task = DAMLTrainable(ds, "demonstrator", _cfg(steps=3, meta_batch=2, frames=4, shift=0), seed=0)
+    assert task.model.policy.action_head.out_features == 7
+    summary = train(task, LoopConfig(steps=3, eval_every=3), tmp_path / "run")
+    assert summary["finished"] and np.isfinite(summary["last"]["train_loss"])
+
+
+def test_meta_training_makes_adaptation_help(tmp_path):
+    """Subtasks differ only in a constant action that a demo reveals: after a short
+    meta-training, the adapted policy must clone better than the unadapted one."""
+    torch.set_num_threads(2)
+    path = make_synthetic_store(tmp_path / "s.h5", subtasks=6, demos=3)
+    ds = PrimitiveDataset(path, cache=True)
+    cfg = _cfg(steps=120, meta_batch=4, frames=4, shift=0, inner_loss="bc", lr=3e-3, alpha=0.5, first_order=True)
+    task = DAMLTrainable(ds, "robot", cfg, seed=0)
+    summary = train(task, LoopConfig(steps=cfg.steps, eval_every=cfg.steps, lr=cfg.lr), tmp_path / "run")
+    last = summary["last"]
+    assert last["val_loss"] < 0.7 * last["val_bc_pre_adaptation"], last
+
+
+def test_tiny_sim_data_trains_and_logs_pre_and_post(tiny, tmp_path):
+    task = DAMLTrainable(PrimitiveDataset(tiny), "demonstrator", _cfg(), seed=0)
+    summary = train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
+    assert {"val_loss", "val_bc_pre_adaptation"} <= set(summary["last"])
