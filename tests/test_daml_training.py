@@ -45,3 +45,28 @@ def test_tiny_sim_data_trains_and_logs_pre_and_post(tiny, tmp_path):
     task = DAMLTrainable(PrimitiveDataset(tiny), "demonstrator", _cfg(), seed=0)
     summary = train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
     assert {"val_loss", "val_bc_pre_adaptation"} <= set(summary["last"])
+
+
+def test_ddp_two_gloo_processes_equal_one_with_the_same_meta_batch(tmp_path):
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    data = make_synthetic_store(tmp_path / "s.h5", subtasks=5, demos=2)
+    script = Path(__file__).with_name("ddp_daml.py")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(script.parent), os.environ.get("PYTHONPATH", "")])}
+    torchrun = shutil.which("torchrun") or str(Path(sys.executable).with_name("torchrun"))
+    for n in (1, 2):
+        r = subprocess.run(
+            [torchrun, "--standalone", f"--nproc_per_node={n}", str(script), str(data), str(tmp_path / f"p{n}"), "3"],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=600,
+        )
+        assert r.returncode == 0, r.stderr[-3000:]
+    one, two = torch.load(tmp_path / "p1" / "params.pt"), torch.load(tmp_path / "p2" / "params.pt")
+    for k in one:
+        torch.testing.assert_close(one[k], two[k], rtol=1e-4, atol=1e-6)
