@@ -1,0 +1,116 @@
+"""One-shot composition of primitives (Algorithm 1, whole) and the sliding-window baseline.
+
+:func:`compose` watches one unsegmented demonstration, cuts it with the phase predictor
+of the demonstration's embodiment, adapts one policy per segment (once, cached), and runs
+them in order in the env: the robot phase predictor reads the robot's frames since the
+last switch (o_t' .. o_t), is reset at every switch, and the next policy takes over when
+it passes 1 - eps. A per-segment step budget stops a stuck policy; budget hits are kept
+in the returned :class:`Composition` beside every decision (segments, switch times, phase
+traces), so a user can inspect what the composer did with their own models and envs.
+
+The components are plain interfaces: a streaming phase predictor (``reset``, ``step``),
+an ``adapt(segment) -> policy`` function and a ``policy(obs) -> action`` callable, so any
+models can be plugged in.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ohil.segment import StreamingPhase, segment
+
+Policy = Callable[[dict], np.ndarray]
+Adapter = Callable[[int, int], Policy]
+"""``adapt(start, end)`` -> a policy for demo frames [start, end)."""
+
+
+@dataclass
+class Composition:
+    """What the composer decided and what happened."""
+
+    segments: list[tuple[int, int]]
+    """Demo frame ranges of the primitives found in the demonstration."""
+    demo_phases: np.ndarray
+    switch_steps: list[int] = field(default_factory=list)
+    """Robot step at which each policy handed over (or ran out of budget)."""
+    switched_by_phase: list[bool] = field(default_factory=list)
+    """Per segment: True if the robot phase predictor switched, False if the budget did."""
+    robot_phases: list[list[float]] = field(default_factory=list)
+    """Per segment, the robot phase predictor's output at every step."""
+    frames: list[np.ndarray] = field(default_factory=list, repr=False)
+    infos: list[dict] = field(default_factory=list, repr=False)
+    success: bool = False
+
+    @property
+    def budget_hits(self) -> int:
+        return sum(not s for s in self.switched_by_phase)
+
+
+def compose(
+    env,
+    obs: dict,
+    demo_frames: Sequence[np.ndarray],
+    demo_phase: StreamingPhase,
+    robot_phase: StreamingPhase,
+    adapt: Adapter,
+    eps: float = 0.03,
+    budget: int = 200,
+    record: bool = True,
+) -> Composition:
+    """Run Algorithm 1 from ``obs`` (the env's current observation) to the end of the demo.
+
+    The composer never looks at the env's success; only the returned record does.
+    """
+    seg = segment(demo_phase, demo_frames, eps)
+    policies = [adapt(s, e) for s, e in seg.segments]  # adapt once per segment, cached
+    out = Composition(seg.segments, seg.phases)
+    step, info, truncated = 0, {}, False
+    for policy in policies:
+        robot_phase.reset()
+        phases = [robot_phase.step(obs["image"])]
+        n = 0
+        while phases[-1] <= 1 - eps and n < budget:
+            if record:
+                out.frames.append(obs["image"])
+            obs, _, _, truncated, info = env.step(policy(obs))
+            out.infos.append(info)
+            phases.append(robot_phase.step(obs["image"]))
+            n += 1
+            step += 1
+            if truncated:
+                break
+        out.switch_steps.append(step)
+        out.switched_by_phase.append(phases[-1] > 1 - eps)
+        out.robot_phases.append([float(p) for p in phases])
+        if truncated:
+            break
+    if record:
+        out.frames.append(obs["image"])
+    out.success = bool(info.get("success", False))
+    return out
+
+
+def sliding_window(env, obs: dict, demo_length: int, window: int, adapt: Adapter, record: bool = True) -> Composition:
+    """The paper's baseline: at robot step t run the policy adapted on demo frames
+    [t, t + window) (clipped at the end), advancing one window per step; demo time is
+    taken to equal robot time, so it runs for ``demo_length`` steps."""
+    cache: dict[int, Policy] = {}
+    out = Composition([(t, min(t + window, demo_length)) for t in range(demo_length)], np.zeros(0))
+    info = {}
+    for t in range(demo_length):
+        start = min(t, max(0, demo_length - window))
+        if start not in cache:
+            cache[start] = adapt(start, min(start + window, demo_length))
+        if record:
+            out.frames.append(obs["image"])
+        obs, _, _, truncated, info = env.step(cache[start](obs))
+        out.infos.append(info)
+        if truncated:
+            break
+    if record:
+        out.frames.append(obs["image"])
+    out.success = bool(info.get("success", False))
+    return out

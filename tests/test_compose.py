@@ -1,0 +1,74 @@
+"""Algorithm 1 with stand-in components: the switching logic, budgets and the baseline."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ohil.compose import compose, sliding_window
+
+
+class CountingPhase:
+    """Phase = frames since reset / length."""
+
+    def __init__(self, length):
+        self.length, self.t, self.resets = length, 0, 0
+
+    def reset(self):
+        self.t, self.resets = 0, self.resets + 1
+
+    def step(self, frame):
+        self.t += 1
+        return self.t / self.length
+
+
+class StubEnv:
+    """Counts steps and remembers which policy acted; succeeds when asked to."""
+
+    def __init__(self):
+        self.actions = []
+
+    def step(self, action):
+        self.actions.append(float(action[0]))
+        obs = {"image": np.zeros((4, 4, 3), np.uint8)}
+        return obs, 0.0, False, False, {"success": len(self.actions) >= 9}
+
+
+def test_compose_segments_adapts_once_each_and_switches_on_phase():
+    env, obs = StubEnv(), {"image": np.zeros((4, 4, 3), np.uint8)}
+    adapted = []
+
+    def adapt(start, end):
+        adapted.append((start, end))
+        return lambda o, k=len(adapted): np.array([k, 0, 0, 0], np.float32)
+
+    demo = [np.zeros((4, 4, 3), np.uint8)] * 12
+    robot = CountingPhase(4)
+    out = compose(env, obs, demo, CountingPhase(6), robot, adapt, eps=0.03, budget=50)
+    assert out.segments == [(0, 6), (6, 12)] and adapted == out.segments
+    # The robot predictor sees o_t' .. o_t: 4 frames -> 3 actions per segment, then a switch.
+    assert env.actions == [1, 1, 1, 2, 2, 2] and out.switch_steps == [3, 6]
+    assert out.switched_by_phase == [True, True] and robot.resets == 2 and out.budget_hits == 0
+    assert len(out.frames) == 7
+
+
+def test_budget_stops_a_stuck_policy():
+    env, obs = StubEnv(), {"image": np.zeros((4, 4, 3), np.uint8)}
+    out = compose(
+        env,
+        obs,
+        [obs["image"]] * 5,
+        CountingPhase(5),
+        CountingPhase(10**6),
+        lambda s, e: lambda o: np.zeros(4),
+        budget=7,
+    )
+    assert out.switch_steps == [7] and out.switched_by_phase == [False] and out.budget_hits == 1
+
+
+def test_sliding_window_adapts_on_every_window():
+    env, obs = StubEnv(), {"image": np.zeros((4, 4, 3), np.uint8)}
+    windows = []
+    out = sliding_window(
+        env, obs, demo_length=10, window=4, adapt=lambda s, e: windows.append((s, e)) or (lambda o: np.zeros(4))
+    )
+    assert windows == [(t, t + 4) for t in range(7)] and len(env.actions) == 10 and out.success
