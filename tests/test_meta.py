@@ -8,7 +8,15 @@ import torch
 from ohil.meta.adapt import AdaptConfig, Demo, adapt, inner_step, meta_objective, outer_loss
 from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig
 
-torch.set_default_dtype(torch.float64)
+
+
+@pytest.fixture(autouse=True)
+def float64():
+    """Gradient checks in double precision; restored afterwards for the other tests."""
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(old)
 
 
 def _tiny(kind="linear", bins=0, action_dim=4):
