@@ -9,7 +9,6 @@ from ohil.meta.adapt import AdaptConfig, Demo, adapt, inner_step, meta_objective
 from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig
 
 
-
 @pytest.fixture(autouse=True)
 def float64():
     """Gradient checks in double precision; restored afterwards for the other tests."""
