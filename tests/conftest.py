@@ -111,3 +111,32 @@ def make_synthetic_store(path, subtasks=4, demos=3, length=6, size=16, action_di
             },
         )
     return path
+
+
+class CountingPhase:
+    """A stand-in streaming phase predictor: phase = frames since reset / ``length``."""
+
+    def __init__(self, length):
+        self.length, self.t, self.resets = length, 0, 0
+
+    def reset(self):
+        self.t, self.resets = 0, self.resets + 1
+
+    def step(self, frame):
+        self.t += 1
+        return self.t / self.length
+
+
+def run_torchrun(script, nproc: int, *args, timeout: int = 600):
+    """Run ``script`` under ``torchrun --standalone`` with the tests folder importable."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(script).parent), os.environ.get("PYTHONPATH", "")])}
+    torchrun = shutil.which("torchrun") or str(Path(sys.executable).with_name("torchrun"))
+    cmd = [torchrun, "--standalone", f"--nproc_per_node={nproc}", str(script), *map(str, args)]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
+    assert r.returncode == 0, r.stderr[-3000:]

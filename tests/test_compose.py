@@ -4,21 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from conftest import CountingPhase
 from ohil.compose import compose, sliding_window
-
-
-class CountingPhase:
-    """Phase = frames since reset / length."""
-
-    def __init__(self, length):
-        self.length, self.t, self.resets = length, 0, 0
-
-    def reset(self):
-        self.t, self.resets = 0, self.resets + 1
-
-    def step(self, frame):
-        self.t += 1
-        return self.t / self.length
 
 
 class StubEnv:

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import torch
 
-from conftest import make_synthetic_store
+from conftest import make_synthetic_store, run_torchrun
 from ohil.config import get_preset
 from ohil.data.dataset import PrimitiveDataset
 from ohil.train.daml import DAMLTrainable
@@ -48,25 +48,12 @@ def test_tiny_sim_data_trains_and_logs_pre_and_post(tiny, tmp_path):
 
 
 def test_ddp_two_gloo_processes_equal_one_with_the_same_meta_batch(tmp_path):
-    import os
-    import shutil
-    import subprocess
-    import sys
     from pathlib import Path
 
     data = make_synthetic_store(tmp_path / "s.h5", subtasks=5, demos=2)
     script = Path(__file__).with_name("ddp_daml.py")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(script.parent), os.environ.get("PYTHONPATH", "")])}
-    torchrun = shutil.which("torchrun") or str(Path(sys.executable).with_name("torchrun"))
     for n in (1, 2):
-        r = subprocess.run(
-            [torchrun, "--standalone", f"--nproc_per_node={n}", str(script), str(data), str(tmp_path / f"p{n}"), "3"],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=600,
-        )
-        assert r.returncode == 0, r.stderr[-3000:]
+        run_torchrun(script, n, data, tmp_path / f"p{n}", 3)
     one, two = torch.load(tmp_path / "p1" / "params.pt"), torch.load(tmp_path / "p2" / "params.pt")
     for k in one:
         torch.testing.assert_close(one[k], two[k], rtol=1e-4, atol=1e-6)

@@ -3,21 +3,11 @@ import pytest
 
 from ohil.experts import Expert, run_expert
 from ohil.experts.plan import Plan, Stage, move_steps
+from ohil.sim import ENVS
 
 
 @pytest.mark.parametrize("embodiment", ["robot", "demonstrator"])
-@pytest.mark.parametrize(
-    "name",
-    [
-        "pick-place",
-        "push",
-        "order-fulfillment-1",
-        "order-fulfillment-2",
-        "order-fulfillment-3",
-        "serving-same",
-        "serving-different",
-    ],
-)
+@pytest.mark.parametrize("name", list(ENVS))
 def test_experts_succeed(sim, name, embodiment):
     env = sim.make(name, embodiment=embodiment)
     for seed in range(3):

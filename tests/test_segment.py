@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from conftest import CountingPhase
 from ohil.segment import segment, segments_from_phases
 
 
@@ -28,22 +29,8 @@ def test_crossing_at_the_first_frame():
     assert segments_from_phases([1.0, 0.2, 0.99]) == [(0, 1), (1, 3)]
 
 
-class _Counter:
-    """A streaming 'predictor' whose phase depends on frames since reset: checks resets."""
-
-    def __init__(self, length):
-        self.length, self.t, self.resets = length, 0, 0
-
-    def reset(self):
-        self.t, self.resets = 0, self.resets + 1
-
-    def step(self, frame):
-        self.t += 1
-        return self.t / self.length
-
-
 def test_predictor_is_reset_after_each_segment():
-    p = _Counter(8)
+    p = CountingPhase(8)
     result = segment(p, range(20))
     assert result.segments == [(0, 8), (8, 16), (16, 20)] and p.resets == 3
     assert result.boundaries == [8, 16]
@@ -51,6 +38,6 @@ def test_predictor_is_reset_after_each_segment():
 
 def test_empty_video_and_bad_eps():
     with pytest.raises(ValueError, match="empty"):
-        segment(_Counter(5), [])
+        segment(CountingPhase(5), [])
     with pytest.raises(ValueError, match="eps"):
-        segment(_Counter(5), range(3), eps=1.5)
+        segment(CountingPhase(5), range(3), eps=1.5)

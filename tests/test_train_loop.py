@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
+from conftest import run_torchrun
 from ddp_toy import Toy
 from ohil.train.loop import CheckpointError, LoopConfig, TrainingDiverged, load_checkpoint, train
 
@@ -73,17 +70,8 @@ def test_checkpoint_of_another_kind_is_refused(tmp_path):
 
 def test_ddp_two_gloo_processes_equal_one(tmp_path):
     script = Path(__file__).with_name("ddp_toy.py")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(script.parent), os.environ.get("PYTHONPATH", "")])}
-    torchrun = shutil.which("torchrun") or str(Path(sys.executable).with_name("torchrun"))
     for n, out in ((1, tmp_path / "one"), (2, tmp_path / "two")):
-        r = subprocess.run(
-            [torchrun, "--standalone", f"--nproc_per_node={n}", str(script), str(out), "6"],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=300,
-        )
-        assert r.returncode == 0, r.stderr[-2000:]
+        run_torchrun(script, n, out, 6)
     one, two = torch.load(tmp_path / "one" / "params.pt"), torch.load(tmp_path / "two" / "params.pt")
     for k in one:
         torch.testing.assert_close(one[k], two[k], rtol=1e-5, atol=1e-6)
