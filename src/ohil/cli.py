@@ -452,6 +452,66 @@ def evaluate_primitives_cmd(
     typer.echo(f"wrote {out}")
 
 
+@evaluate_app.command("compound")
+def evaluate_compound_cmd(
+    data: Annotated[Path, typer.Option(help="Held-out compound store of one suite.")],
+    policy: Annotated[Path, typer.Option(help="DAML run folder or checkpoint.")],
+    demonstrator_phase: Annotated[Path, typer.Option(help="Demonstrator phase-predictor run.")],
+    robot_phase: Annotated[Path, typer.Option(help="Robot phase-predictor run.")],
+    out: Annotated[Path, typer.Option(help="Output folder (results.json, videos).")],
+    methods: Annotated[
+        str, typer.Option(help="Comma-separated: composition,sliding-window.")
+    ] = "composition,sliding-window",
+    demo: Annotated[str, typer.Option(help="Adapt from the robot or the demonstrator demo.")] = "demonstrator",
+    tasks: Annotated[int, typer.Option(help="Tasks (one demonstration each).")] = 10,
+    trials: Annotated[int, typer.Option(help="Trials per task from new placements.")] = 3,
+    eps: Annotated[float, typer.Option(help="Phase threshold 1 - eps.")] = 0.03,
+    window: Annotated[int, typer.Option(help="Sliding-window length (choose on validation data).")] = 20,
+    preset: Annotated[str, typer.Option(help="Preset the models were trained at (recorded).")] = "default",
+    seed: Annotated[int, typer.Option(help="Seed of the trial placements.")] = 0,
+    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+) -> None:
+    """Compound tasks from one demonstration: Algorithm 1 against the sliding-window baseline."""
+    import torch
+
+    from ohil.config import save_json
+    from ohil.data.store import DataError
+    from ohil.evaluate.compound import METHODS, evaluate_compound
+    from ohil.evaluate.primitives import load_learner
+    from ohil.models.phase import load_phase_predictor
+    from ohil.provenance import provenance
+    from ohil.train.loop import CheckpointError
+
+    chosen = [m.strip() for m in methods.split(",") if m.strip()]
+    unknown = [m for m in chosen if m not in METHODS]
+    if unknown:
+        _fail(f"unknown method(s) {unknown}; choose from {list(METHODS)} (the LSTM baseline is not implemented yet)")
+    if demo not in ("robot", "demonstrator"):
+        _fail(f"--demo must be robot or demonstrator, got {demo!r}")
+    torch.set_num_threads(threads)
+    origin = provenance(seed, preset)
+    try:
+        learner, _ = load_learner(policy)
+        phases = {"demonstrator": load_phase_predictor(demonstrator_phase), "robot": load_phase_predictor(robot_phase)}
+        result = evaluate_compound(
+            data, chosen, demo, learner, phases, tasks, trials, eps, window, seed, out / "videos"
+        )
+    except (DataError, CheckpointError, ValueError) as err:
+        _fail(str(err))
+    result["models"] = {
+        "policy": str(policy),
+        "demonstrator_phase": str(demonstrator_phase),
+        "robot_phase": str(robot_phase),
+    }
+    save_json(out / "results.json", {**origin, **result})
+    for m, row in result["methods"].items():
+        lo, hi = row["wilson_95"]
+        typer.echo(
+            f"{result['suite']} {m:15s} {row['success_rate']:6.1%} [{lo:.2f}, {hi:.2f}] failures {row['failures']}"
+        )
+    typer.echo(f"wrote {out / 'results.json'}")
+
+
 def main() -> None:
     try:
         app()

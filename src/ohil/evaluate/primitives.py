@@ -24,7 +24,7 @@ def load_learner(path):
     from ohil.meta.adapt import AdaptConfig
     from ohil.meta.learner import MetaLearner, MetaLearnerConfig
     from ohil.models.policy import AdaptationLossConfig, PolicyConfig
-    from ohil.train.loop import load_checkpoint
+    from ohil.train.loop import load_checkpoint, load_weights
 
     ckpt = load_checkpoint(path, kind=MetaLearner.kind)
     c = ckpt["config"]["task"]["learner"]
@@ -35,7 +35,7 @@ def load_learner(path):
         c["pose_weight"],
     )
     learner = MetaLearner(cfg)
-    learner.load_state_dict(ckpt["model"])
+    load_weights(learner, ckpt)
     learner.eval()
     learner.checkpoint_path = ckpt["path"]
     return learner, ckpt

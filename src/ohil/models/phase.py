@@ -134,11 +134,11 @@ class PhasePredictor(nn.Module):
 
 def load_phase_predictor(path: str | Path) -> PhasePredictor:
     """A trained phase predictor from a checkpoint file or run folder, in eval mode."""
-    from ohil.train.loop import load_checkpoint
+    from ohil.train.loop import load_checkpoint, load_weights
 
     ckpt = load_checkpoint(path, kind=PhasePredictor.kind)
     model = PhasePredictor(PhaseNetConfig(**ckpt["config"]["task"]["net"]))
-    model.load_state_dict(ckpt["model"])
+    load_weights(model, ckpt)
     model.eval()
     model.checkpoint_path = ckpt["path"]
     model.embodiment = ckpt["config"]["task"]["embodiment"]

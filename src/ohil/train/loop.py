@@ -131,6 +131,17 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
     return ckpt
 
 
+def load_weights(model: nn.Module, ckpt: dict) -> None:
+    """Load a checkpoint's weights, with a clear error if they do not fit this model."""
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as err:
+        raise CheckpointError(
+            f"{ckpt.get('path', 'checkpoint')}: its weights do not fit this version's {ckpt['kind']} "
+            f"({str(err).splitlines()[0]}); retrain it with this version of ohil"
+        ) from err
+
+
 def _rng_state() -> dict:
     return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
 
