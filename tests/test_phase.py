@@ -30,7 +30,27 @@ def test_paper_architecture():
     assert len(convs) == 5 and all(c.out_channels == 64 and c.kernel_size == (3, 3) for c in convs)
     assert net.lstm.hidden_size == 50 and net.lstm.input_size == net.features
     assert any(isinstance(m, torch.nn.SiLU) for m in net.encoder)
-    assert sum(isinstance(m, torch.nn.Dropout) and m.p == 0.5 for m in net.encoder) == 5
+    assert sum(isinstance(m, torch.nn.Dropout) and m.p == 0.5 for m in net.encoder) == 1
+    paper = PhasePredictor(PhaseNetConfig(image_size=(64, 64), dropout_placement="every-conv"))
+    assert sum(isinstance(m, torch.nn.Dropout) for m in paper.encoder) == 5
+
+
+def test_inference_agrees_with_training_better_than_the_every_conv_placement():
+    """Eval-mode phases should match the mean of training-mode phases; dropout inside
+    every normalised conv layer (the paper's wording) breaks that, ours much less."""
+
+    def gap(placement):
+        torch.manual_seed(0)
+        net = PhasePredictor(PhaseNetConfig(image_size=(32, 32), dropout_placement=placement))
+        x = images_to_tensor(_frames(5))[None]
+        with torch.no_grad():
+            net.eval()
+            exact = net(x)
+            net.train()
+            mean = torch.stack([net(x) for _ in range(300)]).mean(0)
+        return float((mean - exact).abs().mean())
+
+    assert gap("features") < 0.5 * gap("every-conv")
 
 
 def test_masked_mse_ignores_padding():

@@ -1,7 +1,9 @@
 """The primitive phase predictor: conv encoder + LSTM regressing t/T from the frames so far.
 
-As in the paper: 5 conv layers of 64 3x3 filters, each with dropout 0.5, layer norm and
-swish, an LSTM of 50 units (dropout 0.5 on its output) and a linear layer to the phase.
+As in the paper: 5 conv layers of 64 3x3 filters with layer norm and swish, an LSTM of 50
+units and a linear layer to the phase, dropout 0.5 on the conv features and on the LSTM
+output (the paper's dropout inside every conv layer is ``dropout_placement="every-conv"``;
+see :class:`PhaseNetConfig` for why it is not the default).
 Its input is images only: no robot state, no time index.
 
 The same module runs whole sequences (training) and one frame at a time (segmentation and
@@ -31,9 +33,16 @@ class PhaseNetConfig:
     hidden: int = 50
     """LSTM units."""
     dropout: float = 0.5
-    """Dropout after every conv layer and on the LSTM output."""
+    """Dropout rate on the conv features and on the LSTM output."""
+    dropout_placement: str = "features"
+    """``features``: dropout on the conv stack's output (the LSTM input) and the LSTM output.
+    ``every-conv``: also inside every conv layer, before its layer norm, as the paper
+    describes; measured here, that makes inference (dropout off) disagree with training:
+    the robot predictor's validation MSE was 0.34 in eval mode against 0.016 in training."""
 
     def __post_init__(self) -> None:
+        if self.dropout_placement not in ("features", "every-conv"):
+            raise ValueError(f"dropout_placement must be features or every-conv, got {self.dropout_placement!r}")
         self.image_size = tuple(int(s) for s in self.image_size)
         if self.conv_layers < 1 or self.channels < 1 or self.hidden < 1:
             raise ValueError("conv_layers, channels and hidden must be positive")
@@ -59,20 +68,18 @@ class PhasePredictor(nn.Module):
         self.config = config = config or PhaseNetConfig()
         layers, c_in = [], 3
         h, w = config.image_size
+        every = config.dropout_placement == "every-conv"
         for i in range(config.conv_layers):
             stride = 2 if i < 4 else 1
-            # Dropout before the layer norm: the norm then sees activations of the same scale
-            # with dropout (training) and without (inference). After it, the next layer's
-            # norm would see other statistics at inference and shift every phase (measured:
-            # validation MSE 0.055 in eval mode against 0.018 with dropout on).
-            layers += [
-                nn.Conv2d(c_in, config.channels, 3, stride=stride, padding=1),
-                nn.Dropout(config.dropout),
-                nn.GroupNorm(1, config.channels),  # layer norm over (C, H, W)
-                nn.SiLU(),  # swish
-            ]
+            layers += [nn.Conv2d(c_in, config.channels, 3, stride=stride, padding=1)]
+            if every:
+                layers.append(nn.Dropout(config.dropout))
+            layers += [nn.GroupNorm(1, config.channels), nn.SiLU()]  # layer norm over (C, H, W); swish
             c_in = config.channels
             h, w = (h - 1) // stride + 1, (w - 1) // stride + 1
+        if not every:
+            # After the last norm: nothing downstream re-normalises the dropped features.
+            layers.append(nn.Dropout(config.dropout))
         self.encoder = nn.Sequential(*layers)
         self.features = config.channels * h * w
         self.lstm = nn.LSTM(self.features, config.hidden, batch_first=True)
