@@ -180,3 +180,19 @@ def test_phase_batches_pad_and_mask(tiny):
     for i, t in enumerate(lengths):
         np.testing.assert_allclose(b["phase"][i, :t], np.arange(1, t + 1) / t, rtol=1e-6)
         assert not b["mask"][i, t:].any() and not b["image"][i, t:].any()
+
+
+def test_paper_preset_generates_at_its_image_size_with_counts_shrunk(tmp_path):
+    import dataclasses
+
+    from ohil.config import DataConfig, to_dict
+    from ohil.data import generate as gen
+
+    p = get_preset("paper")
+    assert (p.data.pick_place_subtasks, p.data.push_subtasks, p.data.demos_per_subtask) == (1800, 56, 8)
+    p = dataclasses.replace(p, data=DataConfig(1, 1, 2, 1))
+    job = gen.Job("primitives", to_dict(p.env), p.data.demos_per_subtask, "train")
+    out = tmp_path / "paper.h5"
+    gen.generate(gen.primitive_units(p, "train", 0), job, out, {"seed": 0, "preset": "paper"})
+    ds = PrimitiveDataset(out)
+    assert ds.image_shape == (128, 160) and len(ds.demos) == 8

@@ -26,7 +26,18 @@ def test_registry_and_errors(sim):
         sim.make("push", colour="red")
 
 
-@pytest.mark.parametrize("name", ["pick-place", "push", "order-fulfillment-2", "serving-different"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "pick-place",
+        "push",
+        "order-fulfillment-1",
+        "order-fulfillment-2",
+        "order-fulfillment-3",
+        "serving-same",
+        "serving-different",
+    ],
+)
 def test_check_env_passes(sim, name):
     env = sim.make(name, image_size=(32, 32))
     check_env(env, skip_render_check=False)

@@ -22,6 +22,22 @@ def test_expert_succeeds_on_held_out_textures(sim):
     assert all(run_expert(env, seed=s, render=False).success for s in range(2))
 
 
+def test_info_carries_the_ground_truth_phase_of_expert_steps(sim):
+    env = sim.make("push")
+    obs, info = env.reset(seed=0)
+    assert np.isnan(info["phase"])
+    expert = Expert(env, seed=0)
+    phases = []
+    while not expert.done:
+        action, step = expert.act()
+        obs, _, _, _, info = env.step(action)
+        assert info["phase"] == step.phase
+        phases.append(info["phase"])
+    assert phases[-1] == 1.0
+    _, _, _, _, info = env.step(np.zeros(4))
+    assert np.isnan(info["phase"])  # not an expert step
+
+
 def test_phase_labels_are_t_over_T(sim):
     env = sim.make("order-fulfillment-1", embodiment="demonstrator")
     ep = run_expert(env, seed=4, render=True)

@@ -6,11 +6,11 @@ gripper)`` in [-1, 1]; the first three move the mocap target by ``action_scale``
 each, the last closes (+1) or opens (-1) the two fingers. Grasps hold by friction alone.
 
 ``info`` carries ``success`` (the whole task), ``primitive_index`` (how many primitives
-are done, latched, in order), ``primitive_success`` (each primitive's check now) and
-``wrong_objects`` (non-target objects inside a receptacle). The ground-truth phase t/T of
-a demonstration comes from the scripted expert's time-parameterised plan
-(:mod:`ohil.experts`), which knows T in advance; the env itself has no notion of "the"
-duration of a primitive driven by another policy.
+are done, latched, in order), ``primitive_success`` (each primitive's check now),
+``wrong_objects`` (non-target objects inside a receptacle) and ``phase``: the ground-truth
+phase t/T of the step when the scripted expert chose its action (the expert's
+time-parameterised plan knows T in advance, see :mod:`ohil.experts`), NaN otherwise: a
+primitive driven by another policy has no true duration.
 """
 
 from __future__ import annotations
@@ -89,6 +89,8 @@ class TabletopEnv(gym.Env):
         self._done_primitives = 0
         self._steps = 0
         self.max_steps = 0
+        self.expert_phase = float("nan")
+        """Set by the scripted expert for the step it chose; reported once as ``info["phase"]``."""
 
     # ----------------------------------------------------------------- set-up
     def _settle_home(self) -> np.ndarray:
@@ -164,7 +166,9 @@ class TabletopEnv(gym.Env):
         self._done_primitives = 0
         self._steps = 0
         self.max_steps = self.config.max_steps_per_primitive * len(self.task.primitives)
-        return self._observation(), self._info()
+        info = self._info()
+        info["phase"] = float("nan")
+        return self._observation(), info
 
     def _place(self, task: TaskSpec, p: Placement) -> None:
         m, d = self.model, self.data
@@ -224,6 +228,7 @@ class TabletopEnv(gym.Env):
         unstable = not np.all(np.isfinite(d.qpos))
         info = self._info()
         info["unstable"] = unstable
+        info["phase"], self.expert_phase = self.expert_phase, float("nan")
         truncated = unstable or self._steps >= self.max_steps
         obs = self._observation() if render and not unstable else self._blank_observation(keep_state=not unstable)
         return obs, float(info["success"]), False, truncated, info
