@@ -133,7 +133,7 @@ def test_overfit_one_meta_batch():
     first = None
     for _ in range(150):
         value, _ = meta_objective(policy, loss, _params(policy), _params(loss), tasks, AdaptConfig(first_order=True))
-        first = first or float(value)
+        first = first or float(value.detach())
         opt.zero_grad()
         value.backward()
         opt.step()
