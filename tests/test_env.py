@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from ohil.sim import tasks
+from ohil.sim import ENVS, tasks
 from ohil.sim.textures import split_ids
 
 
@@ -26,18 +26,7 @@ def test_registry_and_errors(sim):
         sim.make("push", colour="red")
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "pick-place",
-        "push",
-        "order-fulfillment-1",
-        "order-fulfillment-2",
-        "order-fulfillment-3",
-        "serving-same",
-        "serving-different",
-    ],
-)
+@pytest.mark.parametrize("name", list(ENVS))
 def test_check_env_passes(sim, name):
     env = sim.make(name, image_size=(32, 32))
     check_env(env, skip_render_check=False)
