@@ -25,7 +25,7 @@ def test_expert_succeeds_on_held_out_textures(sim):
 def test_info_carries_the_ground_truth_phase_of_expert_steps(sim):
     env = sim.make("push")
     obs, info = env.reset(seed=0)
-    assert np.isnan(info["phase"])
+    assert info["phase"] is None
     expert = Expert(env, seed=0)
     phases = []
     while not expert.done:
@@ -35,7 +35,7 @@ def test_info_carries_the_ground_truth_phase_of_expert_steps(sim):
         phases.append(info["phase"])
     assert phases[-1] == 1.0
     _, _, _, _, info = env.step(np.zeros(4))
-    assert np.isnan(info["phase"])  # not an expert step
+    assert info["phase"] is None  # not an expert step
 
 
 def test_phase_labels_are_t_over_T(sim):

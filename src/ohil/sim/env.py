@@ -9,7 +9,7 @@ each, the last closes (+1) or opens (-1) the two fingers. Grasps hold by frictio
 are done, latched, in order), ``primitive_success`` (each primitive's check now),
 ``wrong_objects`` (non-target objects inside a receptacle) and ``phase``: the ground-truth
 phase t/T of the step when the scripted expert chose its action (the expert's
-time-parameterised plan knows T in advance, see :mod:`ohil.experts`), NaN otherwise: a
+time-parameterised plan knows T in advance, see :mod:`ohil.experts`), None otherwise: a
 primitive driven by another policy has no true duration.
 """
 
@@ -89,7 +89,7 @@ class TabletopEnv(gym.Env):
         self._done_primitives = 0
         self._steps = 0
         self.max_steps = 0
-        self.expert_phase = float("nan")
+        self.expert_phase: float | None = None
         """Set by the scripted expert for the step it chose; reported once as ``info["phase"]``."""
 
     # ----------------------------------------------------------------- set-up
@@ -167,7 +167,7 @@ class TabletopEnv(gym.Env):
         self._steps = 0
         self.max_steps = self.config.max_steps_per_primitive * len(self.task.primitives)
         info = self._info()
-        info["phase"] = float("nan")
+        info["phase"] = None
         return self._observation(), info
 
     def _place(self, task: TaskSpec, p: Placement) -> None:
@@ -228,7 +228,7 @@ class TabletopEnv(gym.Env):
         unstable = not np.all(np.isfinite(d.qpos))
         info = self._info()
         info["unstable"] = unstable
-        info["phase"], self.expert_phase = self.expert_phase, float("nan")
+        info["phase"], self.expert_phase = self.expert_phase, None
         truncated = unstable or self._steps >= self.max_steps
         obs = self._observation() if render and not unstable else self._blank_observation(keep_state=not unstable)
         return obs, float(info["success"]), False, truncated, info
