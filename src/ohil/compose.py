@@ -49,6 +49,15 @@ class Composition:
         return sum(not s for s in self.switched_by_phase)
 
 
+def _step(env, out: Composition, obs: dict, policy: Policy, record: bool):
+    """One env step under ``policy``, kept in ``out``; returns (obs, truncated, info)."""
+    if record:
+        out.frames.append(obs["image"])
+    obs, _, _, truncated, info = env.step(policy(obs))
+    out.infos.append(info)
+    return obs, truncated, info
+
+
 def compose(
     env,
     obs: dict,
@@ -73,10 +82,7 @@ def compose(
         phases = [robot_phase.step(obs["image"])]
         n = 0
         while phases[-1] <= 1 - eps and n < budget:
-            if record:
-                out.frames.append(obs["image"])
-            obs, _, _, truncated, info = env.step(policy(obs))
-            out.infos.append(info)
+            obs, truncated, info = _step(env, out, obs, policy, record)
             phases.append(robot_phase.step(obs["image"]))
             n += 1
             step += 1
@@ -104,10 +110,7 @@ def sliding_window(env, obs: dict, demo_length: int, window: int, adapt: Adapter
         start = min(t, max(0, demo_length - window))
         if start not in cache:
             cache[start] = adapt(start, min(start + window, demo_length))
-        if record:
-            out.frames.append(obs["image"])
-        obs, _, _, truncated, info = env.step(cache[start](obs))
-        out.infos.append(info)
+        obs, truncated, info = _step(env, out, obs, cache[start], record)
         if truncated:
             break
     if record:
