@@ -58,6 +58,14 @@ def _step(env, out: Composition, obs: dict, policy: Policy, record: bool):
     return obs, truncated, info
 
 
+def _finish(out: Composition, obs: dict, info: dict, record: bool) -> Composition:
+    """Keep the last frame and the env's verdict on the whole task."""
+    if record:
+        out.frames.append(obs["image"])
+    out.success = bool(info.get("success", False))
+    return out
+
+
 def compose(
     env,
     obs: dict,
@@ -93,10 +101,7 @@ def compose(
         out.robot_phases.append([float(p) for p in phases])
         if truncated:
             break
-    if record:
-        out.frames.append(obs["image"])
-    out.success = bool(info.get("success", False))
-    return out
+    return _finish(out, obs, info, record)
 
 
 def sliding_window(env, obs: dict, demo_length: int, window: int, adapt: Adapter, record: bool = True) -> Composition:
@@ -113,7 +118,4 @@ def sliding_window(env, obs: dict, demo_length: int, window: int, adapt: Adapter
         obs, truncated, info = _step(env, out, obs, cache[start], record)
         if truncated:
             break
-    if record:
-        out.frames.append(obs["image"])
-    out.success = bool(info.get("success", False))
-    return out
+    return _finish(out, obs, info, record)

@@ -18,9 +18,7 @@ from tqdm import tqdm
 from ohil.compose import compose, sliding_window
 from ohil.data import store
 from ohil.data.generate import derive_seed
-from ohil.evaluate.rollout import StageWatch, policy_action, wilson
-from ohil.meta.adapt import Demo
-from ohil.models.phase import images_to_tensor
+from ohil.evaluate.rollout import StageWatch, demo_from_arrays, policy_action, wilson
 
 METHODS = ("composition", "sliding-window")
 TRIAL_STREAM = 11
@@ -30,10 +28,10 @@ def _adapter(learner, demo: dict, with_actions: bool):
     """adapt(start, end) -> policy for the demo's frames [start, end)."""
 
     def adapt(start: int, end: int):
-        images = images_to_tensor(demo["image"][start:end])
-        d = Demo(images)
         if with_actions:
-            d = Demo(images, torch.as_tensor(demo["state"][start:end]), torch.as_tensor(demo["action"][start:end]))
+            d = demo_from_arrays(demo["image"][start:end], demo["state"][start:end], demo["action"][start:end])
+        else:
+            d = demo_from_arrays(demo["image"][start:end])
         params = learner.adapt_to(d)
         return lambda obs: policy_action(learner, params, obs)
 

@@ -76,11 +76,17 @@ def policy_action(learner, params, obs) -> np.ndarray:
     return learner.act(params, image, state)[0].numpy()
 
 
-def demo_tensors(episode, with_actions: bool):
-    """An expert :class:`~ohil.experts.Episode` as a :class:`~ohil.meta.adapt.Demo`."""
+def demo_from_arrays(images, states=None, actions=None):
+    """uint8 frames (T, H, W, 3) and optional states / actions as a :class:`~ohil.meta.adapt.Demo`."""
     from ohil.meta.adapt import Demo
 
-    images = images_to_tensor(episode.images)
+    if actions is None:
+        return Demo(images_to_tensor(images))
+    return Demo(images_to_tensor(images), torch.as_tensor(states), torch.as_tensor(actions))
+
+
+def demo_tensors(episode, with_actions: bool):
+    """An expert :class:`~ohil.experts.Episode` as a :class:`~ohil.meta.adapt.Demo`."""
     if not with_actions:
-        return Demo(images)
-    return Demo(images, torch.as_tensor(episode.states), torch.as_tensor(episode.actions))
+        return demo_from_arrays(episode.images)
+    return demo_from_arrays(episode.images, episode.states, episode.actions)
