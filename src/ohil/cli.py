@@ -24,6 +24,10 @@ train_app = typer.Typer(no_args_is_help=True, help="Train models (resumable; DDP
 app.add_typer(train_app, name="train")
 evaluate_app = typer.Typer(no_args_is_help=True, help="Measure trained models.")
 app.add_typer(evaluate_app, name="evaluate")
+import_app = typer.Typer(no_args_is_help=True, help="Bring your own data: video folders, LeRobot v3 data sets.")
+app.add_typer(import_app, name="import")
+export_app = typer.Typer(no_args_is_help=True, help="Write our data in other formats (LeRobot v3).")
+app.add_typer(export_app, name="export")
 
 
 def _fail(message: str) -> None:
@@ -358,6 +362,7 @@ def segment_cmd(
     out: Annotated[Path, typer.Option(help="Output folder.")],
     eps: Annotated[float, typer.Option(help="Close a segment when the phase passes 1 - eps.")] = 0.03,
     demo: Annotated[Optional[str], typer.Option(help="In a store: task_000003/demonstrator.")] = None,
+    min_tail: Annotated[int, typer.Option(help="A final tail shorter than this joins the last segment.")] = 1,
 ) -> None:
     """Cut one video into primitives (Algorithm 1) and write segments, phase plot and strips."""
     from ohil.data.store import DataError
@@ -365,7 +370,7 @@ def segment_cmd(
     from ohil.train.loop import CheckpointError
 
     try:
-        summary = segment_to_dir(source, phase, out, eps=eps, demo=demo)
+        summary = segment_to_dir(source, phase, out, eps=eps, demo=demo, min_tail=min_tail)
     except (DataError, CheckpointError, ValueError) as err:
         _fail(str(err))
     typer.echo(f"{len(summary['segments'])} segments {summary['segments']} -> {out}")
@@ -510,6 +515,100 @@ def evaluate_compound_cmd(
             f"{result['suite']} {m:15s} {row['success_rate']:6.1%} [{lo:.2f}, {hi:.2f}] failures {row['failures']}"
         )
     typer.echo(f"wrote {out / 'results.json'}")
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    try:
+        parts = [int(v) for v in text.lower().split("x")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (1, 2) or min(parts) < 8:
+        _fail(f"--image-size must be N or HxW with sides of at least 8, got {text!r}")
+    return (parts[0], parts[-1])
+
+
+def _report_import(summary: dict, out: Path, origin: dict) -> None:
+    from ohil.config import save_json
+
+    save_json(out.with_name(out.stem + ".config.json"), {**origin, "summary": summary})
+    for item in summary.get("skipped", []):
+        typer.secho(f"skipped {item['path']}: {item['reason']}", err=True, fg="yellow")
+    skipped = len(summary.get("skipped", []))
+    typer.echo(
+        f"wrote {out}: {summary['demos']} demos of {summary['subtasks']} subtasks ({summary['valid_subtasks']} "
+        f"held out for validation), {summary['frames']} frames" + (f"; {skipped} skipped" if skipped else "")
+    )
+
+
+@import_app.command("videos")
+def import_videos_cmd(
+    root: Annotated[Path, typer.Argument(help="DIR/<subtask>/<demo>.mp4 (or a <demo>/ folder of frames).")],
+    out: Annotated[Path, typer.Option(help="Primitive data set to write (.h5).")],
+    embodiment: Annotated[str, typer.Option(help="Who is in the videos (videos have no actions).")] = "demonstrator",
+    image_size: Annotated[str, typer.Option(help="Model input, N or HxW (centre crop, then area resize).")] = "64",
+    valid_fraction: Annotated[float, typer.Option(help="Share of subtasks held out for validation.")] = 0.1,
+    seed: Annotated[int, typer.Option(help="Seed of the validation split.")] = 0,
+) -> None:
+    """Import a folder of primitive demonstration videos as a data set (phase labels t/T)."""
+    from ohil.data.interop import import_videos
+    from ohil.data.store import DataError
+    from ohil.provenance import provenance
+
+    origin = provenance(seed, None)
+    try:
+        summary = import_videos(root, out, embodiment, _image_size(image_size), valid_fraction, seed, origin)
+    except (DataError, ValueError) as err:
+        _fail(str(err))
+    _report_import(summary, out, origin)
+
+
+@import_app.command("lerobot")
+def import_lerobot_cmd(
+    root: Annotated[Path, typer.Argument(help="A local LeRobot v3 data set folder (with meta/info.json).")],
+    out: Annotated[Path, typer.Option(help="Primitive data set to write (.h5).")],
+    image_size: Annotated[str, typer.Option(help="Model input, N or HxW (centre crop, then area resize).")] = "64",
+    camera: Annotated[Optional[str], typer.Option(help="Video feature to read (default: the first).")] = None,
+    embodiment: Annotated[
+        Optional[str], typer.Option(help="robot or demonstrator (default: robot when actions exist).")
+    ] = None,
+    valid_fraction: Annotated[float, typer.Option(help="Share of subtasks held out for validation.")] = 0.1,
+    seed: Annotated[int, typer.Option(help="Seed of the validation split.")] = 0,
+) -> None:
+    """Import a LeRobot v3 data set, cut at its per-frame subtask_index, as primitive demos."""
+    from ohil.data.interop import import_lerobot
+    from ohil.data.store import DataError
+    from ohil.provenance import provenance
+
+    if embodiment not in (None, "robot", "demonstrator"):
+        _fail(f"--embodiment must be robot or demonstrator, got {embodiment!r}")
+    origin = provenance(seed, None)
+    try:
+        summary = import_lerobot(root, out, _image_size(image_size), camera, embodiment, valid_fraction, seed, origin)
+    except (DataError, ValueError, KeyError) as err:
+        _fail(str(err))
+    _report_import(summary, out, origin)
+
+
+@export_app.command("lerobot")
+def export_lerobot_cmd(
+    path: Annotated[Path, typer.Argument(help="Our primitive or compound data set (.h5).")],
+    out: Annotated[Path, typer.Option(help="LeRobot data-set folder to create (must not exist).")],
+    embodiment: Annotated[str, typer.Option(help="Export the robot's demos or the demonstrator's.")] = "robot",
+    fps: Annotated[Optional[int], typer.Option(help="Frame rate (default: the simulator's control rate).")] = None,
+    crf: Annotated[int, typer.Option(help="H.264 quality (0 best, 51 worst).")] = 10,
+) -> None:
+    """Write a data set as LeRobot v3.0 (parquet + mp4, per-frame subtask_index)."""
+    from ohil.data.interop import export_lerobot
+    from ohil.data.store import DataError
+
+    try:
+        summary = export_lerobot(path, out, embodiment, fps, crf)
+    except (DataError, ValueError) as err:
+        _fail(str(err))
+    typer.echo(
+        f"wrote {out}: {summary['episodes']} episodes, {summary['frames']} frames, {summary['tasks']} tasks, "
+        f"{summary['subtasks']} subtasks at {summary['fps']} fps"
+    )
 
 
 def main() -> None:

@@ -67,13 +67,23 @@ class PrimitiveDataset:
                     int(g.attrs["length"]),
                 )
             self.splits = {s: [n.decode() for n in f["mask"][s][()]] for s in ("train", "valid")}
+            # A video-only data set (e.g. imported demonstrator videos) has no robot demos:
+            # it trains a phase predictor, and DAML refuses it (see ``require_robot``).
             first_robot = next((d for d in self.demos.values() if d.embodiment == "robot"), None)
-            if first_robot is None:
-                raise DataError(f"{self.path}: no robot demonstrations")
-            self.action_dim = int(f["data"][first_robot.name]["actions"].shape[1])
-            self.state_dim = int(f["data"][first_robot.name]["obs"]["state"].shape[1])
+            self.action_dim = self.state_dim = None
+            if first_robot is not None:
+                self.action_dim = int(f["data"][first_robot.name]["actions"].shape[1])
+                self.state_dim = int(f["data"][first_robot.name]["obs"]["state"].shape[1])
         self._file: h5py.File | None = None
         self._pid = None
+
+    def require_robot(self) -> None:
+        """Raise :class:`DataError` unless the data set holds robot demos (actions and states)."""
+        if self.action_dim is None:
+            raise DataError(
+                f"{self.path}: no robot demonstrations (actions and states); DAML needs them: import robot data "
+                "with `ohil import lerobot` or generate it with `ohil generate primitives`"
+            )
 
     # Opened lazily, once per process (h5py handles must not cross a fork).
     @property

@@ -83,7 +83,7 @@ def plot_segmentation(result: Segmentation, truth: list[tuple[int, int]] | None,
     tmp.replace(path)
 
 
-def segment_to_dir(source, phase_run, out: Path, eps: float = 0.03, demo: str | None = None) -> dict:
+def segment_to_dir(source, phase_run, out: Path, eps: float = 0.03, demo: str | None = None, min_tail: int = 1) -> dict:
     """Segment one video and write ``segments.json``, ``phase.png`` and one strip per segment."""
     from ohil.config import save_json
     from ohil.models.phase import load_phase_predictor
@@ -93,7 +93,7 @@ def segment_to_dir(source, phase_run, out: Path, eps: float = 0.03, demo: str | 
     predictor = load_phase_predictor(phase_run)
     video = load_video(source, demo, predictor.config.image_size)
     with torch.no_grad():
-        result = segment(predictor, video.frames, eps)
+        result = segment(predictor, video.frames, eps, min_tail=min_tail)
     out.mkdir(parents=True, exist_ok=True)
     plot_segmentation(result, video.true_segments, out / "phase.png", f"{video.label} (eps {eps})")
     strips = []
@@ -105,6 +105,7 @@ def segment_to_dir(source, phase_run, out: Path, eps: float = 0.03, demo: str | 
         "input": video.label,
         "phase_predictor": predictor.checkpoint_path,
         "eps": eps,
+        "min_tail": min_tail,
         "segments": result.segments,
         "boundaries": result.boundaries,
         "true_segments": video.true_segments,

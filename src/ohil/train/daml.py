@@ -17,7 +17,13 @@ from ohil.train.phase import random_shift
 def learner_config(dataset: PrimitiveDataset, cfg: DAMLConfig) -> MetaLearnerConfig:
     """The meta-learner for ``dataset``: image, action and state sizes come from the data."""
     return MetaLearnerConfig(
-        policy=PolicyConfig(image_size=dataset.image_shape, action_dim=dataset.action_dim, state_dim=dataset.state_dim),
+        policy=PolicyConfig(
+            image_size=dataset.image_shape,
+            action_dim=dataset.action_dim,
+            state_dim=dataset.state_dim,
+            # The auxiliary head predicts the final pose: the state's first (up to 4) entries.
+            pose_dim=min(PolicyConfig.pose_dim, dataset.state_dim),
+        ),
         adaptation_loss=AdaptationLossConfig(cfg.inner_loss),
         adapt=AdaptConfig(alpha=cfg.alpha, first_order=cfg.first_order),
     )
@@ -52,6 +58,7 @@ class DAMLTrainable:
     def __init__(self, dataset: PrimitiveDataset, inner_demo: str, cfg: DAMLConfig, seed: int, val_batches: int = 4):
         if cfg.inner_loss == "bc" and inner_demo != "robot":
             raise ValueError("--inner-loss bc needs --inner-demo robot (demonstrator videos have no actions)")
+        dataset.require_robot()
         self.dataset, self.inner_demo, self.cfg, self.seed = dataset, inner_demo, cfg, seed
         torch.manual_seed(seed)
         self.learner_cfg = learner_config(dataset, cfg)
