@@ -68,6 +68,39 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
     assert {"command", "git_rev", "seed", "preset"} <= set(prim)
     assert set(prim["rows"]) == {"demonstrator", "robot", "none"} and prim["rows"]["robot"]["trials"] == 1
     assert any(p.suffix == ".gif" for p in (tmp_path / "pv").iterdir())
+    _ohil("train", "lstm", "--data", tiny, "--preset", "tiny", "--out", tmp_path / "lstm", "--steps", 2)
+    _ohil(
+        "evaluate",
+        "primitives",
+        "--policy",
+        tmp_path / "lstm",
+        "--suite",
+        "push",
+        "--tasks",
+        1,
+        "--trials",
+        1,
+        "--out",
+        tmp_path / "prim_lstm.json",
+        "--preset",
+        "tiny",
+    )
+    assert json.loads((tmp_path / "prim_lstm.json").read_text())["rows"]["demonstrator"]["trials"] == 1
+    val = tmp_path / "val.h5"
+    _ohil(
+        "generate",
+        "compound",
+        "--suite",
+        "order-fulfillment-1",
+        "--split",
+        "validation",
+        "--count",
+        1,
+        "--preset",
+        "tiny",
+        "--out",
+        val,
+    )
     _ohil(
         "evaluate",
         "compound",
@@ -79,17 +112,97 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
         tmp_path / "pd",
         "--robot-phase",
         tmp_path / "pr",
+        "--lstm-policy",
+        tmp_path / "lstm",
+        "--methods",
+        "composition,sliding-window,lstm",
+        "--validation",
+        val,
+        "--windows",
+        "10,30",
+        "--validation-tasks",
+        1,
+        "--workers",
+        2,
         "--out",
         tmp_path / "ec",
         "--tasks",
         1,
         "--trials",
-        1,
+        2,
         "--preset",
         "tiny",
     )
     result = json.loads((tmp_path / "ec" / "results.json").read_text())
-    assert set(result["methods"]) == {"composition", "sliding-window"}
-    trial = result["methods"]["composition"]["per_trial"][0]
-    assert trial["segments"] and len(trial["switch_steps"]) == len(trial["segments"])
-    assert (tmp_path / "ec" / "videos").exists()
+    assert {"command", "git_rev", "seed", "preset"} <= set(result)
+    assert set(result["methods"]) == {"composition", "sliding-window", "lstm"}
+    assert result["window_choice"]["chosen"] in (10, 30) and result["window"] == result["window_choice"]["chosen"]
+    for m in ("composition", "lstm"):
+        trial = result["methods"][m]["per_trial"][0]
+        assert trial["segments"] and len(trial["switch_steps"]) == len(trial["segments"])
+        assert result["methods"][m]["trials"] == 2
+    assert len(list((tmp_path / "ec" / "videos").glob("*.gif"))) == 3
+    assert list((tmp_path / "ec" / "segmentation").glob("*.png"))
+    table = (tmp_path / "ec" / "table.md").read_text()
+    assert "LSTM meta-learner" in table and "order-fulfillment-1 (demonstrator demo)" in table
+    # Trials do not depend on the worker count.
+    _ohil(
+        "evaluate",
+        "compound",
+        "--data",
+        tiny_compound,
+        "--policy",
+        tmp_path / "daml",
+        "--demonstrator-phase",
+        tmp_path / "pd",
+        "--robot-phase",
+        tmp_path / "pr",
+        "--methods",
+        "composition",
+        "--workers",
+        1,
+        "--out",
+        tmp_path / "ec1",
+        "--tasks",
+        1,
+        "--trials",
+        2,
+        "--preset",
+        "tiny",
+    )
+    serial = json.loads((tmp_path / "ec1" / "results.json").read_text())["methods"]["composition"]["per_trial"]
+    for a, b in zip(serial, result["methods"]["composition"]["per_trial"], strict=True):
+        assert (a["success"], a["steps"], a["segments"]) == (b["success"], b["steps"], b["segments"])
+    out = _ohil(
+        "evaluate",
+        "table",
+        tmp_path / "ec" / "results.json",
+        tmp_path / "ec1" / "results.json",
+        "--out",
+        tmp_path / "t.md",
+    )
+    assert "Ours (composition)" in out and (tmp_path / "t.md").exists()
+
+
+def test_quickstart_on_tiny_writes_a_report_and_reuses_its_work(tmp_path):
+    out = tmp_path / "qs"
+    _ohil("quickstart", "--preset", "tiny", "--out", out)
+    for rel in (
+        "report.html",
+        "pipeline.json",
+        "config.json",
+        "compound/results.json",
+        "compound/table.md",
+        "segments/demonstrator/phase.png",
+        "segments/robot/segments.json",
+        "runs/daml/best.pt",
+        "runs/phase_robot/summary.json",
+        "data/primitives_train.h5",
+    ):
+        assert (out / rel).exists(), rel
+    page = (out / "report.html").read_text()
+    assert "<table>" in page and "phase.png" in page and ".gif" in page and "ohil train daml" in page
+    stamp = (out / "runs" / "daml" / "best.pt").stat().st_mtime_ns
+    again = _ohil("quickstart", "--preset", "tiny", "--out", out)
+    assert again.count("done already") == 8
+    assert (out / "runs" / "daml" / "best.pt").stat().st_mtime_ns == stamp

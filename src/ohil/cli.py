@@ -89,24 +89,38 @@ def envs() -> None:
 
 @app.command()
 def quickstart(
-    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/quickstart"),
-    seed: Annotated[int, typer.Option(help="Episode seed.")] = 0,
+    out: Annotated[Path, typer.Option(help="Output folder (data, runs, report.html).")] = Path("out/quickstart"),
+    preset: Annotated[str, typer.Option(help="quickstart (about 15 minutes on 2 cores) or tiny (a smoke run).")] = (
+        "quickstart"
+    ),
+    workers: Annotated[int, typer.Option(help="Processes for data generation and trials.")] = 2,
+    seed: Annotated[int, typer.Option(help="Seed of data, training and trials.")] = 0,
 ) -> None:
-    """For now: render an expert episode of order-fulfillment-2 by both embodiments to GIFs.
+    """The whole method on a small preset: data, phase predictors, DAML, composition, HTML report.
 
-    The full pipeline (data, phase predictors, DAML, composition) replaces this as it lands.
+    A rerun skips every stage that is complete and resumes one that was interrupted.
     """
-    from ohil.config import get_preset, save_json
-    from ohil.provenance import provenance
+    from ohil.config import get_preset
+    from ohil.pipeline import PipelineConfig, run
 
-    preset = get_preset("quickstart")
-    out.mkdir(parents=True, exist_ok=True)
-    episodes = []
-    for embodiment in ("robot", "demonstrator"):
-        path = out / f"order-fulfillment-2_{embodiment}.gif"
-        episodes.append(_render_episode("order-fulfillment-2", embodiment, seed, path, 128, "train"))
-        typer.echo(f"wrote {path} ({episodes[-1]['frames']} frames, success={episodes[-1]['success']})")
-    save_json(out / "config.json", {**provenance(seed, preset.name), "config": preset, "episodes": episodes})
+    try:
+        get_preset(preset)
+    except ValueError as err:
+        _fail(str(err))
+    small = preset == "tiny"
+    cfg = PipelineConfig(
+        preset=preset,
+        test_tasks=1 if small else 3,
+        trials=1 if small else 2,
+        workers=workers,
+        seed=seed,
+        phase_minutes=None if small else 3.0,
+        daml_minutes=None if small else 5.0,
+    )
+    try:
+        run(out, cfg, echo=typer.echo)
+    except RuntimeError as err:
+        _fail(str(err))
 
 
 @bench_app.command("experts")
@@ -317,12 +331,38 @@ def train_daml(
     first_order: Annotated[
         Optional[bool], typer.Option("--first-order/--second-order", help="Inner-step order.")
     ] = None,
+    alpha: Annotated[Optional[float], typer.Option(help="Override the inner step size.")] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """Meta-train the DAML one-shot imitator (theta and the learned loss psi)."""
+    from ohil.train.daml import DAMLTrainable
+
+    overrides = {"inner_loss": inner_loss, "first_order": first_order, "alpha": alpha}
+    _train_meta(DAMLTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
+
+
+@train_app.command("lstm")
+def train_lstm(
+    data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
+    out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
+    inner_demo: Annotated[str, typer.Option(help="Condition on demonstrator videos or robot demos.")] = "demonstrator",
+    preset: Annotated[str, typer.Option(help="Same settings (steps, meta-batch, frames) as DAML's.")] = "default",
+    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
+    max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
+    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+) -> None:
+    """Train the LSTM meta-learner baseline (Duan et al.): an LSTM reads the demo video."""
+    from ohil.train.daml import LSTMTrainable
+
+    _train_meta(LSTMTrainable, data, out, inner_demo, preset, steps, {}, resume, max_minutes, seed, threads)
+
+
+def _train_meta(trainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads):
     import dataclasses
 
     import torch
@@ -330,7 +370,6 @@ def train_daml(
     from ohil.config import get_preset
     from ohil.data.dataset import PrimitiveDataset
     from ohil.data.store import DataError
-    from ohil.train.daml import DAMLTrainable
     from ohil.train.loop import CheckpointError, LoopConfig, TrainingDiverged, train
 
     if inner_demo not in ("demonstrator", "robot"):
@@ -338,10 +377,9 @@ def train_daml(
     torch.set_num_threads(threads)
     try:
         cfg = get_preset(preset).daml
-        overrides = {k: v for k, v in (("inner_loss", inner_loss), ("first_order", first_order)) if v is not None}
-        cfg = dataclasses.replace(cfg, **overrides)
+        cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
         dataset = PrimitiveDataset(data, cache=True)
-        task = DAMLTrainable(dataset, inner_demo, cfg, seed)
+        task = trainable(dataset, inner_demo, cfg, seed)
         n = steps or cfg.steps
         loop = LoopConfig(steps=n, lr=cfg.lr, eval_every=min(cfg.eval_every, n), seed=seed)
         summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
@@ -463,58 +501,92 @@ def evaluate_compound_cmd(
     policy: Annotated[Path, typer.Option(help="DAML run folder or checkpoint.")],
     demonstrator_phase: Annotated[Path, typer.Option(help="Demonstrator phase-predictor run.")],
     robot_phase: Annotated[Path, typer.Option(help="Robot phase-predictor run.")],
-    out: Annotated[Path, typer.Option(help="Output folder (results.json, videos).")],
+    out: Annotated[Path, typer.Option(help="Output folder (results.json, table.md, videos, plots).")],
     methods: Annotated[
-        str, typer.Option(help="Comma-separated: composition,sliding-window.")
+        str, typer.Option(help="Comma-separated: composition, sliding-window, lstm.")
     ] = "composition,sliding-window",
+    lstm_policy: Annotated[Optional[Path], typer.Option(help="LSTM baseline run (for --methods lstm).")] = None,
     demo: Annotated[str, typer.Option(help="Adapt from the robot or the demonstrator demo.")] = "demonstrator",
     tasks: Annotated[int, typer.Option(help="Tasks (one demonstration each).")] = 10,
     trials: Annotated[int, typer.Option(help="Trials per task from new placements.")] = 3,
     eps: Annotated[float, typer.Option(help="Phase threshold 1 - eps.")] = 0.03,
-    window: Annotated[int, typer.Option(help="Sliding-window length (choose on validation data).")] = 20,
+    window: Annotated[int, typer.Option(help="Sliding-window length, unless --validation chooses it.")] = 20,
+    validation: Annotated[
+        Optional[Path], typer.Option(help="Validation compound store (training textures): choose the window on it.")
+    ] = None,
+    windows: Annotated[str, typer.Option(help="Window lengths to try on --validation.")] = "10,20,30,40",
+    validation_tasks: Annotated[int, typer.Option(help="Validation tasks per window length.")] = 5,
+    workers: Annotated[int, typer.Option(help="Trials in parallel processes.")] = 1,
     preset: Annotated[str, typer.Option(help="Preset the models were trained at (recorded).")] = "default",
     seed: Annotated[int, typer.Option(help="Seed of the trial placements.")] = 0,
-    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+    threads: Annotated[int, typer.Option(help="torch CPU threads (per worker: 1).")] = 2,
 ) -> None:
-    """Compound tasks from one demonstration: Algorithm 1 against the sliding-window baseline."""
-    import torch
-
-    from ohil.config import save_json
+    """Compound tasks from one demonstration: Algorithm 1 against the paper's baselines."""
+    from ohil.config import atomic_write_text, save_json
     from ohil.data.store import DataError
-    from ohil.evaluate.compound import METHODS, evaluate_compound
-    from ohil.evaluate.primitives import load_learner
-    from ohil.models.phase import load_phase_predictor
+    from ohil.evaluate.compound import METHODS, Models, Settings, choose_window, evaluate_compound, markdown_table
     from ohil.provenance import provenance
     from ohil.train.loop import CheckpointError
 
     chosen = [m.strip() for m in methods.split(",") if m.strip()]
     unknown = [m for m in chosen if m not in METHODS]
     if unknown:
-        _fail(f"unknown method(s) {unknown}; choose from {list(METHODS)} (the LSTM baseline is not implemented yet)")
+        _fail(f"unknown method(s) {unknown}; choose from {list(METHODS)}")
     if demo not in ("robot", "demonstrator"):
         _fail(f"--demo must be robot or demonstrator, got {demo!r}")
-    torch.set_num_threads(threads)
+    if workers < 1:
+        _fail("--workers must be at least 1")
     origin = provenance(seed, preset)
+    models = Models(str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None)
     try:
-        learner, _ = load_learner(policy)
-        phases = {"demonstrator": load_phase_predictor(demonstrator_phase), "robot": load_phase_predictor(robot_phase)}
+        window_choice = None
+        if validation is not None and "sliding-window" in chosen:
+            grid = tuple(int(w) for w in windows.split(",") if w.strip())
+            window_choice = choose_window(
+                validation, models, Settings(demo, eps, window, seed), grid, validation_tasks, 1, workers, threads
+            )
+            window = window_choice["chosen"]
+            typer.echo(f"sliding window: chose {window} frames on {validation} ({window_choice['scores']})")
         result = evaluate_compound(
-            data, chosen, demo, learner, phases, tasks, trials, eps, window, seed, out / "videos"
+            data, chosen, models, tasks, trials, Settings(demo, eps, window, seed), out, 2, workers, threads
         )
     except (DataError, CheckpointError, ValueError) as err:
         _fail(str(err))
-    result["models"] = {
-        "policy": str(policy),
-        "demonstrator_phase": str(demonstrator_phase),
-        "robot_phase": str(robot_phase),
-    }
+    result["window_choice"] = window_choice
     save_json(out / "results.json", {**origin, **result})
+    atomic_write_text(out / "table.md", markdown_table([result]))
     for m, row in result["methods"].items():
         lo, hi = row["wilson_95"]
         typer.echo(
             f"{result['suite']} {m:15s} {row['success_rate']:6.1%} [{lo:.2f}, {hi:.2f}] failures {row['failures']}"
         )
-    typer.echo(f"wrote {out / 'results.json'}")
+    typer.echo(f"wrote {out / 'results.json'} and {out / 'table.md'}")
+
+
+@evaluate_app.command("table")
+def evaluate_table_cmd(
+    results: Annotated[list[Path], typer.Argument(help="results.json files of `ohil evaluate compound`.")],
+    out: Annotated[Path, typer.Option(help="Markdown file to write.")],
+) -> None:
+    """One paper-style table (methods x suites, Wilson intervals) from several compound evaluations."""
+    import json
+
+    from ohil.config import atomic_write_text
+    from ohil.evaluate.compound import markdown_table
+
+    loaded = []
+    for p in results:
+        try:
+            r = json.loads(Path(p).read_text())
+            r["methods"]  # noqa: B018 - a KeyError names a file of the wrong kind
+        except (OSError, json.JSONDecodeError, KeyError) as err:
+            _fail(f"{p}: not a results.json of `ohil evaluate compound` ({err})")
+        loaded.append(r)
+    text = markdown_table(loaded)
+    revs = sorted({str(r.get("git_rev")) for r in loaded})
+    text += f"\nWritten by `ohil evaluate table` from {', '.join(str(p) for p in results)} (revisions {revs}).\n"
+    atomic_write_text(out, text)
+    typer.echo(text)
 
 
 def _image_size(text: str) -> tuple[int, int]:

@@ -1,14 +1,24 @@
 """Compound-task evaluation: one demonstration per task, K trials from new placements.
 
-For every held-out compound task in a compound store, each method watches the stored
-demonstration (robot or demonstrator) and acts in a fresh placement of the same objects.
-``composition`` is Algorithm 1 (:func:`ohil.compose.compose`); ``sliding-window`` is the
-paper's baseline with one window length (chosen on validation data by the caller).
+For every compound task in a compound store, each method watches the stored
+demonstration (robot or demonstrator) and acts in a fresh placement of the same objects:
+
+- ``composition``: Algorithm 1 (:func:`ohil.compose.compose`) with the DAML policy;
+- ``sliding-window``: the paper's baseline, DAML adapted on every fixed-length window of
+  the demo (one window length, chosen on validation data: :func:`choose_window`);
+- ``lstm``: Algorithm 1's segmentation and switching, with the LSTM meta-learner in place
+  of DAML (the paper's LSTM baseline).
+
+Trials run in worker processes with ``workers > 1`` (each loads the models once); the
+results do not depend on the worker count (each trial's placement comes from its own seed).
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,22 +30,27 @@ from ohil.data import store
 from ohil.data.generate import derive_seed
 from ohil.evaluate.rollout import StageWatch, demo_from_arrays, policy_action, wilson
 
-METHODS = ("composition", "sliding-window")
+METHODS = ("composition", "sliding-window", "lstm")
 TRIAL_STREAM = 11
+WINDOWS = (10, 20, 30, 40)
 
 
-def _adapter(learner, demo: dict, with_actions: bool):
-    """adapt(start, end) -> policy for the demo's frames [start, end)."""
+@dataclass(frozen=True)
+class Models:
+    """Paths of the trained models a compound evaluation uses."""
 
-    def adapt(start: int, end: int):
-        if with_actions:
-            d = demo_from_arrays(demo["image"][start:end], demo["state"][start:end], demo["action"][start:end])
-        else:
-            d = demo_from_arrays(demo["image"][start:end])
-        params = learner.adapt_to(d)
-        return lambda obs: policy_action(learner, params, obs)
+    policy: str
+    demonstrator_phase: str
+    robot_phase: str
+    lstm: str | None = None
 
-    return adapt
+
+@dataclass(frozen=True)
+class Settings:
+    demo_kind: str = "demonstrator"
+    eps: float = 0.03
+    window: int = 20
+    seed: int = 0
 
 
 class _Watched:
@@ -53,6 +68,7 @@ class _Watched:
 
 
 def failure_stage(env, watched: _Watched, result, n_true: int) -> str | None:
+    """None on success, else where it went wrong: segmentation, switch, reach, grasp, ..."""
     info = result.infos[-1] if result.infos else {"success": False, "primitive_index": 0}
     if info["success"]:
         return None
@@ -64,98 +80,271 @@ def failure_stage(env, watched: _Watched, result, n_true: int) -> str | None:
     return watched.watches[k].failure(env, env.task.primitives[k], False) or "switch"
 
 
+# ------------------------------------------------------------------ per-process context
+class _Context:
+    """Models, env and demos of one process, loaded once."""
+
+    def __init__(self, models: Models, data: str, threads: int):
+        from ohil import sim
+        from ohil.evaluate.primitives import load_learner
+        from ohil.models.phase import load_phase_predictor
+
+        torch.set_num_threads(threads)
+        self.learners = {"daml": load_learner(models.policy)[0]}
+        if models.lstm:
+            self.learners["lstm"] = load_learner(models.lstm)[0]
+        self.phases = {
+            "demonstrator": load_phase_predictor(models.demonstrator_phase),
+            "robot": load_phase_predictor(models.robot_phase),
+        }
+        self.data = data
+        with store.open_store(data, kind="compound") as f:
+            first = next(iter(f["data"].values()))
+            self.suite = str(first.attrs["suite"])
+            split = str(store.root_attr(f, "texture_split"))
+        size = self.learners["daml"].config.policy.image_size
+        self.env = sim.make(self.suite, image_size=size, texture_split=split)
+        self.entries: dict[str, tuple] = {}
+        self.adapted: dict[tuple, object] = {}
+
+    def entry(self, name: str, demo_kind: str):
+        key = (name, demo_kind)
+        if key not in self.entries:
+            with store.open_store(self.data, kind="compound") as f:
+                g = f["data"][name]
+                d = g[demo_kind]
+                demo = {"image": d["obs/image"][()]}
+                if "actions" in d:
+                    demo["action"], demo["state"] = d["actions"][()], d["obs/state"][()]
+                self.entries[key] = (store.task_from_json(g.attrs["task"]), demo, json.loads(d.attrs["boundaries"]))
+        return self.entries[key]
+
+    def adapter(self, learner_key: str, name: str, demo_kind: str, demo: dict):
+        """adapt(start, end) -> policy for demo frames [start, end), cached across trials."""
+        learner = self.learners[learner_key]
+        if learner.needs_actions and demo_kind != "robot":
+            raise ValueError("this policy adapts with BC on actions: evaluate it from --demo robot")
+
+        def adapt(start: int, end: int):
+            key = (learner_key, name, demo_kind, start, end)
+            if key not in self.adapted:
+                arrays = [demo["image"][start:end]]
+                if learner.needs_actions:
+                    arrays += [demo["state"][start:end], demo["action"][start:end]]
+                self.adapted[key] = learner.adapt_to(demo_from_arrays(*arrays))
+            params = self.adapted[key]
+            return lambda obs: policy_action(learner, params, obs)
+
+        return adapt
+
+
+_CTX: _Context | None = None
+
+
+def _init(models: Models, data: str, threads: int) -> None:
+    global _CTX
+    _CTX = _Context(models, data, threads)
+
+
+def run_trial(ctx: _Context, name: str, ti: int, method: str, k: int, s: Settings, video: str | None) -> dict:
+    """One trial of one method on one task; returns its record (and writes its GIF if asked)."""
+    from ohil.video import write_frames
+
+    spec, demo, true_segments = ctx.entry(name, s.demo_kind)
+    budget = 3 * max(e - b for b, e in true_segments)
+    env = ctx.env
+    obs, _ = env.reset(seed=derive_seed(s.seed, TRIAL_STREAM, ti, k), options={"task": spec})
+    watched = _Watched(env)
+    with torch.no_grad():
+        if method == "sliding-window":
+            adapt = ctx.adapter("daml", name, s.demo_kind, demo)
+            result = sliding_window(watched, obs, len(demo["image"]), s.window, adapt)
+        else:
+            adapt = ctx.adapter("daml" if method == "composition" else "lstm", name, s.demo_kind, demo)
+            phases = ctx.phases
+            result = compose(watched, obs, demo["image"], phases[s.demo_kind], phases["robot"], adapt, s.eps, budget)
+    info = result.infos[-1] if result.infos else {"primitive_index": 0}
+    n = len(true_segments)
+    if video:
+        write_frames(video, np.asarray(result.frames))
+    return {
+        "task": name,
+        "trial": k,
+        "success": bool(result.success),
+        "progress": 1.0 if result.success else min(int(info["primitive_index"]), n) / n,
+        "failure": failure_stage(env, watched, result, n),
+        "segments": result.segments if method != "sliding-window" else None,
+        "true_segments": true_segments,
+        "demo_phases": [round(float(p), 4) for p in result.demo_phases] if method != "sliding-window" else None,
+        "switch_steps": result.switch_steps,
+        "switched_by_phase": result.switched_by_phase,
+        "budget_hits": result.budget_hits,
+        "steps": len(result.infos),
+    }
+
+
+def _trial(args) -> tuple[int, dict]:
+    i, name, ti, method, k, settings, video = args
+    return i, run_trial(_CTX, name, ti, method, k, settings, video)
+
+
+def _run_all(data: Path, models: Models, items: list, workers: int, desc: str, threads: int) -> list[dict]:
+    out: list[dict | None] = [None] * len(items)
+    bar = tqdm(total=len(items), desc=desc, unit="trial")
+    if workers <= 1:
+        _init(models, str(data), threads)
+        for item in items:
+            i, rec = _trial(item)
+            out[i] = rec
+            bar.update()
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init, initargs=(models, str(data), 1)) as pool:
+            for fut in as_completed([pool.submit(_trial, item) for item in items]):
+                i, rec = fut.result()
+                out[i] = rec
+                bar.update()
+    bar.close()
+    return out
+
+
+def summarise(records: list[dict]) -> dict:
+    n, s = len(records), sum(t["success"] for t in records)
+    failures: dict[str, int] = {}
+    for t in records:
+        if t["failure"]:
+            failures[t["failure"]] = failures.get(t["failure"], 0) + 1
+    return {
+        "trials": n,
+        "successes": s,
+        "success_rate": s / n if n else None,
+        "wilson_95": wilson(s, n),
+        "mean_progress": float(np.mean([t["progress"] for t in records])) if records else None,
+        "failures": dict(sorted(failures.items())),
+        "phase_switches": sum(sum(t["switched_by_phase"]) for t in records),
+        "budget_switches": sum(t["budget_hits"] for t in records),
+    }
+
+
 def evaluate_compound(
     data: Path,
     methods: list[str],
-    demo_kind: str,
-    learner,
-    phases: dict,
+    models: Models,
     tasks: int,
     trials: int,
-    eps: float = 0.03,
-    window: int = 20,
-    seed: int = 0,
-    video_dir: Path | None = None,
+    settings: Settings,
+    out_dir: Path | None = None,
     videos: int = 2,
+    workers: int = 1,
+    threads: int = 2,
 ) -> dict:
-    from ohil import sim
-    from ohil.video import write_frames
+    """Every method on the first ``tasks`` tasks of ``data``, ``trials`` placements each."""
+    from ohil.evaluate.segmentation import plot_segmentation
+    from ohil.segment import Segmentation
 
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown}; choose from {list(METHODS)}")
+    if "lstm" in methods and not models.lstm:
+        raise ValueError("--methods lstm needs --lstm-policy (a run of `ohil train lstm`)")
     with store.open_store(data, kind="compound") as f:
         names = sorted(f["data"])[:tasks]
         suite = str(f["data"][names[0]].attrs["suite"])
-        entries = []
-        for n in names:
-            g = f["data"][n]
-            d = g[demo_kind]
-            demo = {"image": d["obs/image"][()]}
-            if "actions" in d:
-                demo["action"], demo["state"] = d["actions"][()], d["obs/state"][()]
-            entries.append((n, store.task_from_json(g.attrs["task"]), demo, json.loads(d.attrs["boundaries"])))
-    size = learner.config.policy.image_size
-    env = sim.make(suite, image_size=size, texture_split="test")
-    with_actions = learner.config.adaptation_loss.kind == "bc"
-    if with_actions and demo_kind != "robot":
-        raise ValueError("this policy adapts with BC on actions: evaluate it from --demo robot")
-    per_trial = {m: [] for m in methods}
-    bar = tqdm(total=len(entries) * trials * len(methods), desc=f"evaluate {suite}", unit="trial")
-    for ti, (name, spec, demo, true_segments) in enumerate(entries):
-        budget = 3 * max(e - s for s, e in true_segments)
-        adapt = _adapter(learner, demo, with_actions)
-        for m in methods:
+    items = []
+    for m in methods:
+        for ti, name in enumerate(names):
             for k in range(trials):
-                obs, _ = env.reset(seed=derive_seed(seed, TRIAL_STREAM, ti, k), options={"task": spec})
-                watched = _Watched(env)
-                with torch.no_grad():
-                    if m == "composition":
-                        result = compose(
-                            watched, obs, demo["image"], phases[demo_kind], phases["robot"], adapt, eps, budget
-                        )
-                    else:
-                        result = sliding_window(watched, obs, len(demo["image"]), window, adapt)
-                fail = failure_stage(env, watched, result, len(true_segments))
-                per_trial[m].append(
-                    {
-                        "task": name,
-                        "trial": k,
-                        "success": bool(result.success),
-                        "failure": fail,
-                        "segments": result.segments if m == "composition" else None,
-                        "true_segments": true_segments,
-                        "switch_steps": result.switch_steps,
-                        "switched_by_phase": result.switched_by_phase,
-                        "budget_hits": result.budget_hits,
-                    }
-                )
-                if video_dir is not None and ti < videos and k == 0:
-                    write_frames(Path(video_dir) / f"{suite}_{demo_kind}_{m}_{name}.gif", np.asarray(result.frames))
-                bar.update()
-    bar.close()
-    env.close()
+                video = None
+                if out_dir is not None and ti < videos and k == 0:
+                    video = str(Path(out_dir) / "videos" / f"{suite}_{settings.demo_kind}_{m}_{name}.gif")
+                items.append((len(items), name, ti, m, k, settings, video))
+    records = _run_all(data, models, items, workers, f"evaluate {suite}", threads)
     rows = {}
-    for m, trials_ in per_trial.items():
-        n, s = len(trials_), sum(t["success"] for t in trials_)
-        failures: dict[str, int] = {}
-        for t in trials_:
-            if t["failure"]:
-                failures[t["failure"]] = failures.get(t["failure"], 0) + 1
-        switches = sum(sum(t["switched_by_phase"]) for t in trials_)
-        rows[m] = {
-            "trials": n,
-            "successes": s,
-            "success_rate": s / n if n else None,
-            "wilson_95": wilson(s, n),
-            "failures": failures,
-            "phase_switches": switches,
-            "budget_switches": sum(t["budget_hits"] for t in trials_),
-            "per_trial": trials_,
-        }
+    for m in methods:
+        recs = [r for r, item in zip(records, items, strict=True) if item[3] == m]
+        rows[m] = {**summarise(recs), "per_trial": recs}
+    if out_dir is not None and "composition" in methods:
+        seg_dir = Path(out_dir) / "segmentation"
+        seg_dir.mkdir(parents=True, exist_ok=True)
+        for r in rows["composition"]["per_trial"]:
+            if r["trial"] == 0:
+                result = Segmentation([tuple(s) for s in r["segments"]], np.asarray(r["demo_phases"]), settings.eps)
+                title = f"{suite} {r['task']} ({settings.demo_kind} demo, eps {settings.eps})"
+                plot_segmentation(result, r["true_segments"], seg_dir / f"{r['task']}_{settings.demo_kind}.png", title)
     return {
         "suite": suite,
-        "demo": demo_kind,
-        "tasks": len(entries),
+        "demo": settings.demo_kind,
+        "tasks": len(names),
         "trials_per_task": trials,
-        "eps": eps,
-        "window": window,
+        **asdict(settings),
+        "models": asdict(models),
         "methods": rows,
     }
+
+
+def choose_window(
+    validation: Path,
+    models: Models,
+    settings: Settings,
+    windows: tuple[int, ...] = WINDOWS,
+    tasks: int = 5,
+    trials: int = 1,
+    workers: int = 1,
+    threads: int = 2,
+) -> dict:
+    """The sliding-window length with the best validation success (ties: mean progress, then shorter)."""
+    with store.open_store(validation, kind="compound") as f:
+        split = str(store.root_attr(f, "texture_split"))
+        names = sorted(f["data"])[:tasks]
+    if split == "test":
+        raise ValueError(f"{validation}: held-out (test) textures; choose the window on a --split validation set")
+    items = []
+    for w in windows:
+        s = Settings(settings.demo_kind, settings.eps, w, settings.seed + 1)
+        for ti, name in enumerate(names):
+            for k in range(trials):
+                items.append((len(items), name, ti, "sliding-window", k, s, None))
+    records = _run_all(validation, models, items, workers, "choose window", threads)
+    scores = {}
+    for w in windows:
+        recs = [r for r, item in zip(records, items, strict=True) if item[5].window == w]
+        row = summarise(recs)
+        scores[str(w)] = {k: row[k] for k in ("trials", "successes", "success_rate", "mean_progress")}
+    best = max(windows, key=lambda w: (scores[str(w)]["success_rate"], scores[str(w)]["mean_progress"], -w))
+    return {
+        "validation": str(validation),
+        "tasks": len(names),
+        "trials_per_task": trials,
+        "scores": scores,
+        "chosen": int(best),
+    }
+
+
+# ------------------------------------------------------------------ tables
+METHOD_LABELS = {"composition": "Ours (composition)", "sliding-window": "Sliding window", "lstm": "LSTM meta-learner"}
+
+
+def _cell(row: dict) -> str:
+    lo, hi = row["wilson_95"]
+    return f"{row['success_rate']:.1%} [{lo:.0%}, {hi:.0%}] ({row['successes']}/{row['trials']})"
+
+
+def markdown_table(results: list[dict]) -> str:
+    """Methods as rows, suite x demonstration as columns (the layout of the paper's Tables 1 and 2)."""
+    columns = [(r["suite"], r["demo"]) for r in results]
+    methods = [m for m in METHODS if any(m in r["methods"] for r in results)]
+    head = "| method | " + " | ".join(f"{s} ({d} demo)" for s, d in columns) + " |"
+    lines = [head, "|" + " --- |" * (len(columns) + 1)]
+    for m in methods:
+        cells = [_cell(r["methods"][m]) if m in r["methods"] else "n/a" for r in results]
+        lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("Success rate, 95% Wilson interval, (successes/trials). Failure stages of unsuccessful trials:")
+    lines.append("")
+    for r in results:
+        for m in methods:
+            if m in r["methods"]:
+                f = r["methods"][m]["failures"]
+                text = ", ".join(f"{k} {v}" for k, v in f.items()) or "none"
+                lines.append(f"- {r['suite']} ({r['demo']} demo), {METHOD_LABELS[m]}: {text}")
+    return "\n".join(lines) + "\n"

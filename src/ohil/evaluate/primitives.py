@@ -21,20 +21,30 @@ ROWS = ("demonstrator", "robot", "none")
 
 
 def load_learner(path):
+    """A trained one-shot learner (DAML or the LSTM baseline) from a run folder or checkpoint."""
     from ohil.meta.adapt import AdaptConfig
     from ohil.meta.learner import MetaLearner, MetaLearnerConfig
+    from ohil.meta.lstm import LSTMLearner, LSTMLearnerConfig
     from ohil.models.policy import AdaptationLossConfig, PolicyConfig
-    from ohil.train.loop import load_checkpoint, load_weights
+    from ohil.train.loop import CheckpointError, load_checkpoint, load_weights
 
-    ckpt = load_checkpoint(path, kind=MetaLearner.kind)
-    c = ckpt["config"]["task"]["learner"]
-    cfg = MetaLearnerConfig(
-        PolicyConfig(**c["policy"]),
-        AdaptationLossConfig(**c["adaptation_loss"]),
-        AdaptConfig(**c["adapt"]),
-        c["pose_weight"],
-    )
-    learner = MetaLearner(cfg)
+    ckpt = load_checkpoint(path)
+    c = ckpt["config"]["task"].get("learner")
+    if ckpt["kind"] == MetaLearner.kind:
+        cfg = MetaLearnerConfig(
+            PolicyConfig(**c["policy"]),
+            AdaptationLossConfig(**c["adaptation_loss"]),
+            AdaptConfig(**c["adapt"]),
+            c["pose_weight"],
+        )
+        learner = MetaLearner(cfg)
+    elif ckpt["kind"] == LSTMLearner.kind:
+        learner = LSTMLearner(LSTMLearnerConfig(PolicyConfig(**c["policy"]), c["hidden"], c["pose_weight"]))
+    else:
+        raise CheckpointError(
+            f"{ckpt['path']}: a {ckpt['kind']!r} checkpoint, but a one-shot policy is needed: pass a run of "
+            "`ohil train daml` or `ohil train lstm`"
+        )
     load_weights(learner, ckpt)
     learner.eval()
     learner.checkpoint_path = ckpt["path"]
@@ -59,7 +69,7 @@ def evaluate_primitives(
     size = learner.config.policy.image_size
     envs = {e: sim.make(suite, embodiment=e, image_size=size, texture_split=split) for e in ("robot", "demonstrator")}
     robot_env = envs["robot"]
-    bc_inner = learner.config.adaptation_loss.kind == "bc"
+    bc_inner = learner.needs_actions
     results = {row: [] for row in ROWS}
     bar = tqdm(total=tasks * trials * len(ROWS), desc=f"evaluate {suite}", unit="trial")
     for i in range(tasks):

@@ -37,6 +37,11 @@ class MetaLearner(nn.Module):
         self.policy = DAMLPolicy(config.policy)
         self.adaptation_loss = AdaptationLoss(config.adaptation_loss, config.policy)
 
+    @property
+    def needs_actions(self) -> bool:
+        """Whether adaptation reads the demo's actions (the ``bc`` inner loss: robot demos only)."""
+        return self.config.adaptation_loss.kind == "bc"
+
     def params(self) -> tuple[Params, Params]:
         return dict(self.policy.named_parameters()), dict(self.adaptation_loss.named_parameters())
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -9,6 +11,7 @@ from ohil.config import DAMLConfig, to_dict
 from ohil.data.dataset import MetaBatchSampler, PrimitiveDataset
 from ohil.meta.adapt import AdaptConfig, Demo
 from ohil.meta.learner import MetaLearner, MetaLearnerConfig
+from ohil.meta.lstm import LSTMLearner, LSTMLearnerConfig
 from ohil.models.phase import images_to_tensor
 from ohil.models.policy import AdaptationLossConfig, PolicyConfig
 from ohil.train.phase import random_shift
@@ -61,12 +64,20 @@ class DAMLTrainable:
         dataset.require_robot()
         self.dataset, self.inner_demo, self.cfg, self.seed = dataset, inner_demo, cfg, seed
         torch.manual_seed(seed)
-        self.learner_cfg = learner_config(dataset, cfg)
-        self.model = MetaLearner(self.learner_cfg)
+        self.learner_cfg = self.build_config(dataset, cfg)
+        self.model = self.build_model(self.learner_cfg)
         self.sampler = MetaBatchSampler(dataset, cfg.meta_batch, inner_demo, cfg.frames, "train", seed)
         split = "valid" if dataset.subtasks("valid") else "train"
         val = MetaBatchSampler(dataset, cfg.meta_batch, inner_demo, cfg.frames, split, seed + 1)
         self.val_batches = [val.sample() for _ in range(val_batches)]
+
+    @staticmethod
+    def build_config(dataset: PrimitiveDataset, cfg: DAMLConfig):
+        return learner_config(dataset, cfg)
+
+    @staticmethod
+    def build_model(config):
+        return MetaLearner(config)
 
     def config(self) -> dict:
         return {
@@ -100,3 +111,21 @@ class DAMLTrainable:
                 with torch.no_grad():
                     post.append(float(outer_loss(model.policy, adapted, outer)[0]))
         return {"val_loss": float(np.mean(post)), "val_bc_pre_adaptation": float(np.mean(pre))}
+
+
+class LSTMTrainable(DAMLTrainable):
+    """The LSTM meta-learner baseline, trained on the same meta-batches with the same budget."""
+
+    kind = LSTMLearner.kind
+    find_unused_parameters = True  # the policy's inner heads are DAML's and stay unused here
+
+    def __init__(self, dataset: PrimitiveDataset, inner_demo: str, cfg: DAMLConfig, seed: int, val_batches: int = 4):
+        super().__init__(dataset, inner_demo, dataclasses.replace(cfg, inner_loss="linear"), seed, val_batches)
+
+    @staticmethod
+    def build_config(dataset: PrimitiveDataset, cfg: DAMLConfig):
+        return LSTMLearnerConfig(policy=learner_config(dataset, cfg).policy)
+
+    @staticmethod
+    def build_model(config):
+        return LSTMLearner(config)

@@ -1,0 +1,80 @@
+"""The paper's LSTM baseline: a recurrent meta-learner in the manner of Duan et al. (2017).
+
+Instead of a gradient step, an LSTM reads the demonstration's video (a conv encoder with
+spatial soft-argmax per frame, as the policy's) and its last state becomes a task
+embedding. The policy is DAML's network with the embedding in place of the learned
+bias-transformation vector (``fc_bias``), so both learners share the architecture, the
+meta-batches, the BC meta-objective and the evaluation harness: ``adapt_to`` returns the
+policy's parameters with ``fc_bias`` set to the embedding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+from torch.func import functional_call
+from torch.nn import functional as F
+
+from ohil.meta.adapt import Demo, Params, outer_loss
+from ohil.models.policy import DAMLPolicy, PolicyConfig, spatial_soft_argmax
+
+
+@dataclass
+class LSTMLearnerConfig:
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    hidden: int = 128
+    """LSTM width."""
+    pose_weight: float = 0.1
+    """Weight of the auxiliary final-pose loss (as DAML's)."""
+
+
+class LSTMLearner(nn.Module):
+    kind = "lstm"
+    needs_actions = False  # reads the demo's frames only, from either embodiment
+
+    def __init__(self, config: LSTMLearnerConfig):
+        super().__init__()
+        self.config = config
+        c = config.policy
+        self.policy = DAMLPolicy(c)
+        convs, norms, ch = [], [], 3
+        for _ in range(c.conv_layers):
+            convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=2, padding=c.kernel // 2))
+            norms.append(nn.GroupNorm(1, c.filters))
+            ch = c.filters
+        self.convs, self.norms = nn.ModuleList(convs), nn.ModuleList(norms)
+        self.lstm = nn.LSTM(2 * c.filters, config.hidden, batch_first=True)
+        self.embed = nn.Linear(config.hidden, c.bias_transform)
+
+    def embedding(self, demo: Demo) -> torch.Tensor:
+        """The task embedding (bias_transform,) of one demonstration's frames (T, 3, H, W)."""
+        x = demo.images
+        for conv, norm in zip(self.convs, self.norms, strict=True):
+            x = F.relu(norm(conv(x)))
+        _, (h, _) = self.lstm(spatial_soft_argmax(x)[None])
+        return self.embed(h[-1, 0])
+
+    def conditioned(self, demo: Demo) -> Params:
+        params = dict(self.policy.named_parameters())
+        params["fc_bias"] = self.embedding(demo)
+        return params
+
+    def forward(self, tasks: list[tuple[Demo, Demo]]):
+        """Mean BC (+ pose) loss on each outer robot demo, conditioned on the inner demo."""
+        total, bc_sum = 0.0, 0.0
+        for inner, outer in tasks:
+            bc, pose = outer_loss(self.policy, self.conditioned(inner), outer, self.config.pose_weight)
+            total = total + bc + pose
+            bc_sum += float(bc.detach())
+        return total / len(tasks), {"bc_post_adaptation": bc_sum / len(tasks)}
+
+    def adapt_to(self, demo: Demo) -> Params:
+        with torch.no_grad():
+            return {k: v.detach() for k, v in self.conditioned(demo).items()}
+
+    @torch.no_grad()
+    def act(self, params: Params, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        out, _ = functional_call(self.policy, params, (image, state))
+        return self.policy.actions(out).clamp(-1.0, 1.0)
