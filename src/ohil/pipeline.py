@@ -123,6 +123,8 @@ def stages(out: Path, cfg: PipelineConfig) -> list[Stage]:
                 "--inner-loss",
                 "bc",
                 "--first-order",
+                "--alpha",
+                "0.01",  # the learned loss's 0.05 is too large a step on BC (see the README)
                 "--preset",
                 p,
                 "--out",
