@@ -339,12 +339,18 @@ def markdown_table(results: list[dict]) -> str:
         cells = [_cell(r["methods"][m]) if m in r["methods"] else "n/a" for r in results]
         lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append("Success rate, 95% Wilson interval, (successes/trials). Failure stages of unsuccessful trials:")
+    lines.append("Success rate, 95% Wilson interval, (successes/trials). Failure stages of the unsuccessful trials:")
     lines.append("")
     for r in results:
         for m in methods:
             if m in r["methods"]:
-                f = r["methods"][m]["failures"]
-                text = ", ".join(f"{k} {v}" for k, v in f.items()) or "none"
-                lines.append(f"- {r['suite']} ({r['demo']} demo), {METHOD_LABELS[m]}: {text}")
+                row = r["methods"][m]
+                text = ", ".join(f"{k} {v}" for k, v in row["failures"].items()) or "none"
+                switches = ""
+                if m != "sliding-window":
+                    switches = (
+                        f"; switches by the phase predictor / by the step budget: "
+                        f"{row['phase_switches']} / {row['budget_switches']}"
+                    )
+                lines.append(f"- {r['suite']} ({r['demo']} demo), {METHOD_LABELS[m]}: {text}{switches}")
     return "\n".join(lines) + "\n"
