@@ -30,24 +30,25 @@ if [[ $STAGE == all || $STAGE == primitives ]]; then
   done
 fi
 
-compound() {  # suite demo policy
-  local suite=$1 demo=$2 policy=$3
+compound() {  # suite demo policy methods
+  local suite=$1 demo=$2 policy=$3 methods=$4
   $OHIL evaluate compound --data data/${suite}_test.h5 --validation data/${suite}_val.h5 --validation-tasks 3 \
     --policy $policy --lstm-policy $LSTM --demonstrator-phase $PD --robot-phase $PR \
-    --methods composition,sliding-window,lstm --demo $demo --eps $EPS --tasks $TASKS --trials $TRIALS \
+    --methods $methods --demo $demo --eps $EPS --tasks $TASKS --trials $TRIALS \
     --workers $WORKERS --preset default --out results/compound/${suite}_${demo}
 }
 
 if [[ $STAGE == all || $STAGE == compound-robot ]]; then
   # The paper's simulated Table 1: adapt from a robot demonstration (images and actions).
   for suite in order-fulfillment-1 order-fulfillment-2 order-fulfillment-3; do
-    compound $suite robot $DAML_ROBOT
+    compound $suite robot $DAML_ROBOT composition,sliding-window,lstm
   done
 fi
 if [[ $STAGE == all || $STAGE == compound-demonstrator ]]; then
-  # The paper's PR2 Table 2 setting: adapt from the demonstrator's video alone.
+  # The paper's PR2 Table 2 setting: adapt from the demonstrator's video alone. (The LSTM
+  # baseline was trained to read robot demos, so it runs in the robot-demo suites only.)
   for suite in order-fulfillment-1 order-fulfillment-2 serving-same serving-different; do
-    compound $suite demonstrator $DAML_DEMO
+    compound $suite demonstrator $DAML_DEMO composition,sliding-window
   done
 fi
 if compgen -G "results/compound/*/results.json" > /dev/null; then
