@@ -31,9 +31,10 @@ if [[ $STAGE == all || $STAGE == primitives ]]; then
 fi
 
 compound() {  # suite demo policy methods
-  local suite=$1 demo=$2 policy=$3 methods=$4
+  local suite=$1 demo=$2 policy=$3 methods=$4 lstm=()
+  [[ $methods == *lstm* ]] && lstm=(--lstm-policy $LSTM)
   $OHIL evaluate compound --data data/${suite}_test.h5 --validation data/${suite}_val.h5 --validation-tasks 3 \
-    --policy $policy --lstm-policy $LSTM --demonstrator-phase $PD --robot-phase $PR \
+    --policy $policy "${lstm[@]}" --demonstrator-phase $PD --robot-phase $PR \
     --methods $methods --demo $demo --eps $EPS --tasks $TASKS --trials $TRIALS \
     --workers $WORKERS --preset default --out results/compound/${suite}_${demo}
 }
