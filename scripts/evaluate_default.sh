@@ -7,7 +7,8 @@
 #   STAGE=primitives bash scripts/evaluate_default.sh
 #   STAGE=compound-robot bash scripts/evaluate_default.sh
 #   STAGE=compound-demonstrator bash scripts/evaluate_default.sh
-# TASKS, TRIALS and WORKERS override the protocol (10 tasks x 3 trials, 2 workers).
+# TASKS, TRIALS and WORKERS override the protocol (10 tasks x 3 trials, 2 workers); WINDOWS
+# and VAL_TASKS the sliding-window lengths tried on the validation set and its task count.
 set -euo pipefail
 OHIL=${OHIL:-ohil}
 TASKS=${TASKS:-10}
@@ -33,7 +34,8 @@ fi
 compound() {  # suite demo policy methods
   local suite=$1 demo=$2 policy=$3 methods=$4 lstm=()
   [[ $methods == *lstm* ]] && lstm=(--lstm-policy $LSTM)
-  $OHIL evaluate compound --data data/${suite}_test.h5 --validation data/${suite}_val.h5 --validation-tasks 3 \
+  $OHIL evaluate compound --data data/${suite}_test.h5 --validation data/${suite}_val.h5 \
+    --validation-tasks ${VAL_TASKS:-2} --windows ${WINDOWS:-10,30} \
     --policy $policy "${lstm[@]}" --demonstrator-phase $PD --robot-phase $PR \
     --methods $methods --demo $demo --eps $EPS --tasks $TASKS --trials $TRIALS \
     --workers $WORKERS --preset default --out results/compound/${suite}_${demo}
