@@ -486,7 +486,7 @@ def evaluate_primitives_cmd(
         _fail(str(err))
     save_json(out, {**origin, **result})
     for row in result["rows"].values():
-        if row["trials"]:
+        if row.get("trials"):
             lo, hi = row["wilson_95"]
             typer.echo(
                 f"adapted from {row['adapted_from']:12s} {row['success_rate']:6.1%} [{lo:.2f}, {hi:.2f}] "

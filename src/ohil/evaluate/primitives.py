@@ -116,6 +116,9 @@ def evaluate_primitives(
     bar.close()
     rows = {}
     for row, trials_ in results.items():
+        if row == "demonstrator" and bc_inner:
+            rows[row] = {"adapted_from": row, "not_applicable": "this policy adapts with BC on a demo's actions"}
+            continue
         n, s = len(trials_), sum(t["success"] for t in trials_)
         breakdown = {}
         for t in trials_:
