@@ -29,6 +29,8 @@ if [[ $STAGE == all || $STAGE == primitives ]]; then
     $OHIL evaluate primitives --policy $CK/$name.pt --suite pick-place --split test --tasks 20 --trials 3 \
       --videos results/primitive_videos/$name --out results/primitives_$name.json --preset default --threads 1
   done
+  $OHIL evaluate table results/primitives_daml_demonstrator_linear.json results/primitives_daml_robot_bc.json \
+    results/primitives_lstm_robot.json --out results/primitives_table.md > /dev/null
 fi
 
 compound() {  # suite demo policy methods

@@ -48,3 +48,16 @@ def test_bad_methods_are_named(tiny_compound):
         evaluate_compound(tiny_compound, ["oracle"], models, 1, 1, Settings())
     with pytest.raises(ValueError, match="--lstm-policy"):
         evaluate_compound(tiny_compound, ["lstm"], models, 1, 1, Settings())
+
+
+def test_primitive_table_marks_rows_a_policy_cannot_have():
+    from ohil.evaluate.primitives import markdown_table as primitive_table
+
+    row = {"trials": 60, "successes": 3, "success_rate": 0.05, "wilson_95": [0.017, 0.137], "failures": {"reach": 57}}
+    result = {
+        "checkpoint": "checkpoints/x.pt",
+        "training_step": 100,
+        "rows": {"demonstrator": {"not_applicable": "bc"}, "robot": row, "none": row},
+    }
+    line = primitive_table([result]).splitlines()[2]
+    assert line.startswith("| x.pt | 100 | n/a | 5.0% [1.7%, 13.7%] (3/60) |") and line.endswith("| reach 57 |")

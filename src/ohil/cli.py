@@ -565,24 +565,30 @@ def evaluate_compound_cmd(
 
 @evaluate_app.command("table")
 def evaluate_table_cmd(
-    results: Annotated[list[Path], typer.Argument(help="results.json files of `ohil evaluate compound`.")],
+    results: Annotated[
+        list[Path], typer.Argument(help="results.json of `ohil evaluate compound`, or JSON of `... primitives`.")
+    ],
     out: Annotated[Path, typer.Option(help="Markdown file to write.")],
 ) -> None:
-    """One paper-style table (methods x suites, Wilson intervals) from several compound evaluations."""
+    """A paper-style markdown table (Wilson intervals) from several evaluations of one kind."""
     import json
 
     from ohil.config import atomic_write_text
-    from ohil.evaluate.compound import markdown_table
+    from ohil.evaluate import compound, primitives
 
     loaded = []
     for p in results:
         try:
             r = json.loads(Path(p).read_text())
-            r["methods"]  # noqa: B018 - a KeyError names a file of the wrong kind
-        except (OSError, json.JSONDecodeError, KeyError) as err:
-            _fail(f"{p}: not a results.json of `ohil evaluate compound` ({err})")
+        except (OSError, json.JSONDecodeError) as err:
+            _fail(f"{p}: not a readable JSON file ({err})")
+        if "methods" not in r and "rows" not in r:
+            _fail(f"{p}: neither a compound (`methods`) nor a primitive (`rows`) evaluation")
         loaded.append(r)
-    text = markdown_table(loaded)
+    kinds = {"methods" in r for r in loaded}
+    if len(kinds) > 1:
+        _fail("pass either compound or primitive evaluations, not both")
+    text = compound.markdown_table(loaded) if kinds == {True} else primitives.markdown_table(loaded)
     revs = sorted({str(r.get("git_rev")) for r in loaded})
     text += f"\nWritten by `ohil evaluate table` from {', '.join(str(p) for p in results)} (revisions {revs}).\n"
     atomic_write_text(out, text)

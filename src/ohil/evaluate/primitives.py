@@ -145,3 +145,30 @@ def evaluate_primitives(
         "chance_level_pick_place": "about 1 / number of objects (3-5 here)",
         "rows": rows,
     }
+
+
+def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
+    """One row per policy: success [95% Wilson] of each adaptation source, and failure stages."""
+
+    def cell(row: dict) -> str:
+        if not row.get("trials"):
+            return "n/a"
+        lo, hi = row["wilson_95"]
+        return f"{row['success_rate']:.1%} [{lo:.1%}, {hi:.1%}] ({row['successes']}/{row['trials']})"
+
+    lines = [
+        "| policy | step | adapted from demonstrator video | adapted from robot demo | no adaptation "
+        "| failures (adapted from robot demo) |",
+        "|" + " --- |" * 6,
+    ]
+    for i, r in enumerate(results):
+        rows = r["rows"]
+        label = labels[i] if labels else Path(r["checkpoint"]).name
+        fails = ", ".join(
+            f"{k} {v}" for k, v in sorted(rows["robot"].get("failures", {}).items(), key=lambda kv: -kv[1])
+        )
+        lines.append(
+            f"| {label} | {r['training_step']} | {cell(rows['demonstrator'])} | {cell(rows['robot'])} "
+            f"| {cell(rows['none'])} | {fails or 'none'} |"
+        )
+    return "\n".join(lines) + "\n"
