@@ -254,6 +254,9 @@ def run(out: str | Path, cfg: PipelineConfig | None = None, echo=print) -> dict:
         log["stages"][stage.name] = {"command": text, "seconds": round(time.monotonic() - t0, 1)}
         atomic_write_text(out / "pipeline.json", json.dumps(log, indent=2) + "\n")
     log["wall_seconds_this_run"] = round(time.monotonic() - start, 1)
+    from ohil.provenance import provenance
+
+    log.update(provenance(cfg.seed, cfg.preset))
     atomic_write_text(out / "pipeline.json", json.dumps(log, indent=2) + "\n")
     report = write_report(out, cfg, todo, log)
     echo(f"report: {report}")
