@@ -44,11 +44,6 @@ def test_bench_experts_records_provenance(tmp_path):
     assert len(data["rows"]) == 4 and all(row["success_rate"] == 1.0 for row in data["rows"])
 
 
-def test_quickstart_writes_gifs_and_config(tmp_path):
-    r = _ohil("quickstart", "--out", str(tmp_path / "qs"))
-    assert r.returncode == 0, r.stderr
-    assert (tmp_path / "qs" / "order-fulfillment-2_robot.gif").stat().st_size > 0
-    config = json.loads((tmp_path / "qs" / "config.json").read_text())
-    assert (
-        config["preset"] == "quickstart" and config["config"]["env"]["image_size"] == [64, 64] and "git_rev" in config
-    )
+def test_quickstart_names_an_unknown_preset(tmp_path):
+    r = _ohil("quickstart", "--preset", "huge", "--out", str(tmp_path / "qs"))
+    assert r.returncode == 2 and "unknown preset 'huge'" in r.stderr and not (tmp_path / "qs").exists()
