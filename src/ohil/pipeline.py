@@ -49,177 +49,49 @@ class PipelineConfig:
     extra: dict = field(default_factory=dict)
 
 
+# fmt: off
 def stages(out: Path, cfg: PipelineConfig) -> list[Stage]:
-    d, r = out / "data", out / "runs"
-    p, common = cfg.preset, ["--seed", str(cfg.seed)]
+    d, r, p = out / "data", out / "runs", cfg.preset
+    common = ["--seed", str(cfg.seed)]
     train = d / "primitives_train.h5"
     test = d / f"{cfg.suite}_test.h5"
     threads = ["--threads", str(cfg.threads)]
+
+    def phase_stage(who: str) -> Stage:
+        run = r / f"phase_{who}"
+        args = ["train", "phase", "--data", str(train), "--embodiment", who, "--preset", p, "--out", str(run)]
+        return Stage(f"train the {who} phase predictor", [*args, *threads, *common], run / "summary.json",
+                     cfg.phase_minutes)
+
+    def segment_stage(who: str) -> Stage:
+        seg = out / "segments" / who
+        args = ["segment", str(test), "--phase", str(r / f"phase_{who}"), "--demo", f"task_000000/{who}",
+                "--out", str(seg), "--eps", str(cfg.eps)]
+        return Stage(f"segment the first {who} demonstration", args, seg / "segments.json")
+
+    generate = ["generate", "primitives", "--preset", p, "--split", "train", "--out", str(train)]
+    # The learned loss's alpha 0.05 is too large a step on BC gradients (see the README): 0.01.
+    daml = ["train", "daml", "--data", str(train), "--inner-demo", "robot", "--inner-loss", "bc", "--first-order",
+            "--alpha", "0.01", "--preset", p, "--out", str(r / "daml")]
+    compound = ["generate", "compound", "--suite", cfg.suite, "--split", "test", "--count", str(cfg.test_tasks),
+                "--preset", p, "--out", str(test)]
+    evaluate = ["evaluate", "compound", "--data", str(test), "--policy", str(r / "daml"),
+                "--demonstrator-phase", str(r / "phase_demonstrator"), "--robot-phase", str(r / "phase_robot"),
+                "--demo", "robot", "--tasks", str(cfg.test_tasks), "--trials", str(cfg.trials), "--eps", str(cfg.eps),
+                "--window", str(cfg.window), "--workers", str(cfg.workers), "--preset", p, "--out", str(out / "compound")]
     return [
-        Stage(
-            "generate primitive demonstrations",
-            [
-                "generate",
-                "primitives",
-                "--preset",
-                p,
-                "--split",
-                "train",
-                "--out",
-                str(train),
-                "--workers",
-                str(cfg.workers),
-                *common,
-            ],
-            train,
-        ),
-        Stage(
-            "train the demonstrator phase predictor",
-            [
-                "train",
-                "phase",
-                "--data",
-                str(train),
-                "--embodiment",
-                "demonstrator",
-                "--preset",
-                p,
-                "--out",
-                str(r / "phase_demonstrator"),
-                *threads,
-                *common,
-            ],
-            r / "phase_demonstrator" / "summary.json",
-            cfg.phase_minutes,
-        ),
-        Stage(
-            "train the robot phase predictor",
-            [
-                "train",
-                "phase",
-                "--data",
-                str(train),
-                "--embodiment",
-                "robot",
-                "--preset",
-                p,
-                "--out",
-                str(r / "phase_robot"),
-                *threads,
-                *common,
-            ],
-            r / "phase_robot" / "summary.json",
-            cfg.phase_minutes,
-        ),
-        Stage(
-            "meta-train DAML (adapting from robot demos, as the paper's simulated Table 1)",
-            [
-                "train",
-                "daml",
-                "--data",
-                str(train),
-                "--inner-demo",
-                "robot",
-                "--inner-loss",
-                "bc",
-                "--first-order",
-                "--alpha",
-                "0.01",  # the learned loss's 0.05 is too large a step on BC (see the README)
-                "--preset",
-                p,
-                "--out",
-                str(r / "daml"),
-                *threads,
-                *common,
-            ],
-            r / "daml" / "summary.json",
-            cfg.daml_minutes,
-        ),
-        Stage(
-            f"generate {cfg.suite} test demonstrations (held-out textures)",
-            [
-                "generate",
-                "compound",
-                "--suite",
-                cfg.suite,
-                "--split",
-                "test",
-                "--count",
-                str(cfg.test_tasks),
-                "--preset",
-                p,
-                "--out",
-                str(test),
-                *common,
-            ],
-            test,
-        ),
-        Stage(
-            "segment the first demonstrator video",
-            [
-                "segment",
-                str(test),
-                "--phase",
-                str(r / "phase_demonstrator"),
-                "--demo",
-                "task_000000/demonstrator",
-                "--out",
-                str(out / "segments" / "demonstrator"),
-                "--eps",
-                str(cfg.eps),
-            ],
-            out / "segments" / "demonstrator" / "segments.json",
-        ),
-        Stage(
-            "segment the first robot demonstration",
-            [
-                "segment",
-                str(test),
-                "--phase",
-                str(r / "phase_robot"),
-                "--demo",
-                "task_000000/robot",
-                "--out",
-                str(out / "segments" / "robot"),
-                "--eps",
-                str(cfg.eps),
-            ],
-            out / "segments" / "robot" / "segments.json",
-        ),
-        Stage(
-            "compose: one robot demonstration per task, new placements (Algorithm 1 vs sliding window)",
-            [
-                "evaluate",
-                "compound",
-                "--data",
-                str(test),
-                "--policy",
-                str(r / "daml"),
-                "--demonstrator-phase",
-                str(r / "phase_demonstrator"),
-                "--robot-phase",
-                str(r / "phase_robot"),
-                "--demo",
-                "robot",
-                "--tasks",
-                str(cfg.test_tasks),
-                "--trials",
-                str(cfg.trials),
-                "--eps",
-                str(cfg.eps),
-                "--window",
-                str(cfg.window),
-                "--workers",
-                str(cfg.workers),
-                "--preset",
-                p,
-                "--out",
-                str(out / "compound"),
-                *common,
-            ],
-            out / "compound" / "results.json",
-        ),
+        Stage("generate primitive demonstrations", [*generate, "--workers", str(cfg.workers), *common], train),
+        phase_stage("demonstrator"),
+        phase_stage("robot"),
+        Stage("meta-train DAML (adapting from robot demos, as the paper's simulated Table 1)",
+              [*daml, *threads, *common], r / "daml" / "summary.json", cfg.daml_minutes),
+        Stage(f"generate {cfg.suite} test demonstrations (held-out textures)", [*compound, *common], test),
+        segment_stage("demonstrator"),
+        segment_stage("robot"),
+        Stage("compose: one robot demonstration per task, new placements (Algorithm 1 vs sliding window)",
+              [*evaluate, *common], out / "compound" / "results.json"),
     ]
+# fmt: on
 
 
 def command_text(stage: Stage) -> str:
