@@ -53,7 +53,7 @@ fi
 if [[ $STAGE == all || $STAGE == compound-demonstrator ]]; then
   # The paper's PR2 Table 2 setting: adapt from the demonstrator's video alone. (The LSTM
   # baseline was trained to read robot demos, so it runs in the robot-demo suites only.)
-  for suite in order-fulfillment-1 order-fulfillment-2 serving-same serving-different; do
+  for suite in order-fulfillment-1 order-fulfillment-2 order-fulfillment-3 serving-same serving-different; do
     compound $suite demonstrator $DAML_DEMO composition,sliding-window
   done
 fi
