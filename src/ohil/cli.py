@@ -605,9 +605,17 @@ def _image_size(text: str) -> tuple[int, int]:
     return (parts[0], parts[-1])
 
 
-def _report_import(summary: dict, out: Path, origin: dict) -> None:
+def _run_import(out: Path, seed: int, run) -> None:
+    """``run(origin) -> summary`` with one-line errors, then the summary and its config file."""
     from ohil.config import save_json
+    from ohil.data.store import DataError
+    from ohil.provenance import provenance
 
+    origin = provenance(seed, None)
+    try:
+        summary = run(origin)
+    except (DataError, ValueError, KeyError) as err:
+        _fail(str(err))
     save_json(out.with_name(out.stem + ".config.json"), {**origin, "summary": summary})
     for item in summary.get("skipped", []):
         typer.secho(f"skipped {item['path']}: {item['reason']}", err=True, fg="yellow")
@@ -629,15 +637,9 @@ def import_videos_cmd(
 ) -> None:
     """Import a folder of primitive demonstration videos as a data set (phase labels t/T)."""
     from ohil.data.interop import import_videos
-    from ohil.data.store import DataError
-    from ohil.provenance import provenance
 
-    origin = provenance(seed, None)
-    try:
-        summary = import_videos(root, out, embodiment, _image_size(image_size), valid_fraction, seed, origin)
-    except (DataError, ValueError) as err:
-        _fail(str(err))
-    _report_import(summary, out, origin)
+    size = _image_size(image_size)
+    _run_import(out, seed, lambda origin: import_videos(root, out, embodiment, size, valid_fraction, seed, origin))
 
 
 @import_app.command("lerobot")
@@ -654,17 +656,13 @@ def import_lerobot_cmd(
 ) -> None:
     """Import a LeRobot v3 data set, cut at its per-frame subtask_index, as primitive demos."""
     from ohil.data.interop import import_lerobot
-    from ohil.data.store import DataError
-    from ohil.provenance import provenance
 
     if embodiment not in (None, "robot", "demonstrator"):
         _fail(f"--embodiment must be robot or demonstrator, got {embodiment!r}")
-    origin = provenance(seed, None)
-    try:
-        summary = import_lerobot(root, out, _image_size(image_size), camera, embodiment, valid_fraction, seed, origin)
-    except (DataError, ValueError, KeyError) as err:
-        _fail(str(err))
-    _report_import(summary, out, origin)
+    size = _image_size(image_size)
+    _run_import(
+        out, seed, lambda origin: import_lerobot(root, out, size, camera, embodiment, valid_fraction, seed, origin)
+    )
 
 
 @export_app.command("lerobot")

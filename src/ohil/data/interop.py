@@ -95,9 +95,8 @@ def write_primitive_store(
     names = sorted({d.subtask for d in demos})
     index = {n: i for i, n in enumerate(names)}
     if splits is None:
-        n_valid = round(valid_fraction * len(names)) if len(names) >= 2 else 0
-        if len(names) >= 2 and valid_fraction > 0:
-            n_valid = max(1, n_valid)
+        # At least one validation subtask when asked for any, never when there is only one.
+        n_valid = max(1, round(valid_fraction * len(names))) if len(names) >= 2 and valid_fraction > 0 else 0
         rng = np.random.default_rng(seed)
         valid = {names[i] for i in rng.choice(len(names), n_valid, replace=False)}
     else:
