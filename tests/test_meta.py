@@ -138,3 +138,53 @@ def test_overfit_one_meta_batch():
         value.backward()
         opt.step()
     assert float(value) < 0.2 * first
+
+
+def test_subgoal_pose_targets_are_the_pose_at_the_next_gripper_event():
+    states = torch.arange(7.0)[:, None].repeat(1, 4)  # state t is (t, t, t, t)
+    grip = torch.tensor([-1.0, -1, -1, 1, 1, -1, -1])  # close at frame 3, open at frame 5
+    actions = torch.cat([torch.zeros(7, 3), grip[:, None]], dim=1)
+    demo = Demo(torch.zeros(7, 3, 16, 16), states, actions)
+    from ohil.meta.adapt import pose_targets
+
+    sub = pose_targets(demo, 4, "subgoal")[:, 0]
+    torch.testing.assert_close(sub, torch.tensor([3.0, 3, 3, 5, 5, 6, 6]))
+    torch.testing.assert_close(pose_targets(demo, 3, "final"), states[-1:, :3].expand(7, 3))
+    # No gripper event (a push): the end, as the final target.
+    still = Demo(demo.images, states, torch.cat([torch.zeros(7, 3), -torch.ones(7, 1)], dim=1))
+    torch.testing.assert_close(pose_targets(still, 4, "subgoal"), pose_targets(still, 4, "final"))
+    with pytest.raises(ValueError, match="pose target"):
+        pose_targets(demo, 4, "middle")
+
+
+def test_learned_step_sizes_start_at_alpha_and_get_meta_gradients_in_first_order():
+    from ohil.meta.learner import MetaLearner, MetaLearnerConfig
+
+    tiny = _tiny()[0]
+    policy_cfg = tiny.config
+    fixed = MetaLearner(MetaLearnerConfig(policy_cfg, AdaptationLossConfig("bc"), AdaptConfig(alpha=0.02))).double()
+    learned = MetaLearner(
+        MetaLearnerConfig(
+            policy_cfg, AdaptationLossConfig("bc"), AdaptConfig(alpha=0.02, first_order=True, learn_alpha=True)
+        )
+    ).double()
+    fixed.policy.load_state_dict(tiny.state_dict())
+    learned.policy.load_state_dict(tiny.state_dict())
+    assert fixed.step_sizes() is None
+    sizes = learned.step_sizes()
+    assert set(sizes) == set(dict(learned.policy.named_parameters()))
+    torch.testing.assert_close(torch.stack(list(sizes.values())), torch.full((len(sizes),), 0.02))
+    # Starting at alpha, adaptation is the fixed-alpha one.
+    demo = _demo(seed=1)
+    a, b = fixed.adapt_to(demo), learned.adapt_to(demo)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k])
+    value, _ = learned([(demo, _demo(seed=2))])
+    value.backward()
+    # Every tensor the bc inner loss moves has its step size trained (the inner heads are
+    # not in that loss, so theirs are not).
+    for name in ("fc_bias", "image_bias", "convs.0.weight", "fcs.1.weight", "action_head.weight"):
+        g = learned.log_alpha[name.replace(".", "__")].grad
+        assert g is not None and float(g.abs()) > 0, name
+    with pytest.raises(ValueError, match="pose_target"):
+        MetaLearnerConfig(policy_cfg, pose_target="middle")

@@ -332,6 +332,14 @@ def train_daml(
         Optional[bool], typer.Option("--first-order/--second-order", help="Inner-step order.")
     ] = None,
     alpha: Annotated[Optional[float], typer.Option(help="Override the inner step size.")] = None,
+    learn_alpha: Annotated[
+        Optional[bool],
+        typer.Option("--learn-alpha/--fixed-alpha", help="Meta-learn one step size per tensor, from --alpha."),
+    ] = None,
+    pose_target: Annotated[
+        Optional[str], typer.Option(help="Auxiliary pose target: final (the paper's) or subgoal (next grasp/release).")
+    ] = None,
+    pose_weight: Annotated[Optional[float], typer.Option(help="Weight of the auxiliary pose loss.")] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
@@ -340,7 +348,14 @@ def train_daml(
     """Meta-train the DAML one-shot imitator (theta and the learned loss psi)."""
     from ohil.train.daml import DAMLTrainable
 
-    overrides = {"inner_loss": inner_loss, "first_order": first_order, "alpha": alpha}
+    overrides = {
+        "inner_loss": inner_loss,
+        "first_order": first_order,
+        "alpha": alpha,
+        "learn_alpha": learn_alpha,
+        "pose_target": pose_target,
+        "pose_weight": pose_weight,
+    }
     _train_meta(DAMLTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
 
 
@@ -351,6 +366,10 @@ def train_lstm(
     inner_demo: Annotated[str, typer.Option(help="Condition on demonstrator videos or robot demos.")] = "demonstrator",
     preset: Annotated[str, typer.Option(help="Same settings (steps, meta-batch, frames) as DAML's.")] = "default",
     steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
+    pose_target: Annotated[
+        Optional[str], typer.Option(help="Auxiliary pose target, as DAML's: final or subgoal.")
+    ] = None,
+    pose_weight: Annotated[Optional[float], typer.Option(help="Weight of the auxiliary pose loss.")] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
@@ -359,7 +378,8 @@ def train_lstm(
     """Train the LSTM meta-learner baseline (Duan et al.): an LSTM reads the demo video."""
     from ohil.train.daml import LSTMTrainable
 
-    _train_meta(LSTMTrainable, data, out, inner_demo, preset, steps, {}, resume, max_minutes, seed, threads)
+    overrides = {"pose_target": pose_target, "pose_weight": pose_weight}
+    _train_meta(LSTMTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
 
 
 def _train_meta(trainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads):

@@ -126,8 +126,19 @@ class DAMLConfig:
     """Validate and checkpoint every this many steps."""
     shift: int = 2
     """Random image shift in pixels (augmentation)."""
+    pose_target: str = "final"
+    """Auxiliary pose head's target: ``final`` (the paper's: the pose at the primitive's end)
+    or ``subgoal`` (the pose at the next grasp or release, then at the end)."""
+    pose_weight: float = 0.1
+    """Weight of the auxiliary pose loss (positions in metres: 0.1 makes it a small term)."""
+    learn_alpha: bool = False
+    """Meta-learn one inner step size per parameter tensor, starting at ``alpha``."""
 
     def __post_init__(self) -> None:
+        if self.pose_weight < 0:
+            raise ValueError(f"pose_weight must be non-negative, got {self.pose_weight}")
+        if self.pose_target not in ("final", "subgoal"):
+            raise ValueError(f"unknown pose_target {self.pose_target!r}; choose final or subgoal")
         if min(self.steps, self.meta_batch, self.frames, self.eval_every) < 1 or self.lr <= 0 or self.alpha < 0:
             raise ValueError("steps, meta_batch, frames, eval_every and lr must be positive")
         if self.inner_loss not in ("linear", "temporal", "bc"):

@@ -36,10 +36,13 @@ def load_learner(path):
             AdaptationLossConfig(**c["adaptation_loss"]),
             AdaptConfig(**c["adapt"]),
             c["pose_weight"],
+            c.get("pose_target", "final"),
         )
         learner = MetaLearner(cfg)
     elif ckpt["kind"] == LSTMLearner.kind:
-        learner = LSTMLearner(LSTMLearnerConfig(PolicyConfig(**c["policy"]), c["hidden"], c["pose_weight"]))
+        learner = LSTMLearner(
+            LSTMLearnerConfig(PolicyConfig(**c["policy"]), c["hidden"], c["pose_weight"], c.get("pose_target", "final"))
+        )
     else:
         raise CheckpointError(
             f"{ckpt['path']}: a {ckpt['kind']!r} checkpoint, but a one-shot policy is needed: pass a run of "

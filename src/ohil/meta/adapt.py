@@ -33,10 +33,15 @@ class AdaptConfig:
     """Elementwise gradient clip (0: none)."""
     first_order: bool = False
     """Drop second derivatives (about 3x cheaper on a CPU)."""
+    learn_alpha: bool = False
+    """Meta-learn one step size per parameter tensor (Meta-SGD per layer), starting at
+    ``alpha``; off in the paper. The learned sizes are meta-parameters like theta and psi."""
 
     def __post_init__(self) -> None:
         if self.steps < 0 or self.alpha < 0 or self.clip < 0:
             raise ValueError("steps, alpha and clip must be non-negative")
+        if self.learn_alpha and self.alpha <= 0:
+            raise ValueError("learn_alpha starts from alpha, which must then be positive")
 
 
 @dataclass
@@ -71,8 +76,19 @@ def bc_loss(policy: DAMLPolicy, action_output: torch.Tensor, actions: torch.Tens
     return F.cross_entropy(logits.reshape(-1, bins), target.reshape(-1))
 
 
-def inner_step(objective: Callable[[Params], torch.Tensor], params: Params, cfg: AdaptConfig) -> Params:
-    """``cfg.steps`` clipped gradient steps of size ``alpha`` on ``objective(params)``."""
+def inner_step(
+    objective: Callable[[Params], torch.Tensor],
+    params: Params,
+    cfg: AdaptConfig,
+    alphas: dict[str, torch.Tensor] | None = None,
+) -> Params:
+    """``cfg.steps`` clipped gradient steps of size ``alpha`` on ``objective(params)``.
+
+    ``alphas`` maps a parameter's name to its own (learned) step size; the others use
+    ``cfg.alpha``. A learned step size gets its meta-gradient in first order too: only the
+    step's direction is treated as a constant there.
+    """
+    alphas = alphas or {}
     names = [k for k, v in params.items() if v.requires_grad]
     for _ in range(cfg.steps):
         value = objective(params)
@@ -87,29 +103,60 @@ def inner_step(objective: Callable[[Params], torch.Tensor], params: Params, cfg:
                 g = g.detach()
             if cfg.clip:
                 g = g.clamp(-cfg.clip, cfg.clip)
-            new[k] = params[k] - cfg.alpha * g
+            new[k] = params[k] - alphas.get(k, cfg.alpha) * g
         params = new
     return params
 
 
 def adapt(
-    policy: DAMLPolicy, loss: AdaptationLoss, params: Params, psi: Params, demo: Demo, cfg: AdaptConfig
+    policy: DAMLPolicy,
+    loss: AdaptationLoss,
+    params: Params,
+    psi: Params,
+    demo: Demo,
+    cfg: AdaptConfig,
+    alphas: dict[str, torch.Tensor] | None = None,
 ) -> Params:
     """theta' = theta - alpha * clip(grad_theta L_psi(theta, demo)): the one inner loop."""
-    return inner_step(lambda p: adaptation_objective(policy, loss, p, psi, demo), params, cfg)
+    return inner_step(lambda p: adaptation_objective(policy, loss, p, psi, demo), params, cfg, alphas)
+
+
+POSE_TARGETS = ("final", "subgoal")
+
+
+def pose_targets(demo: Demo, dim: int, kind: str = "final") -> torch.Tensor:
+    """(T, dim) targets of the auxiliary pose head for a robot demo with states and actions.
+
+    ``final``: the end-effector pose at the END of the primitive, for every frame (the
+    authors' ``learn_final_eept``). ``subgoal``: the pose at the next gripper event (the
+    frame where the gripper command changes sign: a grasp or a release) or, after the last
+    one, at the end: for a pick that is first where the target object is, then where it
+    goes. Both read only the demo's own states and actions.
+    """
+    states = demo.states[:, :dim]
+    if kind == "final":
+        return states[-1:].expand_as(states)
+    if kind != "subgoal":
+        raise ValueError(f"unknown pose target {kind!r}; choose from {POSE_TARGETS}")
+    t = len(states)
+    grip = torch.sign(demo.actions[:, -1])
+    events = torch.nonzero(grip[1:] != grip[:-1]).flatten() + 1
+    events = torch.cat([events, events.new_tensor([t - 1])])
+    nxt = torch.searchsorted(events, torch.arange(t, device=events.device), right=True).clamp(max=len(events) - 1)
+    return states[events[nxt]]
 
 
 def outer_loss(
-    policy: DAMLPolicy, params: Params, demo: Demo, pose_weight: float = 0.1
+    policy: DAMLPolicy, params: Params, demo: Demo, pose_weight: float = 0.1, pose_target: str = "final"
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(BC loss on the robot demo, auxiliary pose loss) with the given parameters.
 
-    The pose head predicts, from every frame, the end-effector pose at the END of the
-    primitive (as the authors' ``learn_final_eept``): where this primitive is going.
+    The pose head predicts, from every frame, the end-effector pose that
+    :func:`pose_targets` names: where this primitive is going.
     """
     action_out, pose_out = functional_call(policy, params, (demo.images, demo.states))
-    final = demo.states[-1:, : pose_out.shape[-1]].expand_as(pose_out)
-    return bc_loss(policy, action_out, demo.actions), F.mse_loss(pose_out, final) * pose_weight
+    target = pose_targets(demo, pose_out.shape[-1], pose_target)
+    return bc_loss(policy, action_out, demo.actions), F.mse_loss(pose_out, target) * pose_weight
 
 
 def meta_objective(
@@ -120,12 +167,14 @@ def meta_objective(
     tasks: list[tuple[Demo, Demo]],
     cfg: AdaptConfig,
     pose_weight: float = 0.1,
+    pose_target: str = "final",
+    alphas: dict[str, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """Mean over tasks of BC(adapt(theta, inner demo), outer robot demo) (+ pose loss)."""
     total, bc_post = 0.0, 0.0
     for inner, outer in tasks:
-        adapted = adapt(policy, loss, params, psi, inner, cfg)
-        bc, pose = outer_loss(policy, adapted, outer, pose_weight)
+        adapted = adapt(policy, loss, params, psi, inner, cfg, alphas)
+        bc, pose = outer_loss(policy, adapted, outer, pose_weight, pose_target)
         total = total + bc + pose
         bc_post += float(bc.detach())
     n = len(tasks)

@@ -7,13 +7,14 @@ are cached and every control step is a plain forward pass).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import torch
 from torch import nn
 from torch.func import functional_call
 
-from ohil.meta.adapt import AdaptConfig, Demo, Params, adapt, meta_objective
+from ohil.meta.adapt import POSE_TARGETS, AdaptConfig, Demo, Params, adapt, meta_objective
 from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig
 
 
@@ -25,7 +26,14 @@ class MetaLearnerConfig:
     adaptation_loss: AdaptationLossConfig = field(default_factory=AdaptationLossConfig)
     adapt: AdaptConfig = field(default_factory=AdaptConfig)
     pose_weight: float = 0.1
-    """Weight of the auxiliary final-pose loss in the meta-objective."""
+    """Weight of the auxiliary pose loss in the meta-objective."""
+    pose_target: str = "final"
+    """What the auxiliary pose head predicts: ``final`` (the pose at the primitive's end, the
+    paper's) or ``subgoal`` (the pose at the next grasp or release, then at the end)."""
+
+    def __post_init__(self) -> None:
+        if self.pose_target not in POSE_TARGETS:
+            raise ValueError(f"unknown pose_target {self.pose_target!r}; choose from {POSE_TARGETS}")
 
 
 class MetaLearner(nn.Module):
@@ -36,6 +44,12 @@ class MetaLearner(nn.Module):
         self.config = config
         self.policy = DAMLPolicy(config.policy)
         self.adaptation_loss = AdaptationLoss(config.adaptation_loss, config.policy)
+        if config.adapt.learn_alpha:
+            # One log step size per policy tensor ("." is not allowed in a ParameterDict key).
+            start = math.log(config.adapt.alpha)
+            self.log_alpha = nn.ParameterDict(
+                {_key(k): nn.Parameter(torch.tensor(start)) for k, _ in self.policy.named_parameters()}
+            )
 
     @property
     def needs_actions(self) -> bool:
@@ -45,17 +59,32 @@ class MetaLearner(nn.Module):
     def params(self) -> tuple[Params, Params]:
         return dict(self.policy.named_parameters()), dict(self.adaptation_loss.named_parameters())
 
+    def step_sizes(self) -> dict[str, torch.Tensor] | None:
+        """The learned per-tensor step sizes by policy parameter name (None: ``alpha`` for all)."""
+        if not self.config.adapt.learn_alpha:
+            return None
+        return {k: self.log_alpha[_key(k)].exp() for k, _ in self.policy.named_parameters()}
+
     def forward(self, tasks: list[tuple[Demo, Demo]]):
         theta, psi = self.params()
+        c = self.config
         return meta_objective(
-            self.policy, self.adaptation_loss, theta, psi, tasks, self.config.adapt, self.config.pose_weight
+            self.policy,
+            self.adaptation_loss,
+            theta,
+            psi,
+            tasks,
+            c.adapt,
+            c.pose_weight,
+            c.pose_target,
+            self.step_sizes(),
         )
 
     def adapt_to(self, demo: Demo) -> Params:
         """Adapted policy parameters for one demonstration (detached: ready to cache)."""
         theta, psi = self.params()
         with torch.enable_grad():
-            adapted = adapt(self.policy, self.adaptation_loss, theta, psi, demo, self.config.adapt)
+            adapted = adapt(self.policy, self.adaptation_loss, theta, psi, demo, self.config.adapt, self.step_sizes())
         return {k: v.detach() for k, v in adapted.items()}
 
     @torch.no_grad()
@@ -63,3 +92,7 @@ class MetaLearner(nn.Module):
         """Actions (N, A) in [-1, 1] for images (N, 3, H, W) and states (N, S) under ``params``."""
         out, _ = functional_call(self.policy, params, (image, state))
         return self.policy.actions(out).clamp(-1.0, 1.0)
+
+
+def _key(name: str) -> str:
+    return name.replace(".", "__")

@@ -27,7 +27,9 @@ class LSTMLearnerConfig:
     hidden: int = 128
     """LSTM width."""
     pose_weight: float = 0.1
-    """Weight of the auxiliary final-pose loss (as DAML's)."""
+    """Weight of the auxiliary pose loss (as DAML's)."""
+    pose_target: str = "final"
+    """What the pose head predicts (as DAML's): final or subgoal."""
 
 
 class LSTMLearner(nn.Module):
@@ -65,7 +67,9 @@ class LSTMLearner(nn.Module):
         """Mean BC (+ pose) loss on each outer robot demo, conditioned on the inner demo."""
         total, bc_sum = 0.0, 0.0
         for inner, outer in tasks:
-            bc, pose = outer_loss(self.policy, self.conditioned(inner), outer, self.config.pose_weight)
+            bc, pose = outer_loss(
+                self.policy, self.conditioned(inner), outer, self.config.pose_weight, self.config.pose_target
+            )
             total = total + bc + pose
             bc_sum += float(bc.detach())
         return total / len(tasks), {"bc_post_adaptation": bc_sum / len(tasks)}

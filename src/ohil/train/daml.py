@@ -28,7 +28,9 @@ def learner_config(dataset: PrimitiveDataset, cfg: DAMLConfig) -> MetaLearnerCon
             pose_dim=min(PolicyConfig.pose_dim, dataset.state_dim),
         ),
         adaptation_loss=AdaptationLossConfig(cfg.inner_loss),
-        adapt=AdaptConfig(alpha=cfg.alpha, first_order=cfg.first_order),
+        adapt=AdaptConfig(alpha=cfg.alpha, first_order=cfg.first_order, learn_alpha=cfg.learn_alpha),
+        pose_weight=cfg.pose_weight,
+        pose_target=cfg.pose_target,
     )
 
 
@@ -124,7 +126,9 @@ class LSTMTrainable(DAMLTrainable):
 
     @staticmethod
     def build_config(dataset: PrimitiveDataset, cfg: DAMLConfig):
-        return LSTMLearnerConfig(policy=learner_config(dataset, cfg).policy)
+        return LSTMLearnerConfig(
+            policy=learner_config(dataset, cfg).policy, pose_weight=cfg.pose_weight, pose_target=cfg.pose_target
+        )
 
     @staticmethod
     def build_model(config):
