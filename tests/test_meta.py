@@ -188,3 +188,14 @@ def test_learned_step_sizes_start_at_alpha_and_get_meta_gradients_in_first_order
         assert g is not None and float(g.abs()) > 0, name
     with pytest.raises(ValueError, match="pose_target"):
         MetaLearnerConfig(policy_cfg, pose_target="middle")
+
+
+def test_conv_strides_set_the_feature_map_size_and_are_checked():
+    cfg = PolicyConfig(image_size=(16, 16), filters=4, conv_layers=2, hidden=8, fc_layers=2, strides=[2, 1])
+    assert cfg.strides == (2, 1) and PolicyConfig(conv_layers=3).strides == (2, 2, 2)
+    policy = DAMLPolicy(cfg).double()
+    assert [c.stride for c in policy.convs] == [(2, 2), (1, 1)]
+    out, pose = policy(_demo().images, _demo().states)
+    assert out.shape == (5, 4) and pose.shape == (5, 4)
+    with pytest.raises(ValueError, match="one positive stride per conv layer"):
+        PolicyConfig(conv_layers=4, strides=(2, 2))

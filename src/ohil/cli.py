@@ -35,6 +35,16 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+def _int_list(text: str | None, option: str) -> tuple[int, ...] | None:
+    """``"2,2,1,1"`` -> (2, 2, 1, 1); a clear error for anything else."""
+    if text is None:
+        return None
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        _fail(f"{option} takes comma-separated integers such as 2,2,1,1, got {text!r}")
+
+
 def _render_episode(env_name: str, embodiment: str, seed: int, out: Path, size: int, split: str) -> dict:
     from ohil import sim
     from ohil.experts import run_expert
@@ -340,6 +350,9 @@ def train_daml(
         Optional[str], typer.Option(help="Auxiliary pose target: final (the paper's) or subgoal (next grasp/release).")
     ] = None,
     pose_weight: Annotated[Optional[float], typer.Option(help="Weight of the auxiliary pose loss.")] = None,
+    conv_strides: Annotated[
+        Optional[str], typer.Option(help="Conv strides, one per layer, e.g. 2,2,1,1 (default: 2 each).")
+    ] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
@@ -355,6 +368,7 @@ def train_daml(
         "learn_alpha": learn_alpha,
         "pose_target": pose_target,
         "pose_weight": pose_weight,
+        "conv_strides": _int_list(conv_strides, "--conv-strides"),
     }
     _train_meta(DAMLTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
 
@@ -370,6 +384,9 @@ def train_lstm(
         Optional[str], typer.Option(help="Auxiliary pose target, as DAML's: final or subgoal.")
     ] = None,
     pose_weight: Annotated[Optional[float], typer.Option(help="Weight of the auxiliary pose loss.")] = None,
+    conv_strides: Annotated[
+        Optional[str], typer.Option(help="Conv strides, one per layer, e.g. 2,2,1,1 (default: 2 each).")
+    ] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
@@ -378,7 +395,11 @@ def train_lstm(
     """Train the LSTM meta-learner baseline (Duan et al.): an LSTM reads the demo video."""
     from ohil.train.daml import LSTMTrainable
 
-    overrides = {"pose_target": pose_target, "pose_weight": pose_weight}
+    overrides = {
+        "pose_target": pose_target,
+        "pose_weight": pose_weight,
+        "conv_strides": _int_list(conv_strides, "--conv-strides"),
+    }
     _train_meta(LSTMTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
 
 

@@ -133,6 +133,8 @@ class DAMLConfig:
     """Weight of the auxiliary pose loss (positions in metres: 0.1 makes it a small term)."""
     learn_alpha: bool = False
     """Meta-learn one inner step size per parameter tensor, starting at ``alpha``."""
+    conv_strides: tuple[int, ...] | None = None
+    """The policy's conv strides, one per layer; None: 2 everywhere (the paper's)."""
 
     def __post_init__(self) -> None:
         if self.pose_weight < 0:

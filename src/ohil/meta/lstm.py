@@ -42,8 +42,8 @@ class LSTMLearner(nn.Module):
         c = config.policy
         self.policy = DAMLPolicy(c)
         convs, norms, ch = [], [], 3
-        for _ in range(c.conv_layers):
-            convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=2, padding=c.kernel // 2))
+        for stride in c.strides:
+            convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=stride, padding=c.kernel // 2))
             norms.append(nn.GroupNorm(1, c.filters))
             ch = c.filters
         self.convs, self.norms = nn.ModuleList(convs), nn.ModuleList(norms)

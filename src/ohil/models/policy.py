@@ -1,7 +1,7 @@
 """The DAML visuomotor policy and the learned adaptation loss L_psi.
 
 Policy (the paper's simulated network, numbers from the authors' code): 4 conv layers of
-24 5x5 filters with stride 2, layer norm and ReLU; a spatial soft-argmax turns each of the
+24 5x5 filters with stride 2 (configurable), layer norm and ReLU; a spatial soft-argmax turns each of the
 24 feature maps into an expected (x, y) image position; the 48 feature points are joined
 with the robot state and a learned bias-transformation vector and go through 3 fully
 connected layers of 200 units. Heads: the action and, as an auxiliary output, the
@@ -44,11 +44,21 @@ class PolicyConfig:
     """Size of the learned vector appended to the fully connected input."""
     bias_channels: int = 2
     """Learned constant channels appended to the image."""
+    strides: tuple[int, ...] | None = None
+    """Stride of each conv layer; None: 2 for every layer (the paper's). At 64x64 four
+    stride-2 layers leave 4x4 feature maps for the soft-argmax; (2, 2, 1, 1) keeps 16x16."""
     action_bins: int = 0
     """0: continuous actions (MSE); > 0: each dimension discretised into this many bins."""
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
+        if self.strides is None:
+            self.strides = (2,) * self.conv_layers
+        self.strides = tuple(int(s) for s in self.strides)
+        if len(self.strides) != self.conv_layers or min(self.strides) < 1:
+            raise ValueError(
+                f"strides must give one positive stride per conv layer ({self.conv_layers}), got {self.strides}"
+            )
         if min(self.action_dim, self.state_dim, self.filters, self.conv_layers, self.hidden, self.fc_layers) < 1:
             raise ValueError("policy sizes must be positive")
         if self.action_bins == 1 or self.action_bins < 0:
@@ -76,8 +86,8 @@ class DAMLPolicy(nn.Module):
         self.config = c = config or PolicyConfig()
         self.image_bias = nn.Parameter(torch.zeros(c.bias_channels, 1, 1))
         convs, norms, ch = [], [], 3 + c.bias_channels
-        for _ in range(c.conv_layers):
-            convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=2, padding=c.kernel // 2))
+        for stride in c.strides:
+            convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=stride, padding=c.kernel // 2))
             norms.append(nn.GroupNorm(1, c.filters))  # layer norm over (C, H, W)
             ch = c.filters
         self.convs, self.norms = nn.ModuleList(convs), nn.ModuleList(norms)

@@ -26,6 +26,7 @@ def learner_config(dataset: PrimitiveDataset, cfg: DAMLConfig) -> MetaLearnerCon
             state_dim=dataset.state_dim,
             # The auxiliary head predicts the final pose: the state's first (up to 4) entries.
             pose_dim=min(PolicyConfig.pose_dim, dataset.state_dim),
+            strides=cfg.conv_strides,
         ),
         adaptation_loss=AdaptationLossConfig(cfg.inner_loss),
         adapt=AdaptConfig(alpha=cfg.alpha, first_order=cfg.first_order, learn_alpha=cfg.learn_alpha),
