@@ -76,18 +76,12 @@ def compound_units(suite: str, count: int, split: str, seed: int) -> list[Unit]:
 
 
 # ------------------------------------------------------------------ one unit
-_ENVS: dict = {}
-
-
 def _env(name: str, job: Job, embodiment: str):
     from ohil import sim
 
-    key = (name, embodiment, json.dumps(job.env_config, sort_keys=True))
-    if key not in _ENVS:
-        cfg = {**job.env_config, "embodiment": embodiment, "texture_split": job.texture_split}
-        cfg.pop("render_size", None)
-        _ENVS[key] = sim.make(name, **cfg)
-    return _ENVS[key]
+    cfg = {**job.env_config, "embodiment": embodiment, "texture_split": job.texture_split}
+    cfg.pop("render_size", None)
+    return sim.cached_make(name, **cfg)
 
 
 def _successful_episodes(env, spec, base_seed: int, code: int, count: int):

@@ -24,16 +24,11 @@ def _run(job: tuple[str, str, str, int]) -> tuple[str, str, str, int, bool, list
     from ohil.experts import run_expert
 
     name, embodiment, split, seed = job
-    env = _ENV_CACHE.get((name, embodiment, split))
-    if env is None:
-        env = _ENV_CACHE[(name, embodiment, split)] = sim.make(name, embodiment=embodiment, texture_split=split)
+    env = sim.cached_make(name, embodiment=embodiment, texture_split=split)
     ep = run_expert(env, seed=seed, render=False)
     lengths = [b - a for a, b in ep.boundaries]
     failure = {k: ep.info[k] for k in ("primitive_index", "primitive_success", "wrong_objects")}
     return name, embodiment, split, seed, ep.success, lengths, failure
-
-
-_ENV_CACHE: dict = {}
 
 
 def bench_experts(envs: list[str], episodes: int, seed: int = 0, workers: int = 1) -> dict:

@@ -13,6 +13,7 @@ from ohil.sim.rendering import select_gl_backend
 
 select_gl_backend()
 
+import json  # noqa: E402
 from functools import partial  # noqa: E402
 
 from ohil.config import EnvConfig  # noqa: E402
@@ -46,4 +47,19 @@ def make(name: str, render_mode: str | None = "rgb_array", **options) -> Tableto
     return TabletopEnv(ENVS[name], config, render_mode=render_mode)
 
 
-__all__ = ["ENVS", "PRIMITIVE_ENVS", "COMPOUND_ENVS", "TabletopEnv", "make", "EnvConfig"]
+_CACHE: dict[str, TabletopEnv] = {}
+
+
+def cached_make(name: str, **options) -> TabletopEnv:
+    """:func:`make`, but one env per (name, options) and process, kept for reuse.
+
+    For worker processes that run many episodes: making an env compiles the scene and opens
+    a renderer, which costs far more than a reset. Callers reset before every use.
+    """
+    key = json.dumps([name, options], sort_keys=True, default=list)
+    if key not in _CACHE:
+        _CACHE[key] = make(name, **options)
+    return _CACHE[key]
+
+
+__all__ = ["ENVS", "PRIMITIVE_ENVS", "COMPOUND_ENVS", "TabletopEnv", "make", "cached_make", "EnvConfig"]
