@@ -67,6 +67,10 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
     prim = json.loads((tmp_path / "prim.json").read_text())
     assert {"command", "git_rev", "seed", "preset"} <= set(prim)
     assert set(prim["rows"]) == {"demonstrator", "robot", "none"} and prim["rows"]["robot"]["trials"] == 1
+    # The open-loop error: one value per action dimension, against the expert's actions.
+    robot = prim["rows"]["robot"]
+    assert len(robot["open_loop_mse_per_action_dim"]) == 4 and len(prim["expert_action_variance_per_dim"]) == 4
+    assert all(v >= 0 for v in robot["open_loop_mse_per_action_dim"])
     assert any(p.suffix == ".gif" for p in (tmp_path / "pv").iterdir())
     _ohil("train", "lstm", "--data", tiny, "--preset", "tiny", "--out", tmp_path / "lstm", "--steps", 2)
     _ohil(

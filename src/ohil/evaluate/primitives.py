@@ -75,6 +75,7 @@ def evaluate_primitives(
     bc_inner = learner.needs_actions
     results = {row: [] for row in ROWS}
     bar = tqdm(total=tasks * trials * len(ROWS), desc=f"evaluate {suite}", unit="trial")
+    all_refs = []
     for i in range(tasks):
         task_seed = derive_seed(seed, EVAL_STREAM, i)
         spec = sim.ENVS[suite](np.random.default_rng(task_seed), split)
@@ -87,11 +88,20 @@ def evaluate_primitives(
             "none": dict(learner.policy.named_parameters()),
         }
         budget = 3 * max(len(d.images) for d in demos.values())
+        # The robot expert from each trial's own placement: the actions the rollout should take,
+        # for the open-loop error (which separates "which object" from closed-loop control).
+        references = [
+            demo_tensors(run_expert(robot_env, derive_seed(task_seed, 2, k), options={"task": spec}), True)
+            for k in range(trials)
+        ]
+        all_refs += references
         for row in ROWS:
             for k in range(trials):
                 if params[row] is None:
                     bar.update()
                     continue
+                ref = references[k]
+                open_loop = ((learner.act(params[row], ref.images, ref.states) - ref.actions) ** 2).mean(0)
                 obs, info = robot_env.reset(seed=derive_seed(task_seed, 2, k), options={"task": spec})
                 primitive = spec.primitives[0]
                 watch, frames = StageWatch(), [obs["image"]]
@@ -111,6 +121,7 @@ def evaluate_primitives(
                         "success": bool(info["success"]),
                         "failure": failure,
                         "steps": len(frames) - 1,
+                        "open_loop_mse": [round(float(v), 6) for v in open_loop],
                     }
                 )
                 if video_dir is not None and i < videos and k == 0:
@@ -134,6 +145,9 @@ def evaluate_primitives(
             "success_rate": s / n if n else None,
             "wilson_95": wilson(s, n),
             "failures": breakdown,
+            "open_loop_mse_per_action_dim": np.mean([t["open_loop_mse"] for t in trials_], 0).round(6).tolist()
+            if trials_
+            else None,
             "per_trial": trials_,
         }
     for env in envs.values():
@@ -146,6 +160,12 @@ def evaluate_primitives(
         "checkpoint": learner.checkpoint_path,
         "training_step": ckpt["step"],
         "chance_level_pick_place": "about 1 / number of objects (3-5 here)",
+        "open_loop_mse": "per action dimension, the row's actions against the robot expert's from each "
+        "trial's placement (no rollout): the lateral dimensions show whether the target was identified",
+        "expert_action_variance_per_dim": torch.cat([r.actions for r in all_refs])
+        .var(0, unbiased=False)
+        .round(decimals=6)
+        .tolist(),
         "rows": rows,
     }
 
@@ -159,10 +179,14 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
         lo, hi = row["wilson_95"]
         return f"{row['success_rate']:.1%} [{lo:.1%}, {hi:.1%}] ({row['successes']}/{row['trials']})"
 
+    def mse(row: dict) -> str:
+        values = row.get("open_loop_mse_per_action_dim")
+        return "-" if not values else " ".join(f"{v:.3f}" for v in values)
+
     lines = [
         "| policy | step | adapted from demonstrator video | adapted from robot demo | no adaptation "
-        "| failures (adapted from robot demo) |",
-        "|" + " --- |" * 6,
+        "| failures (adapted from robot demo) | open-loop MSE per action dim, robot demo / none |",
+        "|" + " --- |" * 7,
     ]
     for i, r in enumerate(results):
         rows = r["rows"]
@@ -172,6 +196,6 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
         )
         lines.append(
             f"| {label} | {r['training_step']} | {cell(rows['demonstrator'])} | {cell(rows['robot'])} "
-            f"| {cell(rows['none'])} | {fails or 'none'} |"
+            f"| {cell(rows['none'])} | {fails or 'none'} | {mse(rows['robot'])} / {mse(rows['none'])} |"
         )
     return "\n".join(lines) + "\n"
