@@ -72,6 +72,7 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
     assert len(robot["open_loop_mse_per_action_dim"]) == 4 and len(prim["expert_action_variance_per_dim"]) == 4
     assert all(v >= 0 for v in robot["open_loop_mse_per_action_dim"])
     assert any(p.suffix == ".gif" for p in (tmp_path / "pv").iterdir())
+    assert any(p.name.endswith("_actions.png") for p in (tmp_path / "pv").iterdir())
     _ohil("train", "lstm", "--data", tiny, "--preset", "tiny", "--out", tmp_path / "lstm", "--steps", 2)
     _ohil(
         "evaluate",

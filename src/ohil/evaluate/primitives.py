@@ -95,6 +95,18 @@ def evaluate_primitives(
             for k in range(trials)
         ]
         all_refs += references
+        if video_dir is not None and i < videos:
+            traces = {
+                row: learner.act(p, references[0].images, references[0].states).numpy()
+                for row, p in params.items()
+                if p is not None
+            }
+            plot_action_traces(
+                references[0].actions.numpy(),
+                traces,
+                Path(video_dir) / f"{suite}_task{i:02d}_actions.png",
+                f"{suite} task {i} ({len(spec.objects)} objects): actions on trial 0's placement, no rollout",
+            )
         for row in ROWS:
             for k in range(trials):
                 if params[row] is None:
@@ -168,6 +180,40 @@ def evaluate_primitives(
         .tolist(),
         "rows": rows,
     }
+
+
+def plot_action_traces(expert: np.ndarray, traces: dict[str, np.ndarray], path: Path, title: str) -> None:
+    """One panel per action dimension: the expert's actions and each row's, frame by frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    dims = expert.shape[1]
+    names = ["dx", "dy", "dz", "gripper"] if dims == 4 else [f"a{k}" for k in range(dims)]
+    fig, axes = plt.subplots(1, dims, figsize=(3.2 * dims, 2.6), dpi=100, squeeze=False)
+    for d, ax in enumerate(axes[0]):
+        ax.plot(expert[:, d], color="black", lw=2, label="expert")
+        for row, style in (("robot", "tab:blue"), ("demonstrator", "tab:green"), ("none", "tab:red")):
+            if row in traces:
+                ax.plot(
+                    traces[row][:, d],
+                    color=style,
+                    lw=1.2,
+                    ls="--" if row == "none" else "-",
+                    label="no adaptation" if row == "none" else f"adapted from {row}",
+                )
+        ax.set_title(names[d], fontsize=9)
+        ax.set_xlabel("frame", fontsize=8)
+        ax.set_ylim(-1.1, 1.1)
+    axes[0][0].legend(fontsize=6)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(path)
 
 
 def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
