@@ -342,6 +342,9 @@ def train_daml(
         Optional[bool], typer.Option("--first-order/--second-order", help="Inner-step order.")
     ] = None,
     alpha: Annotated[Optional[float], typer.Option(help="Override the inner step size.")] = None,
+    same_demo_steps: Annotated[
+        Optional[int], typer.Option(help="Warm-up steps that adapt on the scored robot demo itself.")
+    ] = None,
     learn_alpha: Annotated[
         Optional[bool],
         typer.Option("--learn-alpha/--fixed-alpha", help="Meta-learn one step size per tensor, from --alpha."),
@@ -366,6 +369,7 @@ def train_daml(
         "first_order": first_order,
         "alpha": alpha,
         "learn_alpha": learn_alpha,
+        "same_demo_steps": same_demo_steps,
         "pose_target": pose_target,
         "pose_weight": pose_weight,
         "conv_strides": _int_list(conv_strides, "--conv-strides"),

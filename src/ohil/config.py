@@ -135,8 +135,14 @@ class DAMLConfig:
     """Meta-learn one inner step size per parameter tensor, starting at ``alpha``."""
     conv_strides: tuple[int, ...] | None = None
     """The policy's conv strides, one per layer; None: 2 everywhere (the paper's)."""
+    same_demo_steps: int = 0
+    """Warm-up: for this many first steps adapt on the scored robot demo itself (robot inner
+    demos only), so adaptation learns to carry a demo's motion before it must carry the
+    task to a new placement."""
 
     def __post_init__(self) -> None:
+        if self.same_demo_steps < 0:
+            raise ValueError(f"same_demo_steps must be non-negative, got {self.same_demo_steps}")
         if self.pose_weight < 0:
             raise ValueError(f"pose_weight must be non-negative, got {self.pose_weight}")
         if self.pose_target not in ("final", "subgoal"):
