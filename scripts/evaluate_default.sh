@@ -24,14 +24,16 @@ LSTM=$CK/lstm_robot.pt
 EPS=0.08  # chosen on validation videos by `ohil evaluate segmentation` (results/segmentation.json)
 
 if [[ $STAGE == all || $STAGE == primitives ]]; then
-  for name in daml_robot_bc daml_demonstrator_linear lstm_robot daml_robot_bc_6000 lstm_robot_6000; do
+  PRIMS="daml_robot_bc daml_demonstrator_linear lstm_robot daml_robot_bc_6000 lstm_robot_6000
+    daml_robot_bc_subgoal_strided"
+  for name in $PRIMS; do
     [[ -f results/primitives_$name.json ]] && continue  # delete it to measure again
     $OHIL evaluate primitives --policy $CK/$name.pt --suite pick-place --split test --tasks 20 --trials 3 \
       --videos results/primitive_videos/$name --out results/primitives_$name.json --preset default --threads 1
   done
-  $OHIL evaluate table results/primitives_daml_demonstrator_linear.json results/primitives_daml_robot_bc.json \
-    results/primitives_lstm_robot.json results/primitives_daml_robot_bc_6000.json results/primitives_lstm_robot_6000.json \
-    --out results/primitives_table.md > /dev/null
+  tables=()
+  for name in $PRIMS; do tables+=(results/primitives_$name.json); done
+  $OHIL evaluate table "${tables[@]}" --out results/primitives_table.md > /dev/null
 fi
 
 compound() {  # suite demo policy methods

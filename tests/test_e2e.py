@@ -73,6 +73,29 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
     assert all(v >= 0 for v in robot["open_loop_mse_per_action_dim"])
     assert any(p.suffix == ".gif" for p in (tmp_path / "pv").iterdir())
     assert any(p.name.endswith("_actions.png") for p in (tmp_path / "pv").iterdir())
+    # What adaptation can carry: zero inner steps must be exactly no adaptation.
+    cap_json = tmp_path / "capacity.json"
+    _ohil(
+        "evaluate",
+        "adaptation",
+        "--policy",
+        tmp_path / "daml",
+        "--suite",
+        "push",
+        "--tasks",
+        1,
+        "--steps",
+        "0,1",
+        "--out",
+        cap_json,
+        "--preset",
+        "tiny",
+    )
+    cap = json.loads(cap_json.read_text())
+    assert {"command", "git_rev", "seed", "preset"} <= set(cap)
+    errors = cap["policies"][0]["open_loop_mse_per_dim"]
+    assert errors["same demo, 0 step(s)"] == errors["other demo, 0 step(s)"] == errors["none"]
+    assert len(errors["same demo, 1 step(s)"]) == 4 and cap_json.with_suffix(".md").exists()
     _ohil("train", "lstm", "--data", tiny, "--preset", "tiny", "--out", tmp_path / "lstm", "--steps", 2)
     _ohil(
         "evaluate",
@@ -91,6 +114,22 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
         "tiny",
     )
     assert json.loads((tmp_path / "prim_lstm.json").read_text())["rows"]["demonstrator"]["trials"] == 1
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ohil.cli",
+            "evaluate",
+            "adaptation",
+            "--policy",
+            str(tmp_path / "lstm"),
+            "--out",
+            str(tmp_path / "cap_lstm.json"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2 and "needs a DAML learner" in bad.stderr and not (tmp_path / "cap_lstm.json").exists()
     val = tmp_path / "val.h5"
     _ohil(
         "generate",

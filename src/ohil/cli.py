@@ -540,6 +540,45 @@ def evaluate_primitives_cmd(
     typer.echo(f"wrote {out}")
 
 
+@evaluate_app.command("adaptation")
+def evaluate_adaptation_cmd(
+    policy: Annotated[list[Path], typer.Option(help="DAML run folder or checkpoint (repeat for several).")],
+    out: Annotated[Path, typer.Option(help="JSON file to write (a .md table goes beside it).")],
+    suite: Annotated[str, typer.Option(help="pick-place or push.")] = "pick-place",
+    split: Annotated[str, typer.Option(help="Texture split of the subtasks: test (held out) or train.")] = "test",
+    tasks: Annotated[int, typer.Option(help="Held-out subtasks (two expert demos each).")] = 6,
+    steps: Annotated[str, typer.Option(help="Comma-separated inner-step counts to try.")] = "1,5,20",
+    preset: Annotated[str, typer.Option(help="Preset the policies were trained at (recorded).")] = "default",
+    seed: Annotated[int, typer.Option(help="Seed of the subtasks.")] = 0,
+    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+) -> None:
+    """What adaptation can carry: open-loop error after adapting on the scored demo itself or another."""
+    import torch
+
+    from ohil.config import atomic_write_text, save_json
+    from ohil.evaluate.adaptation import adaptation_capacity, markdown_table
+    from ohil.provenance import provenance
+    from ohil.train.loop import CheckpointError
+
+    if suite not in ("pick-place", "push") or split not in ("train", "test") or tasks < 1:
+        _fail("--suite must be pick-place or push, --split train or test, --tasks at least 1")
+    grid = _int_list(steps, "--steps")
+    if not grid or min(grid) < 0:
+        _fail(f"--steps takes non-negative integers such as 1,5,20, got {steps!r}")
+    torch.set_num_threads(threads)
+    origin = provenance(seed, preset)
+    try:
+        results = [adaptation_capacity(p, suite, tasks, grid, seed, split) for p in policy]
+    except (CheckpointError, ValueError) as err:
+        _fail(str(err))
+    save_json(out, {**origin, "policies": results})
+    table = markdown_table(results)
+    atomic_write_text(
+        out.with_suffix(".md"), table + f"\nWritten by `{origin['command']}` (revision {origin['git_rev']}).\n"
+    )
+    typer.echo(table + f"wrote {out} and {out.with_suffix('.md')}")
+
+
 @evaluate_app.command("compound")
 def evaluate_compound_cmd(
     data: Annotated[Path, typer.Option(help="Held-out compound store of one suite.")],

@@ -1,0 +1,96 @@
+"""How much a one-shot learner's adaptation can carry: open-loop errors, no rollouts.
+
+For held-out subtasks the robot expert gives two demos from two placements, ``a`` and
+``b``. Each learner is scored on ``b``'s actions (mean squared error per action dimension)
+with its parameters adapted from ``b`` itself ("same demo": what the inner loop can fit at
+all) and from ``a`` ("other demo": the one-shot setting, what must carry across placements),
+for several inner-step counts, next to no adaptation and to the expert actions' variance
+(the error of always predicting the mean). A learned (video) loss reads the same demos'
+frames only. If even the same demo's lateral actions stay
+near their variance, the adaptation step cannot express the task, whatever the rollouts do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ohil.data.generate import derive_seed
+from ohil.evaluate.rollout import demo_tensors
+
+CAPACITY_STREAM = 11
+
+
+def adaptation_capacity(
+    policy_run, suite: str = "pick-place", tasks: int = 6, steps=(1, 5, 20), seed: int = 0, split: str = "test"
+) -> dict:
+    from ohil import sim
+    from ohil.evaluate.primitives import load_learner
+    from ohil.experts import run_expert
+
+    learner, ckpt = load_learner(policy_run)
+    if learner.kind != "daml":
+        raise ValueError(
+            f"{ckpt['path']}: adaptation capacity needs a DAML learner (inner steps), not {learner.kind!r}"
+        )
+    env = sim.make(suite, embodiment="robot", image_size=learner.config.policy.image_size, texture_split=split)
+    pairs = []
+    for i in range(tasks):
+        task_seed = derive_seed(seed, CAPACITY_STREAM, i)
+        spec = sim.ENVS[suite](np.random.default_rng(task_seed), split)
+        a, b = (run_expert(env, derive_seed(task_seed, 1, k), options={"task": spec}) for k in range(2))
+        pairs.append((demo_tensors(a, True), demo_tensors(b, True)))
+    env.close()
+
+    def error(params, demo) -> np.ndarray:
+        return ((learner.act(params, demo.images, demo.states) - demo.actions) ** 2).mean(0).numpy()
+
+    base = learner.config.adapt
+    theta = dict(learner.policy.named_parameters())
+    rows = {"none": np.mean([error(theta, b) for _, b in pairs], 0)}
+    try:
+        for n in tqdm(steps, desc="adaptation capacity", unit="setting"):
+            learner.config.adapt = dataclasses.replace(base, steps=int(n))
+            rows[f"same demo, {n} step(s)"] = np.mean([error(learner.adapt_to(b), b) for _, b in pairs], 0)
+            rows[f"other demo, {n} step(s)"] = np.mean([error(learner.adapt_to(a), b) for a, b in pairs], 0)
+    finally:
+        learner.config.adapt = base
+    variance = torch.cat([b.actions for _, b in pairs]).var(0, unbiased=False).numpy()
+    return {
+        "suite": suite,
+        "split": split,
+        "tasks": tasks,
+        "checkpoint": learner.checkpoint_path,
+        "training_step": ckpt["step"],
+        "alpha": base.alpha,
+        "trained_inner_steps": base.steps,
+        "expert_action_variance_per_dim": variance.round(6).tolist(),
+        "open_loop_mse_per_dim": {k: v.round(6).tolist() for k, v in rows.items()},
+    }
+
+
+def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
+    """One line per (policy, setting): the open-loop error of each action dimension."""
+    lines = [
+        "| policy | step | adapted on | " + " | ".join(_dims(results[0])) + " |",
+        "|" + " --- |" * (3 + len(_dims(results[0]))),
+    ]
+    for i, r in enumerate(results):
+        label = labels[i] if labels else str(r["checkpoint"]).rsplit("/", 1)[-1]
+        cells = {
+            "expert variance (predict the mean)": r["expert_action_variance_per_dim"],
+            **r["open_loop_mse_per_dim"],
+        }
+        for setting, values in cells.items():
+            lines.append(
+                f"| {label} | {r['training_step']} | {setting} | " + " | ".join(f"{v:.4f}" for v in values) + " |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _dims(result: dict) -> list[str]:
+    n = len(result["expert_action_variance_per_dim"])
+    return ["dx", "dy", "dz", "gripper"] if n == 4 else [f"a{k}" for k in range(n)]
