@@ -60,4 +60,7 @@ def test_primitive_table_marks_rows_a_policy_cannot_have():
         "rows": {"demonstrator": {"not_applicable": "bc"}, "robot": row, "none": row},
     }
     line = primitive_table([result]).splitlines()[2]
-    assert line.startswith("| x.pt | 100 | n/a | 5.0% [1.7%, 13.7%] (3/60) |") and line.endswith("| reach 57 |")
+    # Results written before the open-loop error was recorded show "-" for it.
+    assert line.startswith("| x.pt | 100 | n/a | 5.0% [1.7%, 13.7%] (3/60) |") and line.endswith("| reach 57 | - / - |")
+    row["open_loop_mse_per_action_dim"] = [0.05, 0.02, 0.01, 0.004]
+    assert primitive_table([result]).splitlines()[2].endswith("| 0.050 0.020 0.010 0.004 / 0.050 0.020 0.010 0.004 |")
