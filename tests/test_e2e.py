@@ -45,7 +45,24 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
         "--steps",
         2,
     )
-    _ohil("train", "daml", "--data", tiny, "--preset", "tiny", "--out", tmp_path / "daml", "--steps", 2)
+    _ohil(
+        "train",
+        "daml",
+        "--data",
+        tiny,
+        "--preset",
+        "tiny",
+        "--out",
+        tmp_path / "daml",
+        "--steps",
+        2,
+        "--frames",
+        3,
+        "--meta-batch",
+        3,
+    )
+    daml_cfg = json.loads((tmp_path / "daml" / "config.json").read_text())["task"]["daml"]
+    assert (daml_cfg["frames"], daml_cfg["meta_batch"]) == (3, 3)  # overrides reach the resolved config
     _ohil(
         "evaluate",
         "primitives",

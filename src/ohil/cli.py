@@ -345,6 +345,8 @@ def train_daml(
     same_demo_steps: Annotated[
         Optional[int], typer.Option(help="Warm-up steps that adapt on the scored robot demo itself.")
     ] = None,
+    frames: Annotated[Optional[int], typer.Option(help="Override the frames sampled from each demo.")] = None,
+    meta_batch: Annotated[Optional[int], typer.Option(help="Override the subtasks per meta-batch.")] = None,
     learn_alpha: Annotated[
         Optional[bool],
         typer.Option("--learn-alpha/--fixed-alpha", help="Meta-learn one step size per tensor, from --alpha."),
@@ -370,6 +372,8 @@ def train_daml(
         "alpha": alpha,
         "learn_alpha": learn_alpha,
         "same_demo_steps": same_demo_steps,
+        "frames": frames,
+        "meta_batch": meta_batch,
         "pose_target": pose_target,
         "pose_weight": pose_weight,
         "conv_strides": _int_list(conv_strides, "--conv-strides"),
