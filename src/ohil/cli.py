@@ -330,6 +330,16 @@ def train_phase(
     typer.echo(f"{state} at step {summary['steps']}; best validation MSE {summary['best_val_loss']:.5f} -> {out}")
 
 
+# Options that `train daml` and `train lstm` share (the baseline gets the same signal).
+PoseTargetOption = Annotated[
+    Optional[str], typer.Option(help="Auxiliary pose target: final (the paper's) or subgoal (next grasp/release).")
+]
+PoseWeightOption = Annotated[Optional[float], typer.Option(help="Weight of the auxiliary pose loss.")]
+ConvStridesOption = Annotated[
+    Optional[str], typer.Option(help="Conv strides, one per layer, e.g. 2,2,1,1 (default: 2 each).")
+]
+
+
 @train_app.command("daml")
 def train_daml(
     data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
@@ -351,13 +361,9 @@ def train_daml(
         Optional[bool],
         typer.Option("--learn-alpha/--fixed-alpha", help="Meta-learn one step size per tensor, from --alpha."),
     ] = None,
-    pose_target: Annotated[
-        Optional[str], typer.Option(help="Auxiliary pose target: final (the paper's) or subgoal (next grasp/release).")
-    ] = None,
-    pose_weight: Annotated[Optional[float], typer.Option(help="Weight of the auxiliary pose loss.")] = None,
-    conv_strides: Annotated[
-        Optional[str], typer.Option(help="Conv strides, one per layer, e.g. 2,2,1,1 (default: 2 each).")
-    ] = None,
+    pose_target: PoseTargetOption = None,
+    pose_weight: PoseWeightOption = None,
+    conv_strides: ConvStridesOption = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
@@ -388,13 +394,9 @@ def train_lstm(
     inner_demo: Annotated[str, typer.Option(help="Condition on demonstrator videos or robot demos.")] = "demonstrator",
     preset: Annotated[str, typer.Option(help="Same settings (steps, meta-batch, frames) as DAML's.")] = "default",
     steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
-    pose_target: Annotated[
-        Optional[str], typer.Option(help="Auxiliary pose target, as DAML's: final or subgoal.")
-    ] = None,
-    pose_weight: Annotated[Optional[float], typer.Option(help="Weight of the auxiliary pose loss.")] = None,
-    conv_strides: Annotated[
-        Optional[str], typer.Option(help="Conv strides, one per layer, e.g. 2,2,1,1 (default: 2 each).")
-    ] = None,
+    pose_target: PoseTargetOption = None,
+    pose_weight: PoseWeightOption = None,
+    conv_strides: ConvStridesOption = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
