@@ -19,7 +19,7 @@ import torch
 from tqdm import tqdm
 
 from ohil.data.generate import derive_seed
-from ohil.evaluate.rollout import demo_tensors
+from ohil.evaluate.rollout import action_names, demo_tensors, open_loop_error
 
 CAPACITY_STREAM = 11
 
@@ -46,7 +46,7 @@ def adaptation_capacity(
     env.close()
 
     def error(params, demo) -> np.ndarray:
-        return ((learner.act(params, demo.images, demo.states) - demo.actions) ** 2).mean(0).numpy()
+        return open_loop_error(learner, params, demo).numpy()
 
     base = learner.config.adapt
     theta = dict(learner.policy.named_parameters())
@@ -92,5 +92,4 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
 
 
 def _dims(result: dict) -> list[str]:
-    n = len(result["expert_action_variance_per_dim"])
-    return ["dx", "dy", "dz", "gripper"] if n == 4 else [f"a{k}" for k in range(n)]
+    return action_names(len(result["expert_action_variance_per_dim"]))

@@ -14,7 +14,7 @@ import torch
 from tqdm import tqdm
 
 from ohil.data.generate import derive_seed
-from ohil.evaluate.rollout import StageWatch, demo_tensors, policy_action, wilson
+from ohil.evaluate.rollout import StageWatch, action_names, demo_tensors, open_loop_error, policy_action, wilson
 
 EVAL_STREAM = 7
 ROWS = ("demonstrator", "robot", "none")
@@ -112,8 +112,7 @@ def evaluate_primitives(
                 if params[row] is None:
                     bar.update()
                     continue
-                ref = references[k]
-                open_loop = ((learner.act(params[row], ref.images, ref.states) - ref.actions) ** 2).mean(0)
+                open_loop = open_loop_error(learner, params[row], references[k])
                 obs, info = robot_env.reset(seed=derive_seed(task_seed, 2, k), options={"task": spec})
                 primitive = spec.primitives[0]
                 watch, frames = StageWatch(), [obs["image"]]
@@ -190,7 +189,7 @@ def plot_action_traces(expert: np.ndarray, traces: dict[str, np.ndarray], path: 
     import matplotlib.pyplot as plt
 
     dims = expert.shape[1]
-    names = ["dx", "dy", "dz", "gripper"] if dims == 4 else [f"a{k}" for k in range(dims)]
+    names = action_names(dims)
     fig, axes = plt.subplots(1, dims, figsize=(3.2 * dims, 2.6), dpi=100, squeeze=False)
     for d, ax in enumerate(axes[0]):
         ax.plot(expert[:, d], color="black", lw=2, label="expert")

@@ -76,6 +76,16 @@ def policy_action(learner, params, obs) -> np.ndarray:
     return learner.act(params, image, state)[0].numpy()
 
 
+def open_loop_error(learner, params, demo) -> torch.Tensor:
+    """Mean squared error (A,) per action dimension of ``params``' actions on a robot demo's frames."""
+    return ((learner.act(params, demo.images, demo.states) - demo.actions) ** 2).mean(0)
+
+
+def action_names(dims: int) -> list[str]:
+    """Names of the action dimensions: ours (dx, dy, dz, gripper), else a0, a1, ..."""
+    return ["dx", "dy", "dz", "gripper"] if dims == 4 else [f"a{k}" for k in range(dims)]
+
+
 def demo_from_arrays(images, states=None, actions=None):
     """uint8 frames (T, H, W, 3) and optional states / actions as a :class:`~ohil.meta.adapt.Demo`."""
     from ohil.meta.adapt import Demo
