@@ -22,6 +22,8 @@ from typing import Any
 
 EMBODIMENTS = ("robot", "demonstrator")
 TEXTURE_SPLITS = ("train", "test")
+POSE_TARGETS = ("final", "subgoal")
+"""What DAML's auxiliary pose head can predict (see :func:`ohil.meta.adapt.pose_targets`)."""
 
 
 @dataclass
@@ -145,8 +147,8 @@ class DAMLConfig:
             raise ValueError(f"same_demo_steps must be non-negative, got {self.same_demo_steps}")
         if self.pose_weight < 0:
             raise ValueError(f"pose_weight must be non-negative, got {self.pose_weight}")
-        if self.pose_target not in ("final", "subgoal"):
-            raise ValueError(f"unknown pose_target {self.pose_target!r}; choose final or subgoal")
+        if self.pose_target not in POSE_TARGETS:
+            raise ValueError(f"unknown pose_target {self.pose_target!r}; choose from {POSE_TARGETS}")
         if min(self.steps, self.meta_batch, self.frames, self.eval_every) < 1 or self.lr <= 0 or self.alpha < 0:
             raise ValueError("steps, meta_batch, frames, eval_every and lr must be positive")
         if self.inner_loss not in ("linear", "temporal", "bc"):

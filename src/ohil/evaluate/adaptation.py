@@ -6,8 +6,8 @@ with its parameters adapted from ``b`` itself ("same demo": what the inner loop 
 all) and from ``a`` ("other demo": the one-shot setting, what must carry across placements),
 for several inner-step counts, next to no adaptation and to the expert actions' variance
 (the error of always predicting the mean). A learned (video) loss reads the same demos'
-frames only. If even the same demo's lateral actions stay
-near their variance, the adaptation step cannot express the task, whatever the rollouts do.
+frames only. If even the same demo's lateral actions stay near their variance, the
+adaptation step cannot express the task, whatever the rollouts do.
 """
 
 from __future__ import annotations

@@ -16,6 +16,7 @@ import torch
 from torch.func import functional_call
 from torch.nn import functional as F
 
+from ohil.config import POSE_TARGETS
 from ohil.models.policy import AdaptationLoss, DAMLPolicy
 
 Params = dict[str, torch.Tensor]
@@ -119,9 +120,6 @@ def adapt(
 ) -> Params:
     """theta' = theta - alpha * clip(grad_theta L_psi(theta, demo)): the one inner loop."""
     return inner_step(lambda p: adaptation_objective(policy, loss, p, psi, demo), params, cfg, alphas)
-
-
-POSE_TARGETS = ("final", "subgoal")
 
 
 def pose_targets(demo: Demo, dim: int, kind: str = "final") -> torch.Tensor:

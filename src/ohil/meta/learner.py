@@ -14,7 +14,8 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
-from ohil.meta.adapt import POSE_TARGETS, AdaptConfig, Demo, Params, adapt, meta_objective
+from ohil.config import POSE_TARGETS
+from ohil.meta.adapt import AdaptConfig, Demo, Params, adapt, meta_objective
 from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig
 
 

@@ -24,7 +24,7 @@ def learner_config(dataset: PrimitiveDataset, cfg: DAMLConfig) -> MetaLearnerCon
             image_size=dataset.image_shape,
             action_dim=dataset.action_dim,
             state_dim=dataset.state_dim,
-            # The auxiliary head predicts the final pose: the state's first (up to 4) entries.
+            # The auxiliary pose head predicts a pose: the state's first (up to 4) entries.
             pose_dim=min(PolicyConfig.pose_dim, dataset.state_dim),
             strides=cfg.conv_strides,
         ),
