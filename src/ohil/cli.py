@@ -338,6 +338,13 @@ PoseWeightOption = Annotated[Optional[float], typer.Option(help="Weight of the a
 ConvStridesOption = Annotated[
     Optional[str], typer.Option(help="Conv strides, one per layer, e.g. 2,2,1,1 (default: 2 each).")
 ]
+StandardizeOption = Annotated[
+    Optional[bool],
+    typer.Option(
+        "--standardize-actions/--raw-actions",
+        help="Divide BC errors by the data's per-dimension action std (raw MSE: the paper's).",
+    ),
+]
 
 
 @train_app.command("daml")
@@ -364,6 +371,7 @@ def train_daml(
     pose_target: PoseTargetOption = None,
     pose_weight: PoseWeightOption = None,
     conv_strides: ConvStridesOption = None,
+    standardize_actions: StandardizeOption = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
@@ -383,6 +391,7 @@ def train_daml(
         "pose_target": pose_target,
         "pose_weight": pose_weight,
         "conv_strides": _int_list(conv_strides, "--conv-strides"),
+        "standardize_actions": standardize_actions,
     }
     _train_meta(DAMLTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
 
@@ -397,6 +406,7 @@ def train_lstm(
     pose_target: PoseTargetOption = None,
     pose_weight: PoseWeightOption = None,
     conv_strides: ConvStridesOption = None,
+    standardize_actions: StandardizeOption = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
@@ -409,6 +419,7 @@ def train_lstm(
         "pose_target": pose_target,
         "pose_weight": pose_weight,
         "conv_strides": _int_list(conv_strides, "--conv-strides"),
+        "standardize_actions": standardize_actions,
     }
     _train_meta(LSTMTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
 

@@ -137,6 +137,10 @@ class DAMLConfig:
     """Meta-learn one inner step size per parameter tensor, starting at ``alpha``."""
     conv_strides: tuple[int, ...] | None = None
     """The policy's conv strides, one per layer; None: 2 everywhere (the paper's)."""
+    standardize_actions: bool = False
+    """Divide behaviour-cloning errors, inner and outer, by the training data's per-dimension
+    action standard deviation, so that the reach direction (dx, dy, dz: variance ~0.07-0.1)
+    weighs as much as the gripper (~1); off (the raw MSE) in the paper."""
     same_demo_steps: int = 0
     """Warm-up: for this many first steps adapt on the scored robot demo itself (robot inner
     demos only), so adaptation learns to carry a demo's motion before it must carry the

@@ -85,6 +85,21 @@ class PrimitiveDataset:
                 "with `ohil import lerobot` or generate it with `ohil generate primitives`"
             )
 
+    def action_std(self, split: str = "train") -> np.ndarray:
+        """Per-dimension standard deviation of the robot actions in ``split`` (every frame)."""
+        self.require_robot()
+        names = self.demo_names(split, "robot")
+        if not names:
+            raise DataError(f"{self.path}: no robot demonstrations in the {split!r} split")
+        actions = np.concatenate([self.file["data"][n]["actions"][()] for n in names]).astype(np.float64)
+        std = actions.std(0)
+        if not np.all(np.isfinite(std)) or std.min() <= 0:
+            raise DataError(
+                f"{self.path}: robot actions in {split!r} have a constant or non-finite dimension (std {std}); "
+                "they cannot be standardised: train without --standardize-actions"
+            )
+        return std
+
     # Opened lazily, once per process (h5py handles must not cross a fork).
     @property
     def file(self) -> h5py.File:

@@ -68,10 +68,15 @@ def adaptation_objective(
 
 
 def bc_loss(policy: DAMLPolicy, action_output: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """Behaviour cloning: MSE, or cross-entropy over ``action_bins`` bins per dimension."""
+    """Behaviour cloning: MSE (of errors divided by ``action_scale`` when set), or
+    cross-entropy over ``action_bins`` bins per dimension."""
     bins = policy.config.action_bins
     if not bins:
-        return F.mse_loss(action_output, actions)
+        scale = policy.config.action_scale
+        if scale is None:
+            return F.mse_loss(action_output, actions)
+        scale = torch.as_tensor(scale, dtype=action_output.dtype, device=action_output.device)
+        return F.mse_loss(action_output / scale, actions / scale)
     logits = action_output.reshape(-1, policy.config.action_dim, bins)
     target = ((actions.clamp(-1, 1) + 1) / 2 * (bins - 1)).round().long().reshape(-1, policy.config.action_dim)
     return F.cross_entropy(logits.reshape(-1, bins), target.reshape(-1))

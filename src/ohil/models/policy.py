@@ -49,6 +49,10 @@ class PolicyConfig:
     stride-2 layers leave 4x4 feature maps for the soft-argmax; (2, 2, 1, 1) keeps 16x16."""
     action_bins: int = 0
     """0: continuous actions (MSE); > 0: each dimension discretised into this many bins."""
+    action_scale: tuple[float, ...] | None = None
+    """Per-dimension scale that divides behaviour-cloning errors (the training data's
+    action standard deviations: every dimension then weighs the same in the MSE); None:
+    the raw MSE (the paper's). Continuous actions only."""
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
@@ -63,6 +67,15 @@ class PolicyConfig:
             raise ValueError("policy sizes must be positive")
         if self.action_bins == 1 or self.action_bins < 0:
             raise ValueError("action_bins must be 0 (continuous) or at least 2")
+        if self.action_scale is not None:
+            self.action_scale = tuple(float(s) for s in self.action_scale)
+            if len(self.action_scale) != self.action_dim or min(self.action_scale) <= 0:
+                raise ValueError(
+                    f"action_scale must give one positive scale per action dimension ({self.action_dim}), "
+                    f"got {self.action_scale}"
+                )
+            if self.action_bins:
+                raise ValueError("action_scale applies to continuous actions; binned actions use cross-entropy")
 
 
 def spatial_soft_argmax(features: torch.Tensor) -> torch.Tensor:

@@ -27,6 +27,7 @@ def learner_config(dataset: PrimitiveDataset, cfg: DAMLConfig) -> MetaLearnerCon
             # The auxiliary pose head predicts a pose: the state's first (up to 4) entries.
             pose_dim=min(PolicyConfig.pose_dim, dataset.state_dim),
             strides=cfg.conv_strides,
+            action_scale=tuple(dataset.action_std("train")) if cfg.standardize_actions else None,
         ),
         adaptation_loss=AdaptationLossConfig(cfg.inner_loss),
         adapt=AdaptConfig(alpha=cfg.alpha, first_order=cfg.first_order, learn_alpha=cfg.learn_alpha),
