@@ -28,6 +28,16 @@ def test_seven_dimensional_actions_come_from_the_data(tmp_path):
     assert summary["finished"] and np.isfinite(summary["last"]["train_loss"])
 
 
+def test_standardised_actions_use_the_training_split_robot_action_std(tmp_path):
+    ds = PrimitiveDataset(make_synthetic_store(tmp_path / "s.h5", subtasks=4, demos=2))
+    names = ds.demo_names("train", "robot")
+    expected = np.concatenate([ds.read(n)["action"] for n in names]).std(0)
+    task = DAMLTrainable(ds, "robot", _cfg(standardize_actions=True, inner_loss="bc"), seed=0)
+    assert np.allclose(task.model.policy.config.action_scale, expected)
+    assert np.allclose(task.config()["learner"]["policy"]["action_scale"], expected)  # recorded with the run
+    assert DAMLTrainable(ds, "robot", _cfg(inner_loss="bc"), seed=0).model.policy.config.action_scale is None
+
+
 def test_meta_training_makes_adaptation_help(tmp_path):
     """Subtasks differ only in a constant action that a demo reveals: after a short
     meta-training, the adapted policy must clone better than the unadapted one."""

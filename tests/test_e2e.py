@@ -60,9 +60,13 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
         3,
         "--meta-batch",
         3,
+        "--standardize-actions",
     )
-    daml_cfg = json.loads((tmp_path / "daml" / "config.json").read_text())["task"]["daml"]
-    assert (daml_cfg["frames"], daml_cfg["meta_batch"]) == (3, 3)  # overrides reach the resolved config
+    resolved = json.loads((tmp_path / "daml" / "config.json").read_text())["task"]
+    daml_cfg = resolved["daml"]
+    # Overrides reach the resolved config; the evaluation below reloads the action scale.
+    assert (daml_cfg["frames"], daml_cfg["meta_batch"], daml_cfg["standardize_actions"]) == (3, 3, True)
+    assert len(resolved["learner"]["policy"]["action_scale"]) == 4
     _ohil(
         "evaluate",
         "primitives",

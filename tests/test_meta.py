@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
-from ohil.meta.adapt import AdaptConfig, Demo, adapt, inner_step, meta_objective, outer_loss
+from ohil.meta.adapt import AdaptConfig, Demo, adapt, bc_loss, inner_step, meta_objective, outer_loss
 from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig
 
 
@@ -115,6 +117,20 @@ def test_bc_inner_loss_needs_actions():
         adapt(policy, bc, _params(policy), {}, _demo(robot=False), AdaptConfig())
     adapted = adapt(policy, bc, _params(policy), {}, _demo(), AdaptConfig())
     assert not torch.equal(adapted["action_head.weight"], policy.action_head.weight)
+
+
+def test_standardised_bc_divides_each_dimension_by_its_scale():
+    policy, _ = _tiny()
+    out, actions = torch.rand(6, 4), torch.rand(6, 4)
+    scale = (0.25, 0.5, 2.0, 1.0)
+    scaled = DAMLPolicy(dataclasses.replace(policy.config, action_scale=scale))
+    by_hand = (((out - actions) / torch.tensor(scale)) ** 2).mean()
+    assert torch.allclose(bc_loss(scaled, out, actions), by_hand)
+    assert torch.allclose(bc_loss(policy, out, actions), ((out - actions) ** 2).mean())
+    with pytest.raises(ValueError, match="one positive scale per action dimension"):
+        dataclasses.replace(policy.config, action_scale=(1.0, 1.0))
+    with pytest.raises(ValueError, match="cross-entropy"):
+        dataclasses.replace(policy.config, action_scale=scale, action_bins=50)
 
 
 def test_discretised_actions_and_other_action_sizes():
