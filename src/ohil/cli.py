@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -33,6 +34,19 @@ app.add_typer(export_app, name="export")
 def _fail(message: str) -> None:
     typer.secho(f"error: {message}", err=True, fg="red")
     raise typer.Exit(2)
+
+
+@contextlib.contextmanager
+def _user_errors(*also: type[BaseException]):
+    """Errors a user can fix become one red line and exit status 2.
+
+    ValueError covers the project's own ``DataError`` and ``CheckpointError`` (both are
+    ValueErrors); ``also`` adds others (``TrainingDiverged`` for training, ``KeyError``...).
+    """
+    try:
+        yield
+    except (ValueError, *also) as err:
+        _fail(str(err))
 
 
 def _int_list(text: str | None, option: str) -> tuple[int, ...] | None:
@@ -198,16 +212,13 @@ def generate_primitives(
     """Primitive demonstrations: K by the robot and K by the demonstrator per subtask."""
     from ohil.config import get_preset, to_dict
     from ohil.data.generate import Job, primitive_units
-    from ohil.data.store import DataError
 
     if split not in ("train", "test"):
         _fail(f"--split must be train or test, got {split!r}")
-    try:
+    with _user_errors():
         p = get_preset(preset)
         job = Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split)
         _run_generation(primitive_units(p, split, seed), job, out, preset, seed, workers, shard, num_shards)
-    except (ValueError, DataError) as err:
-        _fail(str(err))
 
 
 @generate_app.command("compound")
@@ -226,13 +237,12 @@ def generate_compound(
     from ohil import sim
     from ohil.config import get_preset, to_dict
     from ohil.data.generate import Job, compound_units
-    from ohil.data.store import DataError
 
     if suite not in sim.COMPOUND_ENVS:
         _fail(f"unknown compound suite {suite!r}; choose from {list(sim.COMPOUND_ENVS)}")
     if split not in ("validation", "test"):
         _fail(f"--split must be validation or test, got {split!r}")
-    try:
+    with _user_errors():
         p = get_preset(preset)
         n = count if count is not None else p.data.compound_tasks
         if n < 1:
@@ -240,8 +250,6 @@ def generate_compound(
         texture_split = "train" if split == "validation" else "test"
         job = Job("compound", to_dict(p.env), 1, texture_split)
         _run_generation(compound_units(suite, n, split, seed), job, out, preset, seed, workers, shard, num_shards)
-    except (ValueError, DataError) as err:
-        _fail(str(err))
 
 
 @data_app.command("info")
@@ -281,12 +289,9 @@ def data_show(
 ) -> None:
     """Write one demonstration with its phase drawn along the bottom."""
     from ohil.data.inspect import show
-    from ohil.data.store import DataError
 
-    try:
+    with _user_errors():
         typer.echo(f"wrote {show(path, demo, out)}")
-    except (DataError, ValueError) as err:
-        _fail(str(err))
 
 
 @train_app.command("phase")
@@ -307,15 +312,14 @@ def train_phase(
 
     from ohil.config import get_preset
     from ohil.data.dataset import PrimitiveDataset
-    from ohil.data.store import DataError
     from ohil.models.phase import PhaseNetConfig
-    from ohil.train.loop import CheckpointError, LoopConfig, TrainingDiverged, train
+    from ohil.train.loop import LoopConfig, TrainingDiverged, train
     from ohil.train.phase import PhaseTrainable, PhaseTrainConfig
 
     if embodiment not in ("demonstrator", "robot"):
         _fail(f"--embodiment must be demonstrator or robot, got {embodiment!r}")
     torch.set_num_threads(threads)
-    try:
+    with _user_errors(TrainingDiverged):
         p = get_preset(preset).phase
         dataset = PrimitiveDataset(data, cache=True)
         net = PhaseNetConfig(image_size=dataset.image_shape, dropout=p.dropout)
@@ -324,8 +328,6 @@ def train_phase(
             task.model.load_vgg16_first_layer(vgg16)
         loop = LoopConfig(steps=steps or p.steps, lr=p.lr, eval_every=min(p.eval_every, steps or p.steps), seed=seed)
         summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
-    except (DataError, CheckpointError, ValueError, TrainingDiverged) as err:
-        _fail(str(err))
     state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
     typer.echo(f"{state} at step {summary['steps']}; best validation MSE {summary['best_val_loss']:.5f} -> {out}")
 
@@ -431,13 +433,12 @@ def _train_meta(trainable, data, out, inner_demo, preset, steps, overrides, resu
 
     from ohil.config import get_preset
     from ohil.data.dataset import PrimitiveDataset
-    from ohil.data.store import DataError
-    from ohil.train.loop import CheckpointError, LoopConfig, TrainingDiverged, train
+    from ohil.train.loop import LoopConfig, TrainingDiverged, train
 
     if inner_demo not in ("demonstrator", "robot"):
         _fail(f"--inner-demo must be demonstrator or robot, got {inner_demo!r}")
     torch.set_num_threads(threads)
-    try:
+    with _user_errors(TrainingDiverged):
         cfg = get_preset(preset).daml
         cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
         dataset = PrimitiveDataset(data, cache=True)
@@ -445,8 +446,6 @@ def _train_meta(trainable, data, out, inner_demo, preset, steps, overrides, resu
         n = steps or cfg.steps
         loop = LoopConfig(steps=n, lr=cfg.lr, eval_every=min(cfg.eval_every, n), seed=seed)
         summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
-    except (DataError, CheckpointError, ValueError, TrainingDiverged) as err:
-        _fail(str(err))
     last = summary["last"] or {}
     state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
     typer.echo(
@@ -465,14 +464,10 @@ def segment_cmd(
     min_tail: Annotated[int, typer.Option(help="A final tail shorter than this joins the last segment.")] = 1,
 ) -> None:
     """Cut one video into primitives (Algorithm 1) and write segments, phase plot and strips."""
-    from ohil.data.store import DataError
     from ohil.evaluate.segmentation import segment_to_dir
-    from ohil.train.loop import CheckpointError
 
-    try:
+    with _user_errors():
         summary = segment_to_dir(source, phase, out, eps=eps, demo=demo, min_tail=min_tail)
-    except (DataError, CheckpointError, ValueError) as err:
-        _fail(str(err))
     typer.echo(f"{len(summary['segments'])} segments {summary['segments']} -> {out}")
 
 
@@ -491,19 +486,15 @@ def evaluate_segmentation_cmd(
     import torch
 
     from ohil.config import save_json
-    from ohil.data.store import DataError
     from ohil.evaluate.segmentation import evaluate_segmentation
     from ohil.provenance import provenance
-    from ohil.train.loop import CheckpointError
 
     torch.set_num_threads(threads)
     origin = provenance(None, preset)
-    try:
+    with _user_errors():
         result = evaluate_segmentation(
             {"demonstrator": demonstrator_phase, "robot": robot_phase}, data, validation, primitives
         )
-    except (DataError, CheckpointError, ValueError) as err:
-        _fail(str(err))
     save_json(out, {**origin, **result})
     for emb, row in result["embodiments"].items():
         for suite, s in row["suites"].items():
@@ -534,7 +525,6 @@ def evaluate_primitives_cmd(
     from ohil.config import save_json
     from ohil.evaluate.primitives import evaluate_primitives
     from ohil.provenance import provenance
-    from ohil.train.loop import CheckpointError
 
     if suite not in ("pick-place", "push"):
         _fail(f"--suite must be pick-place or push, got {suite!r}")
@@ -542,10 +532,8 @@ def evaluate_primitives_cmd(
         _fail("--split must be train or test; --tasks and --trials at least 1")
     torch.set_num_threads(threads)
     origin = provenance(seed, preset)
-    try:
+    with _user_errors():
         result = evaluate_primitives(policy, suite, tasks, trials, seed=seed, video_dir=videos, split=split)
-    except (CheckpointError, ValueError) as err:
-        _fail(str(err))
     save_json(out, {**origin, **result})
     for row in result["rows"].values():
         if row.get("trials"):
@@ -575,7 +563,6 @@ def evaluate_adaptation_cmd(
     from ohil.config import atomic_write_text, save_json
     from ohil.evaluate.adaptation import adaptation_capacity, markdown_table
     from ohil.provenance import provenance
-    from ohil.train.loop import CheckpointError
 
     if suite not in ("pick-place", "push") or split not in ("train", "test") or tasks < 1:
         _fail("--suite must be pick-place or push, --split train or test, --tasks at least 1")
@@ -584,10 +571,8 @@ def evaluate_adaptation_cmd(
         _fail(f"--steps takes non-negative integers such as 1,5,20, got {steps!r}")
     torch.set_num_threads(threads)
     origin = provenance(seed, preset)
-    try:
+    with _user_errors():
         results = [adaptation_capacity(p, suite, tasks, grid, seed, split) for p in policy]
-    except (CheckpointError, ValueError) as err:
-        _fail(str(err))
     save_json(out, {**origin, "policies": results})
     table = markdown_table(results)
     atomic_write_text(
@@ -624,10 +609,8 @@ def evaluate_compound_cmd(
 ) -> None:
     """Compound tasks from one demonstration: Algorithm 1 against the paper's baselines."""
     from ohil.config import atomic_write_text, save_json
-    from ohil.data.store import DataError
     from ohil.evaluate.compound import METHODS, Models, Settings, choose_window, evaluate_compound, markdown_table
     from ohil.provenance import provenance
-    from ohil.train.loop import CheckpointError
 
     chosen = [m.strip() for m in methods.split(",") if m.strip()]
     unknown = [m for m in chosen if m not in METHODS]
@@ -639,7 +622,7 @@ def evaluate_compound_cmd(
         _fail("--workers must be at least 1")
     origin = provenance(seed, preset)
     models = Models(str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None)
-    try:
+    with _user_errors():
         window_choice = None
         if validation is not None and "sliding-window" in chosen:
             grid = tuple(int(w) for w in windows.split(",") if w.strip())
@@ -651,8 +634,6 @@ def evaluate_compound_cmd(
         result = evaluate_compound(
             data, chosen, models, tasks, trials, Settings(demo, eps, window, seed), out, 2, workers, threads
         )
-    except (DataError, CheckpointError, ValueError) as err:
-        _fail(str(err))
     result["window_choice"] = window_choice
     save_json(out / "results.json", {**origin, **result})
     atomic_write_text(out / "table.md", markdown_table([result]))
@@ -709,14 +690,11 @@ def _image_size(text: str) -> tuple[int, int]:
 def _run_import(out: Path, seed: int, run) -> None:
     """``run(origin) -> summary`` with one-line errors, then the summary and its config file."""
     from ohil.config import save_json
-    from ohil.data.store import DataError
     from ohil.provenance import provenance
 
     origin = provenance(seed, None)
-    try:
+    with _user_errors(KeyError):
         summary = run(origin)
-    except (DataError, ValueError, KeyError) as err:
-        _fail(str(err))
     save_json(out.with_name(out.stem + ".config.json"), {**origin, "summary": summary})
     for item in summary.get("skipped", []):
         typer.secho(f"skipped {item['path']}: {item['reason']}", err=True, fg="yellow")
@@ -776,12 +754,9 @@ def export_lerobot_cmd(
 ) -> None:
     """Write a data set as LeRobot v3.0 (parquet + mp4, per-frame subtask_index)."""
     from ohil.data.interop import export_lerobot
-    from ohil.data.store import DataError
 
-    try:
+    with _user_errors():
         summary = export_lerobot(path, out, embodiment, fps, crf)
-    except (DataError, ValueError) as err:
-        _fail(str(err))
     typer.echo(
         f"wrote {out}: {summary['episodes']} episodes, {summary['frames']} frames, {summary['tasks']} tasks, "
         f"{summary['subtasks']} subtasks at {summary['fps']} fps"
