@@ -5,6 +5,7 @@
 # whose checkpoints/ holds the committed models:
 #   bash scripts/evaluate_default.sh            # all of it
 #   STAGE=primitives bash scripts/evaluate_default.sh
+#   STAGE=adaptation bash scripts/evaluate_default.sh
 #   STAGE=compound-robot bash scripts/evaluate_default.sh
 #   STAGE=compound-demonstrator bash scripts/evaluate_default.sh
 # TASKS, TRIALS and WORKERS override the protocol (10 tasks x 3 trials, 2 workers); WINDOWS
@@ -25,7 +26,8 @@ EPS=0.08  # chosen on validation videos by `ohil evaluate segmentation` (results
 
 if [[ $STAGE == all || $STAGE == primitives ]]; then
   PRIMS="daml_robot_bc daml_demonstrator_linear lstm_robot daml_robot_bc_6000 lstm_robot_6000
-    daml_robot_bc_subgoal_strided daml_robot_bc_subgoal_2nd"
+    daml_robot_bc_subgoal_strided daml_robot_bc_subgoal_2nd daml_robot_bc_subgoal_std_2nd
+    daml_robot_bc_subgoal_std_2nd_learn_alpha"
   for name in $PRIMS; do
     [[ -f results/primitives_$name.json ]] && continue  # delete it to measure again
     $OHIL evaluate primitives --policy $CK/$name.pt --suite pick-place --split test --tasks 20 --trials 3 \
@@ -34,6 +36,17 @@ if [[ $STAGE == all || $STAGE == primitives ]]; then
   tables=()
   for name in $PRIMS; do tables+=(results/primitives_$name.json); done
   $OHIL evaluate table "${tables[@]}" --out results/primitives_table.md > /dev/null
+fi
+
+if [[ $STAGE == all || $STAGE == adaptation ]]; then
+  # What one inner step can carry, open loop, for every DAML checkpoint (no rollouts).
+  ADAPT="daml_robot_bc daml_robot_bc_6000 daml_robot_bc_subgoal daml_robot_bc_subgoal_strided
+    daml_robot_bc_subgoal_strided_warmup daml_robot_bc_subgoal_2nd daml_robot_bc_subgoal_std_2nd
+    daml_robot_bc_subgoal_std_2nd_learn_alpha daml_demonstrator_linear"
+  policies=()
+  for name in $ADAPT; do policies+=(--policy $CK/$name.pt); done
+  $OHIL evaluate adaptation "${policies[@]}" --suite pick-place --tasks 6 --steps 1,5,20 \
+    --out results/adaptation_capacity.json --preset default --threads 2
 fi
 
 compound() {  # suite demo policy methods

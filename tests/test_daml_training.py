@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 import torch
 
 from conftest import make_synthetic_store, run_torchrun
@@ -36,6 +37,18 @@ def test_standardised_actions_use_the_training_split_robot_action_std(tmp_path):
     assert np.allclose(task.model.policy.config.action_scale, expected)
     assert np.allclose(task.config()["learner"]["policy"]["action_scale"], expected)  # recorded with the run
     assert DAMLTrainable(ds, "robot", _cfg(inner_loss="bc"), seed=0).model.policy.config.action_scale is None
+
+
+def test_inner_steps_reach_the_adaptation_of_training_and_evaluation(tmp_path):
+    ds = PrimitiveDataset(make_synthetic_store(tmp_path / "s.h5", subtasks=4, demos=2))
+    one, two = (DAMLTrainable(ds, "robot", _cfg(inner_loss="bc", inner_steps=n), seed=0) for n in (1, 2))
+    assert (one.model.config.adapt.steps, two.model.config.adapt.steps) == (1, 2)
+    batch = one.sample_batch(0)
+    loss_one, _ = one.loss(one.model, batch)
+    loss_two, _ = two.loss(two.model, batch)  # same seed: same initial weights, one more step
+    assert not torch.isclose(loss_one, loss_two)
+    with pytest.raises(ValueError, match="inner_steps"):
+        _cfg(inner_steps=0)
 
 
 def test_meta_training_makes_adaptation_help(tmp_path):

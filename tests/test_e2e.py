@@ -61,12 +61,15 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
         "--meta-batch",
         3,
         "--standardize-actions",
+        "--inner-steps",
+        2,
     )
     resolved = json.loads((tmp_path / "daml" / "config.json").read_text())["task"]
     daml_cfg = resolved["daml"]
     # Overrides reach the resolved config; the evaluation below reloads the action scale.
     assert (daml_cfg["frames"], daml_cfg["meta_batch"], daml_cfg["standardize_actions"]) == (3, 3, True)
     assert len(resolved["learner"]["policy"]["action_scale"]) == 4
+    assert resolved["learner"]["adapt"]["steps"] == 2
     _ohil(
         "evaluate",
         "primitives",

@@ -361,6 +361,9 @@ def train_daml(
         Optional[bool], typer.Option("--first-order/--second-order", help="Inner-step order.")
     ] = None,
     alpha: Annotated[Optional[float], typer.Option(help="Override the inner step size.")] = None,
+    inner_steps: Annotated[
+        Optional[int], typer.Option(help="Inner gradient steps per adaptation (training and evaluation).")
+    ] = None,
     same_demo_steps: Annotated[
         Optional[int], typer.Option(help="Warm-up steps that adapt on the scored robot demo itself.")
     ] = None,
@@ -386,6 +389,7 @@ def train_daml(
         "inner_loss": inner_loss,
         "first_order": first_order,
         "alpha": alpha,
+        "inner_steps": inner_steps,
         "learn_alpha": learn_alpha,
         "same_demo_steps": same_demo_steps,
         "frames": frames,

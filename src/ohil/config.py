@@ -122,6 +122,8 @@ class DAMLConfig:
     """Inner step size (the paper's sim value)."""
     first_order: bool = False
     """Drop second derivatives in the inner step."""
+    inner_steps: int = 1
+    """Inner gradient steps per adaptation, in training and evaluation alike (the paper: 1)."""
     inner_loss: str = "linear"
     """Adaptation objective: linear, temporal or bc (bc needs --inner-demo robot)."""
     eval_every: int = 500
@@ -153,6 +155,8 @@ class DAMLConfig:
             raise ValueError(f"pose_weight must be non-negative, got {self.pose_weight}")
         if self.pose_target not in POSE_TARGETS:
             raise ValueError(f"unknown pose_target {self.pose_target!r}; choose from {POSE_TARGETS}")
+        if self.inner_steps < 1:
+            raise ValueError(f"inner_steps must be at least 1, got {self.inner_steps}")
         if min(self.steps, self.meta_batch, self.frames, self.eval_every) < 1 or self.lr <= 0 or self.alpha < 0:
             raise ValueError("steps, meta_batch, frames, eval_every and lr must be positive")
         if self.inner_loss not in ("linear", "temporal", "bc"):

@@ -30,7 +30,9 @@ def learner_config(dataset: PrimitiveDataset, cfg: DAMLConfig) -> MetaLearnerCon
             action_scale=tuple(dataset.action_std("train")) if cfg.standardize_actions else None,
         ),
         adaptation_loss=AdaptationLossConfig(cfg.inner_loss),
-        adapt=AdaptConfig(alpha=cfg.alpha, first_order=cfg.first_order, learn_alpha=cfg.learn_alpha),
+        adapt=AdaptConfig(
+            alpha=cfg.alpha, steps=cfg.inner_steps, first_order=cfg.first_order, learn_alpha=cfg.learn_alpha
+        ),
         pose_weight=cfg.pose_weight,
         pose_target=cfg.pose_target,
     )
