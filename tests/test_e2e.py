@@ -120,6 +120,8 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
     errors = cap["policies"][0]["open_loop_mse_per_dim"]
     assert errors["same demo, 0 step(s)"] == errors["other demo, 0 step(s)"] == errors["none"]
     assert len(errors["same demo, 1 step(s)"]) == 4 and cap_json.with_suffix(".md").exists()
+    reach = cap["policies"][0]["reach_open_loop_mse_per_dim"]
+    assert reach["same demo, 0 step(s)"] == reach["none"] and len(reach["other demo, 1 step(s)"]) == 4
     _ohil("train", "lstm", "--data", tiny, "--preset", "tiny", "--out", tmp_path / "lstm", "--steps", 2)
     _ohil(
         "evaluate",

@@ -156,6 +156,14 @@ def test_overfit_one_meta_batch():
     assert float(value) < 0.2 * first
 
 
+def test_reach_is_the_frames_before_the_first_gripper_event():
+    from ohil.evaluate.rollout import reach_length
+
+    grip = torch.tensor([-1.0, -1, -1, 1, 1, -1])
+    assert reach_length(torch.stack([torch.zeros(6), grip], 1)) == 3
+    assert reach_length(torch.stack([torch.zeros(4), -torch.ones(4)], 1)) == 4  # no event: all of it
+
+
 def test_subgoal_pose_targets_are_the_pose_at_the_next_gripper_event():
     states = torch.arange(7.0)[:, None].repeat(1, 4)  # state t is (t, t, t, t)
     grip = torch.tensor([-1.0, -1, -1, 1, 1, -1, -1])  # close at frame 3, open at frame 5

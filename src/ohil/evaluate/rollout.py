@@ -76,9 +76,19 @@ def policy_action(learner, params, obs) -> np.ndarray:
     return learner.act(params, image, state)[0].numpy()
 
 
-def open_loop_error(learner, params, demo) -> torch.Tensor:
-    """Mean squared error (A,) per action dimension of ``params``' actions on a robot demo's frames."""
-    return ((learner.act(params, demo.images, demo.states) - demo.actions) ** 2).mean(0)
+def open_loop_error(learner, params, demo, frames: int | None = None) -> torch.Tensor:
+    """Mean squared error (A,) per action dimension of ``params``' actions on a robot demo's
+    frames (its first ``frames`` only, if given)."""
+    images, states, actions = demo.images[:frames], demo.states[:frames], demo.actions[:frames]
+    return ((learner.act(params, images, states) - actions) ** 2).mean(0)
+
+
+def reach_length(actions: torch.Tensor) -> int:
+    """Frames before a robot demo's first gripper event (the last action dimension changing
+    sign: for a pick, the grasp): the reach, where the demo shows which object is the target."""
+    grip = torch.sign(actions[:, -1])
+    events = torch.nonzero(grip[1:] != grip[:-1]).flatten()
+    return int(events[0]) + 1 if len(events) else len(actions)
 
 
 def action_names(dims: int) -> list[str]:
