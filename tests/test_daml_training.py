@@ -12,7 +12,7 @@ from conftest import make_synthetic_store, run_torchrun
 from ohil.config import get_preset
 from ohil.data.dataset import PrimitiveDataset
 from ohil.train.daml import DAMLTrainable
-from ohil.train.loop import LoopConfig, train
+from ohil.train.loop import CheckpointError, LoopConfig, train
 
 
 def _cfg(**kw):
@@ -49,6 +49,22 @@ def test_inner_steps_reach_the_adaptation_of_training_and_evaluation(tmp_path):
     assert not torch.isclose(loss_one, loss_two)
     with pytest.raises(ValueError, match="inner_steps"):
         _cfg(inner_steps=0)
+
+
+def test_a_run_saved_before_an_option_existed_resumes_and_refuses_that_option_turned_on(tmp_path):
+    ds = PrimitiveDataset(make_synthetic_store(tmp_path / "s.h5", subtasks=4, demos=2))
+    cfg = _cfg(inner_loss="bc", meta_batch=2, frames=3, shift=0)
+    train(DAMLTrainable(ds, "robot", cfg, seed=0), LoopConfig(steps=2, eval_every=2), tmp_path / "run")
+    last = tmp_path / "run" / "last.pt"
+    ckpt = torch.load(last, weights_only=False)
+    del ckpt["config"]["task"]["daml"]["inner_steps"]  # as written before --inner-steps existed
+    del ckpt["config"]["task"]["learner"]["policy"]["action_scale"]
+    torch.save(ckpt, last)
+    summary = train(DAMLTrainable(ds, "robot", cfg, seed=0), LoopConfig(steps=4, eval_every=2), tmp_path / "run", True)
+    assert summary["steps"] == 4
+    changed = DAMLTrainable(ds, "robot", dataclasses.replace(cfg, inner_steps=2), seed=0)
+    with pytest.raises(CheckpointError, match=r"another configuration \(daml.inner_steps, learner.adapt.steps\)"):
+        train(changed, LoopConfig(steps=6, eval_every=2), tmp_path / "run", resume=True)
 
 
 def test_meta_training_makes_adaptation_help(tmp_path):

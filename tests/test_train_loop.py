@@ -9,7 +9,7 @@ import torch
 
 from conftest import run_torchrun
 from ddp_toy import Toy
-from ohil.train.loop import CheckpointError, LoopConfig, TrainingDiverged, load_checkpoint, train
+from ohil.train.loop import CheckpointError, LoopConfig, TrainingDiverged, config_changes, load_checkpoint, train
 
 
 def _params(model):
@@ -43,6 +43,15 @@ def test_existing_run_needs_resume(tmp_path):
         train(Toy(), LoopConfig(steps=2, eval_every=2), tmp_path)
     with pytest.raises(CheckpointError, match="another configuration"):
         train(Toy(batch_size=4), LoopConfig(steps=4, eval_every=2), tmp_path, resume=True)
+
+
+def test_config_changes_name_the_setting_and_take_defaults_for_settings_a_run_predates():
+    stored = {"daml": {"alpha": 0.01}, "data": "a.h5"}
+    defaults = {"daml": {"alpha": 0.05, "inner_steps": 1}}
+    assert config_changes(stored, {"daml": {"alpha": 0.01, "inner_steps": 1}, "data": "a.h5"}, defaults) == []
+    current = {"daml": {"alpha": 0.02, "inner_steps": 2}, "data": "b.h5"}
+    assert config_changes(stored, current, defaults) == ["daml.alpha", "daml.inner_steps", "data"]
+    assert config_changes(stored, {"daml": {"alpha": 0.01, "new": 0}, "data": "a.h5"}) == ["daml.new"]  # no default
 
 
 def test_nan_stops_with_the_last_good_checkpoint(tmp_path):

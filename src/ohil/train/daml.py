@@ -83,6 +83,11 @@ class DAMLTrainable:
     def build_config(dataset: PrimitiveDataset, cfg: DAMLConfig):
         return learner_config(dataset, cfg)
 
+    def config_defaults(self) -> dict:
+        """What a run saved before a setting existed ran with: the dataclasses' defaults
+        (every option added later is off by default)."""
+        return {"daml": to_dict(DAMLConfig()), "learner": to_dict(type(self.learner_cfg)())}
+
     @staticmethod
     def build_model(config):
         return MetaLearner(config)

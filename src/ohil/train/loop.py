@@ -85,6 +85,30 @@ class Trainable(Protocol):
     def config(self) -> dict:
         """The resolved configuration, saved beside the outputs and in every checkpoint."""
 
+    # Optional: ``config_defaults() -> dict``, shaped like ``config()``, giving the values of
+    # settings that runs saved before they existed ran with (see :func:`config_changes`).
+
+
+_MISSING = object()
+
+
+def config_changes(stored: Any, current: Any, defaults: Any = None, path: str = "") -> list[str]:
+    """Dotted paths of the settings where a stored run's config differs from ``current``.
+
+    A setting the stored run does not record (it predates the option) counts as its value
+    in ``defaults``, the behaviour the run had: so adding an option, off by default, leaves
+    older runs resumable, while turning it on for one of them is a change.
+    """
+    if isinstance(stored, dict) and isinstance(current, dict):
+        defaults = defaults if isinstance(defaults, dict) else {}
+        out = []
+        for key in sorted(set(stored) | set(current), key=str):
+            sub = f"{path}.{key}" if path else str(key)
+            old = stored.get(key, defaults.get(key, _MISSING))
+            out += config_changes(old, current.get(key, _MISSING), defaults.get(key), sub)
+        return out
+    return [] if stored == current else [path or "<root>"]
+
 
 def _dist_info() -> tuple[int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -164,9 +188,12 @@ def train(
         )
     if resume and last.exists():
         ckpt = load_checkpoint(last, task.kind)
-        if ckpt["config"]["task"] != config["task"]:
+        defaults = task.config_defaults() if hasattr(task, "config_defaults") else {}
+        changed = config_changes(ckpt["config"]["task"], config["task"], defaults)
+        if changed:
             raise CheckpointError(
-                f"{last}: made with another configuration; resume needs the same data and model settings"
+                f"{last}: made with another configuration ({', '.join(changed)}); resume needs the same data and "
+                "model settings: rerun with the run's own options (its config.json) or choose another --out"
             )
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
