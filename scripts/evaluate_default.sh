@@ -46,7 +46,7 @@ if [[ $STAGE == all || $STAGE == adaptation ]]; then
   policies=()
   for name in $ADAPT; do policies+=(--policy $CK/$name.pt); done
   $OHIL evaluate adaptation "${policies[@]}" --suite pick-place --tasks 6 --steps 1,5,20 \
-    --out results/adaptation_capacity.json --preset default --threads 2
+    --out results/adaptation_capacity.json --preset default --threads 1
 fi
 
 compound() {  # suite demo policy methods
