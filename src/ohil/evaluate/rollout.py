@@ -86,9 +86,10 @@ def open_loop_error(learner, params, demo, frames: int | None = None) -> torch.T
 def reach_length(actions: torch.Tensor) -> int:
     """Frames before a robot demo's first gripper event (the last action dimension changing
     sign: for a pick, the grasp): the reach, where the demo shows which object is the target."""
-    grip = torch.sign(actions[:, -1])
-    events = torch.nonzero(grip[1:] != grip[:-1]).flatten()
-    return int(events[0]) + 1 if len(events) else len(actions)
+    from ohil.meta.adapt import gripper_events
+
+    events = gripper_events(actions)
+    return int(events[0]) if len(events) else len(actions)
 
 
 def action_names(dims: int) -> list[str]:

@@ -127,6 +127,13 @@ def adapt(
     return inner_step(lambda p: adaptation_objective(policy, loss, p, psi, demo), params, cfg, alphas)
 
 
+def gripper_events(actions: torch.Tensor) -> torch.Tensor:
+    """Frames where the gripper command (the last action dimension) changes sign: a grasp
+    or a release. Each is the first frame with the new sign."""
+    grip = torch.sign(actions[:, -1])
+    return torch.nonzero(grip[1:] != grip[:-1]).flatten() + 1
+
+
 def pose_targets(demo: Demo, dim: int, kind: str = "final") -> torch.Tensor:
     """(T, dim) targets of the auxiliary pose head for a robot demo with states and actions.
 
@@ -142,8 +149,7 @@ def pose_targets(demo: Demo, dim: int, kind: str = "final") -> torch.Tensor:
     if kind != "subgoal":
         raise ValueError(f"unknown pose target {kind!r}; choose from {POSE_TARGETS}")
     t = len(states)
-    grip = torch.sign(demo.actions[:, -1])
-    events = torch.nonzero(grip[1:] != grip[:-1]).flatten() + 1
+    events = gripper_events(demo.actions)
     events = torch.cat([events, events.new_tensor([t - 1])])
     nxt = torch.searchsorted(events, torch.arange(t, device=events.device), right=True).clamp(max=len(events) - 1)
     return states[events[nxt]]
