@@ -42,7 +42,7 @@ if [[ $STAGE == all || $STAGE == adaptation ]]; then
   # What one inner step can carry, open loop, for every DAML checkpoint (no rollouts).
   ADAPT="daml_robot_bc daml_robot_bc_6000 daml_robot_bc_subgoal daml_robot_bc_subgoal_strided
     daml_robot_bc_subgoal_strided_warmup daml_robot_bc_subgoal_2nd daml_robot_bc_subgoal_std_2nd
-    daml_robot_bc_subgoal_std_2nd_learn_alpha daml_demonstrator_linear"
+    daml_robot_bc_subgoal_std_2nd_learn_alpha daml_robot_bc_subgoal_std_2nd_5500 daml_demonstrator_linear"
   policies=()
   for name in $ADAPT; do policies+=(--policy $CK/$name.pt); done
   $OHIL evaluate adaptation "${policies[@]}" --suite pick-place --tasks 6 --steps 1,5,20 \
