@@ -27,7 +27,7 @@ EPS=0.08  # chosen on validation videos by `ohil evaluate segmentation` (results
 if [[ $STAGE == all || $STAGE == primitives ]]; then
   PRIMS="daml_robot_bc daml_demonstrator_linear lstm_robot daml_robot_bc_6000 lstm_robot_6000
     daml_robot_bc_subgoal_strided daml_robot_bc_subgoal_2nd daml_robot_bc_subgoal_std_2nd
-    daml_robot_bc_subgoal_std_2nd_learn_alpha"
+    daml_robot_bc_subgoal_std_2nd_learn_alpha daml_robot_bc_subgoal_std_2nd_5500"
   for name in $PRIMS; do
     [[ -f results/primitives_$name.json ]] && continue  # delete it to measure again
     $OHIL evaluate primitives --policy $CK/$name.pt --suite pick-place --split test --tasks 20 --trials 3 \
