@@ -36,8 +36,10 @@ class EnvConfig:
     """``robot`` (the Sawyer) or ``demonstrator`` (a hand of its own; video only)."""
     texture_split: str = "train"
     """Textures tasks are sampled from: ``train`` or ``test`` (held out)."""
-    camera: str = "front"
-    """Name of the fixed camera in the scene."""
+    camera: str = "far"
+    """Name of the fixed camera in the scene: ``far`` (low, from the far side of the table,
+    framing the workspace with little occlusion by the arm) or ``front`` (the first
+    sessions' steeper view, which the arm hides objects from)."""
     frame_skip: int = 10
     """Physics steps of 2.5 ms per control step (10: a 25 ms control period)."""
     action_scale: float = 0.035

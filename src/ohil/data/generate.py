@@ -127,6 +127,7 @@ def run_unit(unit: Unit, job: Job, path: Path) -> tuple[int, int]:
                     states=ep.states if robot else None,
                     actions=ep.actions if robot else None,
                     primitives=ep.primitives if job.kind == "compound" else None,
+                    privileged=ep.privileged if robot else None,
                 )
                 g.attrs.update(seed=seed, embodiment=embodiment, length=len(ep.images))
                 g.attrs["placement"] = store.placement_to_json(placement)
@@ -248,12 +249,16 @@ def merge(units: list[Unit], job: Job, parts: Path, out: Path, root_attrs: dict)
     valid = _valid_subtasks(units, root_attrs.get("seed", 0)) if job.kind == "primitives" else set()
     names = {"train": [], "valid": []}
     total_failures = 0
+    action_dim = state_dim = None
     with h5py.File(tmp, "w") as f:
         data = f.create_group("data")
         n = 0
         for u in units:
             with h5py.File(part_path(parts, u.index), "r") as part:
                 total_failures += int(part.attrs["failures"])
+                if action_dim is None and "robot_0" in part:
+                    action_dim = int(part["robot_0/actions"].shape[1])
+                    state_dim = int(part["robot_0/obs/state"].shape[1])
                 if job.kind == "compound":
                     g = data.create_group(f"task_{u.index:06d}")
                     g.attrs.update(suite=u.env, task=part.attrs["task"], seed=u.seed)
@@ -284,8 +289,8 @@ def merge(units: list[Unit], job: Job, parts: Path, out: Path, root_attrs: dict)
             "texture_split": job.texture_split,
             "env_config": job.env_config,
             "image_shape": [h, w, 3],
-            "action_dim": 4,
-            "state_dim": 4,
+            "action_dim": action_dim,
+            "state_dim": state_dim,
             "expert_failures": total_failures,
             **root_attrs,
         }

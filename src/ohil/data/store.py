@@ -81,7 +81,9 @@ def placement_from_json(text: str) -> Placement:
 
 
 # ------------------------------------------------------------------ writing
-def write_episode(group: h5py.Group, images, phases, states=None, actions=None, primitives=None) -> None:
+def write_episode(
+    group: h5py.Group, images, phases, states=None, actions=None, primitives=None, privileged=None
+) -> None:
     """Write one episode's arrays into ``group`` (images chunked and compressed)."""
     images = np.asarray(images, np.uint8)
     t, h, w, c = images.shape
@@ -92,6 +94,8 @@ def write_episode(group: h5py.Group, images, phases, states=None, actions=None, 
         obs.create_dataset("state", data=np.asarray(states, np.float32))
     if actions is not None:
         group.create_dataset("actions", data=np.asarray(actions, np.float32))
+    if privileged is not None:
+        obs.create_dataset("privileged", data=np.asarray(privileged, np.float32))
     if primitives is not None:
         group.create_dataset("primitive", data=np.asarray(primitives, np.int16))
 

@@ -94,6 +94,8 @@ class Episode:
     """(T,) float32 ground-truth phase within the frame's primitive."""
     primitives: np.ndarray
     """(T,) int16 index of the frame's primitive."""
+    privileged: np.ndarray
+    """(T, 8) float32 privileged state of the frame's primitive (:meth:`TabletopEnv.privileged_state`)."""
     success: bool
     info: dict
 
@@ -116,12 +118,13 @@ def run_expert(env: TabletopEnv, seed: int, options: dict | None = None, render:
     """
     obs, info = env.reset(seed=seed, options=options)
     expert = Expert(env, seed=np.random.SeedSequence([seed, 7]))
-    images, states, actions, phases, prims = [], [], [], [], []
+    images, states, actions, phases, prims, privileged = [], [], [], [], [], []
     while not expert.done:
         action, step = expert.act()
         if render:
             images.append(obs["image"])
         states.append(obs["state"])
+        privileged.append(env.privileged_state(step.primitive))
         actions.append(action)
         phases.append(step.phase)
         prims.append(step.primitive)
@@ -135,6 +138,7 @@ def run_expert(env: TabletopEnv, seed: int, options: dict | None = None, render:
         actions=np.asarray(actions, np.float32),
         phases=np.asarray(phases, np.float32),
         primitives=np.asarray(prims, np.int16),
+        privileged=np.asarray(privileged, np.float32).reshape(-1, 8),
         success=bool(info["success"]),
         info=info,
     )

@@ -145,8 +145,9 @@ class TabletopEnv(gym.Env):
         w, h = m.tex_width[t], m.tex_height[t]
         a = m.tex_adr[t]
         m.tex_data[a : a + w * h * 3] = np.tile(img, (h // img.shape[0], w // img.shape[1], 1)).reshape(-1)
-        for r in self._renderers.values():
-            _upload_texture(r, m, t)
+        for key, r in self._renderers.items():
+            if key[0] != "segmentation":
+                _upload_texture(r, m, t)
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -253,6 +254,52 @@ class TabletopEnv(gym.Env):
             self._renderers[tuple(size)] = r
         r.update_scene(self.data, camera=self.config.camera, scene_option=self._scene_option)
         return r.render()
+
+    def segmentation(self, size: tuple[int, int], hide_embodiment: bool = False) -> np.ndarray:
+        """(H, W) int32 geom id seen at each pixel of the fixed camera (-1: none).
+
+        With ``hide_embodiment`` the arm (or the demonstrator's hand) is left out, so the
+        objects appear as they would unoccluded (see :mod:`ohil.sim.visibility`).
+        """
+        key = ("segmentation", *size)
+        r = self._renderers.get(key)
+        if r is None:
+            r = make_renderer(self.model, *size)
+            r.enable_segmentation_rendering()
+            self._renderers[key] = r
+        option = mujoco.MjvOption()
+        option.geomgroup[:] = self._scene_option.geomgroup
+        option.sitegroup[:] = 0
+        if hide_embodiment:
+            option.geomgroup[scene.ROBOT_GROUP] = option.geomgroup[scene.DEMONSTRATOR_GROUP] = 0
+        r.update_scene(self.data, camera=self.config.camera, scene_option=option)
+        seg = r.render()
+        return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1).astype(np.int32)
+
+    def privileged_state(self, k: int | None = None) -> np.ndarray:
+        """(8,) float32 privileged state for primitive ``k`` (default: the first not done).
+
+        ``[object xyz, receptacle xy, goal xy, is_push]``: the pick's target object (zeros for
+        a push), the receptacle it goes into (or the one to push), and where that receptacle
+        must end (itself for a pick; the bin's marker, or 14 cm to the left of a container's
+        start, for a push). What the oracle-state rung of the ladder reads; never an input
+        of the visual policies.
+        """
+        task = self.task
+        k = min(self._done_primitives, len(task.primitives) - 1) if k is None else k
+        p = task.primitives[k]
+        rec = self.receptacle_xy(p.receptacle)
+        if p.kind == "pick-place":
+            obj, goal, push = self.object_pos(p.obj), rec, 0.0
+        elif p.receptacle == "bin":
+            obj, goal, push = np.zeros(3), self.bin_target(), 1.0
+        else:
+            obj, goal, push = np.zeros(3), self._start[p.receptacle] - [tasks.CONTAINER_SUCCESS_SHIFT, 0.0], 1.0
+        return np.r_[obj, rec, goal, push].astype(np.float32)
+
+    def object_geom(self, i: int) -> int:
+        """The geom id of object slot ``i``."""
+        return self._obj_geom[i]
 
     def robot_state(self) -> np.ndarray:
         """(4,) float32: end-effector xyz and gripper opening in [0, 1]."""

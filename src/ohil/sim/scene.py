@@ -127,6 +127,7 @@ def _scene_xml() -> str:
   <worldbody>
     <include file="{mw}/objects/assets/xyz_base.xml"/>
     <camera name="front" mode="fixed" pos="0 0.95 0.85" xyaxes="-1 0 0 0 -0.939 0.343" fovy="35"/>
+    <camera name="far" mode="fixed" pos="0 1.786 0.68" xyaxes="-1 0 0 0 -0.515 0.857" fovy="21"/>
     <body name="bin_target" mocap="true" pos="{PARK_X} 0.75 0">
       <geom name="bin_target_ring" type="cylinder" size="0.05 0.0008" pos="0 0 0.0008" rgba="0.1 0.1 0.1 1"
             contype="0" conaffinity="0" group="1"/>
