@@ -86,19 +86,29 @@ def test_frames_are_upright(sim, embodiment):
         assert diff.sum() > 10, "the object is not visible"
         rows.append(np.nonzero(diff)[0].mean())
     assert rows[1] < rows[0] - 3
-    # The table fills the lower half: its rows are wood-coloured (red > blue).
-    img = empty[32:]
-    assert (img[..., 0] > img[..., 2]).mean() > 0.8
+    # The table fills the middle of the frame: its rows are wood-coloured (red > blue).
+    img = empty[12:36]
+    assert (img[..., 0] > img[..., 2]).mean() > 0.7
     env.close()
 
 
 def test_demonstrator_shows_no_sawyer(sim):
+    """No pixel of a demonstrator frame shows a Sawyer geom; a robot frame shows many
+    (and its red links: more red pixels than the demonstrator's frame)."""
+    from ohil.sim import scene
+
     robot = sim.make("push")
     demo = sim.make("push", embodiment="demonstrator")
     a, _ = robot.reset(seed=2)
     b, _ = demo.reset(seed=2)
+
+    def sawyer_pixels(env):
+        seg = env.segmentation((64, 64))
+        return int(np.isin(seg, np.nonzero(env.model.geom_group == scene.ROBOT_GROUP)[0]).sum())
+
+    assert sawyer_pixels(robot) > 20 and sawyer_pixels(demo) == 0
     red = lambda im: ((im[..., 0] > 120) & (im[..., 1] < 50) & (im[..., 2] < 50)).sum()  # noqa: E731
-    assert red(a["image"]) > 20 and red(b["image"]) < 5  # the Sawyer's red links
+    assert red(a["image"]) > red(b["image"]) + 5
     robot.close()
     demo.close()
 
@@ -134,3 +144,42 @@ def test_task_specs_validate():
         tasks.TaskSpec("bin", (obj,), (tasks.Primitive("push", "container0"),), (0, 1, 2))
     with pytest.raises(ValueError, match="names an object"):
         tasks.Primitive("pick-place", "bin")
+
+
+def _views(sim, camera: str, embodiment: str, seeds: range):
+    from ohil.sim.visibility import object_views
+
+    env = sim.make("pick-place", embodiment=embodiment, camera=camera, image_size=(64, 64))
+    views = []
+    for seed in seeds:
+        env.reset(seed=seed)
+        views += object_views(env)
+    env.close()
+    return views
+
+
+@pytest.mark.parametrize("embodiment", ["robot", "demonstrator"])
+def test_default_camera_shows_every_object(sim, embodiment):
+    """At the start of a primitive the arm (or the hand) hides more than half of an object
+    for at most 5% of objects, and every object is at least 5 px across at 64x64: measured
+    from segmentation renders with and without the embodiment (``sim.visibility``)."""
+    assert sim.EnvConfig().camera == "far"
+    views = _views(sim, "far", embodiment, range(40))
+    assert len(views) > 100
+    hidden = np.array([v.hidden for v in views])
+    assert (hidden > 0.5).mean() <= 0.05
+    assert min(v.extent for v in views) >= 5
+    assert all(v.full_pixels > 0 for v in views), "an object lies outside the frame"
+
+
+def test_visibility_measure_sees_the_old_cameras_occlusion(sim):
+    """The same measure on the first sessions' ``front`` camera finds what the issue
+    measured there (the Sawyer hides more than half of an object for over 20% of them):
+    the test above can fail."""
+    views = _views(sim, "front", "robot", range(40))
+    assert (np.array([v.hidden for v in views]) > 0.5).mean() > 0.2
+
+
+def test_unknown_camera_is_refused(sim):
+    with pytest.raises(ValueError, match="unknown camera 'top'"):
+        sim.make("push", camera="top")

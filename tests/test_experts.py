@@ -48,13 +48,27 @@ def test_phase_labels_are_t_over_T(sim):
     assert np.all(np.abs(ep.actions) <= 1.0)
 
 
-def test_demonstrator_differs_in_speed(sim):
-    robot = [
-        sum(b - a for a, b in run_expert(sim.make("pick-place"), seed=s, render=False).boundaries) for s in range(4)
-    ]
-    demo_env = sim.make("pick-place", embodiment="demonstrator")
-    demo = [sum(b - a for a, b in run_expert(demo_env, seed=s, render=False).boundaries) for s in range(4)]
-    assert robot != demo
+def _lengths(sim, name: str, embodiment: str, seeds: range) -> np.ndarray:
+    env = sim.make(name, embodiment=embodiment)
+    return np.array([len(run_expert(env, seed=s, render=False).actions) for s in seeds])
+
+
+def test_demonstrator_is_slower_than_the_robot(sim):
+    """The demonstrator's primitives last ~1.3x the robot's on average (its own pace)."""
+    robot = _lengths(sim, "pick-place", "robot", range(20))
+    demo = _lengths(sim, "pick-place", "demonstrator", range(20))
+    assert 1.1 < demo.mean() / robot.mean() < 1.6
+
+
+@pytest.mark.parametrize("name", ["pick-place", "push"])
+def test_robot_pace_varies_as_much_as_the_demonstrators(sim, name):
+    """The spread (std / mean) of the robot's primitive durations is the demonstrator's,
+    within 30%: time alone must not segment a robot video better than a demonstrator's.
+    The steady robot of the first sessions had 0.11 against 0.17 on pick & place."""
+    robot = _lengths(sim, name, "robot", range(40))
+    demo = _lengths(sim, name, "demonstrator", range(40))
+    cv_robot, cv_demo = robot.std() / robot.mean(), demo.std() / demo.mean()
+    assert abs(cv_robot / cv_demo - 1) < 0.3, (cv_robot, cv_demo)
 
 
 def test_plan_length_is_known_in_advance():

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 import torch
 
-from ohil.models.phase import PhaseNetConfig, PhasePredictor, images_to_tensor
+from ohil.models.images import images_to_tensor
+from ohil.models.phase import PhaseNetConfig, PhasePredictor
 from ohil.train.phase import masked_mse
 
 

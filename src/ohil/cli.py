@@ -430,6 +430,90 @@ def train_lstm(
     _train_meta(LSTMTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
 
 
+@train_app.command("oracle")
+def train_oracle(
+    data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
+    out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
+    preset: Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")] = "default",
+    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
+    max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of initialisation and batches.")] = 0,
+    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+) -> None:
+    """Ladder rung 1: behaviour cloning from privileged state (positions, which is the target)."""
+    from ohil.train.bc import OracleTrainable
+
+    _train_bc(
+        lambda ds, cfg: OracleTrainable(ds, cfg, seed),
+        "oracle",
+        data,
+        out,
+        preset,
+        steps,
+        resume,
+        max_minutes,
+        seed,
+        threads,
+    )
+
+
+@train_app.command("conditioned")
+def train_conditioned(
+    data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
+    out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
+    preset: Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")] = "default",
+    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
+    conv_strides: ConvStridesOption = None,
+    resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
+    max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of initialisation and batches.")] = 0,
+    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+) -> None:
+    """Ladder rung 2: DAML's network told the target's and receptacle's appearance (BC)."""
+    from ohil.train.bc import ConditionedTrainable
+
+    strides = _int_list(conv_strides, "--conv-strides")
+    _train_bc(
+        lambda ds, cfg: ConditionedTrainable(ds, cfg, seed, strides),
+        "conditioned",
+        data,
+        out,
+        preset,
+        steps,
+        resume,
+        max_minutes,
+        seed,
+        threads,
+    )
+
+
+def _train_bc(make, field, data, out, preset, steps, resume, max_minutes, seed, threads):
+    import dataclasses
+
+    import torch
+
+    from ohil.config import get_preset
+    from ohil.data.dataset import PrimitiveDataset
+    from ohil.train.loop import LoopConfig, TrainingDiverged, train
+
+    if threads < 1:
+        _fail(f"--threads must be at least 1, got {threads}")
+    if steps is not None and steps < 1:
+        _fail(f"--steps must be at least 1, got {steps}")
+    torch.set_num_threads(threads)
+    with _user_errors(TrainingDiverged):
+        cfg = getattr(get_preset(preset), field)
+        if steps is not None:
+            cfg = dataclasses.replace(cfg, steps=steps)
+        task = make(PrimitiveDataset(data), cfg)
+        loop = LoopConfig(steps=cfg.steps, lr=cfg.lr, eval_every=min(cfg.eval_every, cfg.steps), seed=seed)
+        summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
+    last = summary["last"] or {}
+    state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
+    typer.echo(f"{state} at step {summary['steps']}; validation BC {last.get('val_loss', float('nan')):.4f} -> {out}")
+
+
 def _train_meta(trainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads):
     import dataclasses
 

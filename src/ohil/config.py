@@ -12,6 +12,7 @@ Every command writes its resolved config as JSON beside its outputs (:func:`save
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import os
@@ -22,6 +23,8 @@ from typing import Any
 
 EMBODIMENTS = ("robot", "demonstrator")
 TEXTURE_SPLITS = ("train", "test")
+CAMERAS = ("far", "front")
+"""The scene's fixed cameras (``sim/scene.py``)."""
 POSE_TARGETS = ("final", "subgoal")
 """What DAML's auxiliary pose head can predict (see :func:`ohil.meta.adapt.pose_targets`)."""
 
@@ -59,6 +62,8 @@ class EnvConfig:
                 raise ValueError(f"render_size must be (height, width) in [16, 640], got {self.render_size}")
         if self.embodiment not in EMBODIMENTS:
             raise ValueError(f"unknown embodiment {self.embodiment!r}; choose from {EMBODIMENTS}")
+        if self.camera not in CAMERAS:
+            raise ValueError(f"unknown camera {self.camera!r}; choose from {CAMERAS}")
         if self.texture_split not in TEXTURE_SPLITS:
             raise ValueError(f"unknown texture split {self.texture_split!r}; choose from {TEXTURE_SPLITS}")
         if self.frame_skip < 1 or self.action_scale <= 0 or self.max_steps_per_primitive < 1:
@@ -166,6 +171,26 @@ class DAMLConfig:
 
 
 @dataclass
+class BCConfig:
+    """Behaviour-cloning training of a ladder rung (oracle-state or task-conditioned)."""
+
+    steps: int = 8000
+    """Optimiser steps."""
+    batch_size: int = 32
+    """Frames per step, drawn from every training robot demo."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    eval_every: int = 500
+    """Validate and checkpoint every this many steps."""
+    shift: int = 2
+    """Random image shift in pixels (augmentation; the oracle has no images)."""
+
+    def __post_init__(self) -> None:
+        if min(self.steps, self.batch_size, self.eval_every) < 1 or self.lr <= 0 or self.shift < 0:
+            raise ValueError("steps, batch_size, eval_every and lr must be positive, shift non-negative")
+
+
+@dataclass
 class Preset:
     """A named bundle of every stage's settings."""
 
@@ -179,6 +204,10 @@ class Preset:
     """Phase-predictor training."""
     daml: DAMLConfig = field(default_factory=DAMLConfig)
     """DAML meta-training."""
+    conditioned: BCConfig = field(default_factory=BCConfig)
+    """The task-conditioned rung's behaviour cloning."""
+    oracle: BCConfig = field(default_factory=lambda: BCConfig(steps=5000, batch_size=256, shift=0))
+    """The oracle-state rung's behaviour cloning."""
 
 
 PRESETS: dict[str, Preset] = {
@@ -188,6 +217,8 @@ PRESETS: dict[str, Preset] = {
         DataConfig(4, 2, 2, 2),
         PhaseConfig(8, 4, 1e-3, 4),
         DAMLConfig(steps=6, meta_batch=2, frames=4, eval_every=3, first_order=True),
+        conditioned=BCConfig(steps=6, batch_size=8, eval_every=3),
+        oracle=BCConfig(steps=6, batch_size=16, eval_every=3, shift=0),
     ),
     "quickstart": Preset(
         "quickstart",
@@ -195,6 +226,8 @@ PRESETS: dict[str, Preset] = {
         DataConfig(60, 12, 3, 5),
         PhaseConfig(500, 8, 1e-3, 100),
         DAMLConfig(steps=800, meta_batch=8, frames=10, eval_every=200, first_order=True),
+        conditioned=BCConfig(steps=1500, batch_size=32, eval_every=250),
+        oracle=BCConfig(steps=2000, batch_size=256, eval_every=500, shift=0),
     ),
     "default": Preset(
         "default",
@@ -214,10 +247,10 @@ PRESETS: dict[str, Preset] = {
 
 
 def get_preset(name: str) -> Preset:
-    """A fresh copy of the named preset."""
+    """A fresh, deep copy of the named preset (changing it leaves :data:`PRESETS` alone)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
-    return dataclasses.replace(PRESETS[name])
+    return copy.deepcopy(PRESETS[name])
 
 
 def to_dict(obj: Any) -> Any:

@@ -21,37 +21,57 @@ ROWS = ("demonstrator", "robot", "none")
 
 
 def load_learner(path):
-    """A trained one-shot learner (DAML or the LSTM baseline) from a run folder or checkpoint."""
-    from ohil.meta.adapt import AdaptConfig
-    from ohil.meta.learner import MetaLearner, MetaLearnerConfig
-    from ohil.meta.lstm import LSTMLearner, LSTMLearnerConfig
-    from ohil.models.policy import AdaptationLossConfig, PolicyConfig
-    from ohil.train.loop import CheckpointError, load_checkpoint, load_weights
+    """A trained learner from a run folder or checkpoint (see :func:`ohil.learners.load_learner`)."""
+    from ohil.learners import load_learner as load
 
-    ckpt = load_checkpoint(path)
-    c = ckpt["config"]["task"].get("learner")
-    if ckpt["kind"] == MetaLearner.kind:
-        cfg = MetaLearnerConfig(
-            PolicyConfig(**c["policy"]),
-            AdaptationLossConfig(**c["adaptation_loss"]),
-            AdaptConfig(**c["adapt"]),
-            c["pose_weight"],
-            c.get("pose_target", "final"),
+    return load(path)
+
+
+def row_plan(learner) -> dict[str, str | None]:
+    """Which rows a learner has: row -> None (run it) or the reason it does not apply."""
+    if "privileged_state" in learner.reads:
+        told = "reads the privileged state, not a demonstration"
+        return {"demonstrator": told, "robot": None, "none": told}
+    if "task" in learner.reads:
+        return {
+            "demonstrator": "told the task: the same descriptor as the robot demo's row",
+            "robot": None,
+            "none": None,
+        }
+    return {
+        "demonstrator": "this policy adapts with BC on a demo's actions" if learner.needs_actions else None,
+        "robot": None,
+        "none": None,
+    }
+
+
+def env_options(ckpt: dict, split: str) -> dict:
+    """Env options for evaluating a checkpoint: the camera, image size and control of its
+    training data (recorded in the checkpoint), never the defaults."""
+    from ohil.learners import env_config_of
+
+    cfg = dict(env_config_of(ckpt))
+    cfg.pop("render_size", None)
+    cfg.pop("embodiment", None)
+    cfg["texture_split"] = split
+    return cfg
+
+
+def _privileged(learner, env):
+    return env.privileged_state() if "privileged_state" in learner.reads else None
+
+
+def _one_shot_demo(env, seed: int, spec):
+    """An expert demonstration of ``spec`` to adapt on; refused if the expert itself failed."""
+    from ohil.experts import run_expert
+
+    episode = run_expert(env, seed, options={"task": spec})
+    if not episode.success:
+        raise RuntimeError(
+            f"the {env.config.embodiment} expert failed its own demonstration of {spec.name} (seed {seed}); "
+            "a one-shot trial needs a successful demo: report this seed as an expert bug"
         )
-        learner = MetaLearner(cfg)
-    elif ckpt["kind"] == LSTMLearner.kind:
-        learner = LSTMLearner(
-            LSTMLearnerConfig(PolicyConfig(**c["policy"]), c["hidden"], c["pose_weight"], c.get("pose_target", "final"))
-        )
-    else:
-        raise CheckpointError(
-            f"{ckpt['path']}: a {ckpt['kind']!r} checkpoint, but a one-shot policy is needed: pass a run of "
-            "`ohil train daml` or `ohil train lstm`"
-        )
-    load_weights(learner, ckpt)
-    learner.eval()
-    learner.checkpoint_path = ckpt["path"]
-    return learner, ckpt
+    return episode
 
 
 def evaluate_primitives(
@@ -69,35 +89,37 @@ def evaluate_primitives(
     from ohil.video import write_frames
 
     learner, ckpt = load_learner(policy_run)
-    size = learner.config.policy.image_size
-    envs = {e: sim.make(suite, embodiment=e, image_size=size, texture_split=split) for e in ("robot", "demonstrator")}
+    options = env_options(ckpt, split)
+    envs = {e: sim.make(suite, embodiment=e, **options) for e in ("robot", "demonstrator")}
     robot_env = envs["robot"]
-    bc_inner = learner.needs_actions
+    plan = row_plan(learner)
     results = {row: [] for row in ROWS}
     bar = tqdm(total=tasks * trials * len(ROWS), desc=f"evaluate {suite}", unit="trial")
     all_refs = []
     for i in range(tasks):
         task_seed = derive_seed(seed, EVAL_STREAM, i)
         spec = sim.ENVS[suite](np.random.default_rng(task_seed), split)
-        demos = {
-            e: run_expert(envs[e], derive_seed(task_seed, 1, k), options={"task": spec}) for k, e in enumerate(envs)
-        }
+        demos = {e: _one_shot_demo(envs[e], derive_seed(task_seed, 1, k), spec) for k, e in enumerate(envs)}
+        told = spec if "task" in learner.reads else None
         params = {
-            "demonstrator": None if bc_inner else learner.adapt_to(demo_tensors(demos["demonstrator"], False)),
-            "robot": learner.adapt_to(demo_tensors(demos["robot"], True)),
-            "none": dict(learner.policy.named_parameters()),
+            "demonstrator": None
+            if plan["demonstrator"]
+            else learner.adapt_to(demo_tensors(demos["demonstrator"], False), told),
+            "robot": learner.adapt_to(demo_tensors(demos["robot"], True), told),
+            "none": None if plan["none"] else learner.unadapted(),
         }
         budget = 3 * max(len(d.images) for d in demos.values())
         # The robot expert from each trial's own placement: the actions the rollout should take,
         # for the open-loop error (which separates "which object" from closed-loop control).
-        references = [
-            demo_tensors(run_expert(robot_env, derive_seed(task_seed, 2, k), options={"task": spec}), True)
-            for k in range(trials)
+        episodes = [run_expert(robot_env, derive_seed(task_seed, 2, k), options={"task": spec}) for k in range(trials)]
+        references = [demo_tensors(ep, True) for ep in episodes]
+        privileged = [
+            torch.as_tensor(ep.privileged) if "privileged_state" in learner.reads else None for ep in episodes
         ]
         all_refs += references
         if video_dir is not None and i < videos:
             traces = {
-                row: learner.act(p, references[0].images, references[0].states).numpy()
+                row: learner.act(p, references[0].images, references[0].states, privileged[0]).numpy()
                 for row, p in params.items()
                 if p is not None
             }
@@ -112,13 +134,13 @@ def evaluate_primitives(
                 if params[row] is None:
                     bar.update()
                     continue
-                open_loop = open_loop_error(learner, params[row], references[k])
+                open_loop = open_loop_error(learner, params[row], references[k], privileged=privileged[k])
                 obs, info = robot_env.reset(seed=derive_seed(task_seed, 2, k), options={"task": spec})
                 primitive = spec.primitives[0]
                 watch, frames = StageWatch(), [obs["image"]]
                 for _ in range(budget):
                     with torch.no_grad():
-                        action = policy_action(learner, params[row], obs)
+                        action = policy_action(learner, params[row], obs, _privileged(learner, robot_env))
                     obs, _, _, truncated, info = robot_env.step(action)
                     watch.update(robot_env, primitive)
                     frames.append(obs["image"])
@@ -141,8 +163,8 @@ def evaluate_primitives(
     bar.close()
     rows = {}
     for row, trials_ in results.items():
-        if row == "demonstrator" and bc_inner:
-            rows[row] = {"adapted_from": row, "not_applicable": "this policy adapts with BC on a demo's actions"}
+        if plan[row]:
+            rows[row] = {"adapted_from": row, "not_applicable": plan[row]}
             continue
         n, s = len(trials_), sum(t["success"] for t in trials_)
         breakdown = {}
@@ -169,6 +191,9 @@ def evaluate_primitives(
         "tasks": tasks,
         "trials_per_task": trials,
         "checkpoint": learner.checkpoint_path,
+        "learner": learner.kind,
+        "reads": sorted(learner.reads),
+        "env_config": options,
         "training_step": ckpt["step"],
         "chance_level_pick_place": "about 1 / number of objects (3-5 here)",
         "open_loop_mse": "per action dimension, the row's actions against the robot expert's from each "

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ohil.models.phase import images_to_tensor
+from ohil.models.images import images_to_tensor
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -70,17 +70,22 @@ class StageWatch:
         return "release" if self.above_receptacle else "carry"
 
 
-def policy_action(learner, params, obs) -> np.ndarray:
+def policy_action(learner, params, obs, privileged=None) -> np.ndarray:
+    """One action for one observation; ``privileged`` only for learners that read it."""
     image = images_to_tensor(obs["image"])[None]
     state = torch.as_tensor(obs["state"])[None]
-    return learner.act(params, image, state)[0].numpy()
+    if privileged is not None:
+        privileged = torch.as_tensor(privileged)[None]
+    return learner.act(params, image, state, privileged)[0].numpy()
 
 
-def open_loop_error(learner, params, demo, frames: int | None = None) -> torch.Tensor:
+def open_loop_error(learner, params, demo, frames: int | None = None, privileged=None) -> torch.Tensor:
     """Mean squared error (A,) per action dimension of ``params``' actions on a robot demo's
-    frames (its first ``frames`` only, if given)."""
+    frames (its first ``frames`` only, if given); ``privileged`` (T, P) for learners that read it."""
     images, states, actions = demo.images[:frames], demo.states[:frames], demo.actions[:frames]
-    return ((learner.act(params, images, states) - actions) ** 2).mean(0)
+    if privileged is not None:
+        privileged = privileged[:frames]
+    return ((learner.act(params, images, states, privileged) - actions) ** 2).mean(0)
 
 
 def reach_length(actions: torch.Tensor) -> int:

@@ -150,7 +150,7 @@ def score_videos(predictor, videos: list[Video], eps: float) -> dict:
 
 def phase_mse(predictor, primitive_data: Path, embodiment: str, max_demos: int = 200) -> float:
     from ohil.data.dataset import PrimitiveDataset
-    from ohil.models.phase import images_to_tensor
+    from ohil.models.images import images_to_tensor
 
     ds = PrimitiveDataset(primitive_data)
     names = ds.demo_names("train", embodiment) + ds.demo_names("valid", embodiment)

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 ROBOT_PACE = (0.6, 1.0)
 """Range of the robot's per-demonstration pace factor (on peak speeds 0.95 and 0.6)."""
 

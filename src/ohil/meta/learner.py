@@ -39,6 +39,7 @@ class MetaLearnerConfig:
 
 class MetaLearner(nn.Module):
     kind = "daml"
+    reads = frozenset()  # the demonstration and the robot's own observations only
 
     def __init__(self, config: MetaLearnerConfig):
         super().__init__()
@@ -81,7 +82,14 @@ class MetaLearner(nn.Module):
             self.step_sizes(),
         )
 
-    def adapt_to(self, demo: Demo) -> Params:
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.config.policy.image_size
+
+    def unadapted(self) -> Params:
+        return dict(self.policy.named_parameters())
+
+    def adapt_to(self, demo: Demo, task=None) -> Params:
         """Adapted policy parameters for one demonstration (detached: ready to cache)."""
         theta, psi = self.params()
         with torch.enable_grad():
@@ -89,7 +97,7 @@ class MetaLearner(nn.Module):
         return {k: v.detach() for k, v in adapted.items()}
 
     @torch.no_grad()
-    def act(self, params: Params, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+    def act(self, params: Params, image: torch.Tensor, state: torch.Tensor, privileged=None) -> torch.Tensor:
         """Actions (N, A) in [-1, 1] for images (N, 3, H, W) and states (N, S) under ``params``."""
         out, _ = functional_call(self.policy, params, (image, state))
         return self.policy.actions(out).clamp(-1.0, 1.0)

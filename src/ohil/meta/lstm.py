@@ -35,6 +35,7 @@ class LSTMLearnerConfig:
 class LSTMLearner(nn.Module):
     kind = "lstm"
     needs_actions = False  # reads the demo's frames only, from either embodiment
+    reads = frozenset()
 
     def __init__(self, config: LSTMLearnerConfig):
         super().__init__()
@@ -74,11 +75,18 @@ class LSTMLearner(nn.Module):
             bc_sum += float(bc.detach())
         return total / len(tasks), {"bc_post_adaptation": bc_sum / len(tasks)}
 
-    def adapt_to(self, demo: Demo) -> Params:
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.config.policy.image_size
+
+    def adapt_to(self, demo: Demo, task=None) -> Params:
         with torch.no_grad():
             return {k: v.detach() for k, v in self.conditioned(demo).items()}
 
+    def unadapted(self) -> Params:
+        return dict(self.policy.named_parameters())
+
     @torch.no_grad()
-    def act(self, params: Params, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+    def act(self, params: Params, image: torch.Tensor, state: torch.Tensor, privileged=None) -> torch.Tensor:
         out, _ = functional_call(self.policy, params, (image, state))
         return self.policy.actions(out).clamp(-1.0, 1.0)

@@ -19,6 +19,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ohil.models.images import images_to_tensor
+
 
 @dataclass
 class PhaseNetConfig:
@@ -48,14 +50,6 @@ class PhaseNetConfig:
             raise ValueError("conv_layers, channels and hidden must be positive")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
-
-
-def images_to_tensor(images) -> torch.Tensor:
-    """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [0, 1]."""
-    x = torch.as_tensor(images)
-    if x.dtype != torch.uint8 or x.shape[-1] != 3:
-        raise ValueError(f"images must be uint8 (..., H, W, 3), got {tuple(x.shape)} {x.dtype}")
-    return x.movedim(-1, -3).float().div_(255.0)
 
 
 class PhasePredictor(nn.Module):

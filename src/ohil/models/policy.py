@@ -44,6 +44,10 @@ class PolicyConfig:
     """Size of the learned vector appended to the fully connected input."""
     bias_channels: int = 2
     """Learned constant channels appended to the image."""
+    context_dim: int = 0
+    """Size of a conditioning vector that enters at the input: a linear map of it is added to
+    the learned constant channels, before the first conv (0: none, the paper's policy). The
+    task-conditioned rung feeds a descriptor of the target's appearance here."""
     strides: tuple[int, ...] | None = None
     """Stride of each conv layer; None: 2 for every layer (the paper's). At 64x64 four
     stride-2 layers leave 4x4 feature maps for the soft-argmax; (2, 2, 1, 1) keeps 16x16."""
@@ -63,6 +67,8 @@ class PolicyConfig:
             raise ValueError(
                 f"strides must give one positive stride per conv layer ({self.conv_layers}), got {self.strides}"
             )
+        if self.context_dim < 0 or (self.context_dim and self.bias_channels < 1):
+            raise ValueError("context_dim must be non-negative and needs bias_channels >= 1 to enter through")
         if min(self.action_dim, self.state_dim, self.filters, self.conv_layers, self.hidden, self.fc_layers) < 1:
             raise ValueError("policy sizes must be positive")
         if self.action_bins == 1 or self.action_bins < 0:
@@ -98,6 +104,8 @@ class DAMLPolicy(nn.Module):
         super().__init__()
         self.config = c = config or PolicyConfig()
         self.image_bias = nn.Parameter(torch.zeros(c.bias_channels, 1, 1))
+        if c.context_dim:
+            self.context_in = nn.Linear(c.context_dim, c.bias_channels)
         convs, norms, ch = [], [], 3 + c.bias_channels
         for stride in c.strides:
             convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=stride, padding=c.kernel // 2))
@@ -117,15 +125,23 @@ class DAMLPolicy(nn.Module):
         self.inner_action_head = nn.Linear(c.hidden, out)
         self.inner_pose_head = nn.Linear(c.hidden, c.pose_dim)
 
-    def hidden(self, images: torch.Tensor, states: torch.Tensor | None) -> torch.Tensor:
+    def hidden(
+        self, images: torch.Tensor, states: torch.Tensor | None, context: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Last hidden layer (N, hidden) for float images (N, 3, H, W) and states (N, S).
 
-        ``states=None`` (a video-only demonstration) feeds zeros in their place.
+        ``states=None`` (a video-only demonstration) feeds zeros in their place. ``context``
+        ((N, context_dim) or (context_dim,)) is required when ``context_dim > 0``.
         """
         n, _, h, w = images.shape
         if (h, w) != self.config.image_size:
             raise ValueError(f"images are {h}x{w} but the policy was built for {self.config.image_size}")
-        x = torch.cat([images, self.image_bias.expand(-1, h, w).unsqueeze(0).expand(n, -1, -1, -1)], dim=1)
+        channels = self.image_bias[None, :, 0, 0].expand(n, -1)
+        if self.config.context_dim:
+            if context is None:
+                raise ValueError("this policy is conditioned: pass its context vector")
+            channels = channels + self.context_in(context.expand(n, -1))
+        x = torch.cat([images, channels[:, :, None, None].expand(-1, -1, h, w)], dim=1)
         for conv, norm in zip(self.convs, self.norms, strict=True):
             x = F.relu(norm(conv(x)))
         points = spatial_soft_argmax(x)
@@ -136,11 +152,13 @@ class DAMLPolicy(nn.Module):
             z = F.relu(fc(z))
         return z
 
-    def forward(self, images: torch.Tensor, states: torch.Tensor | None, inner: bool = False):
+    def forward(
+        self, images: torch.Tensor, states: torch.Tensor | None, inner: bool = False, context: torch.Tensor | None = None
+    ):
         """The normal pass: (action output, pose output), the action output (N, A) or
         (N, A * bins) logits. With ``inner=True``, the adaptation pass: (hidden, inner action
         output, inner pose output) from the inner heads."""
-        z = self.hidden(images, states)
+        z = self.hidden(images, states, context)
         if inner:
             return z, self.inner_action_head(z), self.inner_pose_head(z)
         return self.action_head(z), self.pose_head(z)

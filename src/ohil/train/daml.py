@@ -12,9 +12,8 @@ from ohil.data.dataset import MetaBatchSampler, PrimitiveDataset
 from ohil.meta.adapt import AdaptConfig, Demo
 from ohil.meta.learner import MetaLearner, MetaLearnerConfig
 from ohil.meta.lstm import LSTMLearner, LSTMLearnerConfig
-from ohil.models.phase import images_to_tensor
+from ohil.models.images import images_to_tensor, random_shift
 from ohil.models.policy import AdaptationLossConfig, PolicyConfig
-from ohil.train.phase import random_shift
 
 
 def learner_config(dataset: PrimitiveDataset, cfg: DAMLConfig) -> MetaLearnerConfig:
@@ -95,6 +94,7 @@ class DAMLTrainable:
     def config(self) -> dict:
         return {
             "data": str(self.dataset.path),
+            "env_config": self.dataset.attrs.get("env_config"),
             "inner_demo": self.inner_demo,
             "daml": to_dict(self.cfg),
             "learner": to_dict(self.learner_cfg),

@@ -170,6 +170,17 @@ def _rng_state() -> dict:
     return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
 
 
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop the rows of ``metrics.jsonl`` after ``step``: a kill between appending a row and
+    saving its checkpoint leaves one that the resumed run writes again."""
+    if not path.exists():
+        return
+    rows = [line for line in path.read_text().splitlines() if line.strip()]
+    keep = [line for line in rows if json.loads(line).get("step", 0) <= step]
+    if len(keep) != len(rows):
+        atomic_write_text(path, "".join(line + "\n" for line in keep))
+
+
 def train(
     task: Trainable, loop: LoopConfig, out: str | Path, resume: bool = False, max_minutes: float | None = None
 ) -> dict:
@@ -201,6 +212,8 @@ def train(
         np.random.set_state(ckpt["rng"]["numpy"])
         start_step, best, first_loss = ckpt["step"], ckpt["best_val"], ckpt.get("first_loss")
         history = ckpt.get("history", [])
+        if main:
+            _truncate_log(out / "metrics.jsonl", start_step)
     if main:
         out.mkdir(parents=True, exist_ok=True)
         save_json(out / "config.json", config)

@@ -6,11 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
 
 from ohil.config import to_dict
 from ohil.data.dataset import PhaseBatchSampler, PrimitiveDataset
-from ohil.models.phase import PhaseNetConfig, PhasePredictor, images_to_tensor
+from ohil.models.images import images_to_tensor, random_shift
+from ohil.models.phase import PhaseNetConfig, PhasePredictor
 
 
 @dataclass
@@ -34,19 +34,6 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> 
     return ((pred - target) ** 2 * mask).sum() / mask.sum().clamp_min(1.0)
 
 
-def random_shift(frames: torch.Tensor, offsets: np.ndarray, shift: int) -> torch.Tensor:
-    """Shift each sequence (B, T, C, H, W) by its (dy, dx) in [0, 2 * shift] (edge padding)."""
-    if shift == 0:
-        return frames
-    b, t, c, h, w = frames.shape
-    padded = nn.functional.pad(frames.flatten(0, 1), (shift,) * 4, mode="replicate")
-    padded = padded.reshape(b, t, c, h + 2 * shift, w + 2 * shift)
-    out = torch.empty_like(frames)
-    for i, (dy, dx) in enumerate(offsets):
-        out[i] = padded[i, :, :, dy : dy + h, dx : dx + w]
-    return out
-
-
 class PhaseTrainable:
     kind = PhasePredictor.kind
 
@@ -67,6 +54,7 @@ class PhaseTrainable:
     def config(self) -> dict:
         return {
             "data": str(self.dataset.path),
+            "env_config": self.dataset.attrs.get("env_config"),
             "embodiment": self.embodiment,
             "net": to_dict(self.net_cfg),
             "train": to_dict(self.cfg),

@@ -1,0 +1,119 @@
+"""The ladder's second rung: the DAML network *told* the task (``conditioned``).
+
+The same visual network as DAML's policy (:class:`~ohil.models.policy.DAMLPolicy`) trained by
+behaviour cloning, with a descriptor of the task entering at the input (``context_dim``: a
+linear map of it is added to the learned constant image channels, before the first conv).
+The descriptor says what the target object and the receptacle look like, in a form that
+carries over to held-out textures and does not depend on the placement: the mean and
+standard deviation of each one's texture colours, the object's shape and size, and whether
+the primitive is a push (:func:`task_descriptor`). It never holds a position. This is the
+ceiling of a one-shot learner with this encoder: a demonstration can at best tell the policy
+what the descriptor tells it.
+
+It is told the task (``reads = {"task"}``), so it is a rung of the ladder, not a one-shot
+method; the evaluations mark its rows as such.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+from torch.func import functional_call
+
+from ohil.learners import Params, register
+from ohil.models.policy import DAMLPolicy, PolicyConfig
+
+DESCRIPTOR_DIM = 17
+_RECEPTACLE_SLOT = {"bin": 0, "container0": 1, "container1": 2}
+
+
+def _colour_stats(texture_id: int) -> np.ndarray:
+    from ohil.sim.textures import texture
+
+    img = texture(texture_id).reshape(-1, 3).astype(np.float64) / 255.0
+    return np.r_[img.mean(0), img.std(0)]
+
+
+def task_descriptor(task, k: int = 0) -> np.ndarray:
+    """(17,) float32 appearance descriptor of primitive ``k`` of a :class:`~ohil.sim.tasks.TaskSpec`.
+
+    ``[object colour mean (3), std (3), is cylinder, half size xyz (3) (zeros for a push);
+    receptacle colour mean (3), std (3); is push]``.
+    """
+    p = task.primitives[k]
+    if p.obj is None:
+        obj = np.zeros(10)
+    else:
+        o = task.objects[p.obj]
+        obj = np.r_[_colour_stats(o.texture), float(o.shape == "cylinder"), np.asarray(o.half_size) * 10]
+    rec = _colour_stats(task.receptacle_textures[_RECEPTACLE_SLOT[p.receptacle]])
+    return np.r_[obj, rec, float(p.kind == "push")].astype(np.float32)
+
+
+@dataclass
+class ConditionedConfig:
+    """The task-conditioned policy: DAML's network with the descriptor as its input context."""
+
+    policy: PolicyConfig = field(default_factory=lambda: PolicyConfig(context_dim=DESCRIPTOR_DIM, bias_channels=8))
+
+    def __post_init__(self) -> None:
+        if isinstance(self.policy, dict):
+            self.policy = PolicyConfig(**self.policy)
+        if self.policy.context_dim != DESCRIPTOR_DIM:
+            raise ValueError(
+                f"the conditioned policy needs context_dim {DESCRIPTOR_DIM}, got {self.policy.context_dim}"
+            )
+
+
+class ConditionedPolicy(nn.Module):
+    kind = "conditioned"
+    needs_actions = False
+    reads = frozenset({"task"})
+
+    def __init__(self, config: ConditionedConfig):
+        super().__init__()
+        self.config = config
+        self.policy = DAMLPolicy(config.policy)
+        c = config.policy
+        scale = torch.ones(c.action_dim) if c.action_scale is None else torch.tensor(c.action_scale)
+        self.register_buffer("scale", scale.float(), persistent=False)
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.config.policy.image_size
+
+    def forward(self, images, states, context) -> torch.Tensor:
+        out, _ = self.policy(images, states, context=context)
+        return out
+
+    def loss(self, images, states, context, actions) -> torch.Tensor:
+        return (((self(images, states, context) - actions) / self.scale) ** 2).mean()
+
+    # -- the learner contract: "adapting" is being told the demo's task.
+    def adapt_to(self, demo=None, task=None) -> Params:
+        if task is None:
+            raise ValueError("the conditioned policy is told the task: pass the demo's task spec")
+        params = dict(self.policy.named_parameters())
+        params["context"] = torch.as_tensor(task_descriptor(task))
+        return params
+
+    def unadapted(self) -> Params:
+        """No task told: a zero descriptor (shows how much the policy relies on it)."""
+        params = dict(self.policy.named_parameters())
+        params["context"] = torch.zeros(DESCRIPTOR_DIM)
+        return params
+
+    @torch.no_grad()
+    def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:
+        params = dict(params)
+        context = params.pop("context")
+        out, _ = functional_call(self.policy, params, (image, state), {"context": context})
+        return out.clamp(-1.0, 1.0)
+
+
+@register(ConditionedPolicy.kind)
+def build(task: dict) -> ConditionedPolicy:
+    return ConditionedPolicy(ConditionedConfig(**task["model"]))

@@ -1,0 +1,198 @@
+"""Behaviour cloning of the ladder's lower rungs through the shared loop.
+
+``OracleTrainable`` fits :class:`~ohil.learners.oracle.OracleStatePolicy` (robot and
+privileged state -> action); ``ConditionedTrainable`` fits
+:class:`~ohil.learners.conditioned.ConditionedPolicy` (image, robot state and the task's
+appearance descriptor -> action). Both draw random frames of the training split's robot
+demos, decoded once into memory, and divide BC errors by the split's per-dimension action
+standard deviation (each dimension weighs the same). Validation: the same loss on a fixed
+sample of the validation split's frames; the conditioned rung also reports it with every
+frame's descriptor swapped for another subtask's (``val_loss_wrong_task``): if the network
+reads the descriptor, that loss is higher.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ohil.config import BCConfig, to_dict
+from ohil.data import store
+from ohil.data.dataset import PrimitiveDataset
+from ohil.data.store import DataError
+from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy, task_descriptor
+from ohil.learners.oracle import OracleConfig, OracleStatePolicy
+from ohil.models.images import images_to_tensor, random_shift
+from ohil.models.policy import PolicyConfig
+
+VAL_FRAMES = 2048
+
+
+class Frames:
+    """Every frame of one split's robot demos, in memory: state, action, privileged state,
+    the demo's subtask and task descriptor, and (if asked) the image."""
+
+    def __init__(self, dataset: PrimitiveDataset, split: str, images: bool):
+        names = dataset.demo_names(split, "robot")
+        if not names:
+            raise DataError(f"{dataset.path}: no robot demonstrations in the {split!r} split")
+        parts = {k: [] for k in ("state", "action", "privileged", "image", "subtask", "descriptor")}
+        for name in tqdm(names, desc=f"load {split} frames", unit="demo", leave=False):
+            g = dataset.file["data"][name]
+            if "privileged" not in g["obs"]:
+                raise DataError(
+                    f"{dataset.path}: robot demo {name} has no obs/privileged (made before the oracle rung "
+                    "existed, or imported); regenerate it with `ohil generate primitives`"
+                )
+            t = int(g.attrs["length"])
+            parts["state"].append(g["obs"]["state"][()])
+            parts["action"].append(g["actions"][()])
+            parts["privileged"].append(g["obs"]["privileged"][()])
+            parts["subtask"].append(np.full(t, dataset.demos[name].subtask))
+            d = task_descriptor(store.task_from_json(g.attrs["task"]))
+            parts["descriptor"].append(np.repeat(d[None], t, 0))
+            if images:
+                parts["image"].append(g["obs"]["image"][()])
+        self.arrays = {k: np.concatenate(v) for k, v in parts.items() if v}
+
+    def __len__(self) -> int:
+        return len(self.arrays["action"])
+
+    def take(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        return {k: v[idx] for k, v in self.arrays.items()}
+
+
+def _validation_split(dataset: PrimitiveDataset, what: str) -> str:
+    if dataset.demo_names("valid", "robot"):
+        return "valid"
+    warnings.warn(
+        f"{dataset.path} has no validation subtasks: {what} validates on the training split, so best.pt is "
+        "chosen on training data (recorded in the run's config as validation_split = train)",
+        stacklevel=3,
+    )
+    return "train"
+
+
+class _BCTrainable:
+    """What the two rungs share: data in memory, batches by step, validation on a fixed sample."""
+
+    images = True
+
+    def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int):
+        dataset.require_robot()
+        self.dataset, self.cfg, self.seed = dataset, cfg, seed
+        torch.manual_seed(seed)
+        self.action_scale = tuple(float(v) for v in dataset.action_std("train"))
+        self.train_frames = Frames(dataset, "train", self.images)
+        self.validation_split = _validation_split(dataset, self.kind)
+        self.val_frames = Frames(dataset, self.validation_split, self.images)
+        rng = np.random.default_rng([seed, 1])
+        self.val_idx = rng.choice(len(self.val_frames), min(VAL_FRAMES, len(self.val_frames)), replace=False)
+        self.model = self.build_model()
+
+    def config(self) -> dict:
+        return {
+            "data": str(self.dataset.path),
+            "env_config": self.dataset.attrs.get("env_config"),
+            "bc": to_dict(self.cfg),
+            "model": to_dict(self.model.config),
+            "validation_split": self.validation_split,
+            "seed": self.seed,
+        }
+
+    def sample_batch(self, step: int) -> dict:
+        rng = np.random.default_rng([self.seed, step])
+        batch = self.train_frames.take(rng.integers(0, len(self.train_frames), self.cfg.batch_size))
+        batch["shift"] = rng.integers(0, 2 * self.cfg.shift + 1, (self.cfg.batch_size, 2))
+        return batch
+
+
+class OracleTrainable(_BCTrainable):
+    kind = OracleStatePolicy.kind
+    images = False
+
+    def build_model(self) -> OracleStatePolicy:
+        a = self.train_frames.arrays
+        return OracleStatePolicy(
+            OracleConfig(
+                state_dim=a["state"].shape[1],
+                privileged_dim=a["privileged"].shape[1],
+                action_dim=a["action"].shape[1],
+                action_scale=self.action_scale,
+            )
+        )
+
+    @staticmethod
+    def _tensors(batch):
+        return (torch.as_tensor(batch[k]) for k in ("state", "privileged", "action"))
+
+    def loss(self, model, batch):
+        return model.loss(*self._tensors(batch)), {}
+
+    def validate(self, model) -> dict[str, float]:
+        return {"val_loss": float(model.loss(*self._tensors(self.val_frames.take(self.val_idx))))}
+
+
+class ConditionedTrainable(_BCTrainable):
+    kind = ConditionedPolicy.kind
+
+    def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, strides: tuple[int, ...] | None = None):
+        self.strides = strides
+        super().__init__(dataset, cfg, seed)
+
+    def build_model(self) -> ConditionedPolicy:
+        a = self.train_frames.arrays
+        base = ConditionedConfig().policy
+        policy = PolicyConfig(
+            image_size=self.dataset.image_shape,
+            action_dim=a["action"].shape[1],
+            state_dim=a["state"].shape[1],
+            pose_dim=min(PolicyConfig.pose_dim, a["state"].shape[1]),
+            strides=self.strides or (2, 2, 1, 1),
+            action_scale=self.action_scale,
+            context_dim=base.context_dim,
+            bias_channels=base.bias_channels,
+        )
+        return ConditionedPolicy(ConditionedConfig(policy))
+
+    def _tensors(self, batch, shift: int):
+        images = images_to_tensor(batch["image"])
+        if shift:
+            images = random_shift(images[:, None], batch["shift"], shift)[:, 0]
+        return (
+            images,
+            torch.as_tensor(batch["state"]),
+            torch.as_tensor(batch["descriptor"]),
+            torch.as_tensor(batch["action"]),
+        )
+
+    def loss(self, model, batch):
+        return model.loss(*self._tensors(batch, self.cfg.shift)), {}
+
+    def validate(self, model) -> dict[str, float]:
+        losses, wrong = [], []
+        for chunk in np.array_split(self.val_idx, max(1, len(self.val_idx) // 256)):
+            batch = self.val_frames.take(chunk)
+            images, states, desc, actions = self._tensors(batch, 0)
+            losses.append(float(model.loss(images, states, desc, actions)) * len(chunk))
+            # Another subtask's descriptor for each frame (a fixed derangement of the chunk).
+            other = _other_subtask(batch["subtask"])
+            wrong.append(float(model.loss(images, states, desc[other], actions)) * len(chunk))
+        n = len(self.val_idx)
+        return {"val_loss": sum(losses) / n, "val_loss_wrong_task": sum(wrong) / n}
+
+
+def _other_subtask(subtasks: np.ndarray) -> np.ndarray:
+    """For each row, the index of a row of another subtask (the next such row, cyclically)."""
+    n = len(subtasks)
+    out = np.arange(n)
+    for i in range(n):
+        for k in range(1, n):
+            j = (i + k) % n
+            if subtasks[j] != subtasks[i]:
+                out[i] = j
+                break
+    return out
