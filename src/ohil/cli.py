@@ -377,6 +377,12 @@ def train_daml(
     pose_weight: PoseWeightOption = None,
     conv_strides: ConvStridesOption = None,
     standardize_actions: StandardizeOption = None,
+    adapt: Annotated[
+        Optional[str], typer.Option(help="What the inner step adapts: all (the paper's) or context (CAVIA-style).")
+    ] = None,
+    warm_start: Annotated[
+        Optional[str], typer.Option(help="A `train conditioned` run to start theta from (--adapt context).")
+    ] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
@@ -398,6 +404,8 @@ def train_daml(
         "pose_weight": pose_weight,
         "conv_strides": _int_list(conv_strides, "--conv-strides"),
         "standardize_actions": standardize_actions,
+        "adapt": adapt,
+        "warm_start": warm_start,
     }
     _train_meta(DAMLTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
 

@@ -26,6 +26,8 @@ TEXTURE_SPLITS = ("train", "test")
 CAMERAS = ("far", "front")
 """The scene's fixed cameras (``sim/scene.py``)."""
 POSE_TARGETS = ("final", "subgoal")
+ADAPT_MODES = ("all", "context")
+"""What DAML's inner step can adapt (see :class:`DAMLConfig`)."""
 """What DAML's auxiliary pose head can predict (see :func:`ohil.meta.adapt.pose_targets`)."""
 
 
@@ -155,7 +157,19 @@ class DAMLConfig:
     demos only), so adaptation learns to carry a demo's motion before it must carry the
     task to a new placement."""
 
+    adapt: str = "all"
+    """What the inner step adapts: ``all`` (every policy weight: the paper's) or ``context``
+    (only an input-level context vector, CAVIA-style: the policy gets the task-conditioned
+    rung's input entry, and the step must write into it what the demonstration shows)."""
+    warm_start: str | None = None
+    """A ``train conditioned`` checkpoint (or run folder) to start theta from (``adapt =
+    context`` only): the inner step then only has to find the descriptor the network reads."""
+
     def __post_init__(self) -> None:
+        if self.adapt not in ADAPT_MODES:
+            raise ValueError(f"unknown adapt {self.adapt!r}; choose from {ADAPT_MODES}")
+        if self.warm_start is not None and self.adapt != "context":
+            raise ValueError("warm_start needs adapt = context (it loads a task-conditioned network)")
         if self.same_demo_steps < 0:
             raise ValueError(f"same_demo_steps must be non-negative, got {self.same_demo_steps}")
         if self.pose_weight < 0:

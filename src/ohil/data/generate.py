@@ -29,6 +29,7 @@ from tqdm import tqdm
 from ohil.config import EnvConfig, Preset, to_dict
 from ohil.data import store
 from ohil.data.store import DataError
+from ohil.seeds import derive_seed
 
 SEED_RANGES = {"train": 0, "test": 1, "validation": 2, "compound-test": 3}
 """Disjoint seed streams: primitive train / test data and compound validation / test tasks."""
@@ -57,10 +58,6 @@ class Job:
     demos: int
     """Demos per embodiment per unit."""
     texture_split: str
-
-
-def derive_seed(*keys: int) -> int:
-    return int(np.random.SeedSequence([int(k) for k in keys]).generate_state(1)[0])
 
 
 def primitive_units(preset: Preset, split: str, seed: int) -> list[Unit]:

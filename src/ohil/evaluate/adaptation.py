@@ -20,8 +20,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ohil.data.generate import derive_seed
 from ohil.evaluate.rollout import action_names, demo_tensors, open_loop_error, reach_length
+from ohil.seeds import derive_seed
 
 CAPACITY_STREAM = 11
 
@@ -30,20 +30,19 @@ def adaptation_capacity(
     policy_run, suite: str = "pick-place", tasks: int = 6, steps=(1, 5, 20), seed: int = 0, split: str = "test"
 ) -> dict:
     from ohil import sim
-    from ohil.evaluate.primitives import load_learner
-    from ohil.experts import run_expert
+    from ohil.evaluate.primitives import env_options, load_learner, one_shot_demo
 
     learner, ckpt = load_learner(policy_run)
     if learner.kind != "daml":
         raise ValueError(
             f"{ckpt['path']}: adaptation capacity needs a DAML learner (inner steps), not {learner.kind!r}"
         )
-    env = sim.make(suite, embodiment="robot", image_size=learner.config.policy.image_size, texture_split=split)
+    env = sim.make(suite, embodiment="robot", **env_options(ckpt, split))
     pairs = []
     for i in range(tasks):
         task_seed = derive_seed(seed, CAPACITY_STREAM, i)
         spec = sim.ENVS[suite](np.random.default_rng(task_seed), split)
-        a, b = (run_expert(env, derive_seed(task_seed, 1, k), options={"task": spec}) for k in range(2))
+        a, b = (one_shot_demo(env, derive_seed(task_seed, 1, k), spec) for k in range(2))
         pairs.append((demo_tensors(a, True), demo_tensors(b, True)))
     env.close()
 

@@ -27,8 +27,8 @@ from tqdm import tqdm
 
 from ohil.compose import compose, sliding_window
 from ohil.data import store
-from ohil.data.generate import derive_seed
-from ohil.evaluate.rollout import StageWatch, demo_from_arrays, policy_action, wilson
+from ohil.evaluate.rollout import StageWatch, demo_from_arrays, matching_env_options, policy_action, wilson
+from ohil.seeds import derive_seed
 
 METHODS = ("composition", "sliding-window", "lstm")
 TRIAL_STREAM = 11
@@ -90,9 +90,10 @@ class _Context:
         from ohil.models.phase import load_phase_predictor
 
         torch.set_num_threads(threads)
-        self.learners = {"daml": load_learner(models.policy)[0]}
+        loaded = {"daml": load_learner(models.policy)}
         if models.lstm:
-            self.learners["lstm"] = load_learner(models.lstm)[0]
+            loaded["lstm"] = load_learner(models.lstm)
+        self.learners = {k: learner for k, (learner, _) in loaded.items()}
         self.phases = {
             "demonstrator": load_phase_predictor(models.demonstrator_phase),
             "robot": load_phase_predictor(models.robot_phase),
@@ -102,8 +103,11 @@ class _Context:
             first = next(iter(f["data"].values()))
             self.suite = str(first.attrs["suite"])
             split = str(store.root_attr(f, "texture_split"))
-        size = self.learners["daml"].config.policy.image_size
-        self.env = sim.make(self.suite, image_size=size, texture_split=split)
+            data_env = store.root_attr(f, "env_config")
+        trained = {str(ckpt["path"]): ckpt["config"]["task"].get("env_config") for _, ckpt in loaded.values()}
+        trained.update({str(p.checkpoint_path): p.env_config for p in self.phases.values()})
+        options = matching_env_options(data_env, trained, data)
+        self.env = sim.make(self.suite, texture_split=split, **options)
         self.entries: dict[str, tuple] = {}
         self.adapted: dict[tuple, object] = {}
 

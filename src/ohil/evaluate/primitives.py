@@ -13,8 +13,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ohil.data.generate import derive_seed
 from ohil.evaluate.rollout import StageWatch, action_names, demo_tensors, open_loop_error, policy_action, wilson
+from ohil.seeds import derive_seed
 
 EVAL_STREAM = 7
 ROWS = ("demonstrator", "robot", "none")
@@ -61,7 +61,7 @@ def _privileged(learner, env):
     return env.privileged_state() if "privileged_state" in learner.reads else None
 
 
-def _one_shot_demo(env, seed: int, spec):
+def one_shot_demo(env, seed: int, spec):
     """An expert demonstration of ``spec`` to adapt on; refused if the expert itself failed."""
     from ohil.experts import run_expert
 
@@ -99,7 +99,7 @@ def evaluate_primitives(
     for i in range(tasks):
         task_seed = derive_seed(seed, EVAL_STREAM, i)
         spec = sim.ENVS[suite](np.random.default_rng(task_seed), split)
-        demos = {e: _one_shot_demo(envs[e], derive_seed(task_seed, 1, k), spec) for k, e in enumerate(envs)}
+        demos = {e: one_shot_demo(envs[e], derive_seed(task_seed, 1, k), spec) for k, e in enumerate(envs)}
         told = spec if "task" in learner.reads else None
         params = {
             "demonstrator": None

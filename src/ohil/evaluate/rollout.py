@@ -10,6 +10,33 @@ import torch
 
 from ohil.models.images import images_to_tensor
 
+ENV_KEYS = ("image_size", "camera", "frame_skip", "action_scale")
+"""What a model and the data it is evaluated on must share: what the camera shows and how
+an action moves the arm."""
+
+
+def matching_env_options(data_env: dict, models: dict[str, dict | None], where: str) -> dict:
+    """The env options of ``data_env`` (a data file's recorded env config), after checking
+    that every model (name -> the env config its checkpoint records) was trained on the same
+    camera, image size and control; a one-line ValueError names the first difference."""
+    for name, env in models.items():
+        if env is None:
+            raise ValueError(
+                f"{name} records no env config (trained before runs recorded their data's camera); retrain it"
+            )
+        for key in ENV_KEYS:
+            a, b = _norm(env.get(key)), _norm(data_env.get(key))
+            if a != b:
+                raise ValueError(
+                    f"{name} was trained with {key} = {a} but {where} was made with {key} = {b}; evaluate it on "
+                    "data made with the same preset and camera (or retrain it on such data)"
+                )
+    return {k: data_env[k] for k in ENV_KEYS if k in data_env}
+
+
+def _norm(v):
+    return list(v) if isinstance(v, (list, tuple)) else v
+
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95% Wilson score interval of a success rate."""

@@ -37,8 +37,13 @@ class AdaptConfig:
     learn_alpha: bool = False
     """Meta-learn one step size per parameter tensor (Meta-SGD per layer), starting at
     ``alpha``; off in the paper. The learned sizes are meta-parameters like theta and psi."""
+    only: tuple[str, ...] | None = None
+    """Names of the parameters the step adapts (a name or a module prefix); None: every
+    one (the paper's). ``("context",)`` adapts the input-level context vector alone (CAVIA)."""
 
     def __post_init__(self) -> None:
+        if self.only is not None:
+            self.only = tuple(self.only)
         if self.steps < 0 or self.alpha < 0 or self.clip < 0:
             raise ValueError("steps, alpha and clip must be non-negative")
         if self.learn_alpha and self.alpha <= 0:
@@ -95,7 +100,7 @@ def inner_step(
     step's direction is treated as a constant there.
     """
     alphas = alphas or {}
-    names = [k for k, v in params.items() if v.requires_grad]
+    names = [k for k, v in params.items() if v.requires_grad and _adapted(k, cfg.only)]
     for _ in range(cfg.steps):
         value = objective(params)
         grads = torch.autograd.grad(
@@ -112,6 +117,10 @@ def inner_step(
             new[k] = params[k] - alphas.get(k, cfg.alpha) * g
         params = new
     return params
+
+
+def _adapted(name: str, only: tuple[str, ...] | None) -> bool:
+    return only is None or any(name == o or name.startswith(o + ".") for o in only)
 
 
 def adapt(

@@ -143,4 +143,5 @@ def load_phase_predictor(path: str | Path) -> PhasePredictor:
     model.eval()
     model.checkpoint_path = ckpt["path"]
     model.embodiment = ckpt["config"]["task"]["embodiment"]
+    model.env_config = ckpt["config"]["task"].get("env_config")
     return model

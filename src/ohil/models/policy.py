@@ -48,6 +48,9 @@ class PolicyConfig:
     """Size of a conditioning vector that enters at the input: a linear map of it is added to
     the learned constant channels, before the first conv (0: none, the paper's policy). The
     task-conditioned rung feeds a descriptor of the target's appearance here."""
+    context_param: bool = False
+    """Hold the context as a parameter of its own (``context``), used when no context is
+    passed: what DAML's inner step adapts with ``adapt="context"`` (CAVIA's context vector)."""
     strides: tuple[int, ...] | None = None
     """Stride of each conv layer; None: 2 for every layer (the paper's). At 64x64 four
     stride-2 layers leave 4x4 feature maps for the soft-argmax; (2, 2, 1, 1) keeps 16x16."""
@@ -67,6 +70,8 @@ class PolicyConfig:
             raise ValueError(
                 f"strides must give one positive stride per conv layer ({self.conv_layers}), got {self.strides}"
             )
+        if self.context_param and not self.context_dim:
+            raise ValueError("context_param needs context_dim > 0")
         if self.context_dim < 0 or (self.context_dim and self.bias_channels < 1):
             raise ValueError("context_dim must be non-negative and needs bias_channels >= 1 to enter through")
         if min(self.action_dim, self.state_dim, self.filters, self.conv_layers, self.hidden, self.fc_layers) < 1:
@@ -106,6 +111,8 @@ class DAMLPolicy(nn.Module):
         self.image_bias = nn.Parameter(torch.zeros(c.bias_channels, 1, 1))
         if c.context_dim:
             self.context_in = nn.Linear(c.context_dim, c.bias_channels)
+        if c.context_param:
+            self.context = nn.Parameter(torch.zeros(c.context_dim))
         convs, norms, ch = [], [], 3 + c.bias_channels
         for stride in c.strides:
             convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=stride, padding=c.kernel // 2))
@@ -138,6 +145,8 @@ class DAMLPolicy(nn.Module):
             raise ValueError(f"images are {h}x{w} but the policy was built for {self.config.image_size}")
         channels = self.image_bias[None, :, 0, 0].expand(n, -1)
         if self.config.context_dim:
+            if context is None and self.config.context_param:
+                context = self.context
             if context is None:
                 raise ValueError("this policy is conditioned: pass its context vector")
             channels = channels + self.context_in(context.expand(n, -1))
@@ -153,7 +162,11 @@ class DAMLPolicy(nn.Module):
         return z
 
     def forward(
-        self, images: torch.Tensor, states: torch.Tensor | None, inner: bool = False, context: torch.Tensor | None = None
+        self,
+        images: torch.Tensor,
+        states: torch.Tensor | None,
+        inner: bool = False,
+        context: torch.Tensor | None = None,
     ):
         """The normal pass: (action output, pose output), the action output (N, A) or
         (N, A * bins) logits. With ``inner=True``, the adaptation pass: (hidden, inner action

@@ -9,6 +9,7 @@ import torch
 
 from ohil.config import DAMLConfig, to_dict
 from ohil.data.dataset import MetaBatchSampler, PrimitiveDataset
+from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy, task_descriptor
 from ohil.meta.adapt import AdaptConfig, Demo
 from ohil.meta.learner import MetaLearner, MetaLearnerConfig
 from ohil.meta.lstm import LSTMLearner, LSTMLearnerConfig
@@ -18,6 +19,10 @@ from ohil.models.policy import AdaptationLossConfig, PolicyConfig
 
 def learner_config(dataset: PrimitiveDataset, cfg: DAMLConfig) -> MetaLearnerConfig:
     """The meta-learner for ``dataset``: image, action and state sizes come from the data."""
+    context = {}
+    if cfg.adapt == "context":
+        base = ConditionedConfig().policy
+        context = dict(context_dim=base.context_dim, bias_channels=base.bias_channels, context_param=True)
     return MetaLearnerConfig(
         policy=PolicyConfig(
             image_size=dataset.image_shape,
@@ -27,14 +32,44 @@ def learner_config(dataset: PrimitiveDataset, cfg: DAMLConfig) -> MetaLearnerCon
             pose_dim=min(PolicyConfig.pose_dim, dataset.state_dim),
             strides=cfg.conv_strides,
             action_scale=tuple(dataset.action_std("train")) if cfg.standardize_actions else None,
+            **context,
         ),
         adaptation_loss=AdaptationLossConfig(cfg.inner_loss),
         adapt=AdaptConfig(
-            alpha=cfg.alpha, steps=cfg.inner_steps, first_order=cfg.first_order, learn_alpha=cfg.learn_alpha
+            alpha=cfg.alpha,
+            steps=cfg.inner_steps,
+            first_order=cfg.first_order,
+            learn_alpha=cfg.learn_alpha,
+            only=("context",) if cfg.adapt == "context" else None,
         ),
         pose_weight=cfg.pose_weight,
         pose_target=cfg.pose_target,
     )
+
+
+def warm_start(model: MetaLearner, path: str, dataset: PrimitiveDataset) -> None:
+    """Start theta from a task-conditioned network; the context from the training tasks'
+    mean descriptor (the inner step moves it from there)."""
+    from ohil.data import store
+    from ohil.learners import load_learner
+    from ohil.train.loop import CheckpointError
+
+    rung, ckpt = load_learner(path)
+    if rung.kind != ConditionedPolicy.kind:
+        raise CheckpointError(f"{ckpt['path']}: --warm-start needs a `ohil train conditioned` run, not {rung.kind!r}")
+    source = rung.policy.state_dict()
+    target = model.policy.state_dict()
+    for k, v in source.items():
+        if k not in target or target[k].shape != v.shape:
+            raise CheckpointError(
+                f"{ckpt['path']}: its {k} does not fit this policy ({tuple(v.shape)} vs "
+                f"{tuple(target[k].shape) if k in target else 'absent'}); use the same --conv-strides as that run"
+            )
+    model.policy.load_state_dict(source, strict=False)
+    names = dataset.demo_names("train", "robot")
+    mean = np.mean([task_descriptor(store.task_from_json(dataset.file["data"][n].attrs["task"])) for n in names], 0)
+    with torch.no_grad():
+        model.policy.context.copy_(torch.as_tensor(mean))
 
 
 def batch_to_tasks(batch: dict, shift: int) -> list[tuple[Demo, Demo]]:
@@ -73,6 +108,8 @@ class DAMLTrainable:
         torch.manual_seed(seed)
         self.learner_cfg = self.build_config(dataset, cfg)
         self.model = self.build_model(self.learner_cfg)
+        if cfg.warm_start:
+            warm_start(self.model, cfg.warm_start, dataset)
         self.sampler = MetaBatchSampler(dataset, cfg.meta_batch, inner_demo, cfg.frames, "train", seed)
         split = "valid" if dataset.subtasks("valid") else "train"
         val = MetaBatchSampler(dataset, cfg.meta_batch, inner_demo, cfg.frames, split, seed + 1)
