@@ -1,0 +1,169 @@
+"""The competence ladder's lower rungs, the learner registry and the context-only inner step."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from ohil.config import BCConfig, DAMLConfig, get_preset
+from ohil.data.dataset import PrimitiveDataset
+from ohil.learners import REGISTRY, load_learner
+from ohil.learners.conditioned import DESCRIPTOR_DIM, task_descriptor
+from ohil.meta.adapt import AdaptConfig, Demo, adapt
+from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig
+from ohil.train.loop import LoopConfig, train
+
+
+def test_registry_holds_every_learner_kind():
+    load_learner  # noqa: B018 (imported for the side effect below)
+    from ohil.learners import _ensure_registered
+
+    _ensure_registered()
+    assert {"daml", "lstm", "oracle-state", "conditioned"} <= set(REGISTRY)
+
+
+def test_privileged_state_names_the_target_and_where_it_goes(sim):
+    env = sim.make("pick-place")
+    env.reset(seed=3)
+    p = env.task.primitives[0]
+    v = env.privileged_state()
+    np.testing.assert_allclose(v[:3], env.object_pos(p.obj), atol=1e-6)
+    np.testing.assert_allclose(v[3:5], env.receptacle_xy(p.receptacle), atol=1e-6)
+    np.testing.assert_allclose(v[5:7], env.receptacle_xy(p.receptacle), atol=1e-6)
+    assert v[7] == 0.0
+    env = sim.make("push")
+    env.reset(seed=3)
+    v = env.privileged_state()
+    assert v[7] == 1.0 and np.all(v[:3] == 0)
+    env.close()
+
+
+def test_descriptor_tells_the_target_apart_and_ignores_the_placement(sim):
+    rng = np.random.default_rng(0)
+    spec = sim.ENVS["pick-place"](rng, "test")
+    d = task_descriptor(spec)
+    assert d.shape == (DESCRIPTOR_DIM,) and np.all(np.isfinite(d))
+    # The same objects with another target: another descriptor (unless the two look alike).
+    other = next(i for i in range(len(spec.objects)) if i != spec.primitives[0].obj)
+    import dataclasses
+
+    swapped = dataclasses.replace(
+        spec, primitives=(dataclasses.replace(spec.primitives[0], obj=other),) + spec.primitives[1:]
+    )
+    assert not np.allclose(task_descriptor(swapped), d)
+    # It is a function of the task alone: two placements of one task give one descriptor.
+    env = sim.make("pick-place")
+    env.reset(seed=1, options={"task": spec})
+    a = task_descriptor(env.task)
+    env.reset(seed=2, options={"task": spec})
+    np.testing.assert_array_equal(a, task_descriptor(env.task))
+    env.close()
+
+
+def _fit(trainable, tmp_path, steps=40):
+    loop = LoopConfig(steps=steps, lr=3e-3, eval_every=steps, seed=0)
+    return train(trainable, loop, tmp_path / "run")
+
+
+def test_oracle_state_bc_fits_the_robot_demos(tiny, tmp_path):
+    """The oracle rung learns: its BC loss on the training frames falls well below the first."""
+    from ohil.train.bc import OracleTrainable
+
+    task = OracleTrainable(PrimitiveDataset(tiny), BCConfig(steps=150, batch_size=64, eval_every=150, shift=0), 0)
+    first = float(task.loss(task.model, task.sample_batch(0))[0])
+    _fit(task, tmp_path, steps=150)
+    batch = task.train_frames.take(np.arange(len(task.train_frames)))
+    with torch.no_grad():
+        final = float(task.loss(task.model, batch)[0])
+    assert final < 0.5 * first
+    learner, ckpt = load_learner(tmp_path / "run")
+    assert learner.kind == "oracle-state" and learner.reads == {"privileged_state"}
+    assert ckpt["config"]["task"]["env_config"]["camera"] == "far"
+
+
+def test_conditioned_rung_trains_and_reads_its_descriptor(tiny, tmp_path):
+    from ohil.train.bc import ConditionedTrainable
+
+    task = ConditionedTrainable(PrimitiveDataset(tiny), BCConfig(steps=4, batch_size=8, eval_every=2), 0)
+    summary = _fit(task, tmp_path, steps=4)
+    assert summary["finished"] and np.isfinite(summary["best_val_loss"])
+    learner, _ = load_learner(tmp_path / "run")
+    spec = json.loads(PrimitiveDataset(tiny).file["data"]["demo_000002"].attrs["task"])
+    from ohil.data import store
+
+    told = learner.adapt_to(None, store.task_from_json(json.dumps(spec)))
+    np.testing.assert_allclose(told["context"].numpy(), task_descriptor(store.task_from_json(json.dumps(spec))))
+    image, state = torch.rand(2, 3, 32, 32), torch.rand(2, 4)
+    a, b = learner.act(told, image, state), learner.act(learner.unadapted(), image, state)
+    assert a.shape == (2, 4) and not torch.allclose(a, b), "the descriptor must change the actions"
+    with pytest.raises(ValueError, match="told the task"):
+        learner.adapt_to(None, None)
+
+
+def test_context_only_inner_step_changes_the_context_alone():
+    cfg = PolicyConfig(
+        image_size=(16, 16), context_dim=DESCRIPTOR_DIM, bias_channels=4, context_param=True, strides=(2, 2, 1, 1)
+    )
+    policy = DAMLPolicy(cfg)
+    loss = AdaptationLoss(AdaptationLossConfig("bc"), cfg)
+    theta = dict(policy.named_parameters())
+    demo = Demo(torch.rand(5, 3, 16, 16), torch.rand(5, 4), torch.rand(5, 4))
+    out = adapt(policy, loss, theta, {}, demo, AdaptConfig(alpha=1.0, steps=2, only=("context",)))
+    changed = {k for k in theta if not torch.equal(out[k], theta[k])}
+    assert changed == {"context"}
+    # The same step with every weight adapted moves the conv weights too.
+    out = adapt(policy, loss, theta, {}, demo, AdaptConfig(alpha=0.1, steps=1))
+    assert not torch.equal(out["convs.0.weight"], theta["convs.0.weight"])
+
+
+def test_daml_context_mode_warm_starts_from_the_conditioned_rung(tiny, tmp_path):
+    from ohil.train.bc import ConditionedTrainable
+    from ohil.train.daml import DAMLTrainable
+
+    rung = ConditionedTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, eval_every=2), 0)
+    _fit(rung, tmp_path, steps=2)
+    cfg = DAMLConfig(
+        steps=2,
+        meta_batch=2,
+        frames=4,
+        eval_every=2,
+        inner_loss="bc",
+        adapt="context",
+        warm_start=str(tmp_path / "run"),
+        conv_strides=(2, 2, 1, 1),
+        alpha=1.0,
+    )
+    task = DAMLTrainable(PrimitiveDataset(tiny), "robot", cfg, 0)
+    src = rung.model.policy.state_dict()
+    for k, v in src.items():
+        torch.testing.assert_close(task.model.policy.state_dict()[k], v)
+    assert task.model.config.adapt.only == ("context",)
+    assert not torch.all(task.model.policy.context == 0), "the context starts at the training tasks' mean"
+    with pytest.raises(ValueError, match="warm_start needs adapt = context"):
+        DAMLConfig(warm_start="x")
+
+
+def test_get_preset_is_a_deep_copy():
+    get_preset("default").daml.steps = 1
+    get_preset("default").env.image_size = (16, 16)
+    assert get_preset("default").daml.steps == 6000
+    assert get_preset("default").env.image_size == (64, 64)
+
+
+def test_evaluations_take_the_env_from_the_records_and_refuse_a_mismatch():
+    from ohil.evaluate.primitives import env_options
+    from ohil.evaluate.rollout import matching_env_options
+    from ohil.train.loop import CheckpointError
+
+    far = {"image_size": [64, 64], "camera": "far", "frame_skip": 10, "action_scale": 0.035, "embodiment": "robot"}
+    ckpt = {"path": "run/best.pt", "config": {"task": {"env_config": {**far, "camera": "front"}}}}
+    opts = env_options(ckpt, "test")
+    assert opts["camera"] == "front" and opts["texture_split"] == "test" and "embodiment" not in opts
+    with pytest.raises(ValueError, match="camera = front but data.h5 was made with camera = far"):
+        matching_env_options(far, {"run/best.pt": ckpt["config"]["task"]["env_config"]}, "data.h5")
+    assert matching_env_options(far, {"a": dict(far)}, "data.h5")["camera"] == "far"
+    with pytest.raises(CheckpointError, match="records no env config"):
+        env_options({"path": "old.pt", "config": {"task": {}}}, "test")
