@@ -3,6 +3,10 @@ re-implementation (a hand-written functional forward pass per task and a plain
 ``torch.autograd.grad`` inner step), same network and batch, same run; and the policy's
 per-step inference latency with cached adapted weights, against the control period.
 
+``ours_context_second_order`` is the new method's step (``train daml --adapt context``: a
+context-only second-order inner step with the bc loss, 16x16 feature maps) on the same frames,
+against today's end-to-end second-order step (``ours_second_order``), in the same run.
+
 Usage: ``python benchmarks/meta_speed.py --preset default --out results/meta_speed.json``
 """
 
@@ -93,6 +97,23 @@ def _setup(preset: str):
     return p, learner, tasks
 
 
+def _context_setup(preset: str, tasks):
+    """The new method's learner: context-only second-order steps (``--adapt context``, bc
+    inner loss on robot demos, 16x16 maps), on the same frames with robot inner demos."""
+    from ohil.learners.conditioned import DESCRIPTOR_DIM
+
+    p = get_preset(preset)
+    h, w = p.env.image_size
+    policy = PolicyConfig(
+        image_size=(h, w), strides=(2, 2, 1, 1), context_dim=DESCRIPTOR_DIM, bias_channels=8, context_param=True
+    )
+    cfg = MetaLearnerConfig(policy, AdaptationLossConfig("bc"), AdaptConfig(alpha=1.0, steps=1, only=("context",)))
+    torch.manual_seed(0)
+    learner = MetaLearner(cfg)
+    robot_tasks = [(Demo(o.images, o.states, o.actions), o) for _, o in tasks]
+    return learner, robot_tasks
+
+
 def _variant(args: tuple[str, str, int, int]) -> dict:
     """Time one variant in a fresh process, so its peak memory is its own."""
     name, preset, repeats, threads = args
@@ -101,8 +122,14 @@ def _variant(args: tuple[str, str, int, int]) -> dict:
     theta, psi = learner.params()
     alpha = p.daml.alpha
 
+    if name == "ours_context_second_order":
+        learner, tasks = _context_setup(preset, tasks)
+        theta, psi = learner.params()
+
     def run():
-        if name == "straightforward_second_order":
+        if name == "ours_context_second_order":
+            value, _ = meta_objective(learner.policy, learner.adaptation_loss, theta, psi, tasks, learner.config.adapt)
+        elif name == "straightforward_second_order":
             value = _straightforward(learner, tasks, alpha)
         else:
             c = AdaptConfig(alpha=alpha, first_order=name == "ours_first_order")
@@ -127,7 +154,7 @@ def main() -> None:
     parser.add_argument("--out", default="results/meta_speed.json")
     args = parser.parse_args()
     origin = provenance(0, args.preset, f"python benchmarks/meta_speed.py --preset {args.preset} --out {args.out}")
-    names = ("ours_second_order", "straightforward_second_order", "ours_first_order")
+    names = ("ours_second_order", "straightforward_second_order", "ours_first_order", "ours_context_second_order")
     ctx = multiprocessing.get_context("spawn")
     rows = {}
     for name in names:
@@ -151,6 +178,8 @@ def main() -> None:
         "rows": rows,
         "time_ratio_ours_over_straightforward": ours["seconds_per_meta_step"] / theirs["seconds_per_meta_step"],
         "memory_ratio_ours_over_straightforward": ours["peak_memory_mb"] / max(theirs["peak_memory_mb"], 1e-9),
+        "time_ratio_context_over_end_to_end_second_order": rows["ours_context_second_order"]["seconds_per_meta_step"]
+        / ours["seconds_per_meta_step"],
         "policy_step_latency_s": latency,
         "control_period_s": control,
         "latency_over_control_period": latency / control,

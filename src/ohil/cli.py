@@ -49,6 +49,15 @@ def _user_errors(*also: type[BaseException]):
         _fail(str(err))
 
 
+def _threads(threads: int) -> None:
+    """Set torch's CPU threads, refusing a count below one in one line."""
+    import torch
+
+    if threads < 1:
+        _fail(f"--threads must be at least 1, got {threads}")
+    torch.set_num_threads(threads)
+
+
 def _int_list(text: str | None, option: str) -> tuple[int, ...] | None:
     """``"2,2,1,1"`` -> (2, 2, 1, 1); a clear error for anything else."""
     if text is None:
@@ -308,7 +317,6 @@ def train_phase(
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """Train a phase predictor: conv + LSTM regressing t/T (MSE, Adam)."""
-    import torch
 
     from ohil.config import get_preset
     from ohil.data.dataset import PrimitiveDataset
@@ -318,7 +326,9 @@ def train_phase(
 
     if embodiment not in ("demonstrator", "robot"):
         _fail(f"--embodiment must be demonstrator or robot, got {embodiment!r}")
-    torch.set_num_threads(threads)
+    if steps is not None and steps < 1:
+        _fail(f"--steps must be at least 1, got {steps}")
+    _threads(threads)
     with _user_errors(TrainingDiverged):
         p = get_preset(preset).phase
         dataset = PrimitiveDataset(data, cache=True)
@@ -326,7 +336,8 @@ def train_phase(
         task = PhaseTrainable(dataset, embodiment, net, PhaseTrainConfig(p.batch_size, p.shift), seed)
         if vgg16 is not None:
             task.model.load_vgg16_first_layer(vgg16)
-        loop = LoopConfig(steps=steps or p.steps, lr=p.lr, eval_every=min(p.eval_every, steps or p.steps), seed=seed)
+        n = p.steps if steps is None else steps
+        loop = LoopConfig(steps=n, lr=p.lr, eval_every=min(p.eval_every, n), seed=seed)
         summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
     state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
     typer.echo(f"{state} at step {summary['steps']}; best validation MSE {summary['best_val_loss']:.5f} -> {out}")
@@ -499,17 +510,13 @@ def train_conditioned(
 def _train_bc(make, field, data, out, preset, steps, resume, max_minutes, seed, threads):
     import dataclasses
 
-    import torch
-
     from ohil.config import get_preset
     from ohil.data.dataset import PrimitiveDataset
     from ohil.train.loop import LoopConfig, TrainingDiverged, train
 
-    if threads < 1:
-        _fail(f"--threads must be at least 1, got {threads}")
     if steps is not None and steps < 1:
         _fail(f"--steps must be at least 1, got {steps}")
-    torch.set_num_threads(threads)
+    _threads(threads)
     with _user_errors(TrainingDiverged):
         cfg = getattr(get_preset(preset), field)
         if steps is not None:
@@ -525,21 +532,21 @@ def _train_bc(make, field, data, out, preset, steps, resume, max_minutes, seed, 
 def _train_meta(trainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads):
     import dataclasses
 
-    import torch
-
     from ohil.config import get_preset
     from ohil.data.dataset import PrimitiveDataset
     from ohil.train.loop import LoopConfig, TrainingDiverged, train
 
     if inner_demo not in ("demonstrator", "robot"):
         _fail(f"--inner-demo must be demonstrator or robot, got {inner_demo!r}")
-    torch.set_num_threads(threads)
+    if steps is not None and steps < 1:
+        _fail(f"--steps must be at least 1, got {steps}")
+    _threads(threads)
     with _user_errors(TrainingDiverged):
         cfg = get_preset(preset).daml
         cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
         dataset = PrimitiveDataset(data, cache=True)
         task = trainable(dataset, inner_demo, cfg, seed)
-        n = steps or cfg.steps
+        n = cfg.steps if steps is None else steps
         loop = LoopConfig(steps=n, lr=cfg.lr, eval_every=min(cfg.eval_every, n), seed=seed)
         summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
     last = summary["last"] or {}
@@ -579,13 +586,12 @@ def evaluate_segmentation_cmd(
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """Segmentation quality on held-out compound videos, against a time-only baseline."""
-    import torch
 
     from ohil.config import save_json
     from ohil.evaluate.segmentation import evaluate_segmentation
     from ohil.provenance import provenance
 
-    torch.set_num_threads(threads)
+    _threads(threads)
     origin = provenance(None, preset)
     with _user_errors():
         result = evaluate_segmentation(
@@ -616,7 +622,6 @@ def evaluate_primitives_cmd(
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """One-shot primitive success: adapted from a demonstrator video, a robot demo, or not at all."""
-    import torch
 
     from ohil.config import save_json
     from ohil.evaluate.primitives import evaluate_primitives
@@ -626,7 +631,7 @@ def evaluate_primitives_cmd(
         _fail(f"--suite must be pick-place or push, got {suite!r}")
     if split not in ("train", "test") or tasks < 1 or trials < 1:
         _fail("--split must be train or test; --tasks and --trials at least 1")
-    torch.set_num_threads(threads)
+    _threads(threads)
     origin = provenance(seed, preset)
     with _user_errors():
         result = evaluate_primitives(policy, suite, tasks, trials, seed=seed, video_dir=videos, split=split)
@@ -654,7 +659,6 @@ def evaluate_adaptation_cmd(
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """What adaptation can carry: open-loop error after adapting on the scored demo itself or another."""
-    import torch
 
     from ohil.config import atomic_write_text, save_json
     from ohil.evaluate.adaptation import adaptation_capacity, markdown_table
@@ -665,7 +669,7 @@ def evaluate_adaptation_cmd(
     grid = _int_list(steps, "--steps")
     if not grid or min(grid) < 0:
         _fail(f"--steps takes non-negative integers such as 1,5,20, got {steps!r}")
-    torch.set_num_threads(threads)
+    _threads(threads)
     origin = provenance(seed, preset)
     with _user_errors():
         results = [adaptation_capacity(p, suite, tasks, grid, seed, split) for p in policy]

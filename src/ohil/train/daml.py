@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 import torch
@@ -112,6 +113,13 @@ class DAMLTrainable:
             warm_start(self.model, cfg.warm_start, dataset)
         self.sampler = MetaBatchSampler(dataset, cfg.meta_batch, inner_demo, cfg.frames, "train", seed)
         split = "valid" if dataset.subtasks("valid") else "train"
+        self.validation_split = split
+        if split == "train":
+            warnings.warn(
+                f"{dataset.path} has no validation subtasks: DAML validates on the training split, so best.pt is "
+                "chosen on training data (recorded in the run's config as validation_split = train)",
+                stacklevel=2,
+            )
         val = MetaBatchSampler(dataset, cfg.meta_batch, inner_demo, cfg.frames, split, seed + 1)
         self.val_batches = [val.sample() for _ in range(val_batches)]
 
@@ -122,7 +130,13 @@ class DAMLTrainable:
     def config_defaults(self) -> dict:
         """What a run saved before a setting existed ran with: the dataclasses' defaults
         (every option added later is off by default)."""
-        return {"daml": to_dict(DAMLConfig()), "learner": to_dict(type(self.learner_cfg)())}
+        return {
+            "daml": to_dict(DAMLConfig()),
+            "learner": to_dict(type(self.learner_cfg)()),
+            # Records of the data, not settings: a run saved before they were recorded resumes.
+            "env_config": self.dataset.attrs.get("env_config"),
+            "validation_split": self.validation_split,
+        }
 
     @staticmethod
     def build_model(config):
@@ -133,6 +147,7 @@ class DAMLTrainable:
             "data": str(self.dataset.path),
             "env_config": self.dataset.attrs.get("env_config"),
             "inner_demo": self.inner_demo,
+            "validation_split": self.validation_split,
             "daml": to_dict(self.cfg),
             "learner": to_dict(self.learner_cfg),
             "seed": self.seed,

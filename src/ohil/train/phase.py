@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,7 +45,16 @@ class PhaseTrainable:
         torch.manual_seed(seed)
         self.model = PhasePredictor(net)
         self.sampler = PhaseBatchSampler(dataset, embodiment, cfg.batch_size, split="train", seed=seed)
-        valid = dataset.demo_names("valid", embodiment) or dataset.demo_names("train", embodiment)
+        valid = dataset.demo_names("valid", embodiment)
+        self.validation_split = "valid" if valid else "train"
+        if not valid:
+            warnings.warn(
+                f"{dataset.path} has no validation {embodiment} demos: the phase predictor validates on the training "
+                "split, so best.pt is chosen on training data (recorded in the run's config as validation_split = "
+                "train)",
+                stacklevel=2,
+            )
+            valid = dataset.demo_names("train", embodiment)
         rng = np.random.default_rng(seed)
         self.val_names = [
             valid[i] for i in sorted(rng.choice(len(valid), min(cfg.val_demos, len(valid)), replace=False))
@@ -56,6 +66,7 @@ class PhaseTrainable:
             "data": str(self.dataset.path),
             "env_config": self.dataset.attrs.get("env_config"),
             "embodiment": self.embodiment,
+            "validation_split": self.validation_split,
             "net": to_dict(self.net_cfg),
             "train": to_dict(self.cfg),
             "seed": self.seed,
