@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# The competence ladder at the default preset, from nothing: data, each rung's training and
+# its row of `ohil evaluate primitives`, with each stage's wall time in results/ladder_times.json.
+#
+#   bash scripts/ladder_default.sh                 # every stage (each skips what is done)
+#   STAGE=oracle bash scripts/ladder_default.sh    # data | oracle | conditioned | daml-context | table
+#   bash scripts/ladder_default.sh --out results/ladder_times.json   # where the stage times go (default)
+#
+# Rows are reported once, at SEED (default 0, a seed no development run used: pilots ran at
+# --split train --seed 1). TASKS x TRIALS held-out subtasks (default 20 x 3). Training runs
+# resume when killed (rerun the same command); finished runs are reused, not retrained.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OHIL=${OHIL:-.venv/bin/ohil}
+PY=${PY:-.venv/bin/python}
+SEED=${SEED:-0}
+TASKS=${TASKS:-20}
+TRIALS=${TRIALS:-3}
+STAGE=${STAGE:-all}
+DATA=data/default_train.h5
+TIMES=results/ladder_times.json
+if [[ ${1:-} == --out ]]; then TIMES=$2; fi
+
+timed() {  # timed NAME CMD...: run CMD, then record its wall time under NAME
+  local name=$1
+  shift
+  local start=$SECONDS
+  "$@"
+  $PY - "$TIMES" "$name" "$((SECONDS - start))" "$*" <<'EOF'
+import json, sys
+from pathlib import Path
+from ohil.config import save_json
+from ohil.provenance import provenance
+path, name, seconds, command = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+old = json.loads(Path(path).read_text()) if Path(path).exists() else {"stages": {}}
+out = {**provenance(None, "default", f"bash scripts/ladder_default.sh --out {path}"), "stages": old["stages"]}
+out["stages"][name] = {"seconds": seconds, "command": command}
+save_json(path, out)
+EOF
+}
+
+finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }
+
+evaluate() {  # evaluate NAME RUN SUITE
+  $OHIL evaluate primitives --policy "$2" --suite "$3" --split test --tasks "$TASKS" --trials "$TRIALS" \
+    --seed "$SEED" --videos "results/primitive_videos/$1" --out "results/primitives_$1.json" --preset default
+}
+
+if [[ $STAGE == all || $STAGE == data ]]; then
+  [[ -f $DATA ]] || timed data $OHIL generate primitives --preset default --split train --out $DATA --workers 2
+fi
+
+if [[ $STAGE == all || $STAGE == oracle ]]; then
+  finished runs/oracle || timed train_oracle $OHIL train oracle --data $DATA --out runs/oracle --preset default \
+    $([[ -f runs/oracle/last.pt ]] && echo --resume)
+  timed evaluate_oracle_pick_place evaluate oracle runs/oracle pick-place
+  timed evaluate_oracle_push evaluate oracle_push runs/oracle push
+fi
+
+if [[ $STAGE == all || $STAGE == conditioned ]]; then
+  finished runs/conditioned || timed train_conditioned $OHIL train conditioned --data $DATA --out runs/conditioned \
+    --preset default $([[ -f runs/conditioned/last.pt ]] && echo --resume)
+  timed evaluate_conditioned_pick_place evaluate conditioned runs/conditioned pick-place
+  timed evaluate_conditioned_push evaluate conditioned_push runs/conditioned push
+fi
+
+if [[ $STAGE == all || $STAGE == table ]]; then
+  tables=()
+  for name in oracle oracle_push conditioned conditioned_push daml_context daml_context_push; do
+    [[ -f results/primitives_$name.json ]] && tables+=(results/primitives_$name.json)
+  done
+  $OHIL evaluate table "${tables[@]}" --out results/primitives_table.md > /dev/null
+fi

@@ -1,0 +1,64 @@
+"""Every committed result is what its recorded command writes, from the repository's own paths.
+
+For each JSON under ``results/`` (but ``results/history/``, the old camera's results kept
+for the record, see its README): it records ``command``, ``git_rev`` and ``seed``; the
+command names the file (or its folder) as its ``--out``; and no argument is an absolute
+path (a result must be reproducible from a clean checkout, not from one machine's files).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = sorted(p for p in (ROOT / "results").rglob("*.json") if "history" not in p.relative_to(ROOT).parts)
+
+
+def check_result(path: Path, root: Path = ROOT) -> list[str]:
+    """The problems with one results JSON (empty: none)."""
+    record = json.loads(path.read_text())
+    if not isinstance(record, dict):
+        return ["not a JSON object"]
+    problems = [f"no {key!r}" for key in ("command", "git_rev", "seed") if key not in record]
+    command = record.get("command")
+    if not command:
+        return problems
+    args = shlex.split(command)
+    rel = path.relative_to(root).as_posix()
+    outs = [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--out"]
+    if not any(out.rstrip("/") in (rel, path.parent.relative_to(root).as_posix()) for out in outs):
+        problems.append(f"its command's --out ({outs or 'none'}) is not {rel}")
+    problems += [f"absolute path {a!r} in its command" for a in args if a.startswith("/")]
+    return problems
+
+
+def test_there_are_results_to_check():
+    assert RESULTS, "results/ holds no JSON"
+
+
+@pytest.mark.parametrize("path", RESULTS, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_result_is_what_its_command_writes(path):
+    assert check_result(path) == []
+
+
+def test_the_check_catches_a_foreign_out_and_an_absolute_path(tmp_path):
+    (tmp_path / "results").mkdir()
+    bad = tmp_path / "results" / "x.json"
+    bad.write_text(
+        json.dumps(
+            {
+                "command": "ohil evaluate primitives --out results/y.json --data /home/a/d.h5",
+                "git_rev": "abc",
+                "seed": 0,
+            }
+        )
+    )
+    problems = check_result(bad, tmp_path)
+    assert any("--out" in p for p in problems) and any("absolute path" in p for p in problems)
+    good = tmp_path / "results" / "z.json"
+    good.write_text(json.dumps({"command": "ohil bench experts --out results/z.json", "git_rev": "a", "seed": 0}))
+    assert check_result(good, tmp_path) == []
