@@ -84,3 +84,38 @@ def test_ddp_two_gloo_processes_equal_one(tmp_path):
     one, two = torch.load(tmp_path / "one" / "params.pt"), torch.load(tmp_path / "two" / "params.pt")
     for k in one:
         torch.testing.assert_close(one[k], two[k], rtol=1e-5, atol=1e-6)
+
+
+_KILL_SCRIPT = """
+import sys
+sys.path.insert(0, {tests!r})
+from ddp_toy import Toy
+from ohil.train.loop import LoopConfig, train
+train(Toy(), LoopConfig(steps=6, eval_every=2, lr=1e-2), {out!r}, resume={resume})
+"""
+
+
+def _run_toy(out, resume: bool, kill_at: str | None):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "OHIL_TEST_KILL_AT": kill_at or ""}
+    code = _KILL_SCRIPT.format(tests=str(Path(__file__).parent), out=str(out), resume=resume)
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+
+
+def test_a_kill_between_the_metrics_row_and_its_checkpoint_leaves_no_duplicate_row(tmp_path):
+    """Killed (SIGKILL, at the test hook) after appending step 4's row but before saving
+    step 4's checkpoint, the run resumes from step 2 and writes step 4 again: the log must
+    hold each step once (before the mend it held step 4 twice)."""
+    import json
+
+    out = tmp_path / "run"
+    killed = _run_toy(out, resume=False, kill_at="after-metrics:4")
+    assert killed.returncode == -9, killed.stderr
+    assert load_checkpoint(out / "last.pt")["step"] == 2
+    done = _run_toy(out, resume=True, kill_at=None)
+    assert done.returncode == 0, done.stderr
+    steps = [json.loads(line)["step"] for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [2, 4, 6]

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -170,6 +171,15 @@ def _rng_state() -> dict:
     return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
 
 
+def kill_point(name: str, step: int | None = None) -> None:
+    """A test-only hook: SIGKILL this process here when ``OHIL_TEST_KILL_AT`` names this
+    point (``name`` or ``name:step``), so tests can kill a run deterministically inside a
+    window (e.g. between appending a metrics row and saving its checkpoint)."""
+    want = os.environ.get("OHIL_TEST_KILL_AT")
+    if want and want in (name, f"{name}:{step}"):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 def _truncate_log(path: Path, step: int) -> None:
     """Drop the rows of ``metrics.jsonl`` after ``step``: a kill between appending a row and
     saving its checkpoint leaves one that the resumed run writes again."""
@@ -297,6 +307,7 @@ def train(
                     writer.add_scalar(f"val/{k}", v, step)
                 with open(out / "metrics.jsonl", "a") as f:
                     f.write(json.dumps(record) + "\n")
+                kill_point("after-metrics", step)
             checkpoint(step, metrics.get("val_loss"))
         if budget_hit and step < loop.steps:
             stopped_early = True
