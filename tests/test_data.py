@@ -213,3 +213,51 @@ def test_same_demo_meta_batches_adapt_on_the_scored_demo(tiny):
         assert source(different["inner_state"][i]).isdisjoint(source(different["outer_state"][i]))
     with pytest.raises(ValueError, match="robot inner demos"):
         MetaBatchSampler(ds, batch_size=3, inner_demo="demonstrator", frames=6, seed=1).sample(same_demo=True)
+
+
+def test_generation_checks_before_it_writes_anything(tiny, tmp_path):
+    """Bad arguments, a refused rerun or a directory as --out leave no config file behind."""
+    from ohil.config import to_dict
+    from ohil.data import generate as gen
+
+    p = get_preset("tiny")
+    job = gen.Job("primitives", to_dict(p.env), p.data.demos_per_subtask, "train")
+    units = gen.primitive_units(p, "train", seed=0)
+    started = []
+    for kwargs, message in (
+        ({"workers": 0}, "--workers must be at least 1"),
+        ({"num_shards": 0}, "--num-shards must be at least 1"),
+        ({"shard": 3, "num_shards": 2}, "--shard must be in"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            gen.generate(units, job, tmp_path / "x.h5", {}, on_start=lambda: started.append(1), **kwargs)
+    (tmp_path / "dir.h5").mkdir()
+    with pytest.raises(DataError, match="is a directory"):
+        gen.generate(units, job, tmp_path / "dir.h5", {}, on_start=lambda: started.append(1))
+    assert not started and not (tmp_path / "x.h5.parts").exists()
+
+
+def test_complete_output_beside_an_empty_parts_folder(tiny, tmp_path):
+    """A kill just after the merge's rename leaves OUT complete and an empty OUT.parts/: a
+    rerun of the same command finds it complete, another configuration is still refused."""
+    import shutil
+
+    out = tmp_path / "x.h5"
+    shutil.copy(tiny, out)
+    (tmp_path / "x.h5.parts").mkdir()
+    with pytest.raises(DataError, match="another configuration"):
+        _make(out, split="test")
+    assert out.read_bytes() == tiny.read_bytes()
+    summary = _make(out)
+    assert summary.get("already_complete") and not (tmp_path / "x.h5.parts").exists()
+
+
+def test_a_dead_merges_temporary_file_is_removed(tiny, tmp_path):
+    out = tmp_path / "y.h5"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = tmp_path / f".y.h5.{int(dead.stdout)}.tmp"
+    stale.write_bytes(b"half a merge")
+    mine = tmp_path / ".y.h5.1.tmp"  # a live process's (pid 1's) merge is left alone
+    mine.write_bytes(b"in progress")
+    _make(out)
+    assert not stale.exists() and mine.exists() and out.exists()

@@ -193,8 +193,13 @@ def _run_generation(units, job, out: Path, preset: str, seed: int, workers: int,
     from ohil.provenance import provenance
 
     origin = provenance(seed, preset)
-    save_json(out.with_name(out.stem + ".config.json"), {**origin, "job": job, "units": len(units)})
-    summary = generate(units, job, out, origin, workers=workers, shard=shard, num_shards=num_shards)
+
+    def write_config():
+        save_json(out.with_name(out.stem + ".config.json"), {**origin, "job": job, "units": len(units)})
+
+    summary = generate(
+        units, job, out, origin, workers=workers, shard=shard, num_shards=num_shards, on_start=write_config
+    )
     if summary.get("already_complete"):
         typer.echo(f"{out} is already complete (same configuration); nothing to do")
         return

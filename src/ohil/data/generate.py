@@ -178,26 +178,38 @@ def generate(
     workers: int = 1,
     shard: int = 0,
     num_shards: int = 1,
+    on_start=None,
 ) -> dict:
     """Generate the units of this shard, then merge every part into ``out`` if all exist.
 
-    Returns a summary: units done now, frames, expert failures, and whether ``out`` was written.
+    ``on_start()`` is called once the arguments and any existing output have been checked,
+    before anything is written (the CLI writes its config file there). Returns a summary:
+    units done now, frames, expert failures, and whether ``out`` was written.
     """
+    if num_shards < 1:
+        raise ValueError(f"--num-shards must be at least 1, got {num_shards}")
     if not 0 <= shard < num_shards:
         raise ValueError(f"--shard must be in [0, {num_shards}), got {shard}")
     if workers < 1:
-        raise ValueError("--workers must be at least 1")
+        raise ValueError(f"--workers must be at least 1, got {workers}")
     out = Path(out)
+    if out.is_dir():
+        raise DataError(f"--out {out} is a directory; give the HDF5 file to write, e.g. {out / 'data.h5'}")
     parts = out.with_name(out.name + ".parts")
     run_config = {"job": dataclasses.asdict(job), "units": [dataclasses.asdict(u) for u in units]}
     run_hash = hashlib.sha256(json.dumps(run_config, sort_keys=True).encode()).hexdigest()
-    if out.exists() and not parts.exists():
+    if out.exists():
+        # Complete already (a kill just after the merge's rename can leave an empty parts folder).
         with store.open_store(out) as f:
             if f.attrs.get("run_hash") != run_hash:
                 raise DataError(
                     f"{out} exists and was made with another configuration; delete it or choose another --out"
                 )
+        if parts.exists():
+            shutil.rmtree(parts)
         return {"units_done_now": 0, "frames": 0, "expert_failures": 0, "merged": True, "already_complete": True}
+    if on_start is not None:
+        on_start()
     parts.mkdir(parents=True, exist_ok=True)
     _check_or_save_run_config(parts, run_config)
     for stale in parts.glob(".*.tmp"):
@@ -213,11 +225,24 @@ def generate(
             bar.update()
             bar.set_postfix(frames=frames, expert_failures=failures)
     merged = False
+    _remove_dead_merges(out)
     if all(_part_ok(part_path(parts, u.index)) for u in units):
         merge(units, job, parts, out, {**root_attrs, "run_hash": run_hash})
         shutil.rmtree(parts)  # everything is in ``out`` now; a rerun finds it complete
         merged = True
     return {"units_done_now": len(todo), "frames": frames, "expert_failures": failures, "merged": merged}
+
+
+def _remove_dead_merges(out: Path) -> None:
+    """Delete ``.OUT.<pid>.tmp`` files of merges whose process is gone (killed before the rename)."""
+    for tmp in out.parent.glob(f".{out.name}.*.tmp"):
+        pid = tmp.name[len(out.name) + 2 : -len(".tmp")]
+        try:
+            os.kill(int(pid), 0)
+        except (ValueError, ProcessLookupError):
+            tmp.unlink(missing_ok=True)
+        except PermissionError:
+            pass  # alive, another user's
 
 
 def _map(fn, args: list, workers: int):
