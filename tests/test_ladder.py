@@ -138,8 +138,10 @@ def test_daml_context_mode_warm_starts_from_the_conditioned_rung(tiny, tmp_path)
     )
     task = DAMLTrainable(PrimitiveDataset(tiny), "robot", cfg, 0)
     src = rung.model.policy.state_dict()
+    assert {k for k in src if "pose_head" not in k} <= set(task.model.policy.state_dict())
     for k, v in src.items():
-        torch.testing.assert_close(task.model.policy.state_dict()[k], v)
+        if "pose_head" not in k:  # the rung's auxiliary position heads are not DAML's pose heads
+            torch.testing.assert_close(task.model.policy.state_dict()[k], v)
     assert task.model.config.adapt.only == ("context",)
     assert not torch.all(task.model.policy.context == 0), "the context starts at the training tasks' mean"
     with pytest.raises(ValueError, match="warm_start needs adapt = context"):

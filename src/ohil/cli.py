@@ -95,7 +95,7 @@ def render(
     env: Annotated[str, typer.Option(help="Env name, e.g. order-fulfillment-2 (see `ohil envs`).")],
     out: Annotated[Path, typer.Option(help="Output file: .gif, .mp4 or .png (a strip of frames).")],
     embodiment: Annotated[str, typer.Option(help="robot or demonstrator.")] = "robot",
-    seed: Annotated[int, typer.Option(help="Episode seed (task, placement and expert).")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Episode seed (task, placement and expert).")] = 0,
     size: Annotated[int, typer.Option(help="Square image size in pixels.")] = 128,
     split: Annotated[str, typer.Option(help="Texture split: train or test.")] = "train",
 ) -> None:
@@ -127,7 +127,7 @@ def quickstart(
         "quickstart"
     ),
     workers: Annotated[int, typer.Option(help="Processes for data generation and trials.")] = 2,
-    seed: Annotated[int, typer.Option(help="Seed of data, training and trials.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of data, training and trials.")] = 0,
 ) -> None:
     """The whole method on a small preset: data, phase predictors, DAML, composition, HTML report.
 
@@ -160,7 +160,7 @@ def quickstart(
 def bench_experts_cmd(
     out: Annotated[Path, typer.Option(help="JSON file to write.")] = Path("results/experts.json"),
     episodes: Annotated[int, typer.Option(help="Episodes per env, embodiment and texture split.")] = 50,
-    seed: Annotated[int, typer.Option(help="First episode seed.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="First episode seed.")] = 0,
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 1,
     env: Annotated[Optional[list[str]], typer.Option(help="Envs to run (repeatable); default all.")] = None,
 ) -> None:
@@ -218,7 +218,7 @@ def generate_primitives(
     out: Annotated[Path, typer.Option(help="HDF5 file to write.")],
     preset: Annotated[str, typer.Option(help="tiny, quickstart, default or paper.")] = "default",
     split: Annotated[str, typer.Option(help="train (training textures) or test (held-out textures).")] = "train",
-    seed: Annotated[int, typer.Option(help="Base seed of the data set.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Base seed of the data set.")] = 0,
     workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 1,
     shard: Annotated[int, typer.Option(help="This shard's index (for cluster schedulers).")] = 0,
     num_shards: Annotated[int, typer.Option(help="Number of shards.")] = 1,
@@ -242,7 +242,7 @@ def generate_compound(
     count: Annotated[Optional[int], typer.Option(help="Tasks; default: the preset's compound_tasks.")] = None,
     preset: Annotated[str, typer.Option(help="Preset (image size and count).")] = "default",
     split: Annotated[str, typer.Option(help="validation (training textures) or test (held out).")] = "test",
-    seed: Annotated[int, typer.Option(help="Base seed.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Base seed.")] = 0,
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 1,
     shard: Annotated[int, typer.Option(help="This shard's index.")] = 0,
     num_shards: Annotated[int, typer.Option(help="Number of shards.")] = 1,
@@ -318,7 +318,7 @@ def train_phase(
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     vgg16: Annotated[Optional[Path], typer.Option(help="Local VGG-16 state dict for the first conv layer.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of initialisation, batches and dropout.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation, batches and dropout.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """Train a phase predictor: conv + LSTM regressing t/T (MSE, Adam)."""
@@ -401,7 +401,7 @@ def train_daml(
     ] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and meta-batches.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """Meta-train the DAML one-shot imitator (theta and the learned loss psi)."""
@@ -439,7 +439,7 @@ def train_lstm(
     standardize_actions: StandardizeOption = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of initialisation and meta-batches.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and meta-batches.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """Train the LSTM meta-learner baseline (Duan et al.): an LSTM reads the demo video."""
@@ -462,7 +462,7 @@ def train_oracle(
     steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of initialisation and batches.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and batches.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """Ladder rung 1: behaviour cloning from privileged state (positions, which is the target)."""
@@ -489,17 +489,22 @@ def train_conditioned(
     preset: Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")] = "default",
     steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
     conv_strides: ConvStridesOption = None,
+    entry: Annotated[
+        str, typer.Option(help="Where the descriptor enters: input (constant image channels) or film (first layer).")
+    ] = "input",
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of initialisation and batches.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and batches.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """Ladder rung 2: DAML's network told the target's and receptacle's appearance (BC)."""
     from ohil.train.bc import ConditionedTrainable
 
     strides = _int_list(conv_strides, "--conv-strides")
+    if entry not in ("input", "film"):
+        _fail(f"--entry must be input or film, got {entry!r}")
     _train_bc(
-        lambda ds, cfg: ConditionedTrainable(ds, cfg, seed, strides),
+        lambda ds, cfg: ConditionedTrainable(ds, cfg, seed, strides, entry),
         "conditioned",
         data,
         out,
@@ -549,6 +554,8 @@ def _train_meta(trainable, data, out, inner_demo, preset, steps, overrides, resu
     with _user_errors(TrainingDiverged):
         cfg = get_preset(preset).daml
         cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+        if steps is not None:
+            cfg = dataclasses.replace(cfg, steps=steps)  # recorded as what the loop runs
         dataset = PrimitiveDataset(data, cache=True)
         task = trainable(dataset, inner_demo, cfg, seed)
         n = cfg.steps if steps is None else steps
@@ -573,6 +580,11 @@ def segment_cmd(
 ) -> None:
     """Cut one video into primitives (Algorithm 1) and write segments, phase plot and strips."""
     from ohil.evaluate.segmentation import segment_to_dir
+
+    if not 0 < eps < 1:
+        _fail(f"--eps must be in (0, 1), got {eps}")
+    if min_tail < 1:
+        _fail(f"--min-tail must be at least 1 frame, got {min_tail}")
 
     with _user_errors():
         summary = segment_to_dir(source, phase, out, eps=eps, demo=demo, min_tail=min_tail)
@@ -623,7 +635,7 @@ def evaluate_primitives_cmd(
     out: Annotated[Path, typer.Option(help="JSON file to write.")] = Path("results/primitives.json"),
     videos: Annotated[Optional[Path], typer.Option(help="Folder for rollout GIFs (first 2 tasks).")] = None,
     preset: Annotated[str, typer.Option(help="Preset the policy was trained at (recorded).")] = "default",
-    seed: Annotated[int, typer.Option(help="Seed of the evaluation subtasks.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the evaluation subtasks.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """One-shot primitive success: adapted from a demonstrator video, a robot demo, or not at all."""
@@ -660,7 +672,7 @@ def evaluate_adaptation_cmd(
     tasks: Annotated[int, typer.Option(help="Held-out subtasks (two expert demos each).")] = 6,
     steps: Annotated[str, typer.Option(help="Comma-separated inner-step counts to try.")] = "1,5,20",
     preset: Annotated[str, typer.Option(help="Preset the policies were trained at (recorded).")] = "default",
-    seed: Annotated[int, typer.Option(help="Seed of the subtasks.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the subtasks.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
     """What adaptation can carry: open-loop error after adapting on the scored demo itself or another."""
@@ -709,7 +721,7 @@ def evaluate_compound_cmd(
     validation_tasks: Annotated[int, typer.Option(help="Validation tasks per window length.")] = 5,
     workers: Annotated[int, typer.Option(help="Trials in parallel processes.")] = 1,
     preset: Annotated[str, typer.Option(help="Preset the models were trained at (recorded).")] = "default",
-    seed: Annotated[int, typer.Option(help="Seed of the trial placements.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the trial placements.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads (per worker: 1).")] = 2,
 ) -> None:
     """Compound tasks from one demonstration: Algorithm 1 against the paper's baselines."""
@@ -817,7 +829,7 @@ def import_videos_cmd(
     embodiment: Annotated[str, typer.Option(help="Who is in the videos (videos have no actions).")] = "demonstrator",
     image_size: Annotated[str, typer.Option(help="Model input, N or HxW (centre crop, then area resize).")] = "64",
     valid_fraction: Annotated[float, typer.Option(help="Share of subtasks held out for validation.")] = 0.1,
-    seed: Annotated[int, typer.Option(help="Seed of the validation split.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the validation split.")] = 0,
 ) -> None:
     """Import a folder of primitive demonstration videos as a data set (phase labels t/T)."""
     from ohil.data.interop import import_videos
@@ -836,7 +848,7 @@ def import_lerobot_cmd(
         Optional[str], typer.Option(help="robot or demonstrator (default: robot when actions exist).")
     ] = None,
     valid_fraction: Annotated[float, typer.Option(help="Share of subtasks held out for validation.")] = 0.1,
-    seed: Annotated[int, typer.Option(help="Seed of the validation split.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the validation split.")] = 0,
 ) -> None:
     """Import a LeRobot v3 data set, cut at its per-frame subtask_index, as primitive demos."""
     from ohil.data.interop import import_lerobot
@@ -859,6 +871,11 @@ def export_lerobot_cmd(
 ) -> None:
     """Write a data set as LeRobot v3.0 (parquet + mp4, per-frame subtask_index)."""
     from ohil.data.interop import export_lerobot
+
+    if fps is not None and fps < 1:
+        _fail(f"--fps must be at least 1, got {fps}")
+    if not 0 <= crf <= 51:
+        _fail(f"--crf must be in [0, 51] (H.264 quality), got {crf}")
 
     with _user_errors():
         summary = export_lerobot(path, out, embodiment, fps, crf)

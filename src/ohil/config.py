@@ -220,7 +220,7 @@ class Preset:
     """DAML meta-training."""
     conditioned: BCConfig = field(default_factory=BCConfig)
     """The task-conditioned rung's behaviour cloning."""
-    oracle: BCConfig = field(default_factory=lambda: BCConfig(steps=5000, batch_size=256, shift=0))
+    oracle: BCConfig = field(default_factory=lambda: BCConfig(steps=20000, batch_size=256, eval_every=2000, shift=0))
     """The oracle-state rung's behaviour cloning."""
 
 

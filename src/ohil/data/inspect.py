@@ -96,6 +96,8 @@ def validate(path: str | Path) -> dict:
             from ohil.sim.textures import split_of
 
             for n in groups:
+                if "task" not in groups[n].attrs:
+                    continue  # imported demos (videos, LeRobot) carry no simulator task: no texture split
                 task = json.loads(groups[n].attrs["task"])
                 ids = [o["texture"] for o in task["objects"]] + list(task["receptacle_textures"])
                 if any(split_of(t) != split for t in ids):

@@ -66,6 +66,9 @@ def bench_experts(envs: list[str], episodes: int, seed: int = 0, workers: int = 
                 "min_length": int(lengths.min()),
                 "max_length": int(lengths.max()),
                 "mean_primitive_lengths": [float(x) for x in per_primitive.mean(axis=0)],
+                "cv_primitive_lengths": [
+                    float(x) for x in per_primitive.std(axis=0) / np.maximum(per_primitive.mean(axis=0), 1e-9)
+                ],
                 "failed_seeds": [{"seed": r[3], **r[6]} for r in mine if not r[4]],
             }
         )

@@ -27,6 +27,8 @@ from ohil.learners import Params, register
 from ohil.models.policy import DAMLPolicy, PolicyConfig
 
 DESCRIPTOR_DIM = 17
+AUX_DIM = 5
+"""The auxiliary head's target: the told object's xyz and the receptacle's xy."""
 _RECEPTACLE_SLOT = {"bin": 0, "container0": 1, "container1": 2}
 
 
@@ -57,7 +59,13 @@ def task_descriptor(task, k: int = 0) -> np.ndarray:
 class ConditionedConfig:
     """The task-conditioned policy: DAML's network with the descriptor as its input context."""
 
-    policy: PolicyConfig = field(default_factory=lambda: PolicyConfig(context_dim=DESCRIPTOR_DIM, bias_channels=8))
+    policy: PolicyConfig = field(
+        default_factory=lambda: PolicyConfig(context_dim=DESCRIPTOR_DIM, bias_channels=8, pose_dim=AUX_DIM)
+    )
+    aux_weight: float = 1.0
+    """Weight of the auxiliary loss: the pose head predicts, from each frame, where the told
+    object and receptacle are (privileged positions, in decimetres; a training signal only,
+    never an input). BC alone did not make the network localise the target in a pilot."""
 
     def __post_init__(self) -> None:
         if isinstance(self.policy, dict):
@@ -85,12 +93,18 @@ class ConditionedPolicy(nn.Module):
     def image_size(self) -> tuple[int, int]:
         return self.config.policy.image_size
 
-    def forward(self, images, states, context) -> torch.Tensor:
-        out, _ = self.policy(images, states, context=context)
-        return out
+    def forward(self, images, states, context):
+        """(action output, auxiliary output: the told object's xyz and receptacle's xy in dm)."""
+        return self.policy(images, states, context=context)
 
-    def loss(self, images, states, context, actions) -> torch.Tensor:
-        return (((self(images, states, context) - actions) / self.scale) ** 2).mean()
+    def loss(self, images, states, context, actions, privileged=None) -> tuple[torch.Tensor, dict]:
+        """Standardised BC, plus the auxiliary position loss when ``privileged`` is given."""
+        out, aux = self(images, states, context)
+        bc = (((out - actions) / self.scale) ** 2).mean()
+        if privileged is None or not self.config.aux_weight:
+            return bc, {"bc": float(bc)}
+        where = ((aux - privileged[:, :AUX_DIM] * 10) ** 2).mean()
+        return bc + self.config.aux_weight * where, {"bc": float(bc), "aux_position": float(where)}
 
     # -- the learner contract: "adapting" is being told the demo's task.
     def adapt_to(self, demo=None, task=None) -> Params:

@@ -37,6 +37,9 @@ class OracleConfig:
     """Hidden layers."""
     action_scale: tuple[float, ...] | None = None
     """Per-dimension scale dividing the BC errors (the data's action std); None: raw MSE."""
+    relative: bool = True
+    """Also feed the hand-relative offsets of the object, receptacle and goal (x 10): the
+    quantities the actions follow, so the MLP need not learn the subtraction."""
 
     def __post_init__(self) -> None:
         if min(self.state_dim, self.privileged_dim, self.action_dim, self.hidden, self.layers) < 1:
@@ -56,7 +59,7 @@ class OracleStatePolicy(nn.Module):
     def __init__(self, config: OracleConfig):
         super().__init__()
         self.config = c = config
-        layers, width = [], c.state_dim + c.privileged_dim
+        layers, width = [], c.state_dim + c.privileged_dim + (7 if c.relative else 0)
         for _ in range(c.layers):
             layers += [nn.Linear(width, c.hidden), nn.ReLU()]
             width = c.hidden
@@ -66,7 +69,15 @@ class OracleStatePolicy(nn.Module):
         self.register_buffer("scale", scale.float(), persistent=False)
 
     def forward(self, state: torch.Tensor, privileged: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([state, privileged], dim=-1))
+        parts = [state, privileged]
+        if self.config.relative:
+            hand = state[..., :3]
+            parts += [
+                (privileged[..., :3] - hand) * 10,
+                (privileged[..., 3:5] - hand[..., :2]) * 10,
+                (privileged[..., 5:7] - hand[..., :2]) * 10,
+            ]
+        return self.net(torch.cat(parts, dim=-1))
 
     def loss(self, state, privileged, actions) -> torch.Tensor:
         """Behaviour cloning: the MSE, per dimension divided by the action scale."""

@@ -48,6 +48,10 @@ class PolicyConfig:
     """Size of a conditioning vector that enters at the input: a linear map of it is added to
     the learned constant channels, before the first conv (0: none, the paper's policy). The
     task-conditioned rung feeds a descriptor of the target's appearance here."""
+    context_entry: str = "input"
+    """Where the context enters: ``input`` (a linear map of it added to the learned constant
+    image channels, before the first conv) or ``film`` (a per-channel scale and shift of the
+    first conv layer's normalised feature map, FiLM: Perez et al. 2018)."""
     context_param: bool = False
     """Hold the context as a parameter of its own (``context``), used when no context is
     passed: what DAML's inner step adapts with ``adapt="context"`` (CAVIA's context vector)."""
@@ -70,6 +74,8 @@ class PolicyConfig:
             raise ValueError(
                 f"strides must give one positive stride per conv layer ({self.conv_layers}), got {self.strides}"
             )
+        if self.context_entry not in ("input", "film"):
+            raise ValueError(f"unknown context_entry {self.context_entry!r}; choose input or film")
         if self.context_param and not self.context_dim:
             raise ValueError("context_param needs context_dim > 0")
         if self.context_dim < 0 or (self.context_dim and self.bias_channels < 1):
@@ -109,8 +115,12 @@ class DAMLPolicy(nn.Module):
         super().__init__()
         self.config = c = config or PolicyConfig()
         self.image_bias = nn.Parameter(torch.zeros(c.bias_channels, 1, 1))
-        if c.context_dim:
+        if c.context_dim and c.context_entry == "input":
             self.context_in = nn.Linear(c.context_dim, c.bias_channels)
+        if c.context_dim and c.context_entry == "film":
+            self.context_film = nn.Linear(c.context_dim, 2 * c.filters)
+            nn.init.zeros_(self.context_film.weight)  # starts as the identity: scale 1, shift 0
+            nn.init.zeros_(self.context_film.bias)
         if c.context_param:
             self.context = nn.Parameter(torch.zeros(c.context_dim))
         convs, norms, ch = [], [], 3 + c.bias_channels
@@ -144,15 +154,23 @@ class DAMLPolicy(nn.Module):
         if (h, w) != self.config.image_size:
             raise ValueError(f"images are {h}x{w} but the policy was built for {self.config.image_size}")
         channels = self.image_bias[None, :, 0, 0].expand(n, -1)
+        film = None
         if self.config.context_dim:
             if context is None and self.config.context_param:
                 context = self.context
             if context is None:
                 raise ValueError("this policy is conditioned: pass its context vector")
-            channels = channels + self.context_in(context.expand(n, -1))
+            if self.config.context_entry == "input":
+                channels = channels + self.context_in(context.expand(n, -1))
+            else:
+                film = self.context_film(context.expand(n, -1))[:, :, None, None]
         x = torch.cat([images, channels[:, :, None, None].expand(-1, -1, h, w)], dim=1)
-        for conv, norm in zip(self.convs, self.norms, strict=True):
-            x = F.relu(norm(conv(x)))
+        for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
+            x = norm(conv(x))
+            if i == 0 and film is not None:
+                scale, shift = film.chunk(2, dim=1)
+                x = x * (1 + scale) + shift
+            x = F.relu(x)
         points = spatial_soft_argmax(x)
         if states is None:
             states = images.new_zeros(n, self.config.state_dim)

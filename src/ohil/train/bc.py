@@ -103,6 +103,10 @@ class _BCTrainable:
             "seed": self.seed,
         }
 
+    def config_defaults(self) -> dict:
+        """What a run saved before a model setting existed ran with: the defaults."""
+        return {"model": to_dict(type(self.model.config)())}
+
     def sample_batch(self, step: int) -> dict:
         rng = np.random.default_rng([self.seed, step])
         batch = self.train_frames.take(rng.integers(0, len(self.train_frames), self.cfg.batch_size))
@@ -139,8 +143,15 @@ class OracleTrainable(_BCTrainable):
 class ConditionedTrainable(_BCTrainable):
     kind = ConditionedPolicy.kind
 
-    def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, strides: tuple[int, ...] | None = None):
-        self.strides = strides
+    def __init__(
+        self,
+        dataset: PrimitiveDataset,
+        cfg: BCConfig,
+        seed: int,
+        strides: tuple[int, ...] | None = None,
+        entry: str = "input",
+    ):
+        self.strides, self.entry = strides, entry
         super().__init__(dataset, cfg, seed)
 
     def build_model(self) -> ConditionedPolicy:
@@ -150,11 +161,12 @@ class ConditionedTrainable(_BCTrainable):
             image_size=self.dataset.image_shape,
             action_dim=a["action"].shape[1],
             state_dim=a["state"].shape[1],
-            pose_dim=min(PolicyConfig.pose_dim, a["state"].shape[1]),
+            pose_dim=base.pose_dim,
             strides=self.strides or (2, 2, 1, 1),
             action_scale=self.action_scale,
             context_dim=base.context_dim,
             bias_channels=base.bias_channels,
+            context_entry=self.entry,
         )
         return ConditionedPolicy(ConditionedConfig(policy))
 
@@ -162,27 +174,26 @@ class ConditionedTrainable(_BCTrainable):
         images = images_to_tensor(batch["image"])
         if shift:
             images = random_shift(images[:, None], batch["shift"], shift)[:, 0]
-        return (
-            images,
-            torch.as_tensor(batch["state"]),
-            torch.as_tensor(batch["descriptor"]),
-            torch.as_tensor(batch["action"]),
-        )
+        tensors = [torch.as_tensor(batch[k]) for k in ("state", "descriptor", "action", "privileged")]
+        return (images, *tensors)
 
     def loss(self, model, batch):
-        return model.loss(*self._tensors(batch, self.cfg.shift)), {}
+        return model.loss(*self._tensors(batch, self.cfg.shift))
 
     def validate(self, model) -> dict[str, float]:
-        losses, wrong = [], []
+        """BC (standardised) and the auxiliary position error on validation frames, and BC with
+        another subtask's descriptor (``val_loss_wrong_task``: higher when the network reads it)."""
+        sums = {"val_loss": 0.0, "val_loss_wrong_task": 0.0, "val_aux_position": 0.0}
         for chunk in np.array_split(self.val_idx, max(1, len(self.val_idx) // 256)):
             batch = self.val_frames.take(chunk)
-            images, states, desc, actions = self._tensors(batch, 0)
-            losses.append(float(model.loss(images, states, desc, actions)) * len(chunk))
+            images, states, desc, actions, privileged = self._tensors(batch, 0)
+            _, parts = model.loss(images, states, desc, actions, privileged)
+            sums["val_loss"] += parts["bc"] * len(chunk)
+            sums["val_aux_position"] += parts.get("aux_position", 0.0) * len(chunk)
             # Another subtask's descriptor for each frame (a fixed derangement of the chunk).
             other = _other_subtask(batch["subtask"])
-            wrong.append(float(model.loss(images, states, desc[other], actions)) * len(chunk))
-        n = len(self.val_idx)
-        return {"val_loss": sum(losses) / n, "val_loss_wrong_task": sum(wrong) / n}
+            sums["val_loss_wrong_task"] += model.loss(images, states, desc[other], actions)[1]["bc"] * len(chunk)
+        return {k: v / len(self.val_idx) for k, v in sums.items()}
 
 
 def _other_subtask(subtasks: np.ndarray) -> np.ndarray:

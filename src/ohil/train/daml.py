@@ -60,6 +60,8 @@ def warm_start(model: MetaLearner, path: str, dataset: PrimitiveDataset) -> None
         raise CheckpointError(f"{ckpt['path']}: --warm-start needs a `ohil train conditioned` run, not {rung.kind!r}")
     source = rung.policy.state_dict()
     target = model.policy.state_dict()
+    # The rung's auxiliary position heads predict other targets than DAML's pose heads: skipped.
+    source = {k: v for k, v in source.items() if "pose_head" not in k}
     for k, v in source.items():
         if k not in target or target[k].shape != v.shape:
             raise CheckpointError(

@@ -211,6 +211,8 @@ def train(
         ckpt = load_checkpoint(last, task.kind)
         defaults = task.config_defaults() if hasattr(task, "config_defaults") else {}
         changed = config_changes(ckpt["config"]["task"], config["task"], defaults)
+        # A longer run is the same run: its step count may grow (``--steps N --resume``).
+        changed = [c for c in changed if c.split(".")[-1] != "steps"]
         if changed:
             raise CheckpointError(
                 f"{last}: made with another configuration ({', '.join(changed)}); resume needs the same data and "
