@@ -198,23 +198,6 @@ def test_paper_preset_generates_at_its_image_size_with_counts_shrunk(tmp_path):
     assert ds.image_shape == (128, 160) and len(ds.demos) == 8
 
 
-def test_same_demo_meta_batches_adapt_on_the_scored_demo(tiny):
-    ds = PrimitiveDataset(tiny)
-    demos = {n: {tuple(s) for s in ds.read(n)["state"]} for n in ds.demo_names("train", "robot")}
-
-    def source(states) -> set[str]:
-        """The robot demos that hold every one of these states."""
-        return {n for n, all_states in demos.items() if {tuple(s) for s in states} <= all_states}
-
-    sampler = MetaBatchSampler(ds, batch_size=3, inner_demo="robot", frames=6, seed=1)
-    same, different = sampler.sample(same_demo=True), sampler.sample()
-    for i in range(3):
-        assert source(same["inner_state"][i]) == source(same["outer_state"][i]) != set()
-        assert source(different["inner_state"][i]).isdisjoint(source(different["outer_state"][i]))
-    with pytest.raises(ValueError, match="robot inner demos"):
-        MetaBatchSampler(ds, batch_size=3, inner_demo="demonstrator", frames=6, seed=1).sample(same_demo=True)
-
-
 def test_generation_checks_before_it_writes_anything(tiny, tmp_path):
     """Bad arguments, a refused rerun or a directory as --out leave no config file behind."""
     from ohil.config import to_dict

@@ -380,9 +380,6 @@ def train_daml(
     inner_steps: Annotated[
         Optional[int], typer.Option(help="Inner gradient steps per adaptation (training and evaluation).")
     ] = None,
-    same_demo_steps: Annotated[
-        Optional[int], typer.Option(help="Warm-up steps that adapt on the scored robot demo itself.")
-    ] = None,
     frames: Annotated[Optional[int], typer.Option(help="Override the frames sampled from each demo.")] = None,
     meta_batch: Annotated[Optional[int], typer.Option(help="Override the subtasks per meta-batch.")] = None,
     learn_alpha: Annotated[
@@ -413,7 +410,6 @@ def train_daml(
         "alpha": alpha,
         "inner_steps": inner_steps,
         "learn_alpha": learn_alpha,
-        "same_demo_steps": same_demo_steps,
         "frames": frames,
         "meta_batch": meta_batch,
         "pose_target": pose_target,

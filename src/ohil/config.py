@@ -152,10 +152,6 @@ class DAMLConfig:
     """Divide behaviour-cloning errors, inner and outer, by the training data's per-dimension
     action standard deviation, so that the reach direction (dx, dy, dz: variance ~0.07-0.1)
     weighs as much as the gripper (~1); off (the raw MSE) in the paper."""
-    same_demo_steps: int = 0
-    """Warm-up: for this many first steps adapt on the scored robot demo itself (robot inner
-    demos only), so adaptation learns to carry a demo's motion before it must carry the
-    task to a new placement."""
 
     adapt: str = "all"
     """What the inner step adapts: ``all`` (every policy weight: the paper's) or ``context``
@@ -170,8 +166,6 @@ class DAMLConfig:
             raise ValueError(f"unknown adapt {self.adapt!r}; choose from {ADAPT_MODES}")
         if self.warm_start is not None and self.adapt != "context":
             raise ValueError("warm_start needs adapt = context (it loads a task-conditioned network)")
-        if self.same_demo_steps < 0:
-            raise ValueError(f"same_demo_steps must be non-negative, got {self.same_demo_steps}")
         if self.pose_weight < 0:
             raise ValueError(f"pose_weight must be non-negative, got {self.pose_weight}")
         if self.pose_target not in POSE_TARGETS:

@@ -186,17 +186,14 @@ class MetaBatchSampler:
             raise DataError(f"{dataset.path}: no {split} subtask has the demos a meta-batch needs")
         self.rng = np.random.default_rng(seed)
 
-    def sample(self, same_demo: bool = False) -> dict[str, np.ndarray]:
-        """One meta-batch; ``same_demo`` adapts on the scored robot demo itself (its own frame
-        subsample), the warm-up of ``DAMLConfig.same_demo_steps``."""
-        if same_demo and self.inner_demo != "robot":
-            raise ValueError("same-demo batches need robot inner demos (a demonstrator video is another episode)")
+    def sample(self) -> dict[str, np.ndarray]:
+        """One meta-batch: per subtask an inner demo and a different robot demo to score."""
         picks = self.rng.choice(len(self.tasks), self.batch_size, replace=len(self.tasks) < self.batch_size)
         batch: dict[str, list] = {}
         for p in picks:
             _, demos = self.tasks[p]
             outer = demos["robot"][self.rng.integers(len(demos["robot"]))]
-            pool = [outer] if same_demo else [n for n in demos[self.inner_demo] if n != outer]
+            pool = [n for n in demos[self.inner_demo] if n != outer]
             inner = pool[self.rng.integers(len(pool))]
             for prefix, name in (("inner", inner), ("outer", outer)):
                 length = self.dataset.demos[name].length

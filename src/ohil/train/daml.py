@@ -104,8 +104,6 @@ class DAMLTrainable:
     def __init__(self, dataset: PrimitiveDataset, inner_demo: str, cfg: DAMLConfig, seed: int, val_batches: int = 4):
         if cfg.inner_loss == "bc" and inner_demo != "robot":
             raise ValueError("--inner-loss bc needs --inner-demo robot (demonstrator videos have no actions)")
-        if cfg.same_demo_steps and inner_demo != "robot":
-            raise ValueError("--same-demo-steps needs --inner-demo robot (a demonstrator video is another episode)")
         dataset.require_robot()
         self.dataset, self.inner_demo, self.cfg, self.seed = dataset, inner_demo, cfg, seed
         torch.manual_seed(seed)
@@ -157,7 +155,7 @@ class DAMLTrainable:
 
     def sample_batch(self, step: int) -> dict:
         self.sampler.rng = np.random.default_rng([self.seed, step])
-        batch = self.sampler.sample(same_demo=step < self.cfg.same_demo_steps)
+        batch = self.sampler.sample()
         for prefix in ("inner", "outer"):
             batch[f"{prefix}_shift"] = self.sampler.rng.integers(0, 2 * self.cfg.shift + 1, (self.cfg.meta_batch, 2))
         return batch
