@@ -17,6 +17,7 @@ SEED=${SEED:-0}
 TASKS=${TASKS:-20}
 TRIALS=${TRIALS:-3}
 STAGE=${STAGE:-all}
+THREADS=${THREADS:-2}
 DATA=data/default_train.h5
 TIMES=results/ladder_times.json
 if [[ ${1:-} == --out ]]; then TIMES=$2; fi
@@ -43,30 +44,37 @@ finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.
 
 evaluate() {  # evaluate NAME RUN SUITE
   $OHIL evaluate primitives --policy "$2" --suite "$3" --split test --tasks "$TASKS" --trials "$TRIALS" \
-    --seed "$SEED" --videos "results/primitive_videos/$1" --out "results/primitives_$1.json" --preset default
+    --seed "$SEED" --videos "results/primitive_videos/$1" --out "results/primitives_$1.json" --preset default \
+    --threads "$THREADS"
 }
 
 if [[ $STAGE == all || $STAGE == data ]]; then
   [[ -f $DATA ]] || timed data $OHIL generate primitives --preset default --split train --out $DATA --workers 2
 fi
 
+train() {  # train NAME CMD...: train into runs/NAME unless checkpoints/NAME.pt exists, then keep its best.pt there
+  local name=$1
+  shift
+  [[ -f checkpoints/$name.pt ]] && return 0
+  finished runs/$name || timed "train_$name" "$@" --out "runs/$name" $([[ -f runs/$name/last.pt ]] && echo --resume)
+  cp "runs/$name/best.pt" "checkpoints/$name.pt"
+}
+
 if [[ $STAGE == all || $STAGE == oracle ]]; then
-  finished runs/oracle || timed train_oracle $OHIL train oracle --data $DATA --out runs/oracle --preset default \
-    $([[ -f runs/oracle/last.pt ]] && echo --resume)
-  timed evaluate_oracle_pick_place evaluate oracle runs/oracle pick-place
-  timed evaluate_oracle_push evaluate oracle_push runs/oracle push
+  train oracle_state $OHIL train oracle --data $DATA --preset default
+  timed evaluate_oracle_pick_place evaluate oracle_state checkpoints/oracle_state.pt pick-place
+  timed evaluate_oracle_push evaluate oracle_state_push checkpoints/oracle_state.pt push
 fi
 
 if [[ $STAGE == all || $STAGE == conditioned ]]; then
-  finished runs/conditioned || timed train_conditioned $OHIL train conditioned --data $DATA --out runs/conditioned \
-    --preset default $([[ -f runs/conditioned/last.pt ]] && echo --resume)
-  timed evaluate_conditioned_pick_place evaluate conditioned runs/conditioned pick-place
-  timed evaluate_conditioned_push evaluate conditioned_push runs/conditioned push
+  train conditioned $OHIL train conditioned --data $DATA --preset default
+  timed evaluate_conditioned_pick_place evaluate conditioned checkpoints/conditioned.pt pick-place
+  timed evaluate_conditioned_push evaluate conditioned_push checkpoints/conditioned.pt push
 fi
 
 if [[ $STAGE == all || $STAGE == table ]]; then
   tables=()
-  for name in oracle oracle_push conditioned conditioned_push daml_context daml_context_push; do
+  for name in oracle_state oracle_state_push conditioned conditioned_push daml_context daml_context_push; do
     [[ -f results/primitives_$name.json ]] && tables+=(results/primitives_$name.json)
   done
   $OHIL evaluate table "${tables[@]}" --out results/primitives_table.md > /dev/null

@@ -212,7 +212,7 @@ class Preset:
     """Phase-predictor training."""
     daml: DAMLConfig = field(default_factory=DAMLConfig)
     """DAML meta-training."""
-    conditioned: BCConfig = field(default_factory=BCConfig)
+    conditioned: BCConfig = field(default_factory=lambda: BCConfig(steps=10000))
     """The task-conditioned rung's behaviour cloning."""
     oracle: BCConfig = field(default_factory=lambda: BCConfig(steps=20000, batch_size=256, eval_every=2000, shift=0))
     """The oracle-state rung's behaviour cloning."""
