@@ -450,48 +450,47 @@ def train_lstm(
     _train_meta(LSTMTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
 
 
+DataOption = Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")]
+RunOption = Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")]
+PresetOption = Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")]
+StepsOption = Annotated[Optional[int], typer.Option(help="Override the preset's step count.")]
+ResumeOption = Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")]
+MinutesOption = Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")]
+SeedOption = Annotated[int, typer.Option(min=0, help="Seed of initialisation and batches.")]
+ThreadsOption = Annotated[int, typer.Option(help="torch CPU threads.")]
+
+
 @train_app.command("oracle")
 def train_oracle(
-    data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
-    out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
-    preset: Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")] = "default",
-    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
-    resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
-    max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
-    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and batches.")] = 0,
-    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+    data: DataOption,
+    out: RunOption,
+    preset: PresetOption = "default",
+    steps: StepsOption = None,
+    resume: ResumeOption = False,
+    max_minutes: MinutesOption = None,
+    seed: SeedOption = 0,
+    threads: ThreadsOption = 2,
 ) -> None:
     """Ladder rung 1: behaviour cloning from privileged state (positions, which is the target)."""
     from ohil.train.bc import OracleTrainable
 
-    _train_bc(
-        lambda ds, cfg: OracleTrainable(ds, cfg, seed),
-        "oracle",
-        data,
-        out,
-        preset,
-        steps,
-        resume,
-        max_minutes,
-        seed,
-        threads,
-    )
+    _train_bc(lambda ds, cfg: OracleTrainable(ds, cfg, seed), "oracle", **_run_options(locals()))
 
 
 @train_app.command("conditioned")
 def train_conditioned(
-    data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
-    out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
-    preset: Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")] = "default",
-    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
+    data: DataOption,
+    out: RunOption,
+    preset: PresetOption = "default",
+    steps: StepsOption = None,
     conv_strides: ConvStridesOption = None,
     entry: Annotated[
         str, typer.Option(help="Where the descriptor enters: input (constant image channels) or film (first layer).")
     ] = "input",
-    resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
-    max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
-    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and batches.")] = 0,
-    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+    resume: ResumeOption = False,
+    max_minutes: MinutesOption = None,
+    seed: SeedOption = 0,
+    threads: ThreadsOption = 2,
 ) -> None:
     """Ladder rung 2: DAML's network told the target's and receptacle's appearance (BC)."""
     from ohil.train.bc import ConditionedTrainable
@@ -499,18 +498,16 @@ def train_conditioned(
     strides = _int_list(conv_strides, "--conv-strides")
     if entry not in ("input", "film"):
         _fail(f"--entry must be input or film, got {entry!r}")
-    _train_bc(
-        lambda ds, cfg: ConditionedTrainable(ds, cfg, seed, strides, entry),
-        "conditioned",
-        data,
-        out,
-        preset,
-        steps,
-        resume,
-        max_minutes,
-        seed,
-        threads,
-    )
+    run = _run_options(locals())
+    _train_bc(lambda ds, cfg: ConditionedTrainable(ds, cfg, seed, strides, entry), "conditioned", **run)
+
+
+_RUN_OPTIONS = ("data", "out", "preset", "steps", "resume", "max_minutes", "seed", "threads")
+
+
+def _run_options(given: dict) -> dict:
+    """The options every training command shares, from its arguments."""
+    return {k: given[k] for k in _RUN_OPTIONS}
 
 
 def _train_bc(make, field, data, out, preset, steps, resume, max_minutes, seed, threads):

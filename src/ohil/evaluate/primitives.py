@@ -254,9 +254,9 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
         return "-" if not values else " ".join(f"{v:.3f}" for v in values)
 
     lines = [
-        "| policy | step | adapted from demonstrator video | adapted from robot demo | no adaptation "
-        "| failures (adapted from robot demo) | open-loop MSE per action dim, robot demo / none |",
-        "|" + " --- |" * 7,
+        "| policy | learner (reads) | suite | step | adapted from demonstrator video | adapted from robot demo "
+        "| no adaptation | failures (adapted from robot demo) | open-loop MSE per action dim, robot demo / none |",
+        "|" + " --- |" * 9,
     ]
     for i, r in enumerate(results):
         rows = r["rows"]
@@ -264,8 +264,10 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
         fails = ", ".join(
             f"{k} {v}" for k, v in sorted(rows["robot"].get("failures", {}).items(), key=lambda kv: -kv[1])
         )
+        learner = r.get("learner", "daml") + (f" ({', '.join(r['reads'])})" if r.get("reads") else "")
         lines.append(
-            f"| {label} | {r['training_step']} | {cell(rows['demonstrator'])} | {cell(rows['robot'])} "
+            f"| {label} | {learner} | {r.get('suite', '?')} | {r['training_step']} | {cell(rows['demonstrator'])} "
+            f"| {cell(rows['robot'])} "
             f"| {cell(rows['none'])} | {fails or 'none'} | {mse(rows['robot'])} / {mse(rows['none'])} |"
         )
     return "\n".join(lines) + "\n"
