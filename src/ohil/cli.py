@@ -487,6 +487,9 @@ def train_conditioned(
     entry: Annotated[
         str, typer.Option(help="Where the descriptor enters: input (constant image channels) or film (first layer).")
     ] = "input",
+    aux_weight: Annotated[
+        Optional[float], typer.Option(min=0.0, help="Weight of the auxiliary position loss (default 1).")
+    ] = None,
     resume: ResumeOption = False,
     max_minutes: MinutesOption = None,
     seed: SeedOption = 0,
@@ -499,7 +502,7 @@ def train_conditioned(
     if entry not in ("input", "film"):
         _fail(f"--entry must be input or film, got {entry!r}")
     run = _run_options(locals())
-    _train_bc(lambda ds, cfg: ConditionedTrainable(ds, cfg, seed, strides, entry), "conditioned", **run)
+    _train_bc(lambda ds, cfg: ConditionedTrainable(ds, cfg, seed, strides, entry, aux_weight), "conditioned", **run)
 
 
 _RUN_OPTIONS = ("data", "out", "preset", "steps", "resume", "max_minutes", "seed", "threads")

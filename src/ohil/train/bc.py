@@ -150,8 +150,10 @@ class ConditionedTrainable(_BCTrainable):
         seed: int,
         strides: tuple[int, ...] | None = None,
         entry: str = "input",
+        aux_weight: float | None = None,
     ):
         self.strides, self.entry = strides, entry
+        self.aux_weight = ConditionedConfig.aux_weight if aux_weight is None else aux_weight
         super().__init__(dataset, cfg, seed)
 
     def build_model(self) -> ConditionedPolicy:
@@ -168,7 +170,7 @@ class ConditionedTrainable(_BCTrainable):
             bias_channels=base.bias_channels,
             context_entry=self.entry,
         )
-        return ConditionedPolicy(ConditionedConfig(policy))
+        return ConditionedPolicy(ConditionedConfig(policy, aux_weight=self.aux_weight))
 
     def _tensors(self, batch, shift: int):
         images = images_to_tensor(batch["image"])
