@@ -169,3 +169,20 @@ def test_evaluations_take_the_env_from_the_records_and_refuse_a_mismatch():
     assert matching_env_options(far, {"a": dict(far)}, "data.h5")["camera"] == "far"
     with pytest.raises(CheckpointError, match="records no env config"):
         env_options({"path": "old.pt", "config": {"task": {}}}, "test")
+
+
+def test_a_finished_rung_extends_with_more_steps(tiny, tmp_path):
+    """``--steps N --resume`` continues a finished run (the recorded step count follows);
+    any other changed setting is still refused."""
+    import dataclasses
+
+    from ohil.train.bc import OracleTrainable
+    from ohil.train.loop import CheckpointError
+
+    cfg = BCConfig(steps=2, batch_size=8, eval_every=2, shift=0)
+    train(OracleTrainable(PrimitiveDataset(tiny), cfg, 0), LoopConfig(steps=2, eval_every=2), tmp_path / "run")
+    longer = OracleTrainable(PrimitiveDataset(tiny), dataclasses.replace(cfg, steps=4), 0)
+    assert train(longer, LoopConfig(steps=4, eval_every=2), tmp_path / "run", resume=True)["steps"] == 4
+    other = OracleTrainable(PrimitiveDataset(tiny), dataclasses.replace(cfg, steps=6, batch_size=16), 0)
+    with pytest.raises(CheckpointError, match=r"another configuration \(bc.batch_size\)"):
+        train(other, LoopConfig(steps=6, eval_every=2), tmp_path / "run", resume=True)

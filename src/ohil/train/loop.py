@@ -171,6 +171,10 @@ def _rng_state() -> dict:
     return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
 
 
+RUN_LENGTH_KEYS = ("daml.steps", "bc.steps", "train.steps")
+"""Settings that only say how long a run is: a resumed run may change them."""
+
+
 def kill_point(name: str, step: int | None = None) -> None:
     """A test-only hook: SIGKILL this process here when ``OHIL_TEST_KILL_AT`` names this
     point (``name`` or ``name:step``), so tests can kill a run deterministically inside a
@@ -212,7 +216,7 @@ def train(
         defaults = task.config_defaults() if hasattr(task, "config_defaults") else {}
         changed = config_changes(ckpt["config"]["task"], config["task"], defaults)
         # A longer run is the same run: its step count may grow (``--steps N --resume``).
-        changed = [c for c in changed if c.split(".")[-1] != "steps"]
+        changed = [c for c in changed if c not in RUN_LENGTH_KEYS]
         if changed:
             raise CheckpointError(
                 f"{last}: made with another configuration ({', '.join(changed)}); resume needs the same data and "
