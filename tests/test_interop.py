@@ -318,3 +318,21 @@ def test_lerobot_import_refuses_other_versions_and_missing_parts(tmp_path):
     r = _ohil("import", "lerobot", tmp_path / "ok", "--out", tmp_path / "x.h5", ok=False)
     assert r.returncode == 2 and "file-000.mp4" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_lerobot_import_lists_segments_too_short_to_keep(tiny_compound, tmp_path):
+    """A one-frame segment (a subtask_index blip) is skipped and named, not dropped silently."""
+    import pyarrow.parquet as pq
+
+    lr = tmp_path / "lr"
+    _ohil("export", "lerobot", tiny_compound, "--out", lr, "--embodiment", "demonstrator")
+    path = lr / "data" / "chunk-000" / "file-000.parquet"
+    table = pq.read_table(path)
+    sub = table.column("subtask_index").to_pylist()
+    sub[3] = 99  # frame 3 alone in a subtask of its own
+    table = table.set_column(table.column_names.index("subtask_index"), "subtask_index", [sub])
+    pq.write_table(table, path)
+    from ohil.data.interop import import_lerobot
+
+    summary = import_lerobot(lr, tmp_path / "back.h5", (32, 32))
+    assert any("[3, 4)" in s["path"] and "1 frame" in s["reason"] for s in summary["skipped"]), summary["skipped"]

@@ -647,7 +647,7 @@ def import_lerobot(
     if features[camera]["dtype"] == "video":
         rows.sort(key=lambda r: (r[f"videos/{camera}/chunk_index"], r[f"videos/{camera}/file_index"], r[video_key]))
     reader = _VideoReader()
-    demos, splits = [], {}
+    demos, splits, skipped = [], {}, []
     for row in tqdm(rows, desc="import lerobot", unit="episode", disable=not progress):
         ep = int(row["episode_index"])
         idx = frame_rows.get(ep)
@@ -678,6 +678,12 @@ def import_lerobot(
         cuts = [0] + [i for i in range(1, length) if labels[i] != labels[i - 1]] + [length]
         for a, b in zip(cuts[:-1], cuts[1:], strict=True):
             if b - a < 2:
+                skipped.append(
+                    {
+                        "path": f"{root} episode {ep} frames [{a}, {b})",
+                        "reason": f"segment {labels[a]!r} has {b - a} frame; a demonstration needs at least 2",
+                    }
+                )
                 continue
             name = labels[a]
             demos.append(
@@ -701,6 +707,7 @@ def import_lerobot(
         seed=seed,
         splits=splits or None,
     )
+    summary["skipped"] = skipped
     return summary
 
 
