@@ -276,3 +276,36 @@ def test_quickstart_on_tiny_writes_a_report_and_reuses_its_work(tmp_path):
     again = _ohil("quickstart", "--preset", "tiny", "--out", out)
     assert again.count("done already") == 8
     assert (out / "runs" / "daml" / "best.pt").stat().st_mtime_ns == stamp
+
+
+def test_ladder_rungs_through_the_cli(tiny, tmp_path):
+    """`train oracle` / `train conditioned` and their rows of `evaluate primitives`, on tiny data:
+    the env comes from the checkpoint's record, and each row reads only what its learner declares."""
+    for kind in ("oracle", "conditioned"):
+        run = tmp_path / kind
+        _ohil("train", kind, "--data", tiny, "--out", run, "--preset", "tiny", "--threads", "1")
+        out = tmp_path / f"{kind}.json"
+        _ohil(
+            "evaluate",
+            "primitives",
+            "--policy",
+            run,
+            "--tasks",
+            "1",
+            "--trials",
+            "1",
+            "--out",
+            out,
+            "--preset",
+            "tiny",
+            "--threads",
+            "1",
+        )
+        result = json.loads(out.read_text())
+        assert result["env_config"]["camera"] == "far" and result["env_config"]["image_size"] == [32, 32]
+        rows = result["rows"]
+        assert rows["robot"]["trials"] == 1 and "not_applicable" in rows["demonstrator"]
+        if kind == "oracle":
+            assert result["reads"] == ["privileged_state"] and "not_applicable" in rows["none"]
+        else:
+            assert result["reads"] == ["task"] and rows["none"]["trials"] == 1
