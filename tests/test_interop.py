@@ -336,3 +336,7 @@ def test_lerobot_import_lists_segments_too_short_to_keep(tiny_compound, tmp_path
 
     summary = import_lerobot(lr, tmp_path / "back.h5", (32, 32))
     assert any("[3, 4)" in s["path"] and "1 frame" in s["reason"] for s in summary["skipped"]), summary["skipped"]
+    # The import's own output validates (imported demos carry no simulator task).
+    from ohil.data.inspect import validate
+
+    assert validate(tmp_path / "back.h5")["demos"] == summary["demos"]
