@@ -134,8 +134,6 @@ class PrimitiveDataset:
             if "actions" in g:
                 out["action"] = g["actions"][()]
                 out["state"] = g["obs"]["state"][()]
-            if "privileged" in g["obs"]:
-                out["privileged"] = g["obs"]["privileged"][()]
             if self.cache:
                 self._cache[name] = out
         if frames is not None:
