@@ -24,6 +24,7 @@ from torch import nn
 from torch.func import functional_call
 
 from ohil.learners import Params, register
+from ohil.meta.adapt import bc_loss
 from ohil.models.policy import DAMLPolicy, PolicyConfig
 
 DESCRIPTOR_DIM = 17
@@ -85,9 +86,6 @@ class ConditionedPolicy(nn.Module):
         super().__init__()
         self.config = config
         self.policy = DAMLPolicy(config.policy)
-        c = config.policy
-        scale = torch.ones(c.action_dim) if c.action_scale is None else torch.tensor(c.action_scale)
-        self.register_buffer("scale", scale.float(), persistent=False)
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -100,7 +98,7 @@ class ConditionedPolicy(nn.Module):
     def loss(self, images, states, context, actions, privileged=None) -> tuple[torch.Tensor, dict]:
         """Standardised BC, plus the auxiliary position loss when ``privileged`` is given."""
         out, aux = self(images, states, context)
-        bc = (((out - actions) / self.scale) ** 2).mean()
+        bc = bc_loss(self.policy, out, actions)  # divided by the policy's action_scale, as DAML's
         if privileged is None or not self.config.aux_weight:
             return bc, {"bc": float(bc)}
         where = ((aux - privileged[:, :AUX_DIM] * 10) ** 2).mean()
