@@ -30,7 +30,8 @@ def adaptation_capacity(
     policy_run, suite: str = "pick-place", tasks: int = 6, steps=(1, 5, 20), seed: int = 0, split: str = "test"
 ) -> dict:
     from ohil import sim
-    from ohil.evaluate.primitives import env_options, load_learner, one_shot_demo
+    from ohil.evaluate.primitives import env_options, one_shot_demo
+    from ohil.learners import load_learner
 
     learner, ckpt = load_learner(policy_run)
     if learner.kind != "daml":

@@ -86,7 +86,7 @@ class _Context:
 
     def __init__(self, models: Models, data: str, threads: int):
         from ohil import sim
-        from ohil.evaluate.primitives import load_learner
+        from ohil.learners import load_learner
         from ohil.models.phase import load_phase_predictor
 
         torch.set_num_threads(threads)

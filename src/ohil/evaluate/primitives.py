@@ -20,13 +20,6 @@ EVAL_STREAM = 7
 ROWS = ("demonstrator", "robot", "none")
 
 
-def load_learner(path):
-    """A trained learner from a run folder or checkpoint (see :func:`ohil.learners.load_learner`)."""
-    from ohil.learners import load_learner as load
-
-    return load(path)
-
-
 def row_plan(learner) -> dict[str, str | None]:
     """Which rows a learner has: row -> None (run it) or the reason it does not apply."""
     if "privileged_state" in learner.reads:
@@ -86,6 +79,7 @@ def evaluate_primitives(
 ) -> dict:
     from ohil import sim
     from ohil.experts import run_expert
+    from ohil.learners import load_learner
     from ohil.video import write_frames
 
     learner, ckpt = load_learner(policy_run)
