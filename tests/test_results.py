@@ -1,7 +1,6 @@
 """Every committed result is what its recorded command writes, from the repository's own paths.
 
-For each JSON under ``results/`` (but ``results/history/``, the old camera's results kept
-for the record, see its README): it records ``command``, ``git_rev`` and ``seed``; the
+For each JSON under ``results/``: it records ``command``, ``git_rev`` and ``seed``; the
 command names the file (or its folder) as its ``--out``; and no argument is an absolute
 path (a result must be reproducible from a clean checkout, not from one machine's files).
 """
@@ -15,7 +14,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULTS = sorted(p for p in (ROOT / "results").rglob("*.json") if "history" not in p.relative_to(ROOT).parts)
+RESULTS = sorted((ROOT / "results").rglob("*.json"))
 
 
 def check_result(path: Path, root: Path = ROOT) -> list[str]:
