@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from conftest import CountingPhase
 from ohil.compose import compose, sliding_window
@@ -59,3 +60,40 @@ def test_sliding_window_adapts_on_every_window():
         env, obs, demo_length=10, window=4, adapt=lambda s, e: windows.append((s, e)) or (lambda o: np.zeros(4))
     )
     assert windows == [(t, t + 4) for t in range(7)] and len(env.actions) == 10 and out.success
+
+
+def test_budget_rule_scales_the_predicted_length_by_the_speed_ratio():
+    from ohil.compose import BudgetRule
+
+    rule = BudgetRule(multiple=3.0, speed_ratio=0.8)
+    assert rule(10) == 24 and rule(1) == 3 and BudgetRule()(7) == 21
+    with pytest.raises(ValueError, match="positive"):
+        BudgetRule(multiple=0)
+
+
+def test_compose_budgets_come_from_the_predicted_segments():
+    from ohil.compose import BudgetRule
+
+    env, obs = StubEnv(), {"image": np.zeros((4, 4, 3), np.uint8)}
+    out = compose(
+        env,
+        obs,
+        [obs["image"]] * 9,
+        CountingPhase(3),  # segments of 3 demo frames
+        CountingPhase(10**6),  # never switches: every segment runs to its budget
+        lambda s, e: lambda o: np.zeros(4),
+        budget=BudgetRule(multiple=2.0, speed_ratio=0.5),
+    )
+    assert out.segments == [(0, 3), (3, 6), (6, 9)] and out.switch_steps == [3, 6, 9] and out.budget_hits == 3
+
+
+def test_sliding_window_with_a_budget_runs_the_same_total_at_the_robots_pace():
+    from ohil.compose import BudgetRule
+
+    env, obs = StubEnv(), {"image": np.zeros((4, 4, 3), np.uint8)}
+    windows = []
+    rule = BudgetRule(multiple=2.0, speed_ratio=2.0)  # the robot takes twice as long as the demonstrator
+    out = sliding_window(env, obs, 6, 2, lambda s, e: windows.append((s, e)) or (lambda o: np.zeros(4)), budget=rule)
+    assert len(env.actions) == rule(6) == 24  # the composition's total for a 6-frame demo
+    # Demo time advances half a frame per robot step, up to the last window, which then keeps running.
+    assert windows == [(0, 2), (1, 3), (2, 4), (3, 5), (4, 6)] and out.success

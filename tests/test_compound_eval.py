@@ -67,3 +67,48 @@ def test_primitive_table_marks_rows_a_policy_cannot_have():
     assert primitive_table([result]).splitlines()[2].startswith("| x.pt | oracle-state (privileged_state) | push |")
     row["open_loop_mse_per_action_dim"] = [0.05, 0.02, 0.01, 0.004]
     assert primitive_table([result]).splitlines()[2].endswith("| 0.050 0.020 0.010 0.004 / 0.050 0.020 0.010 0.004 |")
+
+
+@pytest.fixture(scope="module")
+def tiny_models(tiny, tmp_path_factory):
+    """Barely trained tiny models: what they do does not matter, only that it is repeatable."""
+    import dataclasses
+
+    from ohil.config import get_preset
+    from ohil.data.dataset import PrimitiveDataset
+    from ohil.train.daml import DAMLTrainable
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.phase import train_phase_run
+
+    root = tmp_path_factory.mktemp("models")
+    for emb in ("demonstrator", "robot"):
+        train_phase_run(tiny, emb, root / f"phase_{emb}", "tiny", {"steps": 2})
+    cfg = dataclasses.replace(get_preset("tiny").daml, steps=1)
+    train(DAMLTrainable(PrimitiveDataset(tiny, cache=True), "demonstrator", cfg, 0), LoopConfig(steps=1), root / "daml")
+    return Models(str(root / "daml"), str(root / "phase_demonstrator"), str(root / "phase_robot"))
+
+
+def test_rollouts_do_not_read_the_true_segments(tiny_compound, tiny_models, monkeypatch):
+    """Only the scores may change when the true segments are garbage: budgets, segments,
+    switches and every step come from what the robot sees."""
+    from ohil.evaluate import compound
+
+    ctx = compound._Context(tiny_models, str(tiny_compound), threads=1)
+    name = "task_000000"
+    acting = ("segments", "demo_phases", "switch_steps", "switched_by_phase", "budget_hits", "steps", "success")
+
+    def trials():
+        out = []
+        for method in ("composition", "sliding-window"):
+            for demo in ("demonstrator", "robot"):
+                s = compound.Settings(demo_kind=demo, eps=0.3, window=3, budget_multiple=1.0)
+                out.append(compound.run_trial(ctx, name, 0, method, 0, s, None))
+        return out
+
+    honest = trials()
+    assert any(r["budget_hits"] for r in honest)  # the budget binds, so a change to it would show
+    monkeypatch.setattr(ctx, "truth", lambda task, kind: [(0, 1), (1, 2), (2, 3)])
+    garbage = trials()
+    for a, b in zip(honest, garbage, strict=True):
+        assert {k: a[k] for k in acting} == {k: b[k] for k in acting}
+    assert [r["true_segments"] for r in garbage] == [[(0, 1), (1, 2), (2, 3)]] * 4

@@ -80,3 +80,45 @@ def test_vgg16_first_layer_from_a_local_file(tmp_path):
     torch.save({"features.0.weight": torch.randn(32, 3, 3, 3), "features.0.bias": b}, tmp_path / "bad.pth")
     with pytest.raises(ValueError, match="expected \\(64, 3, 3, 3\\)"):
         net.load_vgg16_first_layer(tmp_path / "bad.pth")
+
+
+def test_small_encoder_with_remaining_output_streams_like_the_whole_prefix():
+    torch.manual_seed(0)
+    cfg = PhaseNetConfig(image_size=(32, 32), encoder="small", output="remaining", channels=8, feature_dim=16)
+    net = PhasePredictor(cfg).eval()
+    frames = _frames(9)
+    whole = net(images_to_tensor(frames)[None])[0]
+    net.reset()
+    streamed = torch.tensor([net.step(f) for f in frames])
+    torch.testing.assert_close(streamed, whole, rtol=1e-5, atol=1e-5)
+    # Feeding precomputed per-frame features gives the same phases as the frames.
+    feats = net.frame_features(frames)
+    net.reset()
+    torch.testing.assert_close(torch.tensor([net.step_features(f) for f in feats]), whole, rtol=1e-5, atol=1e-5)
+
+
+def test_remaining_output_is_the_phase_t_over_t_plus_frames_left():
+    net = PhasePredictor(PhaseNetConfig(image_size=(32, 32), encoder="small", output="remaining", remaining_clip=10))
+    t = torch.arange(1.0, 6.0)
+    left = torch.tensor([4.0, 3.0, 2.0, 1.0, 0.0])  # a 5-frame primitive, predicted exactly
+    raw = torch.stack([torch.zeros(5), left / 10], -1)
+    torch.testing.assert_close(net.phase_of(raw, t), t / 5)
+    assert float(net.phase_of(torch.tensor([[0.3, -0.2]]), torch.tensor(3.0))[0]) == 1.0  # nothing left: exactly 1
+
+
+def test_phase_targets_and_first_crossing():
+    from ohil.train.phase import first_crossing_errors, phase_targets
+
+    phase, left, mask = phase_targets(torch.tensor([4, 2]), 4, clip=2)
+    torch.testing.assert_close(phase[0], torch.tensor([0.25, 0.5, 0.75, 1.0]))
+    torch.testing.assert_close(left[0], torch.tensor([1.0, 1.0, 0.5, 0.0]))  # 3, 2 clipped at 2; 1; 0
+    assert mask.tolist() == [[True] * 4, [True, True, False, False]] and float(phase[1, 2]) == 0
+    curves = torch.tensor([[0.1, 0.99, 0.5, 1.0], [0.2, 0.5, 0.6, 0.7], [0.1, 0.3, 0.98, 0.0]])
+    assert first_crossing_errors(curves, torch.tensor([4, 4, 3])) == [2, 4, 0]
+
+
+def test_vgg16_refused_for_the_small_encoder(tmp_path):
+    net = PhasePredictor(PhaseNetConfig(image_size=(32, 32), encoder="small"))
+    torch.save({"features.0.weight": torch.zeros(64, 3, 3, 3), "features.0.bias": torch.zeros(64)}, tmp_path / "v.pt")
+    with pytest.raises(ValueError, match="paper's encoder"):
+        net.load_vgg16_first_layer(tmp_path / "v.pt")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -144,10 +145,11 @@ def quickstart(
     cfg = PipelineConfig(
         preset=preset,
         test_tasks=1 if small else 3,
+        validation_tasks=1 if small else 5,
+        segmentation_tasks=1 if small else 10,
         trials=1 if small else 2,
         workers=workers,
         seed=seed,
-        phase_minutes=None if small else 3.0,
         daml_minutes=None if small else 5.0,
     )
     try:
@@ -314,41 +316,52 @@ def train_phase(
     embodiment: Annotated[str, typer.Option(help="demonstrator or robot: whose demos to learn from.")],
     out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
     preset: Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")] = "default",
-    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
+    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count (LSTM and heads).")] = None,
+    encoder: Annotated[
+        Optional[str], typer.Option(help="paper (5 convs, end to end) or small (cached body); default: the preset's.")
+    ] = None,
+    output: Annotated[
+        Optional[str], typer.Option(help="phase (regress t/T) or remaining (frames left); default: the preset's.")
+    ] = None,
+    body_steps: Annotated[
+        Optional[int], typer.Option(min=0, help="Body pre-training steps (small encoder; 0: end to end).")
+    ] = None,
+    calibrate: Annotated[
+        Optional[list[Path]],
+        typer.Option(help="Validation compound stores: choose eps on them and store it in the checkpoint."),
+    ] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
     max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     vgg16: Annotated[Optional[Path], typer.Option(help="Local VGG-16 state dict for the first conv layer.")] = None,
     seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation, batches and dropout.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
 ) -> None:
-    """Train a phase predictor: conv + LSTM regressing t/T (MSE, Adam)."""
-
-    from ohil.config import get_preset
-    from ohil.data.dataset import PrimitiveDataset
-    from ohil.models.phase import PhaseNetConfig
-    from ohil.train.loop import LoopConfig, TrainingDiverged, train
-    from ohil.train.phase import PhaseTrainable, PhaseTrainConfig
+    """Train a phase predictor (conv + LSTM to the phase t/T), optionally calibrating its eps."""
+    from ohil.train.loop import TrainingDiverged
+    from ohil.train.phase import train_phase_run
 
     if embodiment not in ("demonstrator", "robot"):
         _fail(f"--embodiment must be demonstrator or robot, got {embodiment!r}")
     if steps is not None and steps < 1:
         _fail(f"--steps must be at least 1, got {steps}")
     _threads(threads)
+    overrides = {"encoder": encoder, "output": output, "body_steps": body_steps, "steps": steps}
     with _user_errors(TrainingDiverged):
-        p = get_preset(preset).phase
-        dataset = PrimitiveDataset(data, cache=True)
-        net = PhaseNetConfig(image_size=dataset.image_shape, dropout=p.dropout)
-        task = PhaseTrainable(dataset, embodiment, net, PhaseTrainConfig(p.batch_size, p.shift), seed)
-        if vgg16 is not None:
-            task.model.load_vgg16_first_layer(vgg16)
-        n = p.steps if steps is None else steps
-        loop = LoopConfig(steps=n, lr=p.lr, eval_every=min(p.eval_every, n), seed=seed)
-        summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
+        summary = train_phase_run(
+            data, embodiment, out, preset, overrides, resume=resume, max_minutes=max_minutes, vgg16=vgg16, seed=seed
+        )
+        if summary["finished"] and calibrate:
+            from ohil.evaluate.segmentation import calibrate_phase
+
+            chosen = calibrate_phase(out, calibrate)
+            typer.echo(
+                f"calibrated on {chosen['videos']} validation videos: eps {chosen['eps']} "
+                f"(right count {chosen['right_count_share']:.0%}) -> {chosen['checkpoint']}"
+            )
     state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
     typer.echo(f"{state} at step {summary['steps']}; best validation MSE {summary['best_val_loss']:.5f} -> {out}")
 
 
-# Options that `train daml` and `train lstm` share (the baseline gets the same signal).
 PoseTargetOption = Annotated[
     Optional[str], typer.Option(help="Auxiliary pose target: final (the paper's) or subgoal (next grasp/release).")
 ]
@@ -570,21 +583,27 @@ def segment_cmd(
     source: Annotated[Path, typer.Argument(help="Compound store (.h5), video file or folder of frames.")],
     phase: Annotated[Path, typer.Option(help="Phase-predictor run folder or checkpoint.")],
     out: Annotated[Path, typer.Option(help="Output folder.")],
-    eps: Annotated[float, typer.Option(help="Close a segment when the phase passes 1 - eps.")] = 0.03,
+    eps: Annotated[
+        Optional[float],
+        typer.Option(help="Close a segment when the phase passes 1 - eps; default: the checkpoint's calibrated eps."),
+    ] = None,
     demo: Annotated[Optional[str], typer.Option(help="In a store: task_000003/demonstrator.")] = None,
-    min_tail: Annotated[int, typer.Option(help="A final tail shorter than this joins the last segment.")] = 1,
+    min_tail: Annotated[
+        Optional[int],
+        typer.Option(help="A final tail shorter than this joins the last segment; default: the calibrated one."),
+    ] = None,
 ) -> None:
     """Cut one video into primitives (Algorithm 1) and write segments, phase plot and strips."""
     from ohil.evaluate.segmentation import segment_to_dir
 
-    if not 0 < eps < 1:
+    if eps is not None and not 0 < eps < 1:
         _fail(f"--eps must be in (0, 1), got {eps}")
-    if min_tail < 1:
+    if min_tail is not None and min_tail < 1:
         _fail(f"--min-tail must be at least 1 frame, got {min_tail}")
 
     with _user_errors():
         summary = segment_to_dir(source, phase, out, eps=eps, demo=demo, min_tail=min_tail)
-    typer.echo(f"{len(summary['segments'])} segments {summary['segments']} -> {out}")
+    typer.echo(f"{len(summary['segments'])} segments {summary['segments']} (eps {summary['eps']}) -> {out}")
 
 
 @evaluate_app.command("segmentation")
@@ -613,10 +632,12 @@ def evaluate_segmentation_cmd(
     save_json(out, {**origin, **result})
     for emb, row in result["embodiments"].items():
         for suite, s in row["suites"].items():
-            a, b = s["learned_chosen_eps"], s["time_only_baseline"]
+            a, b, c = s["learned"], s["time_only_baseline"], s["uvd_baseline"]
+            err = a["mean_boundary_error_frames"]
             typer.echo(
-                f"{emb:12s} {suite:20s} right count {a['right_count_share']:5.0%} "
-                f"(baseline {b['right_count_share']:5.0%}), mean boundary error {a['mean_boundary_error_frames']}"
+                f"{emb:12s} {suite:20s} right count {a['right_count_share']:5.0%} (eps {a['eps']}; time only "
+                f"{b['right_count_share']:4.0%}, UVD-style {c['right_count_share']:4.0%}), mean boundary error "
+                f"{'-' if err is None else f'{err:.2f}'} frames"
             )
     typer.echo(f"wrote {out}")
 
@@ -708,7 +729,13 @@ def evaluate_compound_cmd(
     demo: Annotated[str, typer.Option(help="Adapt from the robot or the demonstrator demo.")] = "demonstrator",
     tasks: Annotated[int, typer.Option(help="Tasks (one demonstration each).")] = 10,
     trials: Annotated[int, typer.Option(help="Trials per task from new placements.")] = 3,
-    eps: Annotated[float, typer.Option(help="Phase threshold 1 - eps.")] = 0.03,
+    eps: Annotated[
+        Optional[float],
+        typer.Option(help="Phase threshold 1 - eps for both predictors; default: each checkpoint's calibrated eps."),
+    ] = None,
+    budget_multiple: Annotated[
+        float, typer.Option(min=0.1, help="Step budget per segment: this x predicted length x speed ratio.")
+    ] = 3.0,
     window: Annotated[int, typer.Option(help="Sliding-window length, unless --validation chooses it.")] = 20,
     validation: Annotated[
         Optional[Path], typer.Option(help="Validation compound store (training textures): choose the window on it.")
@@ -733,20 +760,19 @@ def evaluate_compound_cmd(
         _fail(f"--demo must be robot or demonstrator, got {demo!r}")
     if workers < 1:
         _fail("--workers must be at least 1")
+    if eps is not None and not 0 < eps < 1:
+        _fail(f"--eps must be in (0, 1), got {eps}")
     origin = provenance(seed, preset)
     models = Models(str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None)
+    settings = Settings(demo, eps, window, seed, budget_multiple)
     with _user_errors():
         window_choice = None
         if validation is not None and "sliding-window" in chosen:
             grid = tuple(int(w) for w in windows.split(",") if w.strip())
-            window_choice = choose_window(
-                validation, models, Settings(demo, eps, window, seed), grid, validation_tasks, 1, workers, threads
-            )
-            window = window_choice["chosen"]
-            typer.echo(f"sliding window: chose {window} frames on {validation} ({window_choice['scores']})")
-        result = evaluate_compound(
-            data, chosen, models, tasks, trials, Settings(demo, eps, window, seed), out, 2, workers, threads
-        )
+            window_choice = choose_window(validation, models, settings, grid, validation_tasks, 1, workers, threads)
+            settings = dataclasses.replace(settings, window=window_choice["chosen"])
+            typer.echo(f"sliding window: chose {settings.window} frames on {validation} ({window_choice['scores']})")
+        result = evaluate_compound(data, chosen, models, tasks, trials, settings, out, 2, workers, threads)
     result["window_choice"] = window_choice
     save_json(out / "results.json", {**origin, **result})
     atomic_write_text(out / "table.md", markdown_table([result]))

@@ -8,6 +8,11 @@ it passes 1 - eps. A per-segment step budget stops a stuck policy; budget hits a
 in the returned :class:`Composition` beside every decision (segments, switch times, phase
 traces), so a user can inspect what the composer did with their own models and envs.
 
+Budgets come from what the robot knows at test time only (:class:`BudgetRule`): a
+multiple of the *predicted* segment's length in demo frames, times the ratio of the two
+embodiments' typical primitive lengths measured on the training data. The sliding-window
+baseline gets the same total, over the whole demo.
+
 The components are plain interfaces: a streaming phase predictor (``reset``, ``step``),
 an ``adapt(segment) -> policy`` function and a ``policy(obs) -> action`` callable, so any
 models can be plugged in.
@@ -15,6 +20,7 @@ models can be plugged in.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -25,6 +31,31 @@ from ohil.segment import StreamingPhase, segment
 Policy = Callable[[dict], np.ndarray]
 Adapter = Callable[[int, int], Policy]
 """``adapt(start, end)`` -> a policy for demo frames [start, end)."""
+
+
+@dataclass(frozen=True)
+class BudgetRule:
+    """Robot steps a policy may take for a demo segment of ``length`` frames.
+
+    ``ceil(multiple * speed_ratio * length)``, with ``speed_ratio`` the robot's mean
+    training primitive length over the demonstrating embodiment's (1 for a robot demo);
+    both lengths are recorded in the phase predictors' checkpoints, so the rule reads
+    nothing a robot would not know when it watches a new video.
+    """
+
+    multiple: float = 3.0
+    """Slack over the expected duration."""
+    speed_ratio: float = 1.0
+    """Robot primitive length / demo embodiment's primitive length (training data)."""
+
+    def __post_init__(self) -> None:
+        if not (self.multiple > 0 and self.speed_ratio > 0):
+            raise ValueError(
+                f"budget multiple and speed ratio must be positive, got {self.multiple}, {self.speed_ratio}"
+            )
+
+    def __call__(self, length: int) -> int:
+        return max(1, math.ceil(self.multiple * self.speed_ratio * length - 1e-9))  # 3 * 0.8 * 10 is 24.000...04
 
 
 @dataclass
@@ -74,22 +105,28 @@ def compose(
     robot_phase: StreamingPhase,
     adapt: Adapter,
     eps: float = 0.03,
-    budget: int = 200,
+    budget: BudgetRule | int = BudgetRule(),
     record: bool = True,
+    robot_eps: float | None = None,
 ) -> Composition:
     """Run Algorithm 1 from ``obs`` (the env's current observation) to the end of the demo.
 
-    The composer never looks at the env's success; only the returned record does.
+    ``budget``: a :class:`BudgetRule` (steps from each predicted segment's length) or a
+    fixed number of steps per segment. ``eps`` thresholds the demo's phases,
+    ``robot_eps`` (default: ``eps``) the robot's. The composer never looks at the env's
+    success; only the returned record does.
     """
+    robot_eps = eps if robot_eps is None else robot_eps
     seg = segment(demo_phase, demo_frames, eps)
     policies = [adapt(s, e) for s, e in seg.segments]  # adapt once per segment, cached
+    budgets = [budget(e - s) if callable(budget) else int(budget) for s, e in seg.segments]
     out = Composition(seg.segments, seg.phases)
     step, info, truncated = 0, {}, False
-    for policy in policies:
+    for policy, budget in zip(policies, budgets, strict=True):
         robot_phase.reset()
         phases = [robot_phase.step(obs["image"])]
         n = 0
-        while phases[-1] <= 1 - eps and n < budget:
+        while phases[-1] <= 1 - robot_eps and n < budget:
             obs, truncated, info = _step(env, out, obs, policy, record)
             phases.append(robot_phase.step(obs["image"]))
             n += 1
@@ -97,22 +134,38 @@ def compose(
             if truncated:
                 break
         out.switch_steps.append(step)
-        out.switched_by_phase.append(phases[-1] > 1 - eps)
+        out.switched_by_phase.append(phases[-1] > 1 - robot_eps)
         out.robot_phases.append([float(p) for p in phases])
         if truncated:
             break
     return _finish(out, obs, info, record)
 
 
-def sliding_window(env, obs: dict, demo_length: int, window: int, adapt: Adapter, record: bool = True) -> Composition:
+def sliding_window(
+    env,
+    obs: dict,
+    demo_length: int,
+    window: int,
+    adapt: Adapter,
+    record: bool = True,
+    budget: BudgetRule | None = None,
+) -> Composition:
     """The paper's baseline: at robot step t run the policy adapted on demo frames
-    [t, t + window) (clipped at the end), advancing one window per step; demo time is
-    taken to equal robot time, so it runs for ``demo_length`` steps."""
+    [d, d + window) (clipped at the end), d the demo time that robot step t maps to.
+
+    Without ``budget`` demo time equals robot time and it runs ``demo_length`` steps (the
+    paper's). With a :class:`BudgetRule` it gets the composition's total,
+    ``budget(demo_length)`` steps, demo time advances ``1 / speed_ratio`` frames per step
+    (the robot's typical pace), and the last window's policy runs until the total is spent.
+    """
+    total = demo_length if budget is None else budget(demo_length)
+    ratio = 1.0 if budget is None else budget.speed_ratio
+    last = max(0, demo_length - window)
+    starts = [min(int(t / ratio), last) for t in range(total)]
     cache: dict[int, Policy] = {}
-    out = Composition([(t, min(t + window, demo_length)) for t in range(demo_length)], np.zeros(0))
+    out = Composition([(d, min(d + window, demo_length)) for d in sorted(set(starts))], np.zeros(0))
     info = {}
-    for t in range(demo_length):
-        start = min(t, max(0, demo_length - window))
+    for start in starts:
         if start not in cache:
             cache[start] = adapt(start, min(start + window, demo_length))
         obs, truncated, info = _step(env, out, obs, cache[start], record)

@@ -98,7 +98,7 @@ class PhaseConfig:
     """Training of the two phase predictors."""
 
     steps: int = 2000
-    """Optimiser steps."""
+    """Optimiser steps of the LSTM and heads (end to end: of the whole network)."""
     batch_size: int = 8
     """Whole demos per step."""
     lr: float = 1e-3
@@ -108,11 +108,30 @@ class PhaseConfig:
     shift: int = 2
     """Random image shift in pixels (augmentation)."""
     dropout: float = 0.5
-    """Dropout after each conv layer and on the LSTM (the paper's 0.5)."""
+    """Dropout on the conv features and on the LSTM (the paper's 0.5)."""
+    encoder: str = "paper"
+    """``paper`` (5 convs of 64 filters, trained end to end) or ``small`` (a per-frame body,
+    pre-trained on clips for ``body_steps``, frozen and cached)."""
+    output: str = "phase"
+    """``phase`` (regress t/T, the paper's) or ``remaining`` (frames left; phase t / (t + left))."""
+    body_steps: int = 0
+    """Body pre-training steps (``small`` encoder; 0: train it end to end with the LSTM)."""
+    body_clip: int = 8
+    """Frames per body pre-training clip."""
+    channels: int = 64
+    """Conv filters per layer."""
+    hidden: int = 50
+    """LSTM units (the paper's 50)."""
+    end_weight: float = 0.0
+    """Extra loss weight on each demo's last frames (0: plain MSE)."""
+    feature_noise: float = 0.0
+    """Gaussian noise on cached features in training."""
 
     def __post_init__(self) -> None:
-        if min(self.steps, self.batch_size, self.eval_every) < 1 or self.lr <= 0:
-            raise ValueError("steps, batch_size, eval_every and lr must be positive")
+        if min(self.steps, self.batch_size, self.eval_every, self.body_clip) < 1 or self.lr <= 0:
+            raise ValueError("steps, batch_size, eval_every, body_clip and lr must be positive")
+        if self.body_steps < 0:
+            raise ValueError(f"body_steps must be non-negative, got {self.body_steps}")
 
 
 @dataclass
@@ -218,12 +237,25 @@ class Preset:
     """The oracle-state rung's behaviour cloning."""
 
 
+CACHED_PHASE = {
+    "encoder": "small",
+    "output": "remaining",
+    "channels": 32,
+    "hidden": 64,
+    "dropout": 0.2,
+    "end_weight": 4.0,
+    "feature_noise": 0.05,
+}
+"""The phase predictors of the CPU presets: a small body pre-trained on clips and cached,
+an LSTM of 64 units predicting the frames left (measured against the paper's net in the
+README's segmentation table; the ``paper`` preset keeps the paper's)."""
+
 PRESETS: dict[str, Preset] = {
     "tiny": Preset(
         "tiny",
         EnvConfig(image_size=(32, 32)),
         DataConfig(4, 2, 2, 2),
-        PhaseConfig(8, 4, 1e-3, 4),
+        PhaseConfig(8, 4, 1e-3, 4, encoder="small", output="remaining", body_steps=2, channels=8, hidden=16),
         DAMLConfig(steps=6, meta_batch=2, frames=4, eval_every=3, first_order=True),
         conditioned=BCConfig(steps=6, batch_size=8, eval_every=3),
         oracle=BCConfig(steps=6, batch_size=16, eval_every=3, shift=0),
@@ -232,7 +264,7 @@ PRESETS: dict[str, Preset] = {
         "quickstart",
         EnvConfig(),
         DataConfig(60, 12, 3, 5),
-        PhaseConfig(500, 8, 1e-3, 100),
+        PhaseConfig(800, 32, 1e-3, 200, **CACHED_PHASE, body_steps=500),
         DAMLConfig(steps=800, meta_batch=8, frames=10, eval_every=200, first_order=True),
         conditioned=BCConfig(steps=1500, batch_size=32, eval_every=250),
         oracle=BCConfig(steps=2000, batch_size=256, eval_every=500, shift=0),
@@ -241,7 +273,7 @@ PRESETS: dict[str, Preset] = {
         "default",
         EnvConfig(),
         DataConfig(400, 60, 4, 20),
-        PhaseConfig(2500, 8, 1e-3, 250),
+        PhaseConfig(2500, 32, 1e-3, 250, **CACHED_PHASE, body_steps=1500),
         DAMLConfig(steps=6000, meta_batch=8, frames=15, eval_every=500),
     ),
     "paper": Preset(

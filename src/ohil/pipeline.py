@@ -38,13 +38,17 @@ class PipelineConfig:
     preset: str = "quickstart"
     suite: str = SUITE
     test_tasks: int = 3
+    validation_tasks: int = 5
+    """Validation compound tasks (training textures): the phase predictors' eps is chosen on them."""
+    segmentation_tasks: int = 10
+    """Held-out compound tasks whose segmentation the report scores."""
     trials: int = 2
     workers: int = 2
     threads: int = 2
     seed: int = 0
-    phase_minutes: float | None = 3.0
+    phase_minutes: float | None = None
+    """None: the preset's step counts decide (the phase predictor needs its body finished)."""
     daml_minutes: float | None = 5.0
-    eps: float = 0.08
     window: int = 20
     extra: dict = field(default_factory=dict)
 
@@ -55,32 +59,40 @@ def stages(out: Path, cfg: PipelineConfig) -> list[Stage]:
     common = ["--seed", str(cfg.seed)]
     train = d / "primitives_train.h5"
     test = d / f"{cfg.suite}_test.h5"
+    val = d / f"{cfg.suite}_val.h5"
     threads = ["--threads", str(cfg.threads)]
 
     def phase_stage(who: str) -> Stage:
         run = r / f"phase_{who}"
-        args = ["train", "phase", "--data", str(train), "--embodiment", who, "--preset", p, "--out", str(run)]
-        return Stage(f"train the {who} phase predictor", [*args, *threads, *common], run / "summary.json",
-                     cfg.phase_minutes)
+        args = ["train", "phase", "--data", str(train), "--embodiment", who, "--preset", p, "--out", str(run),
+                "--calibrate", str(val)]
+        return Stage(f"train the {who} phase predictor, choose its eps on validation videos",
+                     [*args, *threads, *common], run / "calibration.json", cfg.phase_minutes)
 
     def segment_stage(who: str) -> Stage:
         seg = out / "segments" / who
         args = ["segment", str(test), "--phase", str(r / f"phase_{who}"), "--demo", f"task_000000/{who}",
-                "--out", str(seg), "--eps", str(cfg.eps)]
-        return Stage(f"segment the first {who} demonstration", args, seg / "segments.json")
+                "--out", str(seg)]
+        return Stage(f"segment the first {who} demonstration (at its calibrated eps)", args, seg / "segments.json")
 
     generate = ["generate", "primitives", "--preset", p, "--split", "train", "--out", str(train)]
     # The learned loss's alpha 0.05 is too large a step on BC gradients (see the README): 0.01.
     daml = ["train", "daml", "--data", str(train), "--inner-demo", "robot", "--inner-loss", "bc", "--first-order",
             "--alpha", "0.01", "--preset", p, "--out", str(r / "daml")]
-    compound = ["generate", "compound", "--suite", cfg.suite, "--split", "test", "--count", str(cfg.test_tasks),
+    tasks = max(cfg.test_tasks, cfg.segmentation_tasks)
+    compound = ["generate", "compound", "--suite", cfg.suite, "--split", "test", "--count", str(tasks),
                 "--preset", p, "--out", str(test)]
-    evaluate = ["evaluate", "compound", "--data", str(test), "--policy", str(r / "daml"),
-                "--demonstrator-phase", str(r / "phase_demonstrator"), "--robot-phase", str(r / "phase_robot"),
-                "--demo", "robot", "--tasks", str(cfg.test_tasks), "--trials", str(cfg.trials), "--eps", str(cfg.eps),
+    compound_val = ["generate", "compound", "--suite", cfg.suite, "--split", "validation", "--count",
+                    str(cfg.validation_tasks), "--preset", p, "--out", str(val)]
+    phases = ["--demonstrator-phase", str(r / "phase_demonstrator"), "--robot-phase", str(r / "phase_robot")]
+    evaluate = ["evaluate", "compound", "--data", str(test), "--policy", str(r / "daml"), *phases,
+                "--demo", "robot", "--tasks", str(cfg.test_tasks), "--trials", str(cfg.trials),
                 "--window", str(cfg.window), "--workers", str(cfg.workers), "--preset", p, "--out", str(out / "compound")]
+    seg_eval = ["evaluate", "segmentation", *phases, "--data", str(test), "--validation", str(val), "--preset", p,
+                "--out", str(out / "segmentation.json")]
     return [
         Stage("generate primitive demonstrations", [*generate, "--workers", str(cfg.workers), *common], train),
+        Stage(f"generate {cfg.suite} validation demonstrations (training textures)", [*compound_val, *common], val),
         phase_stage("demonstrator"),
         phase_stage("robot"),
         Stage("meta-train DAML (adapting from robot demos, as the paper's simulated Table 1)",
@@ -88,6 +100,8 @@ def stages(out: Path, cfg: PipelineConfig) -> list[Stage]:
         Stage(f"generate {cfg.suite} test demonstrations (held-out textures)", [*compound, *common], test),
         segment_stage("demonstrator"),
         segment_stage("robot"),
+        Stage(f"score the segmentation of every held-out {cfg.suite} demonstration", seg_eval,
+              out / "segmentation.json"),
         Stage("compose: one robot demonstration per task, new placements (Algorithm 1 vs sliding window)",
               [*evaluate, *common], out / "compound" / "results.json"),
     ]
@@ -151,6 +165,17 @@ def write_report(out: Path, cfg: PipelineConfig, todo: list[Stage], log: dict) -
             f"<td>{row['success_rate']:.1%}</td><td>[{lo:.1%}, {hi:.1%}]</td><td>{html.escape(failures)}</td>"
             f"<td>{row['phase_switches']} / {row['budget_switches']}</td></tr>"
         )
+    quality = json.loads((out / "segmentation.json").read_text())
+    seg_rows = []
+    for who, row in quality["embodiments"].items():
+        for suite, r in row["suites"].items():
+            cells = []
+            for key in ("learned", "time_only_baseline", "uvd_baseline"):
+                err = r[key]["mean_boundary_error_frames"]
+                cells.append(
+                    f"<td>{r[key]['right_count_share']:.0%} ({'-' if err is None else f'{err:.1f}'})</td>"
+                )
+            seg_rows.append(f"<tr><td>{html.escape(who)}</td><td>{html.escape(suite)}</td>{''.join(cells)}</tr>")
     seg_blocks = []
     for who in ("demonstrator", "robot"):
         s = json.loads((out / "segments" / who / "segments.json").read_text())
@@ -179,7 +204,12 @@ method's best numbers (see the README for the <code>default</code> preset's resu
 <table><tr><th>method</th><th>successes</th><th>rate</th><th>95% Wilson</th><th>failure stages</th>
 <th>switches: phase / budget</th></tr>
 {"".join(rows)}</table>
-<h2>Segmentation of the first task's demonstrations</h2>
+<h2>Segmentation</h2>
+<p>Share of held-out demonstrations cut into the right number of primitives (mean boundary error in frames, on
+those), each method's parameters chosen on the validation demonstrations:</p>
+<table><tr><th>demonstration</th><th>suite</th><th>phase predictor</th><th>time only</th><th>UVD-style</th></tr>
+{"".join(seg_rows)}</table>
+<h3>The first task's demonstrations</h3>
 {"".join(seg_blocks)}
 <h2>Rollouts</h2>
 {"".join(gif_blocks) or "<p>no rollout videos</p>"}

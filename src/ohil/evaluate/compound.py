@@ -15,6 +15,7 @@ results do not depend on the worker count (each trial's placement comes from its
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -25,7 +26,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ohil.compose import compose, sliding_window
+from ohil.compose import BudgetRule, compose, sliding_window
 from ohil.data import store
 from ohil.evaluate.rollout import StageWatch, demo_from_arrays, matching_env_options, policy_action, wilson
 from ohil.seeds import derive_seed
@@ -48,9 +49,13 @@ class Models:
 @dataclass(frozen=True)
 class Settings:
     demo_kind: str = "demonstrator"
-    eps: float = 0.03
+    eps: float | None = None
+    """Phase threshold 1 - eps for both predictors; None: each predictor's calibrated eps."""
     window: int = 20
     seed: int = 0
+    budget_multiple: float = 3.0
+    """Per-segment step budget: this many times the predicted segment's length, scaled by
+    the embodiments' speed ratio (:class:`ohil.compose.BudgetRule`)."""
 
 
 class _Watched:
@@ -111,7 +116,15 @@ class _Context:
         self.entries: dict[str, tuple] = {}
         self.adapted: dict[tuple, object] = {}
 
+    def budget(self, demo_kind: str, multiple: float) -> BudgetRule:
+        """The budget rule for a demo by ``demo_kind``: its speed ratio is the robot's mean
+        training primitive length over that embodiment's (both from the phase checkpoints)."""
+        ratio = self.phases["robot"].mean_train_length / self.phases[demo_kind].mean_train_length
+        return BudgetRule(multiple, ratio)
+
     def entry(self, name: str, demo_kind: str):
+        """What the robot is given for a task: its specification (objects to place) and the
+        demonstration (frames; a robot demo also has states and actions). No boundaries."""
         key = (name, demo_kind)
         if key not in self.entries:
             with store.open_store(self.data, kind="compound") as f:
@@ -120,8 +133,13 @@ class _Context:
                 demo = {"image": d["obs/image"][()]}
                 if "actions" in d:
                     demo["action"], demo["state"] = d["actions"][()], d["obs/state"][()]
-                self.entries[key] = (store.task_from_json(g.attrs["task"]), demo, json.loads(d.attrs["boundaries"]))
+                self.entries[key] = (store.task_from_json(g.attrs["task"]), demo)
         return self.entries[key]
+
+    def truth(self, name: str, demo_kind: str) -> list[tuple[int, int]]:
+        """The demonstration's true primitive segments: for scoring only, never for acting."""
+        with store.open_store(self.data, kind="compound") as f:
+            return [tuple(b) for b in json.loads(f["data"][name][demo_kind].attrs["boundaries"])]
 
     def adapter(self, learner_key: str, name: str, demo_kind: str, demo: dict):
         """adapt(start, end) -> policy for demo frames [start, end), cached across trials."""
@@ -154,19 +172,25 @@ def run_trial(ctx: _Context, name: str, ti: int, method: str, k: int, s: Setting
     """One trial of one method on one task; returns its record (and writes its GIF if asked)."""
     from ohil.video import write_frames
 
-    spec, demo, true_segments = ctx.entry(name, s.demo_kind)
-    budget = 3 * max(e - b for b, e in true_segments)
+    spec, demo = ctx.entry(name, s.demo_kind)
+    budget = ctx.budget(s.demo_kind, s.budget_multiple)
     env = ctx.env
     obs, _ = env.reset(seed=derive_seed(s.seed, TRIAL_STREAM, ti, k), options={"task": spec})
     watched = _Watched(env)
+    demo_eps = robot_eps = None
     with torch.no_grad():
         if method == "sliding-window":
             adapt = ctx.adapter("daml", name, s.demo_kind, demo)
-            result = sliding_window(watched, obs, len(demo["image"]), s.window, adapt)
+            result = sliding_window(watched, obs, len(demo["image"]), s.window, adapt, budget=budget)
         else:
             adapt = ctx.adapter("daml" if method == "composition" else "lstm", name, s.demo_kind, demo)
-            phases = ctx.phases
-            result = compose(watched, obs, demo["image"], phases[s.demo_kind], phases["robot"], adapt, s.eps, budget)
+            demo_phase, robot_phase = ctx.phases[s.demo_kind], ctx.phases["robot"]
+            demo_eps = demo_phase.eps if s.eps is None else s.eps
+            robot_eps = robot_phase.eps if s.eps is None else s.eps
+            result = compose(
+                watched, obs, demo["image"], demo_phase, robot_phase, adapt, demo_eps, budget, robot_eps=robot_eps
+            )
+    true_segments = ctx.truth(name, s.demo_kind)  # scoring starts here
     info = result.infos[-1] if result.infos else {"primitive_index": 0}
     n = len(true_segments)
     if video:
@@ -178,11 +202,14 @@ def run_trial(ctx: _Context, name: str, ti: int, method: str, k: int, s: Setting
         "progress": 1.0 if result.success else min(int(info["primitive_index"]), n) / n,
         "failure": failure_stage(env, watched, result, n),
         "segments": result.segments if method != "sliding-window" else None,
+        "demo_eps": demo_eps if method != "sliding-window" else None,
+        "robot_eps": robot_eps if method != "sliding-window" else None,
         "true_segments": true_segments,
         "demo_phases": [round(float(p), 4) for p in result.demo_phases] if method != "sliding-window" else None,
         "switch_steps": result.switch_steps,
         "switched_by_phase": result.switched_by_phase,
         "budget_hits": result.budget_hits,
+        "budget_speed_ratio": budget.speed_ratio,
         "steps": len(result.infos),
     }
 
@@ -272,8 +299,8 @@ def evaluate_compound(
         seg_dir.mkdir(parents=True, exist_ok=True)
         for r in rows["composition"]["per_trial"]:
             if r["trial"] == 0:
-                result = Segmentation([tuple(s) for s in r["segments"]], np.asarray(r["demo_phases"]), settings.eps)
-                title = f"{suite} {r['task']} ({settings.demo_kind} demo, eps {settings.eps})"
+                result = Segmentation([tuple(s) for s in r["segments"]], np.asarray(r["demo_phases"]), r["demo_eps"])
+                title = f"{suite} {r['task']} ({settings.demo_kind} demo, eps {r['demo_eps']})"
                 plot_segmentation(result, r["true_segments"], seg_dir / f"{r['task']}_{settings.demo_kind}.png", title)
     return {
         "suite": suite,
@@ -304,7 +331,7 @@ def choose_window(
         raise ValueError(f"{validation}: held-out (test) textures; choose the window on a --split validation set")
     items = []
     for w in windows:
-        s = Settings(settings.demo_kind, settings.eps, w, settings.seed + 1)
+        s = dataclasses.replace(settings, window=w, seed=settings.seed + 1)
         for ti, name in enumerate(names):
             for k in range(trials):
                 items.append((len(items), name, ti, "sliding-window", k, s, None))

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,14 +84,22 @@ def plot_segmentation(result: Segmentation, truth: list[tuple[int, int]] | None,
     tmp.replace(path)
 
 
-def segment_to_dir(source, phase_run, out: Path, eps: float = 0.03, demo: str | None = None, min_tail: int = 1) -> dict:
-    """Segment one video and write ``segments.json``, ``phase.png`` and one strip per segment."""
+def segment_to_dir(
+    source, phase_run, out: Path, eps: float | None = None, demo: str | None = None, min_tail: int | None = None
+) -> dict:
+    """Segment one video and write ``segments.json``, ``phase.png`` and one strip per segment.
+
+    ``eps``, ``min_tail`` None: the predictor's calibrated values (the paper's 0.03 and 1
+    if it was never calibrated).
+    Only the frames are read: a store's boundaries are copied to the output for comparison."""
     from ohil.config import save_json
     from ohil.models.phase import load_phase_predictor
     from ohil.provenance import provenance
     from ohil.video import write_frames
 
     predictor = load_phase_predictor(phase_run)
+    eps = predictor.eps if eps is None else eps
+    min_tail = predictor.min_tail if min_tail is None else min_tail
     video = load_video(source, demo, predictor.config.image_size)
     with torch.no_grad():
         result = segment(predictor, video.frames, eps, min_tail=min_tail)
@@ -117,35 +126,153 @@ def segment_to_dir(source, phase_run, out: Path, eps: float = 0.03, demo: str | 
 
 
 # ------------------------------------------------------------------ measured quality
+Segmenter = Callable[[Video], list[int]]
+"""A video -> its predicted boundaries (end frame, exclusive, of every segment but the last)."""
+
+
 def boundary_errors(pred: list[int], true: list[int]) -> list[int]:
-    """|predicted - true| per true boundary, matching each to the nearest prediction."""
+    """|predicted - true| per true boundary: in order when the counts agree (the k-th
+    predicted boundary against the k-th true one), else each true boundary against its
+    nearest prediction (an error of 10**6 when nothing was predicted)."""
     if not true:
         return []
     if not pred:
         return [10**6] * len(true)
+    if len(pred) == len(true):
+        return [abs(int(p) - int(t)) for p, t in zip(sorted(pred), sorted(true), strict=True)]
     return [int(min(abs(p - t) for p in pred)) for t in true]
 
 
-def score_videos(predictor, videos: list[Video], eps: float) -> dict:
-    right, errors, worst, per_video = 0, [], 0, []
+def true_boundaries(video: Video) -> list[int]:
+    return [end for _, end in video.true_segments[:-1]]
+
+
+def score_videos(segmenter: Segmenter, videos: list[Video]) -> dict:
+    """Right-count share, and boundary errors over the right-count videos."""
+    right, errors, per_video = 0, [], []
     for v in videos:
-        with torch.no_grad():
-            res = segment(predictor, v.frames, eps)
-        true_b = [end for _, end in v.true_segments[:-1]]
-        ok = len(res.segments) == len(v.true_segments)
+        pred, true_b = segmenter(v), true_boundaries(v)
+        ok = len(pred) == len(true_b)
         right += ok
-        errs = boundary_errors(res.boundaries, true_b)
         if ok:
-            errors += errs
-            worst = max([worst, *errs])
-        per_video.append({"video": v.label, "right_count": ok, "predicted": res.boundaries, "true": true_b})
+            errors += boundary_errors(pred, true_b)
+        per_video.append({"video": v.label, "right_count": ok, "predicted": list(pred), "true": true_b})
     return {
         "videos": len(videos),
         "right_count_share": right / max(1, len(videos)),
         "mean_boundary_error_frames": float(np.mean(errors)) if errors else None,
-        "worst_boundary_error_frames": int(worst) if errors else None,
+        "worst_boundary_error_frames": int(max(errors)) if errors else None,
         "per_video": per_video,
     }
+
+
+def choose(make: Callable[..., Segmenter], grid: list[dict], videos: list[Video]) -> tuple[dict, list[dict]]:
+    """The parameters of ``grid`` whose segmenter gets the most right counts on ``videos``,
+    ties broken by the lower mean boundary error, then by the grid's order."""
+    rows = []
+    for params in grid:
+        s = score_videos(make(**params), videos)
+        rows.append({**params, **{k: s[k] for k in ("right_count_share", "mean_boundary_error_frames")}})
+    best = min(
+        range(len(rows)),
+        key=lambda i: (-rows[i]["right_count_share"], rows[i]["mean_boundary_error_frames"] or 1e9, i),
+    )
+    return dict(grid[best]), rows
+
+
+# ------------------------------------------------------------------ the segmenters
+class _FeatureStream:
+    """Streams precomputed per-frame features through a phase predictor's LSTM and heads
+    (the same phases as feeding the frames: the encoder has no memory)."""
+
+    def __init__(self, predictor, features: torch.Tensor):
+        self.predictor, self.features = predictor, features
+
+    def reset(self) -> None:
+        self.predictor.reset()
+
+    def step(self, index: int) -> float:
+        return self.predictor.step_features(self.features[index])
+
+
+class FeatureMemo:
+    """Per-frame features of each video under one predictor, computed once."""
+
+    def __init__(self, predictor):
+        self.predictor = predictor
+        self._memo: dict[int, torch.Tensor] = {}
+
+    def __call__(self, video: Video) -> torch.Tensor:
+        key = id(video)
+        if key not in self._memo:
+            self._memo[key] = self.predictor.frame_features(video.frames)
+        return self._memo[key]
+
+
+def phase_segmenter(predictor, memo: FeatureMemo | None = None) -> Callable[..., Segmenter]:
+    """``make(eps, min_tail)`` for a learned phase predictor (Algorithm 1's segmentation)."""
+    memo = memo or FeatureMemo(predictor)
+
+    def make(eps: float, min_tail: int = 1) -> Segmenter:
+        def run(video: Video) -> list[int]:
+            feats = memo(video)
+            with torch.no_grad():
+                return segment(_FeatureStream(predictor, feats), range(len(feats)), eps, min_tail=min_tail).boundaries
+
+        return run
+
+    return make
+
+
+def time_only_segmenter(mean_length: float) -> Callable[..., Segmenter]:
+    """``make(eps, min_tail)`` for the time-only baseline (phase = frames since reset / mean length)."""
+
+    def make(eps: float, min_tail: int = 1) -> Segmenter:
+        return lambda video: segment(TimeOnlyPhase(mean_length), video.frames, eps, min_tail=min_tail).boundaries
+
+    return make
+
+
+def uvd_boundaries(features: np.ndarray, smooth: int = 1, min_interval: int = 1) -> list[int]:
+    """Training-free decomposition in the manner of UVD (Zhang et al., ICRA 2024).
+
+    From the last frame as the goal, walk back while the (moving-average smoothed)
+    embedding distance to the goal keeps rising; where it stops rising (a local maximum,
+    at least ``min_interval`` frames before the goal) the previous primitive ended: that
+    frame becomes the next goal. Offline: it reads the whole video.
+    """
+    x = np.asarray(features, np.float64)
+    x = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-8)
+    kernel = np.ones(max(1, smooth)) / max(1, smooth)
+    bounds, goal = [], len(x) - 1
+    while goal > 0:
+        d = np.linalg.norm(x[: goal + 1] - x[goal], axis=1)
+        if smooth > 1:
+            d = np.convolve(np.pad(d, (smooth // 2, smooth - 1 - smooth // 2), mode="edge"), kernel, mode="valid")
+        t = goal - 1
+        while t > 0 and (goal - t < min_interval or d[t - 1] >= d[t]):
+            t -= 1
+        if t <= 0:
+            break
+        bounds.append(t + 1)  # frame t is the earlier primitive's last frame
+        goal = t
+    return sorted(bounds)
+
+
+def uvd_segmenter(memo: FeatureMemo) -> Callable[..., Segmenter]:
+    """``make(smooth, min_interval)`` for the UVD-style baseline over a body's features."""
+
+    def make(smooth: int, min_interval: int) -> Segmenter:
+        return lambda video: uvd_boundaries(memo(video).numpy(), smooth, min_interval)
+
+    return make
+
+
+UVD_GRID = [{"smooth": s, "min_interval": m} for s in (1, 3, 5, 9) for m in (5, 10, 20, 30)]
+MIN_TAILS = (1, 4, 8)
+"""Final tails shorter than this join the last segment (a video that ends a few frames
+after the predictor's crossing ends the same primitive)."""
+EPS_ROWS = [{"eps": e, "min_tail": m} for e in EPS_GRID for m in MIN_TAILS]
 
 
 def phase_mse(predictor, primitive_data: Path, embodiment: str, max_demos: int = 200) -> float:
@@ -176,19 +303,45 @@ def load_compound_videos(paths: list[Path], embodiment: str, image_size) -> list
     return videos
 
 
-def _choose_eps(predictor, videos: list[Video]) -> tuple[float, list[dict]]:
-    rows = []
-    for eps in EPS_GRID:
-        s = score_videos(predictor, videos, eps)
-        rows.append(
-            {
-                "eps": eps,
-                "right_count_share": s["right_count_share"],
-                "mean_boundary_error_frames": s["mean_boundary_error_frames"],
-            }
-        )
-    best = max(rows, key=lambda r: (r["right_count_share"], -(r["mean_boundary_error_frames"] or 1e9)))
-    return best["eps"], rows
+def _summary(s: dict, params: dict) -> dict:
+    return {**params, **s}
+
+
+def calibrate_phase(run: str | Path, validation: list[Path]) -> dict:
+    """Choose a phase predictor's eps on validation compound videos of its embodiment and
+    store it in its checkpoint (``config.calibration``), which ``ohil segment`` and
+    ``ohil evaluate compound`` then use by default."""
+    from ohil.models.phase import load_phase_predictor
+    from ohil.provenance import provenance
+    from ohil.train.loop import _atomic_save, load_checkpoint
+
+    predictor = load_phase_predictor(run)
+    videos = load_compound_videos(validation, predictor.embodiment, predictor.config.image_size)
+    for path in validation:
+        with store.open_store(path, kind="compound") as f:
+            if str(store.root_attr(f, "texture_split")) == "test":
+                raise ValueError(f"{path}: held-out (test) textures; calibrate on a --split validation store")
+    if not videos:
+        raise DataError(f"{validation}: no compound videos to calibrate on")
+    chosen, rows = choose(phase_segmenter(predictor), EPS_ROWS, videos)
+    ckpt = load_checkpoint(predictor.checkpoint_path)
+    path = Path(ckpt.pop("path"))
+    best = next(r for r in rows if r["eps"] == chosen["eps"])
+    ckpt["config"]["calibration"] = {
+        "eps": chosen["eps"],
+        "min_tail": chosen["min_tail"],
+        "grid": rows,
+        "validation": [str(p) for p in validation],
+        "videos": len(videos),
+        "git_rev": provenance(None)["git_rev"],
+    }
+    _atomic_save(ckpt, path)
+    summary = {"checkpoint": str(path), "videos": len(videos), **best, "calibration": ckpt["config"]["calibration"]}
+    if Path(run).is_dir():
+        from ohil.config import save_json
+
+        save_json(Path(run) / "calibration.json", summary)
+    return summary
 
 
 def evaluate_segmentation(
@@ -197,45 +350,69 @@ def evaluate_segmentation(
     validation_data: list[Path],
     primitive_test_data: Path | None,
 ) -> dict:
-    """For each embodiment: eps chosen on validation videos, then test-set segmentation and
-    held-out phase MSE, for the learned predictor and the time-only baseline."""
+    """For each embodiment, on held-out compound videos of every suite: the learned
+    predictor at the paper's eps 0.03 and at its eps chosen on validation videos (stored in
+    its checkpoint by ``train phase --calibrate``, else chosen here the same way), beside
+    the time-only and the UVD-style baselines, each tuned on the same validation videos."""
     from ohil.models.phase import load_phase_predictor
-    from ohil.train.loop import load_checkpoint
 
-    out = {"eps_grid": list(EPS_GRID), "embodiments": {}}
+    out = {"eps_grid": list(EPS_GRID), "uvd_grid": UVD_GRID, "embodiments": {}}
     for embodiment, run in runs.items():
         predictor = load_phase_predictor(run)
         if predictor.embodiment != embodiment:
             raise ValueError(f"{run} is a {predictor.embodiment} phase predictor, not a {embodiment} one")
-        mean_length = load_checkpoint(run)["config"]["task"]["mean_train_length"]
-        baseline = TimeOnlyPhase(mean_length)
+        memo = FeatureMemo(predictor)
+        methods = {
+            "learned": (phase_segmenter(predictor, memo), EPS_ROWS),
+            "time_only_baseline": (time_only_segmenter(predictor.mean_train_length), EPS_ROWS),
+            "uvd_baseline": (uvd_segmenter(memo), UVD_GRID),
+        }
         size = predictor.config.image_size
         val = load_compound_videos(validation_data, embodiment, size)
-        chosen, grid = _choose_eps(predictor, val)
-        base_eps, base_grid = _choose_eps(baseline, val)
+        chosen, grids = {}, {}
+        for name, (make, grid) in methods.items():
+            chosen[name], grids[name] = choose(make, grid, val)
+        calibration = predictor.calibration
+        if calibration is not None:
+            chosen["learned"] = {"eps": calibration["eps"], "min_tail": calibration["min_tail"]}
         suites = {}
         for path in test_data:
             videos = load_compound_videos([path], embodiment, size)
             with store.open_store(path, kind="compound") as f:
                 suite = str(next(iter(f["data"].values())).attrs["suite"])
-            suites[suite] = {
-                "learned_eps_0.03": score_videos(predictor, videos, 0.03),
-                "learned_chosen_eps": score_videos(predictor, videos, chosen),
-                "time_only_baseline": score_videos(baseline, videos, base_eps),
-            }
+            paper = {"eps": 0.03, "min_tail": 1}
+            rows = {"learned_eps_0.03": _summary(score_videos(methods["learned"][0](**paper), videos), paper)}
+            for name, (make, _) in methods.items():
+                rows[name] = _summary(score_videos(make(**chosen[name]), videos), chosen[name])
+            suites[suite] = rows
         row = {
             "checkpoint": predictor.checkpoint_path,
-            "chosen_eps": chosen,
-            "validation_grid": grid,
-            "baseline_chosen_eps": base_eps,
-            "baseline_validation_grid": base_grid,
-            "mean_train_length": mean_length,
+            "chosen": chosen,
+            "learned_eps_source": "checkpoint calibration" if calibration is not None else "chosen here",
+            "validation_grids": grids,
+            "mean_train_length": predictor.mean_train_length,
             "suites": suites,
+            "mean_over_suites": {
+                name: {
+                    "right_count_share": float(np.mean([r[name]["right_count_share"] for r in suites.values()])),
+                    "mean_boundary_error_frames": _mean_or_none(
+                        [r[name]["mean_boundary_error_frames"] for r in suites.values()]
+                    ),
+                }
+                for name in ["learned_eps_0.03", *methods]
+            },
         }
         if primitive_test_data is not None:
             row["held_out_phase_mse"] = {
                 "learned": phase_mse(predictor, primitive_test_data, embodiment),
-                "time_only_baseline": phase_mse(baseline, primitive_test_data, embodiment),
+                "time_only_baseline": phase_mse(
+                    TimeOnlyPhase(predictor.mean_train_length), primitive_test_data, embodiment
+                ),
             }
         out["embodiments"][embodiment] = row
     return out
+
+
+def _mean_or_none(values: list) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None

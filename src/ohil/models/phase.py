@@ -1,5 +1,10 @@
 """The primitive phase predictor: conv encoder + LSTM regressing t/T from the frames so far.
 
+Two encoders: the paper's (below), trained end to end, and a ``small`` per-frame body
+that is pre-trained on short clips, frozen, and whose features are cached so the LSTM
+trains in minutes (:mod:`ohil.train.phase`). Two outputs: the paper's regressed phase,
+or ``remaining`` (frames left), from which the phase is t / (t + left).
+
 As in the paper: 5 conv layers of 64 3x3 filters with layer norm and swish, an LSTM of 50
 units and a linear layer to the phase, dropout 0.5 on the conv features and on the LSTM
 output (the paper's dropout inside every conv layer is ``dropout_placement="every-conv"``;
@@ -21,6 +26,13 @@ from torch import nn
 
 from ohil.models.images import images_to_tensor
 
+DEFAULT_EPS = 0.03
+"""The paper's phase threshold, 1 - eps, when a predictor was never calibrated."""
+
+
+ENCODERS = ("paper", "small")
+OUTPUTS = ("phase", "remaining")
+
 
 @dataclass
 class PhaseNetConfig:
@@ -28,10 +40,17 @@ class PhaseNetConfig:
 
     image_size: tuple[int, int] = (64, 64)
     """Input (height, width); must match the data."""
+    encoder: str = "paper"
+    """``paper``: 5 conv layers of ``channels`` filters, flattened into the LSTM (the paper's,
+    trained end to end). ``small``: 4 stride-2 conv layers of ``channels`` filters and a
+    linear layer to ``feature_dim``: a per-frame body cheap enough to pre-train on short
+    clips, freeze and cache (``ohil train phase --body-steps``)."""
     channels: int = 64
     """Filters per conv layer."""
     conv_layers: int = 5
-    """Number of 3x3 conv layers; the first four have stride 2."""
+    """Number of 3x3 conv layers (``paper`` encoder); the first four have stride 2."""
+    feature_dim: int = 64
+    """Per-frame feature size of the ``small`` encoder."""
     hidden: int = 50
     """LSTM units."""
     dropout: float = 0.5
@@ -41,15 +60,62 @@ class PhaseNetConfig:
     ``every-conv``: also inside every conv layer, before its layer norm, as the paper
     describes; measured here, that makes inference (dropout off) disagree with training:
     the robot predictor's validation MSE was 0.34 in eval mode against 0.016 in training."""
+    output: str = "phase"
+    """``phase``: a linear head regressing t/T (the paper's). ``remaining``: a second head
+    predicts the frames left, r (clipped at ``remaining_clip``), and the phase is
+    t / (t + r) with t the frames since the last reset: it reaches 1 exactly when the
+    network says nothing is left, where a regressed t/T saturates below it."""
+    remaining_clip: int = 16
+    """Frames-left targets are clipped here (``remaining`` output)."""
 
     def __post_init__(self) -> None:
         if self.dropout_placement not in ("features", "every-conv"):
             raise ValueError(f"dropout_placement must be features or every-conv, got {self.dropout_placement!r}")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"unknown phase encoder {self.encoder!r}; choose from {ENCODERS}")
+        if self.output not in OUTPUTS:
+            raise ValueError(f"unknown phase output {self.output!r}; choose from {OUTPUTS}")
         self.image_size = tuple(int(s) for s in self.image_size)
-        if self.conv_layers < 1 or self.channels < 1 or self.hidden < 1:
-            raise ValueError("conv_layers, channels and hidden must be positive")
+        if min(self.conv_layers, self.channels, self.hidden, self.feature_dim, self.remaining_clip) < 1:
+            raise ValueError("conv_layers, channels, hidden, feature_dim and remaining_clip must be positive")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+
+
+class SmallBody(nn.Module):
+    """Per-frame encoder: 4 stride-2 3x3 convs (layer norm, swish) and a linear layer."""
+
+    def __init__(self, image_size: tuple[int, int], channels: int, feature_dim: int):
+        super().__init__()
+        layers, c_in = [], 3
+        h, w = image_size
+        for _ in range(4):
+            layers += [nn.Conv2d(c_in, channels, 3, stride=2, padding=1), nn.GroupNorm(1, channels), nn.SiLU()]
+            c_in = channels
+            h, w = (h - 1) // 2 + 1, (w - 1) // 2 + 1
+        self.conv = nn.Sequential(*layers)
+        self.fc = nn.Linear(channels * h * w, feature_dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.conv(x).flatten(1))
+
+
+def _paper_encoder(config: PhaseNetConfig) -> tuple[nn.Sequential, int]:
+    layers, c_in = [], 3
+    h, w = config.image_size
+    every = config.dropout_placement == "every-conv"
+    for i in range(config.conv_layers):
+        stride = 2 if i < 4 else 1
+        layers += [nn.Conv2d(c_in, config.channels, 3, stride=stride, padding=1)]
+        if every:
+            layers.append(nn.Dropout(config.dropout))
+        layers += [nn.GroupNorm(1, config.channels), nn.SiLU()]  # layer norm over (C, H, W); swish
+        c_in = config.channels
+        h, w = (h - 1) // stride + 1, (w - 1) // stride + 1
+    if not every:
+        # After the last norm: nothing downstream re-normalises the dropped features.
+        layers.append(nn.Dropout(config.dropout))
+    return nn.Sequential(*layers), config.channels * h * w
 
 
 class PhasePredictor(nn.Module):
@@ -60,26 +126,18 @@ class PhasePredictor(nn.Module):
     def __init__(self, config: PhaseNetConfig | None = None):
         super().__init__()
         self.config = config = config or PhaseNetConfig()
-        layers, c_in = [], 3
-        h, w = config.image_size
-        every = config.dropout_placement == "every-conv"
-        for i in range(config.conv_layers):
-            stride = 2 if i < 4 else 1
-            layers += [nn.Conv2d(c_in, config.channels, 3, stride=stride, padding=1)]
-            if every:
-                layers.append(nn.Dropout(config.dropout))
-            layers += [nn.GroupNorm(1, config.channels), nn.SiLU()]  # layer norm over (C, H, W); swish
-            c_in = config.channels
-            h, w = (h - 1) // stride + 1, (w - 1) // stride + 1
-        if not every:
-            # After the last norm: nothing downstream re-normalises the dropped features.
-            layers.append(nn.Dropout(config.dropout))
-        self.encoder = nn.Sequential(*layers)
-        self.features = config.channels * h * w
+        if config.encoder == "paper":
+            self.encoder, self.features = _paper_encoder(config)
+            self.feature_dropout = nn.Identity()  # inside the encoder
+        else:
+            self.encoder = SmallBody(config.image_size, config.channels, config.feature_dim)
+            self.features = config.feature_dim
+            self.feature_dropout = nn.Dropout(config.dropout)
         self.lstm = nn.LSTM(self.features, config.hidden, batch_first=True)
         self.lstm_dropout = nn.Dropout(config.dropout)
-        self.head = nn.Linear(config.hidden, 1)
+        self.head = nn.Linear(config.hidden, 1 if config.output == "phase" else 2)
         self._state: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._t = 0
 
     def _check(self, x: torch.Tensor) -> None:
         if tuple(x.shape[-2:]) != self.config.image_size:
@@ -87,28 +145,57 @@ class PhasePredictor(nn.Module):
             raise ValueError(f"frames are {x.shape[-2]}x{x.shape[-1]} but this phase predictor was built for {h}x{w}")
 
     def encode(self, frames: torch.Tensor) -> torch.Tensor:
-        """(B, T, 3, H, W) float -> (B, T, features)."""
+        """(B, T, 3, H, W) float -> (B, T, features): per-frame, no memory of other frames."""
+        self._check(frames)
         b, t = frames.shape[:2]
         return self.encoder(frames.flatten(0, 1)).reshape(b, t, -1)
 
-    def forward(self, frames: torch.Tensor, state=None) -> torch.Tensor:
-        """Phases (B, T) of every prefix of ``frames`` (B, T, 3, H, W), floats in [0, 1]."""
-        self._check(frames)
-        out, _ = self.lstm(self.encode(frames), state)
-        return self.head(self.lstm_dropout(out)).squeeze(-1)
+    def heads(self, features: torch.Tensor, state=None):
+        """Raw head outputs (B, T, 1 or 2) of a feature sequence, and the LSTM state."""
+        out, state = self.lstm(self.feature_dropout(features), state)
+        return self.head(self.lstm_dropout(out)), state
+
+    def phase_of(self, raw: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Phases from raw head outputs; ``t`` (broadcastable) counts frames since the reset, from 1."""
+        if self.config.output == "phase":
+            return raw[..., 0]
+        left = self.config.remaining_clip * raw[..., 1].clamp_min(0.0)
+        return t / (t + left)
+
+    def forward(self, x: torch.Tensor, state=None, raw: bool = False) -> torch.Tensor:
+        """Phases (B, T) of every prefix of ``x``: frames (B, T, 3, H, W) or per-frame
+        features (B, T, features). ``raw=True``: the heads' outputs (B, T, 1 or 2) instead."""
+        out, _ = self.heads(self.encode(x) if x.dim() == 5 else x, state)
+        if raw:
+            return out
+        t = torch.arange(1, out.shape[1] + 1, dtype=out.dtype, device=out.device)
+        return self.phase_of(out, t)
 
     # ---------------------------------------------------------------- streaming
     def reset(self) -> None:
         """Forget the frames seen so far: the next ``step`` starts a new primitive."""
-        self._state = None
+        self._state, self._t = None, 0
+
+    @torch.no_grad()
+    def step_features(self, feature: torch.Tensor) -> float:
+        """Feed one frame's features (features,); return the phase since ``reset``."""
+        raw, self._state = self.heads(feature.reshape(1, 1, -1), self._state)
+        self._t += 1
+        return float(self.phase_of(raw, torch.tensor(float(self._t)))[0, 0])
 
     @torch.no_grad()
     def step(self, frame) -> float:
         """Feed one uint8 (H, W, 3) frame; return the phase of everything since ``reset``."""
         x = images_to_tensor(frame)[None, None].to(next(self.parameters()).device)
-        self._check(x)
-        out, self._state = self.lstm(self.encode(x), self._state)
-        return float(self.head(self.lstm_dropout(out))[0, 0, 0])
+        return self.step_features(self.encode(x)[0, 0])
+
+    @torch.no_grad()
+    def frame_features(self, frames, batch: int = 512) -> torch.Tensor:
+        """Per-frame features (T, features) of uint8 frames (T, H, W, 3), in eval mode."""
+        out = []
+        for i in range(0, len(frames), batch):
+            out.append(self.encode(images_to_tensor(frames[i : i + batch])[None])[0])
+        return torch.cat(out) if out else torch.zeros(0, self.features)
 
     def load_vgg16_first_layer(self, path: str | Path) -> None:
         """Initialise the first conv layer from a local VGG-16 state dict (``features.0.*``).
@@ -120,6 +207,8 @@ class PhasePredictor(nn.Module):
         if isinstance(state, dict) and "state_dict" in state:
             state = state["state_dict"]
         weight, bias = state.get("features.0.weight"), state.get("features.0.bias")
+        if self.config.encoder != "paper":
+            raise ValueError("--vgg16 initialises the paper's encoder (64 filters of 3x3); this one is --encoder small")
         conv = self.encoder[0]
         if weight is None or bias is None:
             raise ValueError(f"{path}: no features.0.weight / features.0.bias; is it a VGG-16 state dict?")
@@ -144,4 +233,9 @@ def load_phase_predictor(path: str | Path) -> PhasePredictor:
     model.checkpoint_path = ckpt["path"]
     model.embodiment = ckpt["config"]["task"]["embodiment"]
     model.env_config = ckpt["config"]["task"].get("env_config")
+    model.mean_train_length = float(ckpt["config"]["task"]["mean_train_length"])
+    # The threshold chosen on validation videos (``ohil train phase --calibrate``), else the paper's.
+    model.calibration = ckpt["config"].get("calibration")
+    model.eps = float(model.calibration["eps"]) if model.calibration else DEFAULT_EPS
+    model.min_tail = int(model.calibration.get("min_tail", 1)) if model.calibration else 1
     return model
