@@ -46,11 +46,15 @@ def tiny_compound(tmp_path_factory):
     return out
 
 
-def make_synthetic_store(path, subtasks=4, demos=3, length=6, size=16, action_dim=4, state_dim=4, seed=0):
+def make_synthetic_store(
+    path, subtasks=4, demos=3, length=6, size=16, action_dim=4, state_dim=4, seed=0, robot_shows_task=True
+):
     """A primitive store in the documented layout, written without the simulator.
 
     Subtask j's robot actions are a constant vector c_j; its demos' images show c_j as a
-    colour in the top half, so a demo tells which subtask it is. Returns ``path``.
+    colour in the top half, so a demo tells which subtask it is. With ``robot_shows_task``
+    False the robot's own frames are noise: only a demonstration can tell the policy its
+    subtask. Returns ``path``.
     """
     import json
 
@@ -70,7 +74,8 @@ def make_synthetic_store(path, subtasks=4, demos=3, length=6, size=16, action_di
             for emb in ("robot", "demonstrator"):
                 for _ in range(demos):
                     images = rng.integers(0, 30, (length, size, size, 3), dtype=np.uint8)
-                    images[:, : size // 2] = colour
+                    if emb == "demonstrator" or robot_shows_task:
+                        images[:, : size // 2] = colour
                     g = data.create_group(f"demo_{n:06d}")
                     robot = emb == "robot"
                     store.write_episode(

@@ -43,12 +43,106 @@ CASES = [
         ["train", "daml", "--data", "{tiny}", "--out", "{tmp}/run", "--adapt", "context", "--warm-start", "{tiny}"],
         "checkpoint",
     ),
+    # The fault campaign's tracebacks and unclear messages (issue 16), each now one line.
+    ("mask-names-missing-demo", ["data", "validate", "{bad}/missing_mask.h5"], "does not hold"),
+    (
+        "mask-names-missing-demo-train",
+        ["train", "phase", "--data", "{bad}/missing_mask.h5", "--embodiment", "robot", "--out", "{tmp}/run"],
+        "does not hold",
+    ),
+    ("phase-ckpt-without-task", ["segment", "{tiny}", "--phase", "{bad}/no_task.pt", "--out", "{tmp}/run"], "config"),
+    (
+        "compound-trials-0",
+        [
+            "evaluate",
+            "compound",
+            "--data",
+            "{tiny}",
+            "--policy",
+            "{tmp}/p",
+            "--demonstrator-phase",
+            "{tmp}/p",
+            "--robot-phase",
+            "{tmp}/p",
+            "--out",
+            "{tmp}/run",
+            "--trials",
+            "0",
+        ],
+        "--trials",
+    ),
+    ("lerobot-info-list", ["import", "lerobot", "{bad}/lerobot", "--out", "{tmp}/run/x.h5"], "not a LeRobot info"),
+    (
+        "vgg16-text-file",
+        [
+            "train",
+            "phase",
+            "--data",
+            "{tiny}",
+            "--embodiment",
+            "robot",
+            "--out",
+            "{tmp}/run",
+            "--preset",
+            "tiny",
+            "--encoder",
+            "paper",
+            "--output",
+            "phase",
+            "--body-steps",
+            "0",
+            "--vgg16",
+            "{bad}/vgg.txt",
+        ],
+        "not a torch state dict",
+    ),
+    ("import-videos-out-dir", ["import", "videos", "{bad}/videos", "--out", "{bad}"], "a folder"),
+    (
+        "data-is-a-folder",
+        ["train", "phase", "--data", "{bad}", "--embodiment", "robot", "--out", "{tmp}/run"],
+        "a folder, not a data set",
+    ),
+    ("corrupt-video", ["segment", "{bad}/corrupt.mp4", "--phase", "{bad}/phase", "--out", "{tmp}/run"], "corrupt.mp4"),
+    ("corrupt-png", ["segment", "{bad}/frames", "--phase", "{bad}/phase", "--out", "{tmp}/run"], "001.png"),
 ]
 
 
+@pytest.fixture(scope="module")
+def bad(tiny, tmp_path_factory):
+    """Broken inputs of every kind the fault campaign used, made once."""
+    import json
+    import shutil
+
+    import h5py
+    import numpy as np
+    import torch
+
+    from ohil.train.phase import train_phase_run
+
+    root = tmp_path_factory.mktemp("bad")
+    shutil.copy(tiny, root / "missing_mask.h5")
+    with h5py.File(root / "missing_mask.h5", "r+") as f:
+        names = list(f["mask/train"][()]) + [b"demo_999999"]
+        del f["mask/train"]
+        f["mask/train"] = np.array(names)
+    torch.save({"kind": "phase-predictor", "model": {}, "config": {}}, root / "no_task.pt")
+    (root / "lerobot" / "meta").mkdir(parents=True)
+    (root / "lerobot" / "meta" / "info.json").write_text(json.dumps([1, 2, 3]))
+    (root / "vgg.txt").write_text("not weights\n")
+    (root / "videos").mkdir()
+    (root / "corrupt.mp4").write_bytes(b"\x00" * 4096)
+    (root / "frames").mkdir()
+    import imageio.v3 as iio
+
+    iio.imwrite(root / "frames" / "000.png", np.zeros((8, 8, 3), np.uint8))
+    (root / "frames" / "001.png").write_bytes(b"garbage")
+    train_phase_run(tiny, "robot", root / "phase", "tiny", {"steps": 1, "body_steps": 1})
+    return root
+
+
 @pytest.mark.parametrize("case, argv, words", CASES, ids=[c[0] for c in CASES])
-def test_bad_input_gets_one_line_and_leaves_nothing(case, argv, words, tiny, tmp_path):
-    args = [a.format(tmp=tmp_path, tiny=tiny) for a in argv]
+def test_bad_input_gets_one_line_and_leaves_nothing(case, argv, words, tiny, bad, tmp_path):
+    args = [a.format(tmp=tmp_path, tiny=tiny, bad=bad) for a in argv]
     result = CliRunner().invoke(app, args)
     text = result.output + (result.stderr if result.stderr_bytes is not None else "")
     assert result.exit_code == 2, text
@@ -56,3 +150,55 @@ def test_bad_input_gets_one_line_and_leaves_nothing(case, argv, words, tiny, tmp
     assert "Traceback" not in text
     assert not (tmp_path / "run").exists() or not any((tmp_path / "run").iterdir()), "output left behind"
     assert not list(tmp_path.glob("*.config.json")) and not list((tmp_path / "run").glob("*.config.json"))
+
+
+def test_nan_actions_are_blamed_on_the_data_not_the_learning_rate(tiny, tmp_path):
+    import shutil
+
+    import h5py
+
+    data = tmp_path / "nan.h5"
+    shutil.copy(tiny, data)
+    with h5py.File(data, "r+") as f:
+        for g in f["data"].values():
+            if "actions" in g:
+                g["actions"][0, 0] = float("nan")
+    r = CliRunner().invoke(app, ["data", "validate", str(data)])
+    assert r.exit_code == 2 and "non-finite" in r.output
+    r = CliRunner().invoke(
+        app,
+        ["train", "daml", "--data", str(data), "--preset", "tiny", "--out", str(tmp_path / "run"), "--frames", "45"],
+    )
+    text = r.output + (r.stderr if r.stderr_bytes is not None else "")
+    assert r.exit_code == 2 and "the data is corrupt, not the learning rate" in text and "outer_action" in text, text
+    assert not (tmp_path / "run" / "last.pt").exists()
+
+
+def test_a_write_the_user_may_not_make_is_one_line(monkeypatch, capsys):
+    """Every command writes where the user chose; a permission error there is their fix."""
+    import sys
+
+    from ohil import cli
+
+    def refuse():
+        raise PermissionError(13, "Permission denied", "/read-only/out")
+
+    monkeypatch.setattr(cli, "app", refuse)
+    monkeypatch.setattr(sys, "argv", ["ohil"])
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main()
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "cannot write /read-only/out: permission denied" in err and "Traceback" not in err
+
+
+def test_an_internal_error_keeps_its_traceback(monkeypatch):
+    """Only UserError becomes one line: a bug inside (here a ValueError from numpy) is not hidden."""
+    from ohil import cli
+
+    def broken(*args, **kwargs):
+        raise ValueError("not enough values to unpack (expected 5, got 4)")
+
+    monkeypatch.setattr("ohil.data.inspect.validate", broken)
+    r = CliRunner().invoke(cli.app, ["data", "validate", "whatever.h5"])
+    assert r.exit_code != 2 and isinstance(r.exception, ValueError)

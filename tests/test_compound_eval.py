@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from ohil.evaluate.compound import Models, Settings, choose_window, evaluate_compound, markdown_table, summarise
@@ -112,3 +113,21 @@ def test_rollouts_do_not_read_the_true_segments(tiny_compound, tiny_models, monk
     for a, b in zip(honest, garbage, strict=True):
         assert {k: a[k] for k in acting} == {k: b[k] for k in acting}
     assert [r["true_segments"] for r in garbage] == [[(0, 1), (1, 2), (2, 3)]] * 4
+
+
+def test_open_loop_error_is_the_mse_to_the_demo():
+    import torch
+
+    from ohil.evaluate.rollout import demo_from_arrays, open_loop_error
+
+    rng = np.random.default_rng(0)
+    actions = rng.normal(size=(6, 4)).astype(np.float32)
+    demo = demo_from_arrays(np.zeros((6, 8, 8, 3), np.uint8), np.zeros((6, 4), np.float32), actions)
+    offset = torch.tensor([0.1, 0.0, 0.0, -0.2])
+
+    class Shifted:  # a learner that acts like the demo, off by a constant
+        def act(self, params, images, states, privileged=None):
+            return demo.actions[: len(images)] + offset
+
+    torch.testing.assert_close(open_loop_error(Shifted(), None, demo), offset**2)
+    assert open_loop_error(Shifted(), None, demo, frames=2).shape == (4,)

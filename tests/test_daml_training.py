@@ -81,9 +81,17 @@ def test_meta_training_makes_adaptation_help(tmp_path):
 
 
 def test_tiny_sim_data_trains_and_logs_pre_and_post(tiny, tmp_path):
+    """Validation scores the same policy before and after the inner step: two different,
+    finite numbers, in the summary and in the run's metrics log."""
+    import json
+
     task = DAMLTrainable(PrimitiveDataset(tiny), "demonstrator", _cfg(), seed=0)
     summary = train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
-    assert {"val_loss", "val_bc_pre_adaptation"} <= set(summary["last"])
+    last = summary["last"]
+    assert np.isfinite(last["val_loss"]) and np.isfinite(last["val_bc_pre_adaptation"])
+    assert last["val_loss"] != last["val_bc_pre_adaptation"], "the inner step changed nothing"
+    logged = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in logged] == [2] and logged[0]["val_loss"] == last["val_loss"]
 
 
 def test_ddp_two_gloo_processes_equal_one_with_the_same_meta_batch(tmp_path):
@@ -96,3 +104,23 @@ def test_ddp_two_gloo_processes_equal_one_with_the_same_meta_batch(tmp_path):
     one, two = torch.load(tmp_path / "p1" / "params.pt"), torch.load(tmp_path / "p2" / "params.pt")
     for k in one:
         torch.testing.assert_close(one[k], two[k], rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured: the learned linear loss does not carry the task from a video within 150-300 meta-steps "
+    "(held-out BC 0.347 adapted vs 0.347 unadapted at 300); its gradient is useful (tests/test_meta.py) but small. "
+    "Strict: this test starts failing the suite the day the learned loss does help, so the README can say so.",
+)
+def test_meta_training_the_learned_loss_makes_video_adaptation_help(tmp_path):
+    """The same synthetic subtasks, adapted from demonstrator *videos* (no actions) with the
+    learned linear loss: after a short meta-training of theta and psi, the adapted policy
+    clones the held-out subtask's robot demo better than the unadapted one."""
+    torch.set_num_threads(2)
+    path = make_synthetic_store(tmp_path / "s.h5", subtasks=6, demos=3, robot_shows_task=False)
+    ds = PrimitiveDataset(path, cache=True)
+    cfg = _cfg(steps=150, meta_batch=4, frames=4, shift=0, inner_loss="linear", lr=3e-3, alpha=0.5, first_order=False)
+    task = DAMLTrainable(ds, "demonstrator", cfg, seed=0)
+    summary = train(task, LoopConfig(steps=cfg.steps, eval_every=cfg.steps, lr=cfg.lr), tmp_path / "run")
+    last = summary["last"]
+    assert last["val_loss"] < 0.8 * last["val_bc_pre_adaptation"], last

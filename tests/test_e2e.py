@@ -6,6 +6,7 @@ Checks that every artefact exists and is well-formed, not that success is high.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -94,7 +95,8 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
     # The open-loop error: one value per action dimension, against the expert's actions.
     robot = prim["rows"]["robot"]
     assert len(robot["open_loop_mse_per_action_dim"]) == 4 and len(prim["expert_action_variance_per_dim"]) == 4
-    assert all(v >= 0 for v in robot["open_loop_mse_per_action_dim"])
+    # (Its arithmetic is unit-tested in tests/test_compound_eval.py::test_open_loop_error_is_the_mse_to_the_demo.)
+    assert all(math.isfinite(v) for v in robot["open_loop_mse_per_action_dim"])
     assert any(p.suffix == ".gif" for p in (tmp_path / "pv").iterdir())
     assert any(p.name.endswith("_actions.png") for p in (tmp_path / "pv").iterdir())
     # What adaptation can carry: zero inner steps must be exactly no adaptation.

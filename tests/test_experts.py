@@ -22,20 +22,17 @@ def test_expert_succeeds_on_held_out_textures(sim):
     assert all(run_expert(env, seed=s, render=False).success for s in range(2))
 
 
-def test_info_carries_the_ground_truth_phase_of_expert_steps(sim):
+def test_expert_steps_carry_the_ground_truth_phase_and_the_env_does_not(sim):
     env = sim.make("push")
     obs, info = env.reset(seed=0)
-    assert info["phase"] is None
     expert = Expert(env, seed=0)
     phases = []
     while not expert.done:
         action, step = expert.act()
         obs, _, _, _, info = env.step(action)
-        assert info["phase"] == step.phase
-        phases.append(info["phase"])
-    assert phases[-1] == 1.0
-    _, _, _, _, info = env.step(np.zeros(4))
-    assert info["phase"] is None  # not an expert step
+        assert "phase" not in info  # the env knows nothing of experts
+        phases.append(step.phase)
+    assert phases[-1] == 1.0 and np.allclose(phases, np.arange(1, len(phases) + 1) / len(phases))
 
 
 def test_phase_labels_are_t_over_T(sim):

@@ -105,9 +105,11 @@ def test_phase_predictor_on_footage_we_did_not_generate(tmp_path):
         "--embodiment",
         "demonstrator",
         "--preset",
-        "tiny",
+        "quickstart",
         "--steps",
         300,
+        "--body-steps",
+        150,
         "--out",
         run,
         "--threads",
@@ -116,7 +118,7 @@ def test_phase_predictor_on_footage_we_did_not_generate(tmp_path):
     parts = [sweep_video(n, rng) for n in (18, 14, 20)]
     long_video = tmp_path / "joined.mp4"
     iio.imwrite(long_video, np.concatenate(parts), fps=20, codec="libx264", macro_block_size=1)
-    _ohil("segment", long_video, "--phase", run, "--out", tmp_path / "seg", "--eps", "0.1", "--min-tail", 4)
+    _ohil("segment", long_video, "--phase", run, "--out", tmp_path / "seg", "--eps", "0.03", "--min-tail", 4)
     summary = json.loads((tmp_path / "seg" / "segments.json").read_text())
     assert (tmp_path / "seg" / "phase.png").exists()
     assert len(summary["segments"]) == 3, summary["phases"]

@@ -223,3 +223,18 @@ def test_conv_strides_set_the_feature_map_size_and_are_checked():
     assert out.shape == (5, 4) and pose.shape == (5, 4)
     with pytest.raises(ValueError, match="one positive stride per conv layer"):
         PolicyConfig(conv_layers=4, strides=(2, 2))
+
+
+def test_the_learned_loss_gets_a_useful_gradient():
+    """A small step of psi alone along its meta-gradient lowers the meta-objective: what
+    psi learns changes what adaptation does, in the direction that helps."""
+    policy, loss = _tiny("linear")
+    tasks = [(_demo(robot=False, seed=s), _demo(seed=s + 10)) for s in range(3)]
+    psi = {k: v.detach().clone().requires_grad_() for k, v in loss.named_parameters()}
+    cfg = AdaptConfig(alpha=0.5)
+    before, _ = meta_objective(policy, loss, _params(policy), psi, tasks, cfg)
+    grads = _grads(before, psi)
+    assert sum(float(g.abs().sum()) for g in grads) > 0
+    stepped = {k: (v - 0.05 * g).detach() for (k, v), g in zip(psi.items(), grads, strict=True)}
+    after, _ = meta_objective(policy, loss, _params(policy), stepped, tasks, cfg)
+    assert float(after) < float(before) - 1e-6, (float(before), float(after))

@@ -41,12 +41,15 @@ def _fail(message: str) -> None:
 def _user_errors(*also: type[BaseException]):
     """Errors a user can fix become one red line and exit status 2.
 
-    ValueError covers the project's own ``DataError`` and ``CheckpointError`` (both are
-    ValueErrors); ``also`` adds others (``TrainingDiverged`` for training, ``KeyError``...).
+    Only :class:`ohil.errors.UserError` (``DataError`` and ``CheckpointError`` are ones) and
+    the types in ``also`` (``TrainingDiverged`` for training): any other exception is a bug
+    and keeps its traceback.
     """
+    from ohil.errors import UserError
+
     try:
         yield
-    except (ValueError, *also) as err:
+    except (UserError, *also) as err:
         _fail(str(err))
 
 
@@ -359,7 +362,7 @@ def train_phase(
                 f"(right count {chosen['right_count_share']:.0%}) -> {chosen['checkpoint']}"
             )
     state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
-    typer.echo(f"{state} at step {summary['steps']}; best validation MSE {summary['best_val_loss']:.5f} -> {out}")
+    typer.echo(f"{state} at step {summary['steps']}; best validation loss {summary['best_val_loss']:.5f} -> {out}")
 
 
 PoseTargetOption = Annotated[
@@ -647,8 +650,8 @@ def evaluate_primitives_cmd(
     policy: Annotated[Path, typer.Option(help="DAML run folder or checkpoint.")],
     suite: Annotated[str, typer.Option(help="pick-place or push.")] = "pick-place",
     split: Annotated[str, typer.Option(help="Texture split of the subtasks: test (held out) or train.")] = "test",
-    tasks: Annotated[int, typer.Option(help="Held-out subtasks.")] = 10,
-    trials: Annotated[int, typer.Option(help="Rollouts per subtask, each from a new placement.")] = 3,
+    tasks: Annotated[int, typer.Option(min=1, help="Held-out subtasks.")] = 10,
+    trials: Annotated[int, typer.Option(min=1, help="Rollouts per subtask, each from a new placement.")] = 3,
     out: Annotated[Path, typer.Option(help="JSON file to write.")] = Path("results/primitives.json"),
     videos: Annotated[Optional[Path], typer.Option(help="Folder for rollout GIFs (first 2 tasks).")] = None,
     preset: Annotated[str, typer.Option(help="Preset the policy was trained at (recorded).")] = "default",
@@ -686,7 +689,7 @@ def evaluate_adaptation_cmd(
     out: Annotated[Path, typer.Option(help="JSON file to write (a .md table goes beside it).")],
     suite: Annotated[str, typer.Option(help="pick-place or push.")] = "pick-place",
     split: Annotated[str, typer.Option(help="Texture split of the subtasks: test (held out) or train.")] = "test",
-    tasks: Annotated[int, typer.Option(help="Held-out subtasks (two expert demos each).")] = 6,
+    tasks: Annotated[int, typer.Option(min=1, help="Held-out subtasks (two expert demos each).")] = 6,
     steps: Annotated[str, typer.Option(help="Comma-separated inner-step counts to try.")] = "1,5,20",
     preset: Annotated[str, typer.Option(help="Preset the policies were trained at (recorded).")] = "default",
     seed: Annotated[int, typer.Option(min=0, help="Seed of the subtasks.")] = 0,
@@ -727,8 +730,8 @@ def evaluate_compound_cmd(
     ] = "composition,sliding-window",
     lstm_policy: Annotated[Optional[Path], typer.Option(help="LSTM baseline run (for --methods lstm).")] = None,
     demo: Annotated[str, typer.Option(help="Adapt from the robot or the demonstrator demo.")] = "demonstrator",
-    tasks: Annotated[int, typer.Option(help="Tasks (one demonstration each).")] = 10,
-    trials: Annotated[int, typer.Option(help="Trials per task from new placements.")] = 3,
+    tasks: Annotated[int, typer.Option(min=1, help="Tasks (one demonstration each).")] = 10,
+    trials: Annotated[int, typer.Option(min=1, help="Trials per task from new placements.")] = 3,
     eps: Annotated[
         Optional[float],
         typer.Option(help="Phase threshold 1 - eps for both predictors; default: each checkpoint's calibrated eps."),
@@ -741,7 +744,7 @@ def evaluate_compound_cmd(
         Optional[Path], typer.Option(help="Validation compound store (training textures): choose the window on it.")
     ] = None,
     windows: Annotated[str, typer.Option(help="Window lengths to try on --validation.")] = "10,20,30,40",
-    validation_tasks: Annotated[int, typer.Option(help="Validation tasks per window length.")] = 5,
+    validation_tasks: Annotated[int, typer.Option(min=1, help="Validation tasks per window length.")] = 5,
     workers: Annotated[int, typer.Option(help="Trials in parallel processes.")] = 1,
     preset: Annotated[str, typer.Option(help="Preset the models were trained at (recorded).")] = "default",
     seed: Annotated[int, typer.Option(min=0, help="Seed of the trial placements.")] = 0,
@@ -831,8 +834,10 @@ def _run_import(out: Path, seed: int, run) -> None:
     from ohil.config import save_json
     from ohil.provenance import provenance
 
+    if out.is_dir():
+        _fail(f"{out}: a folder; --out names the .h5 file to write (e.g. {out}/demos.h5)")
     origin = provenance(seed, None)
-    with _user_errors(KeyError):
+    with _user_errors():
         summary = run(origin)
     save_json(out.with_name(out.stem + ".config.json"), {**origin, "summary": summary})
     for item in summary.get("skipped", []):
@@ -912,6 +917,15 @@ def main() -> None:
         app()
     except KeyboardInterrupt:
         sys.exit(130)
+    except PermissionError as err:
+        # Every command writes somewhere the user chose (--out, a run folder, results/).
+        where = err.filename or "its output"
+        typer.secho(
+            f"error: cannot write {where}: permission denied; choose an output path you can write to",
+            err=True,
+            fg="red",
+        )
+        sys.exit(2)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ohil.errors import UserError
 from ohil.segment import StreamingPhase, segment
 
 Policy = Callable[[dict], np.ndarray]
@@ -50,7 +51,7 @@ class BudgetRule:
 
     def __post_init__(self) -> None:
         if not (self.multiple > 0 and self.speed_ratio > 0):
-            raise ValueError(
+            raise UserError(
                 f"budget multiple and speed ratio must be positive, got {self.multiple}, {self.speed_ratio}"
             )
 

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ohil.errors import UserError
+
 EMBODIMENTS = ("robot", "demonstrator")
 TEXTURE_SPLITS = ("train", "test")
 CAMERAS = ("far", "front")
@@ -57,19 +59,19 @@ class EnvConfig:
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
         if len(self.image_size) != 2 or not all(16 <= s <= 640 for s in self.image_size):
-            raise ValueError(f"image_size must be (height, width) with each in [16, 640], got {self.image_size}")
+            raise UserError(f"image_size must be (height, width) with each in [16, 640], got {self.image_size}")
         if self.render_size is not None:
             self.render_size = tuple(int(s) for s in self.render_size)
             if len(self.render_size) != 2 or not all(16 <= s <= 640 for s in self.render_size):
-                raise ValueError(f"render_size must be (height, width) in [16, 640], got {self.render_size}")
+                raise UserError(f"render_size must be (height, width) in [16, 640], got {self.render_size}")
         if self.embodiment not in EMBODIMENTS:
-            raise ValueError(f"unknown embodiment {self.embodiment!r}; choose from {EMBODIMENTS}")
+            raise UserError(f"unknown embodiment {self.embodiment!r}; choose from {EMBODIMENTS}")
         if self.camera not in CAMERAS:
-            raise ValueError(f"unknown camera {self.camera!r}; choose from {CAMERAS}")
+            raise UserError(f"unknown camera {self.camera!r}; choose from {CAMERAS}")
         if self.texture_split not in TEXTURE_SPLITS:
-            raise ValueError(f"unknown texture split {self.texture_split!r}; choose from {TEXTURE_SPLITS}")
+            raise UserError(f"unknown texture split {self.texture_split!r}; choose from {TEXTURE_SPLITS}")
         if self.frame_skip < 1 or self.action_scale <= 0 or self.max_steps_per_primitive < 1:
-            raise ValueError("frame_skip, action_scale and max_steps_per_primitive must be positive")
+            raise UserError("frame_skip, action_scale and max_steps_per_primitive must be positive")
 
 
 @dataclass
@@ -88,9 +90,9 @@ class DataConfig:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             if getattr(self, f.name) < 1:
-                raise ValueError(f"{f.name} must be at least 1, got {getattr(self, f.name)}")
+                raise UserError(f"{f.name} must be at least 1, got {getattr(self, f.name)}")
         if self.demos_per_subtask < 2:
-            raise ValueError("demos_per_subtask must be at least 2 (one to adapt on, one to score)")
+            raise UserError("demos_per_subtask must be at least 2 (one to adapt on, one to score)")
 
 
 @dataclass
@@ -129,9 +131,9 @@ class PhaseConfig:
 
     def __post_init__(self) -> None:
         if min(self.steps, self.batch_size, self.eval_every, self.body_clip) < 1 or self.lr <= 0:
-            raise ValueError("steps, batch_size, eval_every, body_clip and lr must be positive")
+            raise UserError("steps, batch_size, eval_every, body_clip and lr must be positive")
         if self.body_steps < 0:
-            raise ValueError(f"body_steps must be non-negative, got {self.body_steps}")
+            raise UserError(f"body_steps must be non-negative, got {self.body_steps}")
 
 
 @dataclass
@@ -182,19 +184,19 @@ class DAMLConfig:
 
     def __post_init__(self) -> None:
         if self.adapt not in ADAPT_MODES:
-            raise ValueError(f"unknown adapt {self.adapt!r}; choose from {ADAPT_MODES}")
+            raise UserError(f"unknown adapt {self.adapt!r}; choose from {ADAPT_MODES}")
         if self.warm_start is not None and self.adapt != "context":
-            raise ValueError("warm_start needs adapt = context (it loads a task-conditioned network)")
+            raise UserError("warm_start needs adapt = context (it loads a task-conditioned network)")
         if self.pose_weight < 0:
-            raise ValueError(f"pose_weight must be non-negative, got {self.pose_weight}")
+            raise UserError(f"pose_weight must be non-negative, got {self.pose_weight}")
         if self.pose_target not in POSE_TARGETS:
-            raise ValueError(f"unknown pose_target {self.pose_target!r}; choose from {POSE_TARGETS}")
+            raise UserError(f"unknown pose_target {self.pose_target!r}; choose from {POSE_TARGETS}")
         if self.inner_steps < 1:
-            raise ValueError(f"inner_steps must be at least 1, got {self.inner_steps}")
+            raise UserError(f"inner_steps must be at least 1, got {self.inner_steps}")
         if min(self.steps, self.meta_batch, self.frames, self.eval_every) < 1 or self.lr <= 0 or self.alpha < 0:
-            raise ValueError("steps, meta_batch, frames, eval_every and lr must be positive")
+            raise UserError("steps, meta_batch, frames, eval_every and lr must be positive")
         if self.inner_loss not in ("linear", "temporal", "bc"):
-            raise ValueError(f"unknown inner_loss {self.inner_loss!r}; choose linear, temporal or bc")
+            raise UserError(f"unknown inner_loss {self.inner_loss!r}; choose linear, temporal or bc")
 
 
 @dataclass
@@ -214,7 +216,7 @@ class BCConfig:
 
     def __post_init__(self) -> None:
         if min(self.steps, self.batch_size, self.eval_every) < 1 or self.lr <= 0 or self.shift < 0:
-            raise ValueError("steps, batch_size, eval_every and lr must be positive, shift non-negative")
+            raise UserError("steps, batch_size, eval_every and lr must be positive, shift non-negative")
 
 
 @dataclass
@@ -289,7 +291,7 @@ PRESETS: dict[str, Preset] = {
 def get_preset(name: str) -> Preset:
     """A fresh, deep copy of the named preset (changing it leaves :data:`PRESETS` alone)."""
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
+        raise UserError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
     return copy.deepcopy(PRESETS[name])
 
 

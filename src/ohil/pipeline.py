@@ -172,9 +172,7 @@ def write_report(out: Path, cfg: PipelineConfig, todo: list[Stage], log: dict) -
             cells = []
             for key in ("learned", "time_only_baseline", "uvd_baseline"):
                 err = r[key]["mean_boundary_error_frames"]
-                cells.append(
-                    f"<td>{r[key]['right_count_share']:.0%} ({'-' if err is None else f'{err:.1f}'})</td>"
-                )
+                cells.append(f"<td>{r[key]['right_count_share']:.0%} ({'-' if err is None else f'{err:.1f}'})</td>")
             seg_rows.append(f"<tr><td>{html.escape(who)}</td><td>{html.escape(suite)}</td>{''.join(cells)}</tr>")
     seg_blocks = []
     for who in ("demonstrator", "robot"):

@@ -19,6 +19,8 @@ from typing import Protocol
 
 import numpy as np
 
+from ohil.errors import UserError
+
 
 class StreamingPhase(Protocol):
     """What segmentation needs of a phase predictor."""
@@ -52,7 +54,7 @@ def segment(
 ) -> Segmentation:
     """Segment ``frames`` (an iterable of (H, W, 3) uint8) into primitives."""
     if not 0 < eps < 1:
-        raise ValueError(f"eps must be in (0, 1), got {eps}")
+        raise UserError(f"eps must be in (0, 1), got {eps}")
     phases: list[float] = []
     segments: list[tuple[int, int]] = []
     start = 0
@@ -66,7 +68,7 @@ def segment(
             phase_predictor.reset()
     total = len(phases)
     if total == 0:
-        raise ValueError("cannot segment an empty video")
+        raise UserError("cannot segment an empty video")
     if start < total:
         if segments and total - start < min_tail:
             segments[-1] = (segments[-1][0], total)

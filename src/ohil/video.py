@@ -8,6 +8,8 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
+from ohil.errors import UserError
+
 FORMATS = (".gif", ".mp4", ".png")
 VIDEO_INPUTS = (".mp4", ".webm", ".gif", ".avi", ".mov", ".mkv")
 FRAME_INPUTS = (".png", ".jpg", ".jpeg")
@@ -25,10 +27,10 @@ def write_frames(path: str | os.PathLike, frames: np.ndarray, fps: int = 20) -> 
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
-        raise ValueError(f"cannot write {path.name!r}: use one of {FORMATS}")
+        raise UserError(f"cannot write {path.name!r}: use one of {FORMATS}")
     frames = np.asarray(frames, dtype=np.uint8)
     if frames.ndim != 4 or frames.shape[-1] != 3 or len(frames) == 0:
-        raise ValueError(f"frames must be a non-empty (T, H, W, 3) array, got shape {frames.shape}")
+        raise UserError(f"frames must be a non-empty (T, H, W, 3) array, got shape {frames.shape}")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{suffix}")
     if suffix == ".png":
@@ -67,29 +69,35 @@ def fit_frames(frames: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.stack(out)
 
 
+def _decode(path: Path, read):
+    """``read()``, with any decoder failure as one line naming ``path`` (ffmpeg's log trimmed)."""
+    try:
+        return read()
+    except Exception as err:  # noqa: BLE001 - decoders raise many kinds on bad files
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        reason = next((line for line in reversed(lines) if "invalid" in line.lower() or "error" in line.lower()), None)
+        reason = reason or (lines[0] if lines else type(err).__name__)
+        raise UserError(f"{path}: cannot decode it ({reason[:200]}); is the file complete?") from err
+
+
 def read_frames(path: str | os.PathLike) -> np.ndarray:
     """Frames (T, H, W, 3) uint8 of a video file or of a folder of images (sorted by name)."""
     path = Path(path)
     if not path.exists():
-        raise ValueError(f"{path}: no such video or folder")
-    try:
-        if path.is_dir():
-            files = sorted(p for p in path.iterdir() if p.suffix.lower() in FRAME_INPUTS)
-            if not files:
-                raise ValueError(f"{path}: no {FRAME_INPUTS} frames in this folder")
-            frames = [np.asarray(iio.imread(p)) for p in files]
-        elif path.suffix.lower() in VIDEO_INPUTS:
-            frames = list(iio.imiter(path))
-        else:
-            raise ValueError(f"{path}: not a video ({VIDEO_INPUTS}) or a folder of frames")
-    except ValueError:
-        raise
-    except Exception as err:  # noqa: BLE001 - decoders raise many kinds on bad files
-        raise ValueError(f"{path}: cannot decode ({err}); is the file complete?") from err
+        raise UserError(f"{path}: no such video or folder")
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in FRAME_INPUTS)
+        if not files:
+            raise UserError(f"{path}: no {FRAME_INPUTS} frames in this folder")
+        frames = [_decode(p, lambda p=p: np.asarray(iio.imread(p))) for p in files]
+    elif path.suffix.lower() in VIDEO_INPUTS:
+        frames = _decode(path, lambda: list(iio.imiter(path)))
+    else:
+        raise UserError(f"{path}: not a video ({VIDEO_INPUTS}) or a folder of frames")
     frames = [f[..., :3] if f.ndim == 3 else np.repeat(f[..., None], 3, axis=-1) for f in frames]
     if not frames:
-        raise ValueError(f"{path}: the video has no frames")
+        raise UserError(f"{path}: the video has no frames")
     shapes = {f.shape for f in frames}
     if len(shapes) > 1:
-        raise ValueError(f"{path}: frames of different sizes {sorted(shapes)}")
+        raise UserError(f"{path}: frames of different sizes {sorted(shapes)}")
     return np.stack(frames).astype(np.uint8)

@@ -17,6 +17,7 @@ import numpy as np
 
 from ohil.data import store
 from ohil.data.store import DataError
+from ohil.errors import UserError
 
 EMBODIMENTS = ("robot", "demonstrator")
 
@@ -67,6 +68,12 @@ class PrimitiveDataset:
                     int(g.attrs["length"]),
                 )
             self.splits = {s: [n.decode() for n in f["mask"][s][()]] for s in ("train", "valid")}
+            missing = sorted({n for names in self.splits.values() for n in names} - set(self.demos))
+            if missing:
+                raise DataError(
+                    f"{self.path}: mask/train or mask/valid names {len(missing)} demo(s) the file does not hold "
+                    f"(first: {missing[0]}); check it with `ohil data validate` and regenerate it"
+                )
             # A video-only data set (e.g. imported demonstrator videos) has no robot demos:
             # it trains a phase predictor, and DAML refuses it (see ``require_robot``).
             first_robot = next((d for d in self.demos.values() if d.embodiment == "robot"), None)
@@ -171,9 +178,9 @@ class MetaBatchSampler:
         seed: int = 0,
     ):
         if inner_demo not in EMBODIMENTS:
-            raise ValueError(f"inner_demo must be one of {EMBODIMENTS}, got {inner_demo!r}")
+            raise UserError(f"inner_demo must be one of {EMBODIMENTS}, got {inner_demo!r}")
         if frames is None:
-            raise ValueError("MetaBatchSampler needs a frame count; pass frames=N")
+            raise UserError("MetaBatchSampler needs a frame count; pass frames=N")
         self.dataset, self.batch_size, self.inner_demo, self.frames = dataset, batch_size, inner_demo, frames
         tasks = dataset.subtasks(split)
         need_robot = 2 if inner_demo == "robot" else 1
@@ -217,7 +224,7 @@ class PhaseBatchSampler:
         self, dataset: PrimitiveDataset, embodiment: str, batch_size: int, split: str = "train", seed: int = 0
     ):
         if embodiment not in EMBODIMENTS:
-            raise ValueError(f"embodiment must be one of {EMBODIMENTS}, got {embodiment!r}")
+            raise UserError(f"embodiment must be one of {EMBODIMENTS}, got {embodiment!r}")
         self.dataset, self.batch_size = dataset, batch_size
         self.names = dataset.demo_names(split, embodiment)
         if not self.names:

@@ -29,6 +29,7 @@ from tqdm import tqdm
 from ohil.config import EnvConfig, Preset, to_dict
 from ohil.data import store
 from ohil.data.store import DataError
+from ohil.errors import UserError
 from ohil.seeds import derive_seed
 
 SEED_RANGES = {"train": 0, "test": 1, "validation": 2, "compound-test": 3}
@@ -187,11 +188,11 @@ def generate(
     units done now, frames, expert failures, and whether ``out`` was written.
     """
     if num_shards < 1:
-        raise ValueError(f"--num-shards must be at least 1, got {num_shards}")
+        raise UserError(f"--num-shards must be at least 1, got {num_shards}")
     if not 0 <= shard < num_shards:
-        raise ValueError(f"--shard must be in [0, {num_shards}), got {shard}")
+        raise UserError(f"--shard must be in [0, {num_shards}), got {shard}")
     if workers < 1:
-        raise ValueError(f"--workers must be at least 1, got {workers}")
+        raise UserError(f"--workers must be at least 1, got {workers}")
     out = Path(out)
     if out.is_dir():
         raise DataError(f"--out {out} is a directory; give the HDF5 file to write, e.g. {out / 'data.h5'}")

@@ -83,6 +83,12 @@ def validate(path: str | Path) -> dict:
         if kind == "primitives":
             train = {n.decode() for n in f["mask/train"][()]}
             valid = {n.decode() for n in f["mask/valid"][()]}
+            missing = sorted((train | valid) - set(groups))
+            if missing:
+                raise DataError(
+                    f"{path}: mask/train or mask/valid names {len(missing)} demo(s) the file does not hold "
+                    f"(first: {missing[0]}); the file is inconsistent: regenerate it"
+                )
             if train & valid:
                 raise DataError(f"{path}: demos in both mask/train and mask/valid")
             sub = {

@@ -47,6 +47,7 @@ import numpy as np
 
 from ohil.data import store
 from ohil.data.store import DataError
+from ohil.errors import UserError
 from ohil.video import FRAME_INPUTS, VIDEO_INPUTS, fit_frames, read_frames
 
 LEROBOT_VERSION = "v3.0"
@@ -204,16 +205,16 @@ def import_videos(
     from tqdm import tqdm
 
     if embodiment not in ("demonstrator", "robot"):
-        raise ValueError(f"embodiment must be demonstrator or robot, got {embodiment!r}")
+        raise UserError(f"embodiment must be demonstrator or robot, got {embodiment!r}")
     if embodiment == "robot":
-        raise ValueError("videos carry no actions: import robot demonstrations with `ohil import lerobot`")
+        raise UserError("videos carry no actions: import robot demonstrations with `ohil import lerobot`")
     found, skipped = scan_video_tree(root)
     demos = []
     for subtask, path in tqdm(found, desc="import videos", unit="video", disable=not progress):
         try:
             frames = read_frames(path)
             if len(frames) < 2:
-                raise ValueError(f"{path}: only {len(frames)} frame; a demonstration needs at least 2")
+                raise UserError(f"{path}: only {len(frames)} frame; a demonstration needs at least 2")
         except ValueError as err:
             skipped.append((path, str(err)))
             continue
@@ -258,7 +259,7 @@ def _subtask_string(task_json: str, position: int, subtask_id: int | None) -> st
 def episodes_from_store(path: str | os.PathLike, embodiment: str = "robot") -> tuple[list[Episode], dict]:
     """Our primitive or compound demos of ``embodiment`` as LeRobot episodes (and the store's attrs)."""
     if embodiment not in ("robot", "demonstrator"):
-        raise ValueError(f"embodiment must be robot or demonstrator, got {embodiment!r}")
+        raise UserError(f"embodiment must be robot or demonstrator, got {embodiment!r}")
     episodes = []
     with store.open_store(path) as f:
         attrs = {k: store.root_attr(f, k) for k in f.attrs}
@@ -604,13 +605,20 @@ def import_lerobot(
         info = json.loads(info_path.read_text())
     except json.JSONDecodeError as err:
         raise DataError(f"{info_path}: not valid JSON ({err})") from err
+    features = info.get("features") if isinstance(info, dict) else None
+    if not isinstance(features, dict) or not all(isinstance(v, dict) for v in features.values()):
+        raise DataError(
+            f"{info_path}: not a LeRobot info file (expected an object with a 'features' object of objects, got "
+            f"{type(info).__name__}); is this a LeRobot v3 data set?"
+        )
+    if not isinstance(info.get("fps"), (int, float)) or info["fps"] <= 0:
+        raise DataError(f"{info_path}: no positive 'fps' number")
     version = str(info.get("codebase_version", ""))
     if not version.startswith("v3"):
         raise DataError(
             f"{root}: LeRobot codebase_version {version or 'unknown'}; this importer reads v3.x. Convert older "
             "data sets with LeRobot's `convert_dataset_v21_to_v30` first"
         )
-    features = info.get("features", {})
     visual = [k for k, v in features.items() if v.get("dtype") in ("video", "image")]
     if camera is None:
         if not visual:
@@ -627,6 +635,10 @@ def import_lerobot(
         sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")) or _missing(root, "meta/episodes")
     )
     data = _read_table(sorted((root / "data").glob("chunk-*/file-*.parquet")) or _missing(root, "data"))
+    needed = ["episode_index", *(["action", "observation.state"] if embodiment == "robot" else [])]
+    absent = [c for c in needed if c not in data.column_names]
+    if absent:
+        raise DataError(f"{root}/data: the frame tables lack column(s) {absent}; is this a LeRobot v3 data set?")
     tasks = _string_index(root / "meta" / "tasks.parquet", "task") if (root / "meta" / "tasks.parquet").exists() else {}
     sub_path = root / "meta" / "subtasks.parquet"
     subtask_names = _string_index(sub_path, "subtask") if sub_path.exists() else {}

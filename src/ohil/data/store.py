@@ -32,6 +32,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from ohil.errors import UserError
 from ohil.sim.tasks import ObjectSpec, Placement, Primitive, TaskSpec
 
 SCHEMA_VERSION = 1
@@ -39,7 +40,7 @@ KINDS = ("primitives", "compound")
 IMAGE_CHUNK = 8
 
 
-class DataError(ValueError):
+class DataError(UserError):
     """A data file is missing, corrupt or not what the caller needs; the message says which."""
 
 
@@ -122,11 +123,14 @@ def open_store(path: str | os.PathLike, kind: str | None = None) -> h5py.File:
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: no such data set; make one with `ohil generate primitives --out {path}`")
+    if path.is_dir():
+        raise DataError(f"{path}: a folder, not a data set; pass the .h5 file (e.g. {path}/train.h5)")
     try:
         f = h5py.File(path, "r")
     except OSError as err:
+        reason = str(err).splitlines()[0].split("(")[0].strip()  # h5py's first line, without its dump
         raise DataError(
-            f"{path}: not a readable HDF5 file ({err}); it may be truncated: regenerate it "
+            f"{path}: not a readable HDF5 file ({reason}); it may be truncated: regenerate it "
             "(rerunning the same `ohil generate` command resumes)"
         ) from err
     try:

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ohil.errors import UserError
 from ohil.evaluate.rollout import action_names, demo_tensors, open_loop_error, reach_length
 from ohil.seeds import derive_seed
 
@@ -35,9 +36,7 @@ def adaptation_capacity(
 
     learner, ckpt = load_learner(policy_run)
     if learner.kind != "daml":
-        raise ValueError(
-            f"{ckpt['path']}: adaptation capacity needs a DAML learner (inner steps), not {learner.kind!r}"
-        )
+        raise UserError(f"{ckpt['path']}: adaptation capacity needs a DAML learner (inner steps), not {learner.kind!r}")
     env = sim.make(suite, embodiment="robot", **env_options(ckpt, split))
     pairs = []
     for i in range(tasks):

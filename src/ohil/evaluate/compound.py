@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from ohil.compose import BudgetRule, compose, sliding_window
 from ohil.data import store
+from ohil.errors import UserError
 from ohil.evaluate.rollout import StageWatch, demo_from_arrays, matching_env_options, policy_action, wilson
 from ohil.seeds import derive_seed
 
@@ -145,7 +146,7 @@ class _Context:
         """adapt(start, end) -> policy for demo frames [start, end), cached across trials."""
         learner = self.learners[learner_key]
         if learner.needs_actions and demo_kind != "robot":
-            raise ValueError("this policy adapts with BC on actions: evaluate it from --demo robot")
+            raise UserError("this policy adapts with BC on actions: evaluate it from --demo robot")
 
         def adapt(start: int, end: int):
             key = (learner_key, name, demo_kind, start, end)
@@ -275,9 +276,9 @@ def evaluate_compound(
 
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
-        raise ValueError(f"unknown method(s) {unknown}; choose from {list(METHODS)}")
+        raise UserError(f"unknown method(s) {unknown}; choose from {list(METHODS)}")
     if "lstm" in methods and not models.lstm:
-        raise ValueError("--methods lstm needs --lstm-policy (a run of `ohil train lstm`)")
+        raise UserError("--methods lstm needs --lstm-policy (a run of `ohil train lstm`)")
     with store.open_store(data, kind="compound") as f:
         names = sorted(f["data"])[:tasks]
         suite = str(f["data"][names[0]].attrs["suite"])
@@ -328,7 +329,7 @@ def choose_window(
         split = str(store.root_attr(f, "texture_split"))
         names = sorted(f["data"])[:tasks]
     if split == "test":
-        raise ValueError(f"{validation}: held-out (test) textures; choose the window on a --split validation set")
+        raise UserError(f"{validation}: held-out (test) textures; choose the window on a --split validation set")
     items = []
     for w in windows:
         s = dataclasses.replace(settings, window=w, seed=settings.seed + 1)

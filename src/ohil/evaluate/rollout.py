@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ohil.errors import UserError
 from ohil.models.images import images_to_tensor
 
 ENV_KEYS = ("image_size", "camera", "frame_skip", "action_scale")
@@ -21,13 +22,13 @@ def matching_env_options(data_env: dict, models: dict[str, dict | None], where: 
     camera, image size and control; a one-line ValueError names the first difference."""
     for name, env in models.items():
         if env is None:
-            raise ValueError(
+            raise UserError(
                 f"{name} records no env config (trained before runs recorded their data's camera); retrain it"
             )
         for key in ENV_KEYS:
             a, b = _norm(env.get(key)), _norm(data_env.get(key))
             if a != b:
-                raise ValueError(
+                raise UserError(
                     f"{name} was trained with {key} = {a} but {where} was made with {key} = {b}; evaluate it on "
                     "data made with the same preset and camera (or retrain it on such data)"
                 )

@@ -13,6 +13,7 @@ import torch
 
 from ohil.data import store
 from ohil.data.store import DataError
+from ohil.errors import UserError
 from ohil.segment import Segmentation, segment
 
 EPS_GRID = (0.01, 0.02, 0.03, 0.05, 0.08, 0.12)
@@ -311,16 +312,16 @@ def calibrate_phase(run: str | Path, validation: list[Path]) -> dict:
     """Choose a phase predictor's eps on validation compound videos of its embodiment and
     store it in its checkpoint (``config.calibration``), which ``ohil segment`` and
     ``ohil evaluate compound`` then use by default."""
+    from ohil.checkpoints import atomic_save, load_checkpoint
     from ohil.models.phase import load_phase_predictor
     from ohil.provenance import provenance
-    from ohil.train.loop import _atomic_save, load_checkpoint
 
     predictor = load_phase_predictor(run)
     videos = load_compound_videos(validation, predictor.embodiment, predictor.config.image_size)
     for path in validation:
         with store.open_store(path, kind="compound") as f:
             if str(store.root_attr(f, "texture_split")) == "test":
-                raise ValueError(f"{path}: held-out (test) textures; calibrate on a --split validation store")
+                raise UserError(f"{path}: held-out (test) textures; calibrate on a --split validation store")
     if not videos:
         raise DataError(f"{validation}: no compound videos to calibrate on")
     chosen, rows = choose(phase_segmenter(predictor), EPS_ROWS, videos)
@@ -335,7 +336,7 @@ def calibrate_phase(run: str | Path, validation: list[Path]) -> dict:
         "videos": len(videos),
         "git_rev": provenance(None)["git_rev"],
     }
-    _atomic_save(ckpt, path)
+    atomic_save(ckpt, path)
     summary = {"checkpoint": str(path), "videos": len(videos), **best, "calibration": ckpt["config"]["calibration"]}
     if Path(run).is_dir():
         from ohil.config import save_json
@@ -360,7 +361,7 @@ def evaluate_segmentation(
     for embodiment, run in runs.items():
         predictor = load_phase_predictor(run)
         if predictor.embodiment != embodiment:
-            raise ValueError(f"{run} is a {predictor.embodiment} phase predictor, not a {embodiment} one")
+            raise UserError(f"{run} is a {predictor.embodiment} phase predictor, not a {embodiment} one")
         memo = FeatureMemo(predictor)
         methods = {
             "learned": (phase_segmenter(predictor, memo), EPS_ROWS),

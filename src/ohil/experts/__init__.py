@@ -73,7 +73,6 @@ class Expert:
             self.plan = self._new_plan()
         action, phase, stage = self.plan.act(self.env.hand_target())
         step = ExpertStep(self.primitive, phase, stage)
-        self.env.expert_phase = phase  # reported by the env as info["phase"] for this step
         if self.plan.done:
             self.primitive += 1
             self.plan = None

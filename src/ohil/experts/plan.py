@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ohil.errors import UserError
+
 RAMP = 0.25
 """Fraction of a move spent accelerating (and again decelerating)."""
 
@@ -50,7 +52,7 @@ class Plan:
 
     def __init__(self, stages: list[Stage], action_scale: float, noise: np.ndarray | None = None):
         if not stages:
-            raise ValueError("a plan needs at least one stage")
+            raise UserError("a plan needs at least one stage")
         self.stages = stages
         self.action_scale = action_scale
         self.length = sum(s.steps for s in stages)

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ohil.errors import UserError
+
 ROBOT_PACE = (0.6, 1.0)
 """Range of the robot's per-demonstration pace factor (on peak speeds 0.95 and 0.6)."""
 
@@ -70,4 +72,4 @@ def sample_style(embodiment: str, rng: np.random.Generator) -> Style:
             noise=0.0025,
             jitter=0.2,
         )
-    raise ValueError(f"unknown embodiment {embodiment!r}; choose from ('robot', 'demonstrator')")
+    raise UserError(f"unknown embodiment {embodiment!r}; choose from ('robot', 'demonstrator')")

@@ -72,7 +72,7 @@ def _ensure_registered() -> None:
 
 def load_learner(path):
     """A trained learner from a run folder or checkpoint, in eval mode, with its checkpoint."""
-    from ohil.train.loop import CheckpointError, load_checkpoint, load_weights
+    from ohil.checkpoints import CheckpointError, load_checkpoint, load_weights
 
     _ensure_registered()
     ckpt = load_checkpoint(path)
@@ -91,7 +91,7 @@ def load_learner(path):
 
 def env_config_of(ckpt: dict) -> dict:
     """The env config a checkpoint's training data was made with (never the defaults)."""
-    from ohil.train.loop import CheckpointError
+    from ohil.checkpoints import CheckpointError
 
     env = ckpt["config"]["task"].get("env_config")
     if env is None:

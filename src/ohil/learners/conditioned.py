@@ -23,6 +23,7 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
+from ohil.errors import UserError
 from ohil.learners import Params, register
 from ohil.meta.adapt import bc_loss
 from ohil.models.policy import DAMLPolicy, PolicyConfig
@@ -72,9 +73,7 @@ class ConditionedConfig:
         if isinstance(self.policy, dict):
             self.policy = PolicyConfig(**self.policy)
         if self.policy.context_dim != DESCRIPTOR_DIM:
-            raise ValueError(
-                f"the conditioned policy needs context_dim {DESCRIPTOR_DIM}, got {self.policy.context_dim}"
-            )
+            raise UserError(f"the conditioned policy needs context_dim {DESCRIPTOR_DIM}, got {self.policy.context_dim}")
 
 
 class ConditionedPolicy(nn.Module):
@@ -107,7 +106,7 @@ class ConditionedPolicy(nn.Module):
     # -- the learner contract: "adapting" is being told the demo's task.
     def adapt_to(self, demo=None, task=None) -> Params:
         if task is None:
-            raise ValueError("the conditioned policy is told the task: pass the demo's task spec")
+            raise UserError("the conditioned policy is told the task: pass the demo's task spec")
         params = dict(self.policy.named_parameters())
         params["context"] = torch.as_tensor(task_descriptor(task))
         return params

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from ohil.errors import UserError
 from ohil.learners import Params, register
 
 PRIVILEGED_DIM = 8
@@ -43,7 +44,7 @@ class OracleConfig:
 
     def __post_init__(self) -> None:
         if min(self.state_dim, self.privileged_dim, self.action_dim, self.hidden, self.layers) < 1:
-            raise ValueError("oracle sizes must be positive")
+            raise UserError("oracle sizes must be positive")
         if self.action_scale is not None:
             self.action_scale = tuple(float(v) for v in self.action_scale)
 
@@ -93,7 +94,7 @@ class OracleStatePolicy(nn.Module):
     @torch.no_grad()
     def act(self, params: Params, image, state: torch.Tensor, privileged=None) -> torch.Tensor:
         if privileged is None:
-            raise ValueError("the oracle-state policy reads the privileged state; pass it")
+            raise UserError("the oracle-state policy reads the privileged state; pass it")
         return self(state, torch.as_tensor(privileged).reshape(len(state), -1)).clamp(-1.0, 1.0)
 
 

@@ -17,6 +17,7 @@ from torch.func import functional_call
 from torch.nn import functional as F
 
 from ohil.config import POSE_TARGETS
+from ohil.errors import UserError
 from ohil.models.policy import AdaptationLoss, DAMLPolicy
 
 Params = dict[str, torch.Tensor]
@@ -45,9 +46,9 @@ class AdaptConfig:
         if self.only is not None:
             self.only = tuple(self.only)
         if self.steps < 0 or self.alpha < 0 or self.clip < 0:
-            raise ValueError("steps, alpha and clip must be non-negative")
+            raise UserError("steps, alpha and clip must be non-negative")
         if self.learn_alpha and self.alpha <= 0:
-            raise ValueError("learn_alpha starts from alpha, which must then be positive")
+            raise UserError("learn_alpha starts from alpha, which must then be positive")
 
 
 @dataclass
@@ -65,7 +66,7 @@ def adaptation_objective(
     """L_psi(theta, d): the learned loss of the inner pass (or BC with ``kind == "bc"``)."""
     if loss.config.kind == "bc":
         if demo.actions is None:
-            raise ValueError("the bc adaptation loss needs a robot demo with actions; use linear or temporal")
+            raise UserError("the bc adaptation loss needs a robot demo with actions; use linear or temporal")
         out, _ = functional_call(policy, params, (demo.images, demo.states))
         return bc_loss(policy, out, demo.actions)
     hidden, action, pose = functional_call(policy, params, (demo.images, None), {"inner": True})
@@ -156,7 +157,7 @@ def pose_targets(demo: Demo, dim: int, kind: str = "final") -> torch.Tensor:
     if kind == "final":
         return states[-1:].expand_as(states)
     if kind != "subgoal":
-        raise ValueError(f"unknown pose target {kind!r}; choose from {POSE_TARGETS}")
+        raise UserError(f"unknown pose target {kind!r}; choose from {POSE_TARGETS}")
     t = len(states)
     events = gripper_events(demo.actions)
     events = torch.cat([events, events.new_tensor([t - 1])])

@@ -15,6 +15,7 @@ from torch import nn
 from torch.func import functional_call
 
 from ohil.config import POSE_TARGETS
+from ohil.errors import UserError
 from ohil.meta.adapt import AdaptConfig, Demo, Params, adapt, meta_objective
 from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig
 
@@ -34,7 +35,7 @@ class MetaLearnerConfig:
 
     def __post_init__(self) -> None:
         if self.pose_target not in POSE_TARGETS:
-            raise ValueError(f"unknown pose_target {self.pose_target!r}; choose from {POSE_TARGETS}")
+            raise UserError(f"unknown pose_target {self.pose_target!r}; choose from {POSE_TARGETS}")
 
 
 class MetaLearner(nn.Module):

@@ -6,12 +6,14 @@ import numpy as np
 import torch
 from torch import nn
 
+from ohil.errors import UserError
+
 
 def images_to_tensor(images) -> torch.Tensor:
     """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [0, 1]."""
     x = torch.as_tensor(images)
     if x.dtype != torch.uint8 or x.shape[-1] != 3:
-        raise ValueError(f"images must be uint8 (..., H, W, 3), got {tuple(x.shape)} {x.dtype}")
+        raise UserError(f"images must be uint8 (..., H, W, 3), got {tuple(x.shape)} {x.dtype}")
     return x.movedim(-1, -3).float().div_(255.0)
 
 

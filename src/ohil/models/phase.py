@@ -24,6 +24,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ohil.errors import UserError
 from ohil.models.images import images_to_tensor
 
 DEFAULT_EPS = 0.03
@@ -64,22 +65,23 @@ class PhaseNetConfig:
     """``phase``: a linear head regressing t/T (the paper's). ``remaining``: a second head
     predicts the frames left, r (clipped at ``remaining_clip``), and the phase is
     t / (t + r) with t the frames since the last reset: it reaches 1 exactly when the
-    network says nothing is left, where a regressed t/T saturates below it."""
+    network says nothing is left, where a regressed t/T saturates below it. Where r is at
+    its clip (far from the end) the regressed phase p gives r = t (1 - p) / p instead."""
     remaining_clip: int = 16
     """Frames-left targets are clipped here (``remaining`` output)."""
 
     def __post_init__(self) -> None:
         if self.dropout_placement not in ("features", "every-conv"):
-            raise ValueError(f"dropout_placement must be features or every-conv, got {self.dropout_placement!r}")
+            raise UserError(f"dropout_placement must be features or every-conv, got {self.dropout_placement!r}")
         if self.encoder not in ENCODERS:
-            raise ValueError(f"unknown phase encoder {self.encoder!r}; choose from {ENCODERS}")
+            raise UserError(f"unknown phase encoder {self.encoder!r}; choose from {ENCODERS}")
         if self.output not in OUTPUTS:
-            raise ValueError(f"unknown phase output {self.output!r}; choose from {OUTPUTS}")
+            raise UserError(f"unknown phase output {self.output!r}; choose from {OUTPUTS}")
         self.image_size = tuple(int(s) for s in self.image_size)
         if min(self.conv_layers, self.channels, self.hidden, self.feature_dim, self.remaining_clip) < 1:
-            raise ValueError("conv_layers, channels, hidden, feature_dim and remaining_clip must be positive")
+            raise UserError("conv_layers, channels, hidden, feature_dim and remaining_clip must be positive")
         if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+            raise UserError(f"dropout must be in [0, 1), got {self.dropout}")
 
 
 class SmallBody(nn.Module):
@@ -142,7 +144,7 @@ class PhasePredictor(nn.Module):
     def _check(self, x: torch.Tensor) -> None:
         if tuple(x.shape[-2:]) != self.config.image_size:
             h, w = self.config.image_size
-            raise ValueError(f"frames are {x.shape[-2]}x{x.shape[-1]} but this phase predictor was built for {h}x{w}")
+            raise UserError(f"frames are {x.shape[-2]}x{x.shape[-1]} but this phase predictor was built for {h}x{w}")
 
     def encode(self, frames: torch.Tensor) -> torch.Tensor:
         """(B, T, 3, H, W) float -> (B, T, features): per-frame, no memory of other frames."""
@@ -159,8 +161,13 @@ class PhasePredictor(nn.Module):
         """Phases from raw head outputs; ``t`` (broadcastable) counts frames since the reset, from 1."""
         if self.config.output == "phase":
             return raw[..., 0]
-        left = self.config.remaining_clip * raw[..., 1].clamp_min(0.0)
-        return t / (t + left)
+        clip = self.config.remaining_clip
+        left = clip * raw[..., 1].clamp_min(0.0)
+        # Far from the end the frames-left head only says "at least clip"; there the
+        # regressed phase p says how many: t (1 - p) / p.
+        p = raw[..., 0].clamp(1e-3, 1.0)
+        far = torch.maximum(left, t * (1 - p) / p)
+        return t / (t + torch.where(left >= clip - 1, far, left))
 
     def forward(self, x: torch.Tensor, state=None, raw: bool = False) -> torch.Tensor:
         """Phases (B, T) of every prefix of ``x``: frames (B, T, 3, H, W) or per-frame
@@ -203,17 +210,24 @@ class PhasePredictor(nn.Module):
         VGG-16's first layer is 64 filters of 3x3 on RGB, as here. Weights are read with
         ``torch.load`` alone (no torchvision, no download).
         """
-        state = torch.load(path, map_location="cpu", weights_only=True)
-        if isinstance(state, dict) and "state_dict" in state:
+        if self.config.encoder != "paper":
+            raise UserError("--vgg16 initialises the paper's encoder (64 filters of 3x3); this one is --encoder small")
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError as err:
+            raise UserError(f"{path}: no such file (a VGG-16 state dict saved with torch.save)") from err
+        except Exception as err:  # noqa: BLE001 - torch raises many kinds on a file that is not a checkpoint
+            raise UserError(f"{path}: not a torch state dict ({type(err).__name__}); pass a VGG-16 .pth file") from err
+        if not isinstance(state, dict):
+            raise UserError(f"{path}: holds a {type(state).__name__}, not a VGG-16 state dict")
+        if "state_dict" in state:
             state = state["state_dict"]
         weight, bias = state.get("features.0.weight"), state.get("features.0.bias")
-        if self.config.encoder != "paper":
-            raise ValueError("--vgg16 initialises the paper's encoder (64 filters of 3x3); this one is --encoder small")
         conv = self.encoder[0]
         if weight is None or bias is None:
-            raise ValueError(f"{path}: no features.0.weight / features.0.bias; is it a VGG-16 state dict?")
+            raise UserError(f"{path}: no features.0.weight / features.0.bias; is it a VGG-16 state dict?")
         if tuple(weight.shape) != tuple(conv.weight.shape) or tuple(bias.shape) != tuple(conv.bias.shape):
-            raise ValueError(
+            raise UserError(
                 f"{path}: features.0.weight has shape {tuple(weight.shape)}, expected {tuple(conv.weight.shape)} "
                 "(VGG-16's first layer is 64 x 3 x 3 x 3)"
             )
@@ -224,16 +238,24 @@ class PhasePredictor(nn.Module):
 
 def load_phase_predictor(path: str | Path) -> PhasePredictor:
     """A trained phase predictor from a checkpoint file or run folder, in eval mode."""
-    from ohil.train.loop import load_checkpoint, load_weights
+    from ohil.checkpoints import CheckpointError, load_checkpoint, load_weights
 
     ckpt = load_checkpoint(path, kind=PhasePredictor.kind)
-    model = PhasePredictor(PhaseNetConfig(**ckpt["config"]["task"]["net"]))
+    try:
+        task = ckpt["config"]["task"]
+        model = PhasePredictor(PhaseNetConfig(**task["net"]))
+        embodiment, mean_length = task["embodiment"], float(task["mean_train_length"])
+    except (KeyError, TypeError) as err:
+        raise CheckpointError(
+            f"{ckpt['path']}: a phase-predictor checkpoint without its training config ({err!r} missing or "
+            "malformed); retrain it with `ohil train phase`"
+        ) from err
     load_weights(model, ckpt)
     model.eval()
     model.checkpoint_path = ckpt["path"]
-    model.embodiment = ckpt["config"]["task"]["embodiment"]
-    model.env_config = ckpt["config"]["task"].get("env_config")
-    model.mean_train_length = float(ckpt["config"]["task"]["mean_train_length"])
+    model.embodiment = embodiment
+    model.env_config = task.get("env_config")
+    model.mean_train_length = mean_length
     # The threshold chosen on validation videos (``ohil train phase --calibrate``), else the paper's.
     model.calibration = ckpt["config"].get("calibration")
     model.eps = float(model.calibration["eps"]) if model.calibration else DEFAULT_EPS

@@ -22,6 +22,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ohil.errors import UserError
+
 
 @dataclass
 class PolicyConfig:
@@ -71,28 +73,28 @@ class PolicyConfig:
             self.strides = (2,) * self.conv_layers
         self.strides = tuple(int(s) for s in self.strides)
         if len(self.strides) != self.conv_layers or min(self.strides) < 1:
-            raise ValueError(
+            raise UserError(
                 f"strides must give one positive stride per conv layer ({self.conv_layers}), got {self.strides}"
             )
         if self.context_entry not in ("input", "film"):
-            raise ValueError(f"unknown context_entry {self.context_entry!r}; choose input or film")
+            raise UserError(f"unknown context_entry {self.context_entry!r}; choose input or film")
         if self.context_param and not self.context_dim:
-            raise ValueError("context_param needs context_dim > 0")
+            raise UserError("context_param needs context_dim > 0")
         if self.context_dim < 0 or (self.context_dim and self.bias_channels < 1):
-            raise ValueError("context_dim must be non-negative and needs bias_channels >= 1 to enter through")
+            raise UserError("context_dim must be non-negative and needs bias_channels >= 1 to enter through")
         if min(self.action_dim, self.state_dim, self.filters, self.conv_layers, self.hidden, self.fc_layers) < 1:
-            raise ValueError("policy sizes must be positive")
+            raise UserError("policy sizes must be positive")
         if self.action_bins == 1 or self.action_bins < 0:
-            raise ValueError("action_bins must be 0 (continuous) or at least 2")
+            raise UserError("action_bins must be 0 (continuous) or at least 2")
         if self.action_scale is not None:
             self.action_scale = tuple(float(s) for s in self.action_scale)
             if len(self.action_scale) != self.action_dim or min(self.action_scale) <= 0:
-                raise ValueError(
+                raise UserError(
                     f"action_scale must give one positive scale per action dimension ({self.action_dim}), "
                     f"got {self.action_scale}"
                 )
             if self.action_bins:
-                raise ValueError("action_scale applies to continuous actions; binned actions use cross-entropy")
+                raise UserError("action_scale applies to continuous actions; binned actions use cross-entropy")
 
 
 def spatial_soft_argmax(features: torch.Tensor) -> torch.Tensor:
@@ -152,14 +154,14 @@ class DAMLPolicy(nn.Module):
         """
         n, _, h, w = images.shape
         if (h, w) != self.config.image_size:
-            raise ValueError(f"images are {h}x{w} but the policy was built for {self.config.image_size}")
+            raise UserError(f"images are {h}x{w} but the policy was built for {self.config.image_size}")
         channels = self.image_bias[None, :, 0, 0].expand(n, -1)
         film = None
         if self.config.context_dim:
             if context is None and self.config.context_param:
                 context = self.context
             if context is None:
-                raise ValueError("this policy is conditioned: pass its context vector")
+                raise UserError("this policy is conditioned: pass its context vector")
             if self.config.context_entry == "input":
                 channels = channels + self.context_in(context.expand(n, -1))
             else:
@@ -217,7 +219,7 @@ class AdaptationLossConfig:
 
     def __post_init__(self) -> None:
         if self.kind not in ("linear", "temporal", "bc"):
-            raise ValueError(f"unknown adaptation loss {self.kind!r}; choose linear, temporal or bc")
+            raise UserError(f"unknown adaptation loss {self.kind!r}; choose linear, temporal or bc")
 
 
 class AdaptationLoss(nn.Module):

@@ -17,6 +17,7 @@ import json  # noqa: E402
 from functools import partial  # noqa: E402
 
 from ohil.config import EnvConfig  # noqa: E402
+from ohil.errors import UserError  # noqa: E402
 from ohil.sim import tasks  # noqa: E402
 from ohil.sim.env import TabletopEnv, TaskSampler  # noqa: E402
 
@@ -38,12 +39,12 @@ COMPOUND_ENVS = tuple(n for n in ENVS if n not in PRIMITIVE_ENVS)
 def make(name: str, render_mode: str | None = "rgb_array", **options) -> TabletopEnv:
     """Make the env ``name`` (a key of :data:`ENVS`) with :class:`EnvConfig` fields as options."""
     if name not in ENVS:
-        raise ValueError(f"unknown env {name!r}; choose from {sorted(ENVS)}")
+        raise UserError(f"unknown env {name!r}; choose from {sorted(ENVS)}")
     try:
         config = EnvConfig(**options)
     except TypeError as err:
         fields = sorted(EnvConfig.__dataclass_fields__)
-        raise ValueError(f"bad option for env {name!r}: {err}; options are {fields}") from err
+        raise UserError(f"bad option for env {name!r}: {err}; options are {fields}") from err
     return TabletopEnv(ENVS[name], config, render_mode=render_mode)
 
 

@@ -23,6 +23,7 @@ import mujoco
 import numpy as np
 
 from ohil.config import EnvConfig
+from ohil.errors import UserError
 from ohil.sim import scene, tasks
 from ohil.sim.rendering import make_renderer
 from ohil.sim.tasks import Placement, TaskSpec
@@ -49,7 +50,7 @@ class TabletopEnv(gym.Env):
     def __init__(self, sampler: TaskSampler, config: EnvConfig | None = None, render_mode: str | None = "rgb_array"):
         self.config = config or EnvConfig()
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode {render_mode!r} is not supported; use 'rgb_array'")
+            raise UserError(f"render_mode {render_mode!r} is not supported; use 'rgb_array'")
         self.render_mode = render_mode
         self._sampler = sampler
         self.model = scene.build_model()
@@ -89,8 +90,6 @@ class TabletopEnv(gym.Env):
         self._done_primitives = 0
         self._steps = 0
         self.max_steps = 0
-        self.expert_phase: float | None = None
-        """Set by the scripted expert for the step it chose; reported once as ``info["phase"]``."""
 
     # ----------------------------------------------------------------- set-up
     def _settle_home(self) -> np.ndarray:
@@ -167,9 +166,7 @@ class TabletopEnv(gym.Env):
         self._done_primitives = 0
         self._steps = 0
         self.max_steps = self.config.max_steps_per_primitive * len(self.task.primitives)
-        info = self._info()
-        info["phase"] = None
-        return self._observation(), info
+        return self._observation(), self._info()
 
     def _place(self, task: TaskSpec, p: Placement) -> None:
         m, d = self.model, self.data
@@ -212,11 +209,11 @@ class TabletopEnv(gym.Env):
         """One control step; ``render=False`` skips the image (it comes back black)."""
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (4,):
-            raise ValueError(f"action must have shape (4,) = (dx, dy, dz, gripper), got {action.shape}")
+            raise UserError(f"action must have shape (4,) = (dx, dy, dz, gripper), got {action.shape}")
         if self.task is None:
             raise RuntimeError("call reset() before step()")
         if not np.all(np.isfinite(action)):
-            raise ValueError(f"action has non-finite values: {action}")
+            raise UserError(f"action has non-finite values: {action}")
         a = np.clip(action, -1.0, 1.0)
         d = self.data
         d.mocap_pos[self._mocap] = np.clip(
@@ -229,7 +226,6 @@ class TabletopEnv(gym.Env):
         unstable = not np.all(np.isfinite(d.qpos))
         info = self._info()
         info["unstable"] = unstable
-        info["phase"], self.expert_phase = self.expert_phase, None
         truncated = unstable or self._steps >= self.max_steps
         obs = self._observation() if render and not unstable else self._blank_observation(keep_state=not unstable)
         return obs, float(info["success"]), False, truncated, info

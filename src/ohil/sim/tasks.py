@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ohil.errors import UserError
 from ohil.sim import scene
 from ohil.sim.textures import split_ids
 
@@ -48,7 +49,7 @@ class ObjectSpec:
 
     def __post_init__(self) -> None:
         if self.shape not in SHAPES:
-            raise ValueError(f"unknown object shape {self.shape!r}; choose from {SHAPES}")
+            raise UserError(f"unknown object shape {self.shape!r}; choose from {SHAPES}")
 
 
 @dataclass(frozen=True)
@@ -62,11 +63,11 @@ class Primitive:
 
     def __post_init__(self) -> None:
         if self.kind not in PRIMITIVE_KINDS:
-            raise ValueError(f"unknown primitive {self.kind!r}; choose from {PRIMITIVE_KINDS}")
+            raise UserError(f"unknown primitive {self.kind!r}; choose from {PRIMITIVE_KINDS}")
         if self.receptacle not in RECEPTACLES:
-            raise ValueError(f"unknown receptacle {self.receptacle!r}; choose from {RECEPTACLES}")
+            raise UserError(f"unknown receptacle {self.receptacle!r}; choose from {RECEPTACLES}")
         if (self.kind == "pick-place") != (self.obj is not None):
-            raise ValueError("a pick-place primitive names an object; a push names none")
+            raise UserError("a pick-place primitive names an object; a push names none")
 
 
 @dataclass(frozen=True)
@@ -89,14 +90,14 @@ class TaskSpec:
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
-            raise ValueError(f"unknown layout {self.layout!r}; choose from {LAYOUTS}")
+            raise UserError(f"unknown layout {self.layout!r}; choose from {LAYOUTS}")
         if not 1 <= len(self.objects) <= scene.MAX_OBJECTS:
-            raise ValueError(f"a task has 1 to {scene.MAX_OBJECTS} objects, not {len(self.objects)}")
+            raise UserError(f"a task has 1 to {scene.MAX_OBJECTS} objects, not {len(self.objects)}")
         for p in self.primitives:
             if p.obj is not None and not 0 <= p.obj < len(self.objects):
-                raise ValueError(f"primitive names object {p.obj}, but the task has {len(self.objects)}")
+                raise UserError(f"primitive names object {p.obj}, but the task has {len(self.objects)}")
             if (p.receptacle == "bin") != (self.layout == "bin"):
-                raise ValueError(f"receptacle {p.receptacle!r} is not part of the {self.layout!r} layout")
+                raise UserError(f"receptacle {p.receptacle!r} is not part of the {self.layout!r} layout")
 
     @property
     def holder(self) -> str:

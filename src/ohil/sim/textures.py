@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ohil.errors import UserError
+
 VARIANTS_PER_FAMILY = 150
 TEXTURE_SIZE = 32
 SPLIT_FILE = Path(__file__).with_name("texture_split.json")
@@ -283,7 +285,7 @@ def family_of(texture_id: int) -> int:
 
 def check_texture_id(texture_id: int) -> int:
     if not 0 <= int(texture_id) < NUM_TEXTURES:
-        raise ValueError(f"texture id {texture_id} is outside [0, {NUM_TEXTURES}); ids come from the bank")
+        raise UserError(f"texture id {texture_id} is outside [0, {NUM_TEXTURES}); ids come from the bank")
     return int(texture_id)
 
 

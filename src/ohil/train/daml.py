@@ -10,6 +10,7 @@ import torch
 
 from ohil.config import DAMLConfig, to_dict
 from ohil.data.dataset import MetaBatchSampler, PrimitiveDataset
+from ohil.errors import UserError
 from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy, task_descriptor
 from ohil.meta.adapt import AdaptConfig, Demo
 from ohil.meta.learner import MetaLearner, MetaLearnerConfig
@@ -103,7 +104,7 @@ class DAMLTrainable:
 
     def __init__(self, dataset: PrimitiveDataset, inner_demo: str, cfg: DAMLConfig, seed: int, val_batches: int = 4):
         if cfg.inner_loss == "bc" and inner_demo != "robot":
-            raise ValueError("--inner-loss bc needs --inner-demo robot (demonstrator videos have no actions)")
+            raise UserError("--inner-loss bc needs --inner-demo robot (demonstrator videos have no actions)")
         dataset.require_robot()
         self.dataset, self.inner_demo, self.cfg, self.seed = dataset, inner_demo, cfg, seed
         torch.manual_seed(seed)

@@ -33,15 +33,13 @@ import torch.distributed as dist
 from torch import nn
 from tqdm import tqdm
 
+from ohil.checkpoints import CheckpointError, atomic_save, load_checkpoint, load_weights  # noqa: F401 - re-exported
 from ohil.config import atomic_write_text, save_json, to_dict
+from ohil.errors import UserError
 
 
 class TrainingDiverged(RuntimeError):
     """The loss became non-finite or exploded; the last good checkpoint is kept."""
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is missing, corrupt, or of another kind of model."""
 
 
 @dataclass
@@ -65,9 +63,9 @@ class LoopConfig:
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.eval_every < 1 or self.keep_last < 1:
-            raise ValueError("steps, eval_every and keep_last must be at least 1")
+            raise UserError("steps, eval_every and keep_last must be at least 1")
         if self.lr <= 0:
-            raise ValueError(f"lr must be positive, got {self.lr}")
+            raise UserError(f"lr must be positive, got {self.lr}")
 
 
 class Trainable(Protocol):
@@ -126,45 +124,9 @@ def shard_batch(batch: dict[str, Any], rank: int, world: int) -> dict[str, Any]:
     for k, v in batch.items():
         n = len(v)
         if n % world:
-            raise ValueError(f"batch size {n} does not split over {world} processes")
+            raise UserError(f"batch size {n} does not split over {world} processes")
         out[k] = v[rank * n // world : (rank + 1) * n // world]
     return out
-
-
-def _atomic_save(obj: dict, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
-    """Load a checkpoint (a file, or a run folder's ``best.pt`` / ``last.pt``), checking its kind."""
-    path = Path(path)
-    if path.is_dir():
-        path = next((p for p in (path / "best.pt", path / "last.pt") if p.exists()), path / "best.pt")
-    if not path.exists():
-        raise CheckpointError(f"{path}: no checkpoint; train one first (e.g. `ohil train phase --out RUN_DIR`)")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # noqa: BLE001 - torch raises many kinds on a bad file
-        raise CheckpointError(f"{path}: not a readable checkpoint ({err}); it may be truncated") from err
-    if not isinstance(ckpt, dict) or "kind" not in ckpt or "model" not in ckpt:
-        raise CheckpointError(f"{path}: not an ohil checkpoint")
-    if kind is not None and ckpt["kind"] != kind:
-        raise CheckpointError(f"{path}: a {ckpt['kind']!r} checkpoint, but a {kind!r} one is needed")
-    ckpt["path"] = str(path)
-    return ckpt
-
-
-def load_weights(model: nn.Module, ckpt: dict) -> None:
-    """Load a checkpoint's weights, with a clear error if they do not fit this model."""
-    try:
-        model.load_state_dict(ckpt["model"])
-    except RuntimeError as err:
-        raise CheckpointError(
-            f"{ckpt.get('path', 'checkpoint')}: its weights do not fit this version's {ckpt['kind']} "
-            f"({str(err).splitlines()[0]}); retrain it with this version of ohil"
-        ) from err
 
 
 def _rng_state() -> dict:
@@ -182,6 +144,16 @@ def kill_point(name: str, step: int | None = None) -> None:
     want = os.environ.get("OHIL_TEST_KILL_AT")
     if want and want in (name, f"{name}:{step}"):
         os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _non_finite_inputs(batch: dict[str, Any]) -> list[str]:
+    """Names of the batch's floating arrays that hold NaN or infinite values."""
+    bad = []
+    for k, v in batch.items():
+        arr = v.numpy() if isinstance(v, torch.Tensor) else v
+        if isinstance(arr, np.ndarray) and np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
+            bad.append(k)
+    return bad
 
 
 def _truncate_log(path: Path, step: int) -> None:
@@ -261,14 +233,14 @@ def train(
         }
         periodic = out / "checkpoints" / f"step_{step:07d}.pt"
         periodic.parent.mkdir(exist_ok=True)
-        _atomic_save(state, periodic)
+        atomic_save(state, periodic)
         for old in sorted(periodic.parent.glob("step_*.pt"))[: -loop.keep_last]:
             old.unlink()
         if val is not None and val < best:
             best = val
             state["best_val"] = best
-            _atomic_save(state, out / "best.pt")
-        _atomic_save(state, last)
+            atomic_save(state, out / "best.pt")
+        atomic_save(state, last)
 
     started = time.monotonic()
     step = start_step
@@ -284,6 +256,13 @@ def train(
             first_loss = value
         if not math.isfinite(value) or value > loop.explode_factor * max(first_loss, 1e-8):
             good = f"{last} (step {history[-1]['step']})" if history and last.exists() else "none yet"
+            bad = _non_finite_inputs(batch)
+            if bad:
+                raise TrainingDiverged(
+                    f"loss became {value:.4g} at step {step}: the batch itself holds NaN or infinite values in "
+                    f"{', '.join(bad)}; the data is corrupt, not the learning rate: check it with `ohil data validate` "
+                    f"and regenerate or re-import it (last good checkpoint: {good})"
+                )
             raise TrainingDiverged(
                 f"loss became {value:.4g} at step {step} (first loss {first_loss:.4g}); last good checkpoint: {good}. "
                 "Lower the learning rate (or check the data) and rerun with --resume"

@@ -9,7 +9,8 @@ Two paths, chosen by the network's ``encoder`` and ``PhaseTrainConfig.body_steps
   (:class:`FeatureCache`, kept in the run folder and refused for another body), and the
   LSTM and heads train on whole demos of cached features in minutes.
 
-Both score validation demos the same way (``val_loss``: MSE of the streamed phase to t/T;
+Both score validation demos the same way (``val_loss``: the training objective, which
+chooses ``best.pt``; ``val_phase_mse``: MSE of the streamed phase to t/T;
 ``val_end_error_frames``: how far from a demo's last frame its phase first passes 1 - 0.03).
 """
 
@@ -27,6 +28,7 @@ from torch import nn
 
 from ohil.config import to_dict
 from ohil.data.dataset import PhaseBatchSampler, PrimitiveDataset
+from ohil.errors import UserError
 from ohil.models.images import images_to_tensor, random_shift
 from ohil.models.phase import PhaseNetConfig, PhasePredictor
 
@@ -51,9 +53,9 @@ class PhaseTrainConfig:
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.shift < 0 or self.val_demos < 1:
-            raise ValueError("batch_size and val_demos must be positive, shift non-negative")
+            raise UserError("batch_size and val_demos must be positive, shift non-negative")
         if self.end_weight < 0 or self.feature_noise < 0:
-            raise ValueError("end_weight and feature_noise must be non-negative")
+            raise UserError("end_weight and feature_noise must be non-negative")
 
 
 @dataclass
@@ -73,9 +75,9 @@ class BodyTrainConfig:
 
     def __post_init__(self) -> None:
         if min(self.clip, self.batch_size, self.val_clips) < 1 or self.shift < 0:
-            raise ValueError("clip, batch_size and val_clips must be positive, shift non-negative")
+            raise UserError("clip, batch_size and val_clips must be positive, shift non-negative")
         if not 0 <= self.end_share <= 1:
-            raise ValueError(f"end_share must be in [0, 1], got {self.end_share}")
+            raise UserError(f"end_share must be in [0, 1], got {self.end_share}")
 
 
 def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -147,7 +149,7 @@ class PhaseTrainable:
         self.cache: FeatureCache | None = None
         if body is not None:
             if net.encoder != "small":
-                raise ValueError("a pre-trained body needs the small encoder (--encoder small)")
+                raise UserError("a pre-trained body needs the small encoder (--encoder small)")
             weights = {k.removeprefix("body."): v for k, v in body["model"].items() if k.startswith("body.")}
             self.model.encoder.load_state_dict(weights)
             for p in self.model.encoder.parameters():
@@ -192,20 +194,28 @@ class PhaseTrainable:
             frames = random_shift(frames, batch["shift"], self.cfg.shift)
         return model(frames, raw=True)
 
-    def loss(self, model, batch):
-        net = model.module if hasattr(model, "module") else model
-        raw = self._raw(model, batch, train=True)
-        lengths = torch.as_tensor(batch["length"])
-        clip = net.config.remaining_clip
+    def objective(self, config: PhaseNetConfig, raw: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """The training loss: squared errors of the heads to t/T (and frames left), the last
+        frames weighted ``1 + end_weight``."""
+        clip = config.remaining_clip
         phase, left, mask = phase_targets(lengths, raw.shape[1], clip)
         weight = mask.float() * (1 + self.cfg.end_weight * (left * clip < clip / 4).float())
         err = (raw[..., 0] - phase) ** 2
-        if net.config.output == "remaining":
+        if config.output == "remaining":
             err = err + (raw[..., 1] - left) ** 2
-        return (err * weight).sum() / weight.sum(), {}
+        return (err * weight).sum() / weight.sum()
 
+    def loss(self, model, batch):
+        net = model.module if hasattr(model, "module") else model
+        raw = self._raw(model, batch, train=True)
+        return self.objective(net.config, raw, torch.as_tensor(batch["length"])), {}
+
+    @torch.no_grad()
     def validate(self, model) -> dict[str, float]:
-        mse, base, count, ends = 0.0, 0.0, 0, []
+        """``val_loss``: the training objective on validation demos (it chooses ``best.pt``);
+        ``val_phase_mse``: MSE of the streamed phase to t/T, beside the time-only baseline's;
+        ``val_end_error_frames``: |first crossing of 1 - 0.03 - last frame|."""
+        mse, base, count, ends, objective, demos = 0.0, 0.0, 0, [], 0.0, 0
         for i in range(0, len(self.val_names), 8):
             names = self.val_names[i : i + 8]
             b = self.cache.batch(names) if self.cache is not None else self.sampler.batch(names)
@@ -219,8 +229,11 @@ class PhaseTrainable:
             base += float(masked_mse((t / self.mean_length).clamp(max=1.0).expand_as(target), target, m)) * n
             count += n
             ends += first_crossing_errors(pred, lengths)
+            objective += float(self.objective(model.config, raw, lengths)) * len(names)
+            demos += len(names)
         return {
-            "val_loss": mse / count,
+            "val_loss": objective / demos,
+            "val_phase_mse": mse / count,
             "val_time_only_baseline": base / count,
             "val_end_error_frames": float(np.mean(ends)),
         }
@@ -316,13 +329,13 @@ class BodyTrainable:
         self, dataset: PrimitiveDataset, embodiment: str, net: PhaseNetConfig, cfg: BodyTrainConfig, seed: int
     ):
         if net.encoder != "small":
-            raise ValueError("body pre-training is for the small encoder (--encoder small)")
+            raise UserError("body pre-training is for the small encoder (--encoder small)")
         self.dataset, self.embodiment, self.net_cfg, self.cfg, self.seed = dataset, embodiment, net, cfg, seed
         torch.manual_seed(seed)
         self.model = ClipModel(net, cfg.clip)
         train_names = dataset.demo_names("train", embodiment)
         if not train_names:
-            raise ValueError(f"{dataset.path}: no training demos by the {embodiment}")
+            raise UserError(f"{dataset.path}: no training demos by the {embodiment}")
         val_names, self.validation_split = _validation_names(dataset, embodiment, 10**9, seed)
         self.train = FrameBank(dataset, train_names)
         self.valid = FrameBank(dataset, val_names)
@@ -367,6 +380,7 @@ class BodyTrainable:
         frames = random_shift(clips, batch["shift"], self.cfg.shift).flatten(0, 1)
         return ((model(frames) - torch.as_tensor(batch["target"])) ** 2).mean(), {}
 
+    @torch.no_grad()
     def validate(self, model) -> dict[str, float]:
         err, left = [], []
         clip = self.net_cfg.remaining_clip
@@ -418,7 +432,7 @@ def train_phase_run(
         dropout=p.dropout,
     )
     if vgg16 is not None and net.encoder != "paper":
-        raise ValueError("--vgg16 initialises the paper's encoder; use it with --encoder paper")
+        raise UserError("--vgg16 initialises the paper's encoder; use it with --encoder paper")
     started = time.monotonic()
     body = None
     if net.encoder == "small" and p.body_steps > 0:
