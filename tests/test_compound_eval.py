@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ohil.evaluate.compound import Models, Settings, choose_window, evaluate_compound, markdown_table, summarise
+from ohil.evaluate.compound import ModelPaths, Settings, choose_window, evaluate_compound, markdown_table, summarise
 
 
 def _trial(success, failure=None, phase=(True, True), budget=0):
@@ -38,13 +38,13 @@ def test_summary_and_markdown_table_follow_the_papers_layout():
 
 
 def test_window_is_never_chosen_on_test_textures(tiny_compound):
-    models = Models("none", "none", "none")
+    models = ModelPaths("none", "none", "none")
     with pytest.raises(ValueError, match="held-out .*validation"):
         choose_window(tiny_compound, models, Settings())
 
 
 def test_bad_methods_are_named(tiny_compound):
-    models = Models("none", "none", "none")
+    models = ModelPaths("none", "none", "none")
     with pytest.raises(ValueError, match="unknown method"):
         evaluate_compound(tiny_compound, ["oracle"], models, 1, 1, Settings())
     with pytest.raises(ValueError, match="--lstm-policy"):
@@ -86,7 +86,7 @@ def tiny_models(tiny, tmp_path_factory):
         train_phase_run(tiny, emb, root / f"phase_{emb}", "tiny", {"steps": 2})
     cfg = dataclasses.replace(get_preset("tiny").daml, steps=1)
     train(DAMLTrainable(PrimitiveDataset(tiny, cache=True), "demonstrator", cfg, 0), LoopConfig(steps=1), root / "daml")
-    return Models(str(root / "daml"), str(root / "phase_demonstrator"), str(root / "phase_robot"))
+    return ModelPaths(str(root / "daml"), str(root / "phase_demonstrator"), str(root / "phase_robot"))
 
 
 def test_rollouts_do_not_read_the_true_segments(tiny_compound, tiny_models, monkeypatch):

@@ -183,7 +183,10 @@ def test_calibrate_then_segment_and_evaluate_through_the_cli(tiny, tiny_compound
         )
         assert r.returncode == 0 and "calibrated on 1 validation videos" in r.stdout, r.stderr
         chosen = json.loads((run / "calibration.json").read_text())
-        assert torch.load(run / "best.pt", weights_only=False)["config"]["calibration"]["eps"] == chosen["eps"]
+        stored = torch.load(run / "best.pt", weights_only=False)["config"]["calibration"]
+        assert (stored["eps"], stored["min_tail"]) == (chosen["eps"], chosen["min_tail"])
+        row = next(r for r in stored["grid"] if (r["eps"], r["min_tail"]) == (chosen["eps"], chosen["min_tail"]))
+        assert chosen["right_count_share"] == row["right_count_share"] == max(r["right_count_share"] for r in stored["grid"])
     r = _ohil(
         "segment",
         str(tiny_compound),

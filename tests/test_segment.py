@@ -41,3 +41,23 @@ def test_empty_video_and_bad_eps():
         segment(CountingPhase(5), [])
     with pytest.raises(ValueError, match="eps"):
         segment(CountingPhase(5), range(3), eps=1.5)
+
+
+@pytest.mark.parametrize("min_tail", [1, 2, 3, 5])
+@pytest.mark.parametrize("phases", [[0.5, 1.0, 0.2, 0.4], [0.5, 1.0, 0.3, 1.0], [1.0, 0.1], [0.2, 0.3, 0.4]])
+def test_min_tail_after_the_fact_equals_segmenting_with_it(phases, min_tail):
+    from ohil.segment import with_min_tail
+
+    class Replay:
+        def __init__(self):
+            self.t = 0
+
+        def reset(self):
+            pass
+
+        def step(self, frame):
+            self.t += 1
+            return phases[self.t - 1]
+
+    direct = segment(Replay(), range(len(phases)), 0.03, min_tail=min_tail).segments
+    assert with_min_tail(segment(Replay(), range(len(phases)), 0.03), min_tail) == direct

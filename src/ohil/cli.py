@@ -10,6 +10,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from ohil.config import EMBODIMENTS
+
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
@@ -343,7 +345,7 @@ def train_phase(
     from ohil.train.loop import TrainingDiverged
     from ohil.train.phase import train_phase_run
 
-    if embodiment not in ("demonstrator", "robot"):
+    if embodiment not in EMBODIMENTS:
         _fail(f"--embodiment must be demonstrator or robot, got {embodiment!r}")
     if steps is not None and steps < 1:
         _fail(f"--steps must be at least 1, got {steps}")
@@ -353,12 +355,12 @@ def train_phase(
         summary = train_phase_run(
             data, embodiment, out, preset, overrides, resume=resume, max_minutes=max_minutes, vgg16=vgg16, seed=seed
         )
-        if summary["finished"] and calibrate:
+        if calibrate and summary["stage"] == "predictor":  # also a run stopped by --max-minutes: its best.pt
             from ohil.evaluate.segmentation import calibrate_phase
 
             chosen = calibrate_phase(out, calibrate)
             typer.echo(
-                f"calibrated on {chosen['videos']} validation videos: eps {chosen['eps']} "
+                f"calibrated on {chosen['videos']} validation videos: eps {chosen['eps']}, min tail {chosen['min_tail']} "
                 f"(right count {chosen['right_count_share']:.0%}) -> {chosen['checkpoint']}"
             )
     state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
@@ -558,7 +560,7 @@ def _train_meta(trainable, data, out, inner_demo, preset, steps, overrides, resu
     from ohil.data.dataset import PrimitiveDataset
     from ohil.train.loop import LoopConfig, TrainingDiverged, train
 
-    if inner_demo not in ("demonstrator", "robot"):
+    if inner_demo not in EMBODIMENTS:
         _fail(f"--inner-demo must be demonstrator or robot, got {inner_demo!r}")
     if steps is not None and steps < 1:
         _fail(f"--steps must be at least 1, got {steps}")
@@ -752,21 +754,21 @@ def evaluate_compound_cmd(
 ) -> None:
     """Compound tasks from one demonstration: Algorithm 1 against the paper's baselines."""
     from ohil.config import atomic_write_text, save_json
-    from ohil.evaluate.compound import METHODS, Models, Settings, choose_window, evaluate_compound, markdown_table
+    from ohil.evaluate.compound import METHODS, ModelPaths, Settings, choose_window, evaluate_compound, markdown_table
     from ohil.provenance import provenance
 
     chosen = [m.strip() for m in methods.split(",") if m.strip()]
     unknown = [m for m in chosen if m not in METHODS]
     if unknown:
         _fail(f"unknown method(s) {unknown}; choose from {list(METHODS)}")
-    if demo not in ("robot", "demonstrator"):
+    if demo not in EMBODIMENTS:
         _fail(f"--demo must be robot or demonstrator, got {demo!r}")
     if workers < 1:
         _fail("--workers must be at least 1")
     if eps is not None and not 0 < eps < 1:
         _fail(f"--eps must be in (0, 1), got {eps}")
     origin = provenance(seed, preset)
-    models = Models(str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None)
+    models = ModelPaths(str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None)
     settings = Settings(demo, eps, window, seed, budget_multiple)
     with _user_errors():
         window_choice = None

@@ -24,7 +24,7 @@ SUITE = "order-fulfillment-1"
 
 
 @dataclass
-class Stage:
+class PipelineStage:
     name: str
     args: list[str]
     done: Path
@@ -54,7 +54,7 @@ class PipelineConfig:
 
 
 # fmt: off
-def stages(out: Path, cfg: PipelineConfig) -> list[Stage]:
+def stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
     d, r, p = out / "data", out / "runs", cfg.preset
     common = ["--seed", str(cfg.seed)]
     train = d / "primitives_train.h5"
@@ -62,18 +62,18 @@ def stages(out: Path, cfg: PipelineConfig) -> list[Stage]:
     val = d / f"{cfg.suite}_val.h5"
     threads = ["--threads", str(cfg.threads)]
 
-    def phase_stage(who: str) -> Stage:
+    def phase_stage(who: str) -> PipelineStage:
         run = r / f"phase_{who}"
         args = ["train", "phase", "--data", str(train), "--embodiment", who, "--preset", p, "--out", str(run),
                 "--calibrate", str(val)]
-        return Stage(f"train the {who} phase predictor, choose its eps on validation videos",
+        return PipelineStage(f"train the {who} phase predictor, choose its eps on validation videos",
                      [*args, *threads, *common], run / "calibration.json", cfg.phase_minutes)
 
-    def segment_stage(who: str) -> Stage:
+    def segment_stage(who: str) -> PipelineStage:
         seg = out / "segments" / who
         args = ["segment", str(test), "--phase", str(r / f"phase_{who}"), "--demo", f"task_000000/{who}",
                 "--out", str(seg)]
-        return Stage(f"segment the first {who} demonstration (at its calibrated eps)", args, seg / "segments.json")
+        return PipelineStage(f"segment the first {who} demonstration (at its calibrated eps)", args, seg / "segments.json")
 
     generate = ["generate", "primitives", "--preset", p, "--split", "train", "--out", str(train)]
     # The learned loss's alpha 0.05 is too large a step on BC gradients (see the README): 0.01.
@@ -91,24 +91,24 @@ def stages(out: Path, cfg: PipelineConfig) -> list[Stage]:
     seg_eval = ["evaluate", "segmentation", *phases, "--data", str(test), "--validation", str(val), "--preset", p,
                 "--out", str(out / "segmentation.json")]
     return [
-        Stage("generate primitive demonstrations", [*generate, "--workers", str(cfg.workers), *common], train),
-        Stage(f"generate {cfg.suite} validation demonstrations (training textures)", [*compound_val, *common], val),
+        PipelineStage("generate primitive demonstrations", [*generate, "--workers", str(cfg.workers), *common], train),
+        PipelineStage(f"generate {cfg.suite} validation demonstrations (training textures)", [*compound_val, *common], val),
         phase_stage("demonstrator"),
         phase_stage("robot"),
-        Stage("meta-train DAML (adapting from robot demos, as the paper's simulated Table 1)",
+        PipelineStage("meta-train DAML (adapting from robot demos, as the paper's simulated Table 1)",
               [*daml, *threads, *common], r / "daml" / "summary.json", cfg.daml_minutes),
-        Stage(f"generate {cfg.suite} test demonstrations (held-out textures)", [*compound, *common], test),
+        PipelineStage(f"generate {cfg.suite} test demonstrations (held-out textures)", [*compound, *common], test),
         segment_stage("demonstrator"),
         segment_stage("robot"),
-        Stage(f"score the segmentation of every held-out {cfg.suite} demonstration", seg_eval,
+        PipelineStage(f"score the segmentation of every held-out {cfg.suite} demonstration", seg_eval,
               out / "segmentation.json"),
-        Stage("compose: one robot demonstration per task, new placements (Algorithm 1 vs sliding window)",
+        PipelineStage("compose: one robot demonstration per task, new placements (Algorithm 1 vs sliding window)",
               [*evaluate, *common], out / "compound" / "results.json"),
     ]
 # fmt: on
 
 
-def command_text(stage: Stage) -> str:
+def command_text(stage: PipelineStage) -> str:
     args = [*stage.args, *(["--max-minutes", str(stage.minutes)] if stage.minutes else [])]
     return "ohil " + shlex.join(args)
 
@@ -153,7 +153,7 @@ def _img(path: Path, out: Path, width: int = 360) -> str:
     return f'<img src="{html.escape(str(path.relative_to(out)))}" width="{width}">'
 
 
-def write_report(out: Path, cfg: PipelineConfig, todo: list[Stage], log: dict) -> Path:
+def write_report(out: Path, cfg: PipelineConfig, todo: list[PipelineStage], log: dict) -> Path:
     """A one-page HTML report: success table, phase plots with boundaries, rollout GIFs, commands."""
     results = json.loads((out / "compound" / "results.json").read_text())
     rows = []

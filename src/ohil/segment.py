@@ -77,6 +77,24 @@ def segment(
     return Segmentation(segments, np.asarray(phases, np.float32), eps)
 
 
+def with_min_tail(result: Segmentation, min_tail: int) -> list[tuple[int, int]]:
+    """The segments :func:`segment` gives with ``min_tail`` from its result with
+    ``min_tail=1`` (the stream is the same: only the tail rule differs)."""
+    segments = list(result.segments)
+    ended_by_crossing = len(result.phases) and result.phases[-1] > 1 - result.eps
+    if len(segments) > 1 and not ended_by_crossing and segments[-1][1] - segments[-1][0] < min_tail:
+        segments[-2:] = [(segments[-2][0], segments[-1][1])]
+    return segments
+
+
+def label_runs(labels) -> list[tuple[int, int]]:
+    """(start, end) frame ranges, end exclusive, of the runs of equal consecutive labels:
+    how a labelled episode (primitive indices, LeRobot subtask names) becomes segments."""
+    labels = list(labels)
+    cuts = [0] + [i for i in range(1, len(labels)) if labels[i] != labels[i - 1]] + [len(labels)]
+    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
+
+
 def segments_from_phases(phases: Iterable[float], eps: float = 0.03) -> list[tuple[int, int]]:
     """Segmentation of a phase curve that is already known per frame (no reset effect).
 

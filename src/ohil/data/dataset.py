@@ -15,11 +15,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from ohil.config import EMBODIMENTS  # noqa: F401 - re-exported for the samplers' users
 from ohil.data import store
 from ohil.data.store import DataError
 from ohil.errors import UserError
-
-EMBODIMENTS = ("robot", "demonstrator")
 
 
 @dataclass(frozen=True)

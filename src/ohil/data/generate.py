@@ -36,7 +36,7 @@ SEED_RANGES = {"train": 0, "test": 1, "validation": 2, "compound-test": 3}
 """Disjoint seed streams: primitive train / test data and compound validation / test tasks."""
 MAX_ATTEMPTS = 5
 """Expert episodes tried per wanted demo before the unit fails (only successes are kept)."""
-VALID_FRACTION = 0.1
+VALID_FRACTION = store.VALID_FRACTION
 
 
 @dataclass(frozen=True)
@@ -261,7 +261,7 @@ def _valid_subtasks(units: list[Unit], seed: int) -> set[int]:
     chosen = set()
     for env in sorted({u.env for u in units}):
         idx = [u.index for u in units if u.env == env]
-        n = max(1, round(VALID_FRACTION * len(idx))) if len(idx) >= 2 else 0
+        n = store.validation_count(len(idx), VALID_FRACTION)
         chosen.update(int(i) for i in rng.choice(idx, n, replace=False))
     return chosen
 

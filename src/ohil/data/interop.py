@@ -45,9 +45,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from ohil.config import EMBODIMENTS
 from ohil.data import store
 from ohil.data.store import DataError
 from ohil.errors import UserError
+from ohil.segment import label_runs
 from ohil.video import FRAME_INPUTS, VIDEO_INPUTS, fit_frames, read_frames
 
 LEROBOT_VERSION = "v3.0"
@@ -55,7 +57,7 @@ VIDEO_KEY = "observation.images.image"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-VALID_FRACTION = 0.1
+VALID_FRACTION = store.VALID_FRACTION
 
 
 @dataclass
@@ -96,8 +98,7 @@ def write_primitive_store(
     names = sorted({d.subtask for d in demos})
     index = {n: i for i, n in enumerate(names)}
     if splits is None:
-        # At least one validation subtask when asked for any, never when there is only one.
-        n_valid = max(1, round(valid_fraction * len(names))) if len(names) >= 2 and valid_fraction > 0 else 0
+        n_valid = store.validation_count(len(names), valid_fraction)
         rng = np.random.default_rng(seed)
         valid = {names[i] for i in rng.choice(len(names), n_valid, replace=False)}
     else:
@@ -204,7 +205,7 @@ def import_videos(
     """Decode, fit and store every demonstration under ``root``; report what was skipped and why."""
     from tqdm import tqdm
 
-    if embodiment not in ("demonstrator", "robot"):
+    if embodiment not in EMBODIMENTS:
         raise UserError(f"embodiment must be demonstrator or robot, got {embodiment!r}")
     if embodiment == "robot":
         raise UserError("videos carry no actions: import robot demonstrations with `ohil import lerobot`")
@@ -231,7 +232,7 @@ def import_videos(
 
 # ------------------------------------------------------------------ LeRobot v3: writing
 @dataclass
-class Episode:
+class LeRobotEpisode:
     """One LeRobot episode: frames, per-frame subtask strings, optional state/action."""
 
     images: np.ndarray
@@ -256,9 +257,9 @@ def _subtask_string(task_json: str, position: int, subtask_id: int | None) -> st
     return f"{prefix}{p['kind']} {what} -> {where}"
 
 
-def episodes_from_store(path: str | os.PathLike, embodiment: str = "robot") -> tuple[list[Episode], dict]:
+def episodes_from_store(path: str | os.PathLike, embodiment: str = "robot") -> tuple[list[LeRobotEpisode], dict]:
     """Our primitive or compound demos of ``embodiment`` as LeRobot episodes (and the store's attrs)."""
-    if embodiment not in ("robot", "demonstrator"):
+    if embodiment not in EMBODIMENTS:
         raise UserError(f"embodiment must be robot or demonstrator, got {embodiment!r}")
     episodes = []
     with store.open_store(path) as f:
@@ -274,7 +275,7 @@ def episodes_from_store(path: str | os.PathLike, embodiment: str = "robot") -> t
                 else:
                     label = str(g.attrs.get("subtask_name", f"subtask {subtask:06d}"))
                 episodes.append(
-                    Episode(
+                    LeRobotEpisode(
                         g["obs"]["image"][()],
                         label,
                         [label] * int(g.attrs["length"]),
@@ -295,7 +296,7 @@ def episodes_from_store(path: str | os.PathLike, embodiment: str = "robot") -> t
                 names = [_subtask_string(task.attrs["task"], i, None) for i in range(len(spec["primitives"]))]
                 label = f"{task.attrs['suite']}: " + "; then ".join(names)
                 episodes.append(
-                    Episode(
+                    LeRobotEpisode(
                         g["obs"]["image"][()],
                         label,
                         [names[int(i)] for i in primitive],
@@ -355,7 +356,7 @@ def _write_string_index(path: Path, name: str, strings: list[str]) -> None:
 
 
 def write_lerobot(
-    episodes: list[Episode],
+    episodes: list[LeRobotEpisode],
     out: str | os.PathLike,
     fps: int,
     robot_type: str | None = None,
@@ -687,8 +688,7 @@ def import_lerobot(
         labels = (
             [subtask_names.get(int(s), f"subtask {int(s)}") for s in sub_idx[idx]] if use_subtasks else [task] * length
         )
-        cuts = [0] + [i for i in range(1, length) if labels[i] != labels[i - 1]] + [length]
-        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        for a, b in label_runs(labels):
             if b - a < 2:
                 skipped.append(
                     {

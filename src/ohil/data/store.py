@@ -40,6 +40,18 @@ KINDS = ("primitives", "compound")
 IMAGE_CHUNK = 8
 
 
+VALID_FRACTION = 0.1
+"""Share of subtasks held out for validation, in generated and imported data alike."""
+
+
+def validation_count(subtasks: int, fraction: float = VALID_FRACTION) -> int:
+    """Validation subtasks out of ``subtasks``: the rounded share, at least one when any is
+    asked for and there are two or more, none when there is only one."""
+    if subtasks < 2 or fraction <= 0:
+        return 0
+    return max(1, round(fraction * subtasks))
+
+
 class DataError(UserError):
     """A data file is missing, corrupt or not what the caller needs; the message says which."""
 

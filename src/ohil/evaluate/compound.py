@@ -38,7 +38,7 @@ WINDOWS = (10, 20, 30, 40)
 
 
 @dataclass(frozen=True)
-class Models:
+class ModelPaths:
     """Paths of the trained models a compound evaluation uses."""
 
     policy: str
@@ -88,9 +88,9 @@ def failure_stage(env, watched: _Watched, result, n_true: int) -> str | None:
 
 # ------------------------------------------------------------------ per-process context
 class _Context:
-    """Models, env and demos of one process, loaded once."""
+    """ModelPaths, env and demos of one process, loaded once."""
 
-    def __init__(self, models: Models, data: str, threads: int):
+    def __init__(self, models: ModelPaths, data: str, threads: int):
         from ohil import sim
         from ohil.learners import load_learner
         from ohil.models.phase import load_phase_predictor
@@ -164,7 +164,7 @@ class _Context:
 _CTX: _Context | None = None
 
 
-def _init(models: Models, data: str, threads: int) -> None:
+def _init(models: ModelPaths, data: str, threads: int) -> None:
     global _CTX
     _CTX = _Context(models, data, threads)
 
@@ -220,7 +220,7 @@ def _trial(args) -> tuple[int, dict]:
     return i, run_trial(_CTX, name, ti, method, k, settings, video)
 
 
-def _run_all(data: Path, models: Models, items: list, workers: int, desc: str, threads: int) -> list[dict]:
+def _run_all(data: Path, models: ModelPaths, items: list, workers: int, desc: str, threads: int) -> list[dict]:
     out: list[dict | None] = [None] * len(items)
     bar = tqdm(total=len(items), desc=desc, unit="trial")
     if workers <= 1:
@@ -261,7 +261,7 @@ def summarise(records: list[dict]) -> dict:
 def evaluate_compound(
     data: Path,
     methods: list[str],
-    models: Models,
+    models: ModelPaths,
     tasks: int,
     trials: int,
     settings: Settings,
@@ -316,7 +316,7 @@ def evaluate_compound(
 
 def choose_window(
     validation: Path,
-    models: Models,
+    models: ModelPaths,
     settings: Settings,
     windows: tuple[int, ...] = WINDOWS,
     tasks: int = 5,

@@ -14,7 +14,7 @@ import torch
 from ohil.data import store
 from ohil.data.store import DataError
 from ohil.errors import UserError
-from ohil.segment import Segmentation, segment
+from ohil.segment import Segmentation, segment, with_min_tail
 
 EPS_GRID = (0.01, 0.02, 0.03, 0.05, 0.08, 0.12)
 
@@ -214,11 +214,16 @@ def phase_segmenter(predictor, memo: FeatureMemo | None = None) -> Callable[...,
     """``make(eps, min_tail)`` for a learned phase predictor (Algorithm 1's segmentation)."""
     memo = memo or FeatureMemo(predictor)
 
+    streams: dict[tuple[int, float], Segmentation] = {}
+
     def make(eps: float, min_tail: int = 1) -> Segmenter:
         def run(video: Video) -> list[int]:
-            feats = memo(video)
-            with torch.no_grad():
-                return segment(_FeatureStream(predictor, feats), range(len(feats)), eps, min_tail=min_tail).boundaries
+            key = (id(video), eps)
+            if key not in streams:  # the stream depends on eps only; min_tail just merges a tail
+                feats = memo(video)
+                with torch.no_grad():
+                    streams[key] = segment(_FeatureStream(predictor, feats), range(len(feats)), eps)
+            return [end for _, end in with_min_tail(streams[key], min_tail)[:-1]]
 
         return run
 
@@ -327,7 +332,7 @@ def calibrate_phase(run: str | Path, validation: list[Path]) -> dict:
     chosen, rows = choose(phase_segmenter(predictor), EPS_ROWS, videos)
     ckpt = load_checkpoint(predictor.checkpoint_path)
     path = Path(ckpt.pop("path"))
-    best = next(r for r in rows if r["eps"] == chosen["eps"])
+    best = next(r for r in rows if all(r[k] == v for k, v in chosen.items()))
     ckpt["config"]["calibration"] = {
         "eps": chosen["eps"],
         "min_tail": chosen["min_tail"],
@@ -392,6 +397,7 @@ def evaluate_segmentation(
             "learned_eps_source": "checkpoint calibration" if calibration is not None else "chosen here",
             "validation_grids": grids,
             "mean_train_length": predictor.mean_train_length,
+            "training_seconds": predictor.training_seconds,
             "suites": suites,
             "mean_over_suites": {
                 name: {

@@ -101,12 +101,9 @@ class Episode:
     @property
     def boundaries(self) -> list[tuple[int, int]]:
         """(start, end) frame ranges of each primitive, end exclusive."""
-        out, start = [], 0
-        for t in range(1, len(self.primitives) + 1):
-            if t == len(self.primitives) or self.primitives[t] != self.primitives[start]:
-                out.append((start, t))
-                start = t
-        return out
+        from ohil.segment import label_runs
+
+        return label_runs(self.primitives.tolist())
 
 
 def run_expert(env: TabletopEnv, seed: int, options: dict | None = None, render: bool = True) -> Episode:

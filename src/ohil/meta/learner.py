@@ -12,12 +12,11 @@ from dataclasses import dataclass, field
 
 import torch
 from torch import nn
-from torch.func import functional_call
 
 from ohil.config import POSE_TARGETS
 from ohil.errors import UserError
 from ohil.meta.adapt import AdaptConfig, Demo, Params, adapt, meta_objective
-from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig
+from ohil.models.policy import AdaptationLoss, AdaptationLossConfig, DAMLPolicy, PolicyConfig, act_with
 
 
 @dataclass
@@ -97,11 +96,9 @@ class MetaLearner(nn.Module):
             adapted = adapt(self.policy, self.adaptation_loss, theta, psi, demo, self.config.adapt, self.step_sizes())
         return {k: v.detach() for k, v in adapted.items()}
 
-    @torch.no_grad()
     def act(self, params: Params, image: torch.Tensor, state: torch.Tensor, privileged=None) -> torch.Tensor:
         """Actions (N, A) in [-1, 1] for images (N, 3, H, W) and states (N, S) under ``params``."""
-        out, _ = functional_call(self.policy, params, (image, state))
-        return self.policy.actions(out).clamp(-1.0, 1.0)
+        return act_with(self.policy, params, image, state)
 
 
 def _key(name: str) -> str:

@@ -14,11 +14,10 @@ from dataclasses import dataclass, field
 
 import torch
 from torch import nn
-from torch.func import functional_call
 from torch.nn import functional as F
 
 from ohil.meta.adapt import Demo, Params, outer_loss
-from ohil.models.policy import DAMLPolicy, PolicyConfig, spatial_soft_argmax
+from ohil.models.policy import DAMLPolicy, PolicyConfig, act_with, conv_layers, spatial_soft_argmax
 
 
 @dataclass
@@ -42,12 +41,7 @@ class LSTMLearner(nn.Module):
         self.config = config
         c = config.policy
         self.policy = DAMLPolicy(c)
-        convs, norms, ch = [], [], 3
-        for stride in c.strides:
-            convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=stride, padding=c.kernel // 2))
-            norms.append(nn.GroupNorm(1, c.filters))
-            ch = c.filters
-        self.convs, self.norms = nn.ModuleList(convs), nn.ModuleList(norms)
+        self.convs, self.norms = conv_layers(c, 3)
         self.lstm = nn.LSTM(2 * c.filters, config.hidden, batch_first=True)
         self.embed = nn.Linear(config.hidden, c.bias_transform)
 
@@ -86,7 +80,5 @@ class LSTMLearner(nn.Module):
     def unadapted(self) -> Params:
         return dict(self.policy.named_parameters())
 
-    @torch.no_grad()
     def act(self, params: Params, image: torch.Tensor, state: torch.Tensor, privileged=None) -> torch.Tensor:
-        out, _ = functional_call(self.policy, params, (image, state))
-        return self.policy.actions(out).clamp(-1.0, 1.0)
+        return act_with(self.policy, params, image, state)

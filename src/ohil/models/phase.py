@@ -260,4 +260,6 @@ def load_phase_predictor(path: str | Path) -> PhasePredictor:
     model.calibration = ckpt["config"].get("calibration")
     model.eps = float(model.calibration["eps"]) if model.calibration else DEFAULT_EPS
     model.min_tail = int(model.calibration.get("min_tail", 1)) if model.calibration else 1
+    body = task.get("body") or {}
+    model.training_seconds = {"body": body.get("seconds"), "predictor": ckpt.get("seconds")}
     return model

@@ -108,6 +108,26 @@ def spatial_soft_argmax(features: torch.Tensor) -> torch.Tensor:
     return torch.cat([x, y], dim=1)
 
 
+def conv_layers(c: PolicyConfig, in_channels: int) -> tuple[nn.ModuleList, nn.ModuleList]:
+    """The policy's conv stack (one conv and one layer norm per stride), shared with the
+    LSTM learner's demo encoder: ``kernel`` x ``kernel`` convs of ``filters``, GroupNorm(1)."""
+    convs, norms, ch = [], [], in_channels
+    for stride in c.strides:
+        convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=stride, padding=c.kernel // 2))
+        norms.append(nn.GroupNorm(1, c.filters))  # layer norm over (C, H, W)
+        ch = c.filters
+    return nn.ModuleList(convs), nn.ModuleList(norms)
+
+
+@torch.no_grad()
+def act_with(policy: DAMLPolicy, params: dict, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+    """Actions (N, A) in [-1, 1] of ``policy`` under ``params`` for images (N, 3, H, W) and states (N, S)."""
+    from torch.func import functional_call
+
+    out, _ = functional_call(policy, params, (image, state))
+    return policy.actions(out).clamp(-1.0, 1.0)
+
+
 class DAMLPolicy(nn.Module):
     """pi_theta(o_t, s_t) -> action; ``hidden`` gives the last hidden layer for L_psi."""
 
@@ -125,12 +145,7 @@ class DAMLPolicy(nn.Module):
             nn.init.zeros_(self.context_film.bias)
         if c.context_param:
             self.context = nn.Parameter(torch.zeros(c.context_dim))
-        convs, norms, ch = [], [], 3 + c.bias_channels
-        for stride in c.strides:
-            convs.append(nn.Conv2d(ch, c.filters, c.kernel, stride=stride, padding=c.kernel // 2))
-            norms.append(nn.GroupNorm(1, c.filters))  # layer norm over (C, H, W)
-            ch = c.filters
-        self.convs, self.norms = nn.ModuleList(convs), nn.ModuleList(norms)
+        self.convs, self.norms = conv_layers(c, 3 + c.bias_channels)
         self.fc_bias = nn.Parameter(torch.zeros(c.bias_transform))
         fcs, width = [], 2 * c.filters + c.state_dim + c.bias_transform
         for _ in range(c.fc_layers):

@@ -177,7 +177,7 @@ def train(
     model = task.model
     optimizer = torch.optim.Adam(model.parameters(), lr=loop.lr)
     config = {"kind": task.kind, "loop": to_dict(loop), "task": task.config()}
-    start_step, best, history, first_loss = 0, math.inf, [], None
+    start_step, best, history, first_loss, seconds_before = 0, math.inf, [], None, 0.0
     last = out / "last.pt"
     if last.exists() and not resume:
         raise CheckpointError(
@@ -199,6 +199,7 @@ def train(
         torch.set_rng_state(ckpt["rng"]["torch"])
         np.random.set_state(ckpt["rng"]["numpy"])
         start_step, best, first_loss = ckpt["step"], ckpt["best_val"], ckpt.get("first_loss")
+        seconds_before = float(ckpt.get("seconds", 0.0))
         history = ckpt.get("history", [])
         if main:
             _truncate_log(out / "metrics.jsonl", start_step)
@@ -230,6 +231,7 @@ def train(
             "best_val": min(best, val) if val is not None else best,
             "first_loss": first_loss,
             "history": history,
+            "seconds": seconds_before + time.monotonic() - started,
         }
         periodic = out / "checkpoints" / f"step_{step:07d}.pt"
         periodic.parent.mkdir(exist_ok=True)
@@ -309,6 +311,7 @@ def train(
         "best_val_loss": best,
         "last": history[-1] if history else None,
         "seconds": time.monotonic() - started,
+        "seconds_all_runs": seconds_before + time.monotonic() - started,
     }
     if main:
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")

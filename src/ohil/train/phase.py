@@ -167,7 +167,9 @@ class PhaseTrainable:
             "train": to_dict(self.cfg),
             "seed": self.seed,
             "mean_train_length": self.mean_length,
-            "body": None if self.body is None else {"path": self.body.get("path"), "step": self.body.get("step")},
+            "body": None
+            if self.body is None
+            else {"path": self.body.get("path"), "step": self.body.get("step"), "seconds": self.body.get("seconds")},
         }
 
     def sample_batch(self, step: int) -> dict:
