@@ -275,7 +275,7 @@ PRESETS: dict[str, Preset] = {
         "default",
         EnvConfig(),
         DataConfig(400, 60, 4, 20),
-        PhaseConfig(2500, 32, 1e-3, 250, **CACHED_PHASE, body_steps=1500),
+        PhaseConfig(5000, 32, 1e-3, 250, **CACHED_PHASE, body_steps=1500),
         DAMLConfig(steps=6000, meta_batch=8, frames=15, eval_every=500),
     ),
     "paper": Preset(
