@@ -334,7 +334,7 @@ def test_lerobot_import_lists_segments_too_short_to_keep(tiny_compound, tmp_path
     sub[3] = 99  # frame 3 alone in a subtask of its own
     table = table.set_column(table.column_names.index("subtask_index"), "subtask_index", [sub])
     pq.write_table(table, path)
-    from ohil.data.interop import import_lerobot
+    from ohil.data.lerobot_read import import_lerobot
 
     summary = import_lerobot(lr, tmp_path / "back.h5", (32, 32))
     assert any("[3, 4)" in s["path"] and "1 frame" in s["reason"] for s in summary["skipped"]), summary["skipped"]

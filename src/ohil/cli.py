@@ -768,7 +768,9 @@ def evaluate_compound_cmd(
     if eps is not None and not 0 < eps < 1:
         _fail(f"--eps must be in (0, 1), got {eps}")
     origin = provenance(seed, preset)
-    models = ModelPaths(str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None)
+    models = ModelPaths(
+        str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None
+    )
     settings = Settings(demo, eps, window, seed, budget_multiple)
     with _user_errors():
         window_choice = None
@@ -861,7 +863,7 @@ def import_videos_cmd(
     seed: Annotated[int, typer.Option(min=0, help="Seed of the validation split.")] = 0,
 ) -> None:
     """Import a folder of primitive demonstration videos as a data set (phase labels t/T)."""
-    from ohil.data.interop import import_videos
+    from ohil.data.video_import import import_videos
 
     size = _image_size(image_size)
     _run_import(out, seed, lambda origin: import_videos(root, out, embodiment, size, valid_fraction, seed, origin))
@@ -880,7 +882,7 @@ def import_lerobot_cmd(
     seed: Annotated[int, typer.Option(min=0, help="Seed of the validation split.")] = 0,
 ) -> None:
     """Import a LeRobot v3 data set, cut at its per-frame subtask_index, as primitive demos."""
-    from ohil.data.interop import import_lerobot
+    from ohil.data.lerobot_read import import_lerobot
 
     if embodiment not in (None, "robot", "demonstrator"):
         _fail(f"--embodiment must be robot or demonstrator, got {embodiment!r}")
@@ -899,7 +901,7 @@ def export_lerobot_cmd(
     crf: Annotated[int, typer.Option(help="H.264 quality (0 best, 51 worst).")] = 10,
 ) -> None:
     """Write a data set as LeRobot v3.0 (parquet + mp4, per-frame subtask_index)."""
-    from ohil.data.interop import export_lerobot
+    from ohil.data.lerobot_write import export_lerobot
 
     if fps is not None and fps < 1:
         _fail(f"--fps must be at least 1, got {fps}")
