@@ -269,14 +269,20 @@ def test_quickstart_on_tiny_writes_a_report_and_reuses_its_work(tmp_path):
         "segments/robot/segments.json",
         "runs/daml/best.pt",
         "runs/phase_robot/summary.json",
+        "runs/phase_robot/calibration.json",
         "data/primitives_train.h5",
+        "segmentation.json",
     ):
         assert (out / rel).exists(), rel
     page = (out / "report.html").read_text()
     assert "<table>" in page and "phase.png" in page and ".gif" in page and "ohil train daml" in page
+    assert "UVD-style" in page and "--calibrate" in page
+    # The phase predictors segment at the eps they were calibrated to, and the report says so.
+    calibrated = json.loads((out / "runs" / "phase_robot" / "calibration.json").read_text())["eps"]
+    assert json.loads((out / "segments" / "robot" / "segments.json").read_text())["eps"] == calibrated
     stamp = (out / "runs" / "daml" / "best.pt").stat().st_mtime_ns
     again = _ohil("quickstart", "--preset", "tiny", "--out", out)
-    assert again.count("done already") == 8
+    assert again.count("done already") == 10
     assert (out / "runs" / "daml" / "best.pt").stat().st_mtime_ns == stamp
 
 

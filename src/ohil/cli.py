@@ -74,28 +74,6 @@ def _int_list(text: str | None, option: str) -> tuple[int, ...] | None:
         _fail(f"{option} takes comma-separated integers such as 2,2,1,1, got {text!r}")
 
 
-def _render_episode(env_name: str, embodiment: str, seed: int, out: Path, size: int, split: str) -> dict:
-    from ohil import sim
-    from ohil.experts import run_expert
-    from ohil.video import write_frames
-
-    env = sim.make(env_name, embodiment=embodiment, image_size=(size, size), texture_split=split)
-    try:
-        ep = run_expert(env, seed=seed)
-    finally:
-        env.close()
-    write_frames(out, ep.images)
-    return {
-        "env": env_name,
-        "embodiment": embodiment,
-        "seed": seed,
-        "success": ep.success,
-        "frames": len(ep.images),
-        "boundaries": ep.boundaries,
-        "out": str(out),
-    }
-
-
 @app.command()
 def render(
     env: Annotated[str, typer.Option(help="Env name, e.g. order-fulfillment-2 (see `ohil envs`).")],
@@ -106,10 +84,10 @@ def render(
     split: Annotated[str, typer.Option(help="Texture split: train or test.")] = "train",
 ) -> None:
     """Render one scripted expert episode so a person can look at a task."""
-    try:
-        info = _render_episode(env, embodiment, seed, out, size, split)
-    except ValueError as err:
-        _fail(str(err))
+    from ohil.data.inspect import render_expert_episode
+
+    with _user_errors():
+        info = render_expert_episode(env, embodiment, seed, out, size, split)
     typer.echo(
         f"{info['env']} ({info['embodiment']}, seed {seed}): {info['frames']} frames, "
         f"success={info['success']}, primitives at {info['boundaries']} -> {out}"
@@ -799,24 +777,13 @@ def evaluate_table_cmd(
     out: Annotated[Path, typer.Option(help="Markdown file to write.")],
 ) -> None:
     """A paper-style markdown table (Wilson intervals) from several evaluations of one kind."""
-    import json
-
     from ohil.config import atomic_write_text
     from ohil.evaluate import compound, primitives
+    from ohil.evaluate.tables import load_evaluations
 
-    loaded = []
-    for p in results:
-        try:
-            r = json.loads(Path(p).read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            _fail(f"{p}: not a readable JSON file ({err})")
-        if "methods" not in r and "rows" not in r:
-            _fail(f"{p}: neither a compound (`methods`) nor a primitive (`rows`) evaluation")
-        loaded.append(r)
-    kinds = {"methods" in r for r in loaded}
-    if len(kinds) > 1:
-        _fail("pass either compound or primitive evaluations, not both")
-    text = compound.markdown_table(loaded) if kinds == {True} else primitives.markdown_table(loaded)
+    with _user_errors():
+        kind, loaded = load_evaluations(results)
+    text = compound.markdown_table(loaded) if kind == "compound" else primitives.markdown_table(loaded)
     revs = sorted({str(r.get("git_rev")) for r in loaded})
     text += f"\nWritten by `ohil evaluate table` from {', '.join(str(p) for p in results)} (revisions {revs}).\n"
     atomic_write_text(out, text)

@@ -266,7 +266,7 @@ PRESETS: dict[str, Preset] = {
         "quickstart",
         EnvConfig(),
         DataConfig(60, 12, 3, 5),
-        PhaseConfig(800, 32, 1e-3, 200, **CACHED_PHASE, body_steps=500),
+        PhaseConfig(1500, 32, 1e-3, 250, **CACHED_PHASE, body_steps=500),
         DAMLConfig(steps=800, meta_batch=8, frames=10, eval_every=200, first_order=True),
         conditioned=BCConfig(steps=1500, batch_size=32, eval_every=250),
         oracle=BCConfig(steps=2000, batch_size=256, eval_every=500, shift=0),

@@ -134,3 +134,26 @@ def show(path: str | Path, demo: str, out: str | Path, size: int = 128) -> Path:
         frames[t, -bar:] = (40, 40, 40)
         frames[t, -bar:, : int(round(p * frames.shape[2]))] = (255, 200, 0)
     return write_frames(out, frames)
+
+
+def render_expert_episode(env_name: str, embodiment: str, seed: int, out: Path, size: int, split: str) -> dict:
+    """Run the scripted expert once in ``env_name`` and write its frames to ``out`` (GIF, MP4 or PNG strip)."""
+    from ohil import sim
+    from ohil.experts import run_expert
+    from ohil.video import write_frames
+
+    env = sim.make(env_name, embodiment=embodiment, image_size=(size, size), texture_split=split)
+    try:
+        ep = run_expert(env, seed=seed)
+    finally:
+        env.close()
+    write_frames(out, ep.images)
+    return {
+        "env": env_name,
+        "embodiment": embodiment,
+        "seed": seed,
+        "success": ep.success,
+        "frames": len(ep.images),
+        "boundaries": ep.boundaries,
+        "out": str(out),
+    }
