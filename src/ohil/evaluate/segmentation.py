@@ -265,16 +265,19 @@ def uvd_boundaries(features: np.ndarray, smooth: int = 1, min_interval: int = 1)
     return sorted(bounds)
 
 
-def uvd_segmenter(memo: FeatureMemo) -> Callable[..., Segmenter]:
-    """``make(smooth, min_interval)`` for the UVD-style baseline over a body's features."""
+def uvd_segmenter(memo: FeatureMemo, mean_length: float) -> Callable[..., Segmenter]:
+    """``make(smooth, min_interval)`` for the UVD-style baseline over a body's features;
+    ``min_interval`` is a share of the mean training primitive length (which the robot knows)."""
 
-    def make(smooth: int, min_interval: int) -> Segmenter:
-        return lambda video: uvd_boundaries(memo(video).numpy(), smooth, min_interval)
+    def make(smooth: int, min_interval: float) -> Segmenter:
+        frames = max(1, round(min_interval * mean_length))
+        return lambda video: uvd_boundaries(memo(video).numpy(), smooth, frames)
 
     return make
 
 
-UVD_GRID = [{"smooth": s, "min_interval": m} for s in (1, 3, 5, 9) for m in (5, 10, 20, 30)]
+UVD_GRID = [{"smooth": s, "min_interval": m} for s in (1, 5, 9, 15) for m in (0.25, 0.5, 0.75, 0.9)]
+"""Smoothing window (frames) x minimum interval (share of the mean training primitive length)."""
 MIN_TAILS = (1, 4, 8)
 """Final tails shorter than this join the last segment (a video that ends a few frames
 after the predictor's crossing ends the same primitive)."""
@@ -371,7 +374,7 @@ def evaluate_segmentation(
         methods = {
             "learned": (phase_segmenter(predictor, memo), EPS_ROWS),
             "time_only_baseline": (time_only_segmenter(predictor.mean_train_length), EPS_ROWS),
-            "uvd_baseline": (uvd_segmenter(memo), UVD_GRID),
+            "uvd_baseline": (uvd_segmenter(memo, predictor.mean_train_length), UVD_GRID),
         }
         size = predictor.config.image_size
         val = load_compound_videos(validation_data, embodiment, size)
