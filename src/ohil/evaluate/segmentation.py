@@ -167,11 +167,15 @@ def score_videos(segmenter: Segmenter, videos: list[Video]) -> dict:
     }
 
 
-def choose(make: Callable[..., Segmenter], grid: list[dict], videos: list[Video]) -> tuple[dict, list[dict]]:
+def choose(
+    make: Callable[..., Segmenter], grid: list[dict], videos: list[Video], desc: str | None = None
+) -> tuple[dict, list[dict]]:
     """The parameters of ``grid`` whose segmenter gets the most right counts on ``videos``,
     ties broken by the lower mean boundary error, then by the grid's order."""
+    from tqdm import tqdm
+
     rows = []
-    for params in grid:
+    for params in tqdm(grid, desc=desc or "choose on validation", unit="setting", disable=desc is None):
         s = score_videos(make(**params), videos)
         rows.append({**params, **{k: s[k] for k in ("right_count_share", "mean_boundary_error_frames")}})
     best = min(
@@ -332,7 +336,7 @@ def calibrate_phase(run: str | Path, validation: list[Path]) -> dict:
                 raise UserError(f"{path}: held-out (test) textures; calibrate on a --split validation store")
     if not videos:
         raise DataError(f"{validation}: no compound videos to calibrate on")
-    chosen, rows = choose(phase_segmenter(predictor), EPS_ROWS, videos)
+    chosen, rows = choose(phase_segmenter(predictor), EPS_ROWS, videos, desc="calibrate eps")
     ckpt = load_checkpoint(predictor.checkpoint_path)
     path = Path(ckpt.pop("path"))
     best = next(r for r in rows if all(r[k] == v for k, v in chosen.items()))
@@ -380,12 +384,14 @@ def evaluate_segmentation(
         val = load_compound_videos(validation_data, embodiment, size)
         chosen, grids = {}, {}
         for name, (make, grid) in methods.items():
-            chosen[name], grids[name] = choose(make, grid, val)
+            chosen[name], grids[name] = choose(make, grid, val, desc=f"{embodiment} {name}: validation")
         calibration = predictor.calibration
         if calibration is not None:
             chosen["learned"] = {"eps": calibration["eps"], "min_tail": calibration["min_tail"]}
         suites = {}
-        for path in test_data:
+        from tqdm import tqdm
+
+        for path in tqdm(test_data, desc=f"{embodiment}: held-out suites", unit="suite"):
             videos = load_compound_videos([path], embodiment, size)
             with store.open_store(path, kind="compound") as f:
                 suite = str(next(iter(f["data"].values())).attrs["suite"])
