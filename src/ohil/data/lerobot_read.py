@@ -109,14 +109,14 @@ def import_lerobot(
             f"{info_path}: not a LeRobot info file (expected an object with a 'features' object of objects, got "
             f"{type(info).__name__}); is this a LeRobot v3 data set?"
         )
-    if not isinstance(info.get("fps"), (int, float)) or info["fps"] <= 0:
-        raise DataError(f"{info_path}: no positive 'fps' number")
     version = str(info.get("codebase_version", ""))
     if not version.startswith("v3"):
         raise DataError(
             f"{root}: LeRobot codebase_version {version or 'unknown'}; this importer reads v3.x. Convert older "
             "data sets with LeRobot's `convert_dataset_v21_to_v30` first"
         )
+    if not isinstance(info.get("fps"), (int, float)) or info["fps"] <= 0:
+        raise DataError(f"{info_path}: no positive 'fps' number")
     visual = [k for k, v in features.items() if v.get("dtype") in ("video", "image")]
     if camera is None:
         if not visual:
