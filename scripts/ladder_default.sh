@@ -22,23 +22,9 @@ DATA=data/default_train.h5
 TIMES=results/ladder_times.json
 if [[ ${1:-} == --out ]]; then TIMES=$2; fi
 
-timed() {  # timed NAME CMD...: run CMD, then record its wall time under NAME
-  local name=$1
-  shift
-  local start=$SECONDS
-  "$@"
-  $PY - "$TIMES" "$name" "$((SECONDS - start))" "$*" <<'EOF'
-import json, sys
-from pathlib import Path
-from ohil.config import save_json
-from ohil.provenance import provenance
-path, name, seconds, command = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
-old = json.loads(Path(path).read_text()) if Path(path).exists() else {"stages": {}}
-out = {**provenance(None, "default", f"bash scripts/ladder_default.sh --out {path}"), "stages": old["stages"]}
-out["stages"][name] = {"seconds": seconds, "command": command}
-save_json(path, out)
-EOF
-}
+SCRIPT=scripts/ladder_default.sh
+# shellcheck source=scripts/timed.sh
+source scripts/timed.sh
 
 finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }
 

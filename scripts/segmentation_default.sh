@@ -23,26 +23,9 @@ TIMES=results/segmentation_times.json
 if [[ ${1:-} == --out ]]; then TIMES=$2; fi
 SUITES="order-fulfillment-1 order-fulfillment-2 order-fulfillment-3 serving-same serving-different"
 
-timed() {  # timed NAME CMD...: run CMD, then record its wall time under NAME
-  local name=$1
-  shift
-  local start=$SECONDS
-  "$@"
-  $PY - "$TIMES" "$name" "$((SECONDS - start))" "$*" <<'EOF'
-import fcntl, json, sys
-from pathlib import Path
-from ohil.config import save_json
-from ohil.provenance import provenance
-path, name, seconds, command = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
-with open(f"{path}.lock", "w") as lock:  # two embodiments finish side by side
-    fcntl.flock(lock, fcntl.LOCK_EX)
-    old = json.loads(Path(path).read_text()) if Path(path).exists() else {"stages": {}}
-    out = {**provenance(None, "default", f"bash scripts/segmentation_default.sh --out {path}"), "stages": old["stages"]}
-    out["stages"][name] = {"seconds": seconds, "command": command}
-    save_json(path, out)
-Path(f"{path}.lock").unlink(missing_ok=True)
-EOF
-}
+SCRIPT=scripts/segmentation_default.sh
+# shellcheck source=scripts/timed.sh
+source scripts/timed.sh
 
 val_args() { for s in $SUITES; do echo "--$1 data/${s}_val.h5"; done; }
 test_args() { for s in $SUITES; do echo "--data data/${s}_test.h5"; done; }
