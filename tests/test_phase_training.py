@@ -186,7 +186,11 @@ def test_calibrate_then_segment_and_evaluate_through_the_cli(tiny, tiny_compound
         stored = torch.load(run / "best.pt", weights_only=False)["config"]["calibration"]
         assert (stored["eps"], stored["min_tail"]) == (chosen["eps"], chosen["min_tail"])
         row = next(r for r in stored["grid"] if (r["eps"], r["min_tail"]) == (chosen["eps"], chosen["min_tail"]))
-        assert chosen["right_count_share"] == row["right_count_share"] == max(r["right_count_share"] for r in stored["grid"])
+        assert (
+            chosen["right_count_share"]
+            == row["right_count_share"]
+            == max(r["right_count_share"] for r in stored["grid"])
+        )
     r = _ohil(
         "segment",
         str(tiny_compound),
