@@ -424,7 +424,10 @@ def train_phase_run(
     out = Path(out)
     p = get_preset(preset).phase
     p = dataclasses.replace(p, **{k: v for k, v in (overrides or {}).items() if v is not None})
-    dataset = PrimitiveDataset(data, cache=True)
+    # The cached path reads each demo's frames once (body clips keep their own bank, the head
+    # reads features): keeping every demo in the dataset's cache as well would hold them twice.
+    end_to_end = p.encoder == "paper" or p.body_steps == 0
+    dataset = PrimitiveDataset(data, cache=end_to_end)
     net = PhaseNetConfig(
         image_size=dataset.image_shape,
         encoder=p.encoder,
