@@ -108,6 +108,36 @@ def test_resume_after_kill(tiny, tmp_path):
     assert again.returncode == 0 and "already complete" in again.stdout
 
 
+def test_kills_in_the_merges_two_windows_resume_cleanly(tiny, tmp_path):
+    """Killed (SIGKILL, at the test hooks) after the merged file is written but before its
+    rename, a rerun removes the dead writer's temporary file and finishes; killed after the
+    rename but before the parts are removed, a rerun with another configuration is refused
+    and the same command finds the output complete. Before the mends the first left
+    ``.OUT.<pid>.tmp`` behind for good and the second overwrote OUT."""
+    out = tmp_path / "k.h5"
+    cmd = [sys.executable, "-m", "ohil.cli", "generate", "primitives", "--preset", "tiny", "--out", str(out)]
+
+    def run(*extra, kill_at=""):
+        env = {**os.environ, "OHIL_TEST_KILL_AT": kill_at}
+        return subprocess.run([*cmd, *extra], env=env, capture_output=True, text=True)
+
+    killed = run(kill_at="store.before-rename")
+    assert killed.returncode == -9, killed.stderr
+    assert not out.exists() and len(list(tmp_path.glob(".k.h5.*.tmp"))) == 1
+    killed = run(kill_at="generate.merged")  # the rerun merges (every part is there), then dies
+    assert killed.returncode == -9, killed.stderr
+    assert out.exists() and not list(tmp_path.glob(".k.h5.*.tmp")), "the dead merge's file was left"
+    assert (tmp_path / "k.h5.parts").exists()
+    written = out.read_bytes()
+    other = run("--seed", "1")
+    assert other.returncode == 2 and "another configuration" in other.stderr
+    assert out.read_bytes() == written
+    again = run()
+    assert again.returncode == 0 and "already complete" in again.stdout, again.stderr
+    assert not (tmp_path / "k.h5.parts").exists()
+    _assert_same(tiny, out)
+
+
 def test_rerun_with_another_config_is_refused(tiny, tmp_path):
     _make(tmp_path / "a.h5")
     with pytest.raises(DataError, match="another configuration"):
@@ -157,15 +187,15 @@ def test_compound_data_is_refused_by_training_loaders(tiny_compound):
 @pytest.mark.parametrize("inner", ["demonstrator", "robot"])
 def test_meta_batches(tiny, inner):
     ds = PrimitiveDataset(tiny)
-    sampler = MetaBatchSampler(ds, batch_size=3, inner_demo=inner, frames=6, seed=1)
+    sampler = MetaBatchSampler(ds, batch_size=3, demo_embodiment=inner, frames=6, seed=1)
     b = sampler.sample()
     assert b["inner_image"].shape == (3, 6, 32, 32, 3) and b["inner_image"].dtype == np.uint8
     assert b["outer_action"].shape == (3, 6, 4) and b["outer_state"].shape == (3, 6, 4)
     assert ("inner_action" in b) == (inner == "robot")
     cached = PrimitiveDataset(tiny, cache=True)
     for again in (
-        MetaBatchSampler(ds, batch_size=3, inner_demo=inner, frames=6, seed=1).sample(),
-        MetaBatchSampler(cached, batch_size=3, inner_demo=inner, frames=6, seed=1).sample(),
+        MetaBatchSampler(ds, batch_size=3, demo_embodiment=inner, frames=6, seed=1).sample(),
+        MetaBatchSampler(cached, batch_size=3, demo_embodiment=inner, frames=6, seed=1).sample(),
     ):
         for k in b:
             np.testing.assert_array_equal(b[k], again[k])
@@ -190,7 +220,9 @@ def test_paper_preset_generates_at_its_image_size_with_counts_shrunk(tmp_path):
 
     p = get_preset("paper")
     assert (p.data.pick_place_subtasks, p.data.push_subtasks, p.data.demos_per_subtask) == (1800, 56, 8)
-    p = dataclasses.replace(p, data=DataConfig(1, 1, 2, 1))
+    p = dataclasses.replace(
+        p, data=DataConfig(pick_place_subtasks=1, push_subtasks=1, demos_per_subtask=2, compound_tasks=1)
+    )
     job = gen.Job("primitives", to_dict(p.env), p.data.demos_per_subtask, "train")
     out = tmp_path / "paper.h5"
     gen.generate(gen.primitive_units(p, "train", 0), job, out, {"seed": 0, "preset": "paper"})

@@ -16,7 +16,6 @@ import dataclasses
 import hashlib
 import json
 import multiprocessing
-import os
 import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -30,6 +29,7 @@ from ohil.config import EnvConfig, Preset, to_dict
 from ohil.data import store
 from ohil.data.store import DataError
 from ohil.errors import UserError
+from ohil.faults import kill_point
 from ohil.seeds import derive_seed
 
 SEED_RANGES = {"train": 0, "test": 1, "validation": 2, "compound-test": 3}
@@ -226,24 +226,12 @@ def generate(
             bar.update()
             bar.set_postfix(frames=frames, expert_failures=failures)
     merged = False
-    _remove_dead_merges(out)
     if all(_part_ok(part_path(parts, u.index)) for u in units):
         merge(units, job, parts, out, {**root_attrs, "run_hash": run_hash})
+        kill_point("generate.merged")
         shutil.rmtree(parts)  # everything is in ``out`` now; a rerun finds it complete
         merged = True
     return {"units_done_now": len(todo), "frames": frames, "expert_failures": failures, "merged": merged}
-
-
-def _remove_dead_merges(out: Path) -> None:
-    """Delete ``.OUT.<pid>.tmp`` files of merges whose process is gone (killed before the rename)."""
-    for tmp in out.parent.glob(f".{out.name}.*.tmp"):
-        pid = tmp.name[len(out.name) + 2 : -len(".tmp")]
-        try:
-            os.kill(int(pid), 0)
-        except (ValueError, ProcessLookupError):
-            tmp.unlink(missing_ok=True)
-        except PermissionError:
-            pass  # alive, another user's
 
 
 def _map(fn, args: list, workers: int):
@@ -267,58 +255,40 @@ def _valid_subtasks(units: list[Unit], seed: int) -> set[int]:
 
 
 def merge(units: list[Unit], job: Job, parts: Path, out: Path, root_attrs: dict) -> None:
-    """Merge all part files into ``out`` (written to a temporary file, then renamed)."""
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    """Merge all part files into ``out`` (:class:`ohil.data.store.StoreWriter`: written to a
+    temporary file, then renamed)."""
     valid = _valid_subtasks(units, root_attrs.get("seed", 0)) if job.kind == "primitives" else set()
-    names = {"train": [], "valid": []}
     total_failures = 0
-    action_dim = state_dim = None
-    with h5py.File(tmp, "w") as f:
-        data = f.create_group("data")
+    with store.StoreWriter(out, job.kind) as w:
         n = 0
         for u in units:
             with h5py.File(part_path(parts, u.index), "r") as part:
                 total_failures += int(part.attrs["failures"])
-                if action_dim is None and "robot_0" in part:
-                    action_dim = int(part["robot_0/actions"].shape[1])
-                    state_dim = int(part["robot_0/obs/state"].shape[1])
                 if job.kind == "compound":
-                    g = data.create_group(f"task_{u.index:06d}")
+                    g = w.data.create_group(f"task_{u.index:06d}")
                     g.attrs.update(suite=u.env, task=part.attrs["task"], seed=u.seed)
                     for emb in ("demonstrator", "robot"):
-                        part.copy(part[f"{emb}_0"], g, name=emb)
+                        w.copy_episode(part[f"{emb}_0"], g, emb)
                     continue
+                primitive = json.loads(part.attrs["task"])["primitives"][0]
                 for key in sorted(part.keys()):
                     name = f"demo_{n:06d}"
-                    part.copy(part[key], data, name=name)
-                    primitive = json.loads(part.attrs["task"])["primitives"][0]
-                    data[name].attrs.update(
+                    g = w.copy_episode(part[key], w.data, name)
+                    g.attrs.update(
                         subtask=u.index,
                         primitive=primitive["kind"],
                         receptacle=primitive["receptacle"],
                         target=-1 if primitive["obj"] is None else primitive["obj"],
                         task=part.attrs["task"],
                     )
-                    names["valid" if u.index in valid else "train"].append(name)
+                    w.assign(name, "valid" if u.index in valid else "train")
                     n += 1
-        if job.kind == "primitives":
-            mask = f.create_group("mask")
-            for split, demo_names in names.items():
-                mask.create_dataset(split, data=np.array(demo_names, dtype="S"))
-        h, w = job.env_config["image_size"]
-        attrs = {
-            "schema_version": store.SCHEMA_VERSION,
-            "kind": job.kind,
-            "texture_split": job.texture_split,
-            "env_config": job.env_config,
-            "image_shape": [h, w, 3],
-            "action_dim": action_dim,
-            "state_dim": state_dim,
-            "expert_failures": total_failures,
+        w.attrs.update(
+            texture_split=job.texture_split,
+            env_config=job.env_config,
+            expert_failures=total_failures,
             **root_attrs,
-        }
-        store.write_root_attrs(f, attrs)
-    store.finish_atomically(tmp, out)
+        )
 
 
 def env_config_dict(cfg: EnvConfig) -> dict:

@@ -42,7 +42,6 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from ohil.data import store
@@ -99,56 +98,29 @@ def write_primitive_store(
         valid = {names[i] for i in rng.choice(len(names), n_valid, replace=False)}
     else:
         valid = {n for n in names if splits.get(n) == "valid"}
-    robot = [d for d in demos if d.embodiment == "robot"]
-    for d in robot:
-        if d.actions is None or d.states is None:
+    for d in demos:
+        if d.embodiment == "robot" and (d.actions is None or d.states is None):
             raise DataError(f"robot demonstration of subtask {d.subtask!r} lacks actions or states")
     shapes = {d.images.shape[1:] for d in demos}
     if len(shapes) != 1:
         raise DataError(f"demonstrations have different image shapes {sorted(shapes)}")
-    mask = {"train": [], "valid": []}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    try:
-        with h5py.File(tmp, "w") as f:
-            data = f.create_group("data")
-            for i, d in enumerate(demos):
-                name = f"demo_{i:06d}"
-                g = data.create_group(name)
-                store.write_episode(g, d.images, phase_labels(len(d.images)), d.states, d.actions)
-                g.attrs.update(
-                    subtask=index[d.subtask],
-                    subtask_name=d.subtask,
-                    primitive=d.primitive,
-                    embodiment=d.embodiment,
-                    receptacle="",
-                    target=-1,
-                    seed=-1,
-                    length=len(d.images),
-                    **d.attrs,
-                )
-                mask["valid" if d.subtask in valid else "train"].append(name)
-            m = f.create_group("mask")
-            for split, demo_names in mask.items():
-                m.create_dataset(split, data=np.array(demo_names, dtype="S"))
-            h, w, c = next(iter(shapes))
-            root = {
-                "schema_version": store.SCHEMA_VERSION,
-                "kind": "primitives",
-                "texture_split": "imported",
-                "image_shape": [h, w, c],
-                "expert_failures": 0,
-                "subtask_names": names,
-                **attrs,
-            }
-            if robot:
-                root["action_dim"] = int(robot[0].actions.shape[1])
-                root["state_dim"] = int(robot[0].states.shape[1])
-            store.write_root_attrs(f, {k: v for k, v in root.items() if v is not None})
-        store.finish_atomically(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with store.StoreWriter(out, "primitives") as w:
+        for i, d in enumerate(demos):
+            name = f"demo_{i:06d}"
+            g = w.add_episode(w.data, name, d.images, phase_labels(len(d.images)), states=d.states, actions=d.actions)
+            g.attrs.update(
+                subtask=index[d.subtask],
+                subtask_name=d.subtask,
+                primitive=d.primitive,
+                embodiment=d.embodiment,
+                receptacle="",
+                target=-1,
+                seed=-1,
+                length=len(d.images),
+                **d.attrs,
+            )
+            w.assign(name, "valid" if d.subtask in valid else "train")
+        w.attrs.update(texture_split="imported", expert_failures=0, subtask_names=names, **attrs)
     return {
         "demos": len(demos),
         "subtasks": len(names),

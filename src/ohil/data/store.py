@@ -33,6 +33,7 @@ import h5py
 import numpy as np
 
 from ohil.errors import UserError
+from ohil.faults import kill_point
 from ohil.sim.tasks import ObjectSpec, Placement, Primitive, TaskSpec
 
 SCHEMA_VERSION = 1
@@ -127,6 +128,103 @@ def finish_atomically(tmp: Path, path: Path) -> None:
     with open(tmp, "rb+") as fh:
         os.fsync(fh.fileno())
     os.replace(tmp, path)
+
+
+def remove_dead_temporaries(out: Path) -> None:
+    """Delete ``.OUT.<pid>.tmp`` files of writers whose process is gone (killed before the rename)."""
+    for tmp in out.parent.glob(f".{out.name}.*.tmp"):
+        pid = tmp.name[len(out.name) + 2 : -len(".tmp")]
+        try:
+            os.kill(int(pid), 0)
+        except (ValueError, ProcessLookupError):
+            tmp.unlink(missing_ok=True)
+        except PermissionError:
+            pass  # alive, another user's
+
+
+class StoreWriter:
+    """Writes one data set, generated or imported alike: into ``.OUT.<pid>.tmp`` beside
+    ``out``, renamed over ``out`` only once everything is in, so an error or a kill leaves
+    ``out`` as it was (a dead writer's temporary file is removed by the next one).
+
+    The writer records what the data says of itself (``schema_version``, ``kind``,
+    ``image_shape``, ``action_dim``, ``state_dim``) from the episodes it is given; the caller
+    adds the rest to :attr:`attrs`. Primitive data sets get their ``/mask/train`` and
+    ``/mask/valid`` from :meth:`assign`::
+
+        with StoreWriter(out, "primitives") as w:
+            w.add_episode(w.data, "demo_000000", images, phases, states, actions)
+            w.assign("demo_000000", "train")
+            w.attrs.update(texture_split="train", seed=0)
+    """
+
+    def __init__(self, out: str | os.PathLike, kind: str):
+        if kind not in KINDS:
+            raise ValueError(f"unknown data-set kind {kind!r}")
+        self.out, self.kind = Path(out), kind
+        self.tmp = self.out.with_name(f".{self.out.name}.{os.getpid()}.tmp")
+        self.attrs: dict = {}
+        self.masks: dict[str, list[str]] = {"train": [], "valid": []}
+        self._dims: dict[str, object] = {}
+
+    def __enter__(self) -> StoreWriter:
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        remove_dead_temporaries(self.out)
+        self.file = h5py.File(self.tmp, "w")
+        self.data = self.file.create_group("data")
+        return self
+
+    def _note(self, image_shape, action_dim=None, state_dim=None) -> None:
+        for key, value in (("image_shape", list(image_shape)), ("action_dim", action_dim), ("state_dim", state_dim)):
+            if value is None:
+                continue
+            known = self._dims.setdefault(key, value)
+            if known != value:
+                raise DataError(f"episodes of one data set differ in {key}: {known} and {value}")
+
+    def add_episode(self, parent: h5py.Group, name: str, images, phases, **arrays) -> h5py.Group:
+        """A new episode group ``parent/name`` holding the arrays (:func:`write_episode`)."""
+        g = parent.create_group(name)
+        write_episode(g, images, phases, **arrays)
+        self._noted(g)
+        return g
+
+    def copy_episode(self, source: h5py.Group, parent: h5py.Group, name: str) -> h5py.Group:
+        """A copy of an episode group written elsewhere (e.g. a generation part file)."""
+        source.file.copy(source, parent, name=name)
+        self._noted(parent[name])
+        return parent[name]
+
+    def _noted(self, g: h5py.Group) -> None:
+        self._note(
+            g["obs/image"].shape[1:],
+            int(g["actions"].shape[1]) if "actions" in g else None,
+            int(g["obs/state"].shape[1]) if "obs/state" in g else None,
+        )
+
+    def assign(self, name: str, split: str) -> None:
+        """Put demo ``name`` in the ``train`` or ``valid`` mask (primitive data sets)."""
+        self.masks[split].append(name)
+
+    def __exit__(self, kind, err, tb) -> None:
+        renamed = False
+        try:
+            if err is None:
+                if self.kind == "primitives":
+                    mask = self.file.create_group("mask")
+                    for split, names in self.masks.items():
+                        mask.create_dataset(split, data=np.array(names, dtype="S"))
+                root = {"schema_version": SCHEMA_VERSION, "kind": self.kind, **self._dims, **self.attrs}
+                write_root_attrs(self.file, {k: v for k, v in root.items() if v is not None})
+                self.file.close()
+                kill_point("store.before-rename")
+                finish_atomically(self.tmp, self.out)
+                renamed = True
+        finally:
+            if not renamed:
+                if self.file.id.valid:
+                    self.file.close()
+                self.tmp.unlink(missing_ok=True)
 
 
 # ------------------------------------------------------------------ reading and checking

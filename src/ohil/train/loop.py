@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ from tqdm import tqdm
 from ohil.checkpoints import CheckpointError, atomic_save, load_checkpoint, load_weights  # noqa: F401 - re-exported
 from ohil.config import atomic_write_text, save_json, to_dict
 from ohil.errors import UserError
+from ohil.faults import kill_point
 
 
 class TrainingDiverged(RuntimeError):
@@ -135,15 +135,6 @@ def _rng_state() -> dict:
 
 RUN_LENGTH_KEYS = ("daml.steps", "bc.steps", "train.steps")
 """Settings that only say how long a run is: a resumed run may change them."""
-
-
-def kill_point(name: str, step: int | None = None) -> None:
-    """A test-only hook: SIGKILL this process here when ``OHIL_TEST_KILL_AT`` names this
-    point (``name`` or ``name:step``), so tests can kill a run deterministically inside a
-    window (e.g. between appending a metrics row and saving its checkpoint)."""
-    want = os.environ.get("OHIL_TEST_KILL_AT")
-    if want and want in (name, f"{name}:{step}"):
-        os.kill(os.getpid(), signal.SIGKILL)
 
 
 def _non_finite_inputs(batch: dict[str, Any]) -> list[str]:
