@@ -13,7 +13,7 @@ the algorithm says; ``min_length`` (default 1) can ask for longer ones.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -28,6 +28,22 @@ class StreamingPhase(Protocol):
     def reset(self) -> None: ...
 
     def step(self, frame) -> float: ...
+
+
+class IndexedStream:
+    """A :class:`StreamingPhase` fed frame indices instead of frames: ``step(i)`` is
+    ``phase_of(i)`` and ``reset()`` calls ``on_reset``. It replays phases known per frame, or
+    streams precomputed per-frame features through a predictor's recurrent part."""
+
+    def __init__(self, phase_of: Callable[[int], float], on_reset: Callable[[], None] | None = None):
+        self.phase_of, self.on_reset = phase_of, on_reset
+
+    def reset(self) -> None:
+        if self.on_reset is not None:
+            self.on_reset()
+
+    def step(self, index: int) -> float:
+        return self.phase_of(index)
 
 
 @dataclass
@@ -102,18 +118,5 @@ def segments_from_phases(phases: Iterable[float], eps: float = 0.03) -> list[tup
     the predictor's output after a reset depends on where it was reset.
     """
 
-    class _Replay:
-        def __init__(self, values):
-            self.values = list(values)
-            self.t = 0
-
-        def reset(self):
-            pass
-
-        def step(self, frame):
-            v = self.values[self.t]
-            self.t += 1
-            return v
-
     values = list(phases)
-    return segment(_Replay(values), range(len(values)), eps).segments
+    return segment(IndexedStream(values.__getitem__), range(len(values)), eps).segments

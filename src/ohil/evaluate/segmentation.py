@@ -14,7 +14,7 @@ import torch
 from ohil.data import store
 from ohil.data.store import DataError
 from ohil.errors import UserError
-from ohil.segment import Segmentation, segment, with_min_tail
+from ohil.segment import IndexedStream, Segmentation, segment, with_min_tail
 
 EPS_GRID = (0.01, 0.02, 0.03, 0.05, 0.08, 0.12)
 
@@ -186,20 +186,6 @@ def choose(
 
 
 # ------------------------------------------------------------------ the segmenters
-class _FeatureStream:
-    """Streams precomputed per-frame features through a phase predictor's LSTM and heads
-    (the same phases as feeding the frames: the encoder has no memory)."""
-
-    def __init__(self, predictor, features: torch.Tensor):
-        self.predictor, self.features = predictor, features
-
-    def reset(self) -> None:
-        self.predictor.reset()
-
-    def step(self, index: int) -> float:
-        return self.predictor.step_features(self.features[index])
-
-
 class FeatureMemo:
     """Per-frame features of each video under one predictor, computed once."""
 
@@ -226,7 +212,9 @@ def phase_segmenter(predictor, memo: FeatureMemo | None = None) -> Callable[...,
             if key not in streams:  # the stream depends on eps only; min_tail just merges a tail
                 feats = memo(video)
                 with torch.no_grad():
-                    streams[key] = segment(_FeatureStream(predictor, feats), range(len(feats)), eps)
+                    # The same phases as feeding the frames: the encoder has no memory.
+                    stream = IndexedStream(lambda i, f=feats: predictor.step_features(f[i]), predictor.reset)
+                    streams[key] = segment(stream, range(len(feats)), eps)
             return [end for _, end in with_min_tail(streams[key], min_tail)[:-1]]
 
         return run
