@@ -60,7 +60,7 @@ def main() -> None:
         loader = {}
         for cache in (False, True):
             ds = PrimitiveDataset(Path(tmp) / "w1.h5", cache=cache)
-            meta = MetaBatchSampler(ds, batch_size=15, inner_demo="demonstrator", frames=20, seed=args.seed)
+            meta = MetaBatchSampler(ds, batch_size=15, demo_embodiment="demonstrator", frames=20, seed=args.seed)
             phase = PhaseBatchSampler(ds, "robot", batch_size=8, seed=args.seed)
             if cache:  # fill the cache first: this row is the steady state
                 for name in ds.demos:

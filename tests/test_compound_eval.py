@@ -26,8 +26,12 @@ def test_summary_and_markdown_table_follow_the_papers_layout():
     lo, hi = row["wilson_95"]
     assert lo < 1 / 3 < hi
     results = [
-        {"suite": "order-fulfillment-1", "demo": "robot", "methods": {"composition": row, "sliding-window": row}},
-        {"suite": "order-fulfillment-2", "demo": "robot", "methods": {"composition": row}},
+        {
+            "suite": "order-fulfillment-1",
+            "demo_embodiment": "robot",
+            "methods": {"composition": row, "sliding-window": row},
+        },
+        {"suite": "order-fulfillment-2", "demo_embodiment": "robot", "methods": {"composition": row}},
     ]
     table = markdown_table(results)
     lines = table.splitlines()
@@ -102,7 +106,7 @@ def test_rollouts_do_not_read_the_true_segments(tiny_compound, tiny_models, monk
         out = []
         for method in ("composition", "sliding-window"):
             for demo in ("demonstrator", "robot"):
-                s = compound.Settings(demo_kind=demo, eps=0.3, window=3, budget_multiple=1.0)
+                s = compound.Settings(demo_embodiment=demo, eps=0.3, window=3, budget_multiple=1.0)
                 out.append(compound.run_trial(ctx, name, 0, method, 0, s, None))
         return out
 

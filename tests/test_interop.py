@@ -289,7 +289,7 @@ def test_independent_lerobot_sample_imports_and_trains_daml(tmp_path):
         "daml",
         "--data",
         out,
-        "--inner-demo",
+        "--demo-embodiment",
         "robot",
         "--inner-loss",
         "bc",

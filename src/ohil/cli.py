@@ -10,7 +10,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from ohil.config import EMBODIMENTS
+from ohil.cli_options import config_options, fail, parse_int_list
+from ohil.config import EMBODIMENTS, BCConfig, DAMLConfig, PhaseConfig
 
 app = typer.Typer(
     add_completion=False,
@@ -34,9 +35,7 @@ export_app = typer.Typer(no_args_is_help=True, help="Write our data in other for
 app.add_typer(export_app, name="export")
 
 
-def _fail(message: str) -> None:
-    typer.secho(f"error: {message}", err=True, fg="red")
-    raise typer.Exit(2)
+_fail = fail
 
 
 @contextlib.contextmanager
@@ -62,16 +61,6 @@ def _threads(threads: int) -> None:
     if threads < 1:
         _fail(f"--threads must be at least 1, got {threads}")
     torch.set_num_threads(threads)
-
-
-def _int_list(text: str | None, option: str) -> tuple[int, ...] | None:
-    """``"2,2,1,1"`` -> (2, 2, 1, 1); a clear error for anything else."""
-    if text is None:
-        return None
-    try:
-        return tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        _fail(f"{option} takes comma-separated integers such as 2,2,1,1, got {text!r}")
 
 
 @app.command()
@@ -117,24 +106,10 @@ def quickstart(
 
     A rerun skips every stage that is complete and resumes one that was interrupted.
     """
-    from ohil.config import get_preset
     from ohil.pipeline import PipelineConfig, run
 
-    try:
-        get_preset(preset)
-    except ValueError as err:
-        _fail(str(err))
-    small = preset == "tiny"
-    cfg = PipelineConfig(
-        preset=preset,
-        test_tasks=1 if small else 3,
-        validation_tasks=1 if small else 5,
-        segmentation_tasks=1 if small else 10,
-        trials=1 if small else 2,
-        workers=workers,
-        seed=seed,
-        daml_minutes=None if small else 5.0,
-    )
+    with _user_errors():
+        cfg = PipelineConfig.for_preset(preset, workers=workers, seed=seed)
     try:
         run(out, cfg, echo=typer.echo)
     except RuntimeError as err:
@@ -293,31 +268,58 @@ def data_show(
         typer.echo(f"wrote {show(path, demo, out)}")
 
 
+DataOption = Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")]
+RunOption = Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")]
+PresetOption = Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")]
+StepsOption = Annotated[Optional[int], typer.Option(help="Override the preset's step count.")]
+ResumeOption = Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")]
+MinutesOption = Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")]
+SeedOption = Annotated[int, typer.Option(min=0, help="Seed of initialisation, batches and dropout.")]
+ThreadsOption = Annotated[int, typer.Option(help="torch CPU threads.")]
+DemoEmbodimentOption = Annotated[
+    str, typer.Option(help="Whose one-shot demonstrations to adapt from: demonstrator (videos) or robot.")
+]
+
+PHASE_OPTIONS = tuple(f.name for f in dataclasses.fields(PhaseConfig) if f.name != "steps")
+DAML_OPTIONS = tuple(f.name for f in dataclasses.fields(DAMLConfig) if f.name != "steps")
+LSTM_OPTIONS = ("meta_batch", "frames", "lr", "eval_every", "shift", "pose_target", "pose_weight")
+LSTM_OPTIONS += ("conv_strides", "standardize_actions")
+BC_OPTIONS = tuple(f.name for f in dataclasses.fields(BCConfig) if f.name != "steps")
+DAML_FLAGS = {
+    "first_order": "--first-order/--second-order",
+    "learn_alpha": "--learn-alpha/--fixed-alpha",
+    "standardize_actions": "--standardize-actions/--raw-actions",
+}
+
+
+def _check_steps(steps: int | None) -> None:
+    if steps is not None and steps < 1:
+        _fail(f"--steps must be at least 1, got {steps}")
+
+
+def _finished(summary: dict, out: Path, what: str) -> None:
+    state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
+    typer.echo(f"{state} at step {summary['steps']}; {what} -> {out}")
+
+
 @train_app.command("phase")
+@config_options(PhaseConfig, PHASE_OPTIONS)
 def train_phase(
-    data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
+    data: DataOption,
     embodiment: Annotated[str, typer.Option(help="demonstrator or robot: whose demos to learn from.")],
-    out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
-    preset: Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")] = "default",
+    out: RunOption,
+    overrides: dict,
+    preset: PresetOption = "default",
     steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count (LSTM and heads).")] = None,
-    encoder: Annotated[
-        Optional[str], typer.Option(help="paper (5 convs, end to end) or small (cached body); default: the preset's.")
-    ] = None,
-    output: Annotated[
-        Optional[str], typer.Option(help="phase (regress t/T) or remaining (frames left); default: the preset's.")
-    ] = None,
-    body_steps: Annotated[
-        Optional[int], typer.Option(min=0, help="Body pre-training steps (small encoder; 0: end to end).")
-    ] = None,
     calibrate: Annotated[
         Optional[list[Path]],
         typer.Option(help="Validation compound stores: choose eps on them and store it in the checkpoint."),
     ] = None,
-    resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
-    max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
     vgg16: Annotated[Optional[Path], typer.Option(help="Local VGG-16 state dict for the first conv layer.")] = None,
-    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation, batches and dropout.")] = 0,
-    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+    resume: ResumeOption = False,
+    max_minutes: MinutesOption = None,
+    seed: SeedOption = 0,
+    threads: ThreadsOption = 2,
 ) -> None:
     """Train a phase predictor (conv + LSTM to the phase t/T), optionally calibrating its eps."""
     from ohil.train.loop import TrainingDiverged
@@ -325,13 +327,19 @@ def train_phase(
 
     if embodiment not in EMBODIMENTS:
         _fail(f"--embodiment must be demonstrator or robot, got {embodiment!r}")
-    if steps is not None and steps < 1:
-        _fail(f"--steps must be at least 1, got {steps}")
+    _check_steps(steps)
     _threads(threads)
-    overrides = {"encoder": encoder, "output": output, "body_steps": body_steps, "steps": steps}
     with _user_errors(TrainingDiverged):
         summary = train_phase_run(
-            data, embodiment, out, preset, overrides, resume=resume, max_minutes=max_minutes, vgg16=vgg16, seed=seed
+            data,
+            embodiment,
+            out,
+            preset,
+            {**overrides, "steps": steps},
+            resume=resume,
+            max_minutes=max_minutes,
+            vgg16=vgg16,
+            seed=seed,
         )
         if calibrate and summary["stage"] == "predictor":  # also a run stopped by --max-minutes: its best.pt
             from ohil.evaluate.segmentation import calibrate_phase
@@ -341,125 +349,82 @@ def train_phase(
                 f"calibrated on {chosen['videos']} validation videos: eps {chosen['eps']}, min tail {chosen['min_tail']} "
                 f"(right count {chosen['right_count_share']:.0%}) -> {chosen['checkpoint']}"
             )
-    state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
-    typer.echo(f"{state} at step {summary['steps']}; best validation loss {summary['best_val_loss']:.5f} -> {out}")
+    _finished(summary, out, f"best validation loss {summary['best_val_loss']:.5f}")
 
 
-PoseTargetOption = Annotated[
-    Optional[str], typer.Option(help="Auxiliary pose target: final (the paper's) or subgoal (next grasp/release).")
-]
-PoseWeightOption = Annotated[Optional[float], typer.Option(help="Weight of the auxiliary pose loss.")]
-ConvStridesOption = Annotated[
-    Optional[str], typer.Option(help="Conv strides, one per layer, e.g. 2,2,1,1 (default: 2 each).")
-]
-StandardizeOption = Annotated[
-    Optional[bool],
-    typer.Option(
-        "--standardize-actions/--raw-actions",
-        help="Divide BC errors by the data's per-dimension action std (raw MSE: the paper's).",
-    ),
-]
+def _train_meta(learner: str, data, out, demo_embodiment, preset, overrides, resume, max_minutes, seed, threads):
+    from ohil.train.daml import train_meta_run
+    from ohil.train.loop import TrainingDiverged
+
+    _check_steps(overrides["steps"])
+    _threads(threads)
+    with _user_errors(TrainingDiverged):
+        summary = train_meta_run(
+            learner, data, out, demo_embodiment, preset, overrides, resume=resume, max_minutes=max_minutes, seed=seed
+        )
+    last = summary["last"] or {}
+    after, before = last.get("val_loss", float("nan")), last.get("val_bc_pre_adaptation", float("nan"))
+    _finished(summary, out, f"validation BC after adaptation {after:.4f}, before {before:.4f}")
 
 
 @train_app.command("daml")
+@config_options(DAMLConfig, DAML_OPTIONS, DAML_FLAGS)
 def train_daml(
-    data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
-    out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
-    inner_demo: Annotated[str, typer.Option(help="Adapt from demonstrator videos or robot demos.")] = "demonstrator",
-    preset: Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")] = "default",
-    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
-    inner_loss: Annotated[Optional[str], typer.Option(help="linear, temporal or bc (robot demos only).")] = None,
-    first_order: Annotated[
-        Optional[bool], typer.Option("--first-order/--second-order", help="Inner-step order.")
-    ] = None,
-    alpha: Annotated[Optional[float], typer.Option(help="Override the inner step size.")] = None,
-    inner_steps: Annotated[
-        Optional[int], typer.Option(help="Inner gradient steps per adaptation (training and evaluation).")
-    ] = None,
-    frames: Annotated[Optional[int], typer.Option(help="Override the frames sampled from each demo.")] = None,
-    meta_batch: Annotated[Optional[int], typer.Option(help="Override the subtasks per meta-batch.")] = None,
-    learn_alpha: Annotated[
-        Optional[bool],
-        typer.Option("--learn-alpha/--fixed-alpha", help="Meta-learn one step size per tensor, from --alpha."),
-    ] = None,
-    pose_target: PoseTargetOption = None,
-    pose_weight: PoseWeightOption = None,
-    conv_strides: ConvStridesOption = None,
-    standardize_actions: StandardizeOption = None,
-    adapt: Annotated[
-        Optional[str], typer.Option(help="What the inner step adapts: all (the paper's) or context (CAVIA-style).")
-    ] = None,
-    warm_start: Annotated[
-        Optional[str], typer.Option(help="A `train conditioned` run to start theta from (--adapt context).")
-    ] = None,
-    resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
-    max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
-    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and meta-batches.")] = 0,
-    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+    data: DataOption,
+    out: RunOption,
+    overrides: dict,
+    demo_embodiment: DemoEmbodimentOption = "demonstrator",
+    preset: PresetOption = "default",
+    steps: StepsOption = None,
+    resume: ResumeOption = False,
+    max_minutes: MinutesOption = None,
+    seed: SeedOption = 0,
+    threads: ThreadsOption = 2,
 ) -> None:
     """Meta-train the DAML one-shot imitator (theta and the learned loss psi)."""
-    from ohil.train.daml import DAMLTrainable
-
-    overrides = {
-        "inner_loss": inner_loss,
-        "first_order": first_order,
-        "alpha": alpha,
-        "inner_steps": inner_steps,
-        "learn_alpha": learn_alpha,
-        "frames": frames,
-        "meta_batch": meta_batch,
-        "pose_target": pose_target,
-        "pose_weight": pose_weight,
-        "conv_strides": _int_list(conv_strides, "--conv-strides"),
-        "standardize_actions": standardize_actions,
-        "adapt": adapt,
-        "warm_start": warm_start,
-    }
-    _train_meta(DAMLTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
+    overrides = {**overrides, "steps": steps}
+    _train_meta("daml", data, out, demo_embodiment, preset, overrides, resume, max_minutes, seed, threads)
 
 
 @train_app.command("lstm")
+@config_options(DAMLConfig, LSTM_OPTIONS, DAML_FLAGS)
 def train_lstm(
-    data: Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")],
-    out: Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")],
-    inner_demo: Annotated[str, typer.Option(help="Condition on demonstrator videos or robot demos.")] = "demonstrator",
+    data: DataOption,
+    out: RunOption,
+    overrides: dict,
+    demo_embodiment: DemoEmbodimentOption = "demonstrator",
     preset: Annotated[str, typer.Option(help="Same settings (steps, meta-batch, frames) as DAML's.")] = "default",
-    steps: Annotated[Optional[int], typer.Option(help="Override the preset's step count.")] = None,
-    pose_target: PoseTargetOption = None,
-    pose_weight: PoseWeightOption = None,
-    conv_strides: ConvStridesOption = None,
-    standardize_actions: StandardizeOption = None,
-    resume: Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")] = False,
-    max_minutes: Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")] = None,
-    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and meta-batches.")] = 0,
-    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+    steps: StepsOption = None,
+    resume: ResumeOption = False,
+    max_minutes: MinutesOption = None,
+    seed: SeedOption = 0,
+    threads: ThreadsOption = 2,
 ) -> None:
     """Train the LSTM meta-learner baseline (Duan et al.): an LSTM reads the demo video."""
-    from ohil.train.daml import LSTMTrainable
-
-    overrides = {
-        "pose_target": pose_target,
-        "pose_weight": pose_weight,
-        "conv_strides": _int_list(conv_strides, "--conv-strides"),
-        "standardize_actions": standardize_actions,
-    }
-    _train_meta(LSTMTrainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads)
+    overrides = {**overrides, "steps": steps}
+    _train_meta("lstm", data, out, demo_embodiment, preset, overrides, resume, max_minutes, seed, threads)
 
 
-DataOption = Annotated[Path, typer.Option(help="Primitive data set (from `ohil generate primitives`).")]
-RunOption = Annotated[Path, typer.Option(help="Run folder (checkpoints, logs, TensorBoard).")]
-PresetOption = Annotated[str, typer.Option(help="Training settings: tiny, quickstart, default or paper.")]
-StepsOption = Annotated[Optional[int], typer.Option(help="Override the preset's step count.")]
-ResumeOption = Annotated[bool, typer.Option(help="Continue the run in --out from its last checkpoint.")]
-MinutesOption = Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")]
-SeedOption = Annotated[int, typer.Option(min=0, help="Seed of initialisation and batches.")]
-ThreadsOption = Annotated[int, typer.Option(help="torch CPU threads.")]
+def _train_bc(rung: str, data, out, preset, overrides, resume, max_minutes, seed, threads, model_options=None):
+    from ohil.train.bc import train_bc_run
+    from ohil.train.loop import TrainingDiverged
+
+    _check_steps(overrides["steps"])
+    _threads(threads)
+    with _user_errors(TrainingDiverged):
+        summary = train_bc_run(
+            rung, data, out, preset, overrides, model_options, resume=resume, max_minutes=max_minutes, seed=seed
+        )
+    last = summary["last"] or {}
+    _finished(summary, out, f"validation BC {last.get('val_loss', float('nan')):.4f}")
 
 
 @train_app.command("oracle")
+@config_options(BCConfig, BC_OPTIONS)
 def train_oracle(
     data: DataOption,
     out: RunOption,
+    overrides: dict,
     preset: PresetOption = "default",
     steps: StepsOption = None,
     resume: ResumeOption = False,
@@ -468,18 +433,21 @@ def train_oracle(
     threads: ThreadsOption = 2,
 ) -> None:
     """Ladder rung 1: behaviour cloning from privileged state (positions, which is the target)."""
-    from ohil.train.bc import OracleTrainable
-
-    _train_bc(lambda ds, cfg: OracleTrainable(ds, cfg, seed), "oracle", **_run_options(locals()))
+    overrides = {**overrides, "steps": steps}
+    _train_bc("oracle", data, out, preset, overrides, resume, max_minutes, seed, threads)
 
 
 @train_app.command("conditioned")
+@config_options(BCConfig, BC_OPTIONS)
 def train_conditioned(
     data: DataOption,
     out: RunOption,
+    overrides: dict,
     preset: PresetOption = "default",
     steps: StepsOption = None,
-    conv_strides: ConvStridesOption = None,
+    conv_strides: Annotated[
+        Optional[str], typer.Option(help="Conv strides, one per layer, e.g. 2,2,1,1 (default: 2,2,1,1).")
+    ] = None,
     entry: Annotated[
         str, typer.Option(help="Where the descriptor enters: input (constant image channels) or film (first layer).")
     ] = "input",
@@ -492,73 +460,11 @@ def train_conditioned(
     threads: ThreadsOption = 2,
 ) -> None:
     """Ladder rung 2: DAML's network told the target's and receptacle's appearance (BC)."""
-    from ohil.train.bc import ConditionedTrainable
-
-    strides = _int_list(conv_strides, "--conv-strides")
     if entry not in ("input", "film"):
         _fail(f"--entry must be input or film, got {entry!r}")
-    run = _run_options(locals())
-    _train_bc(lambda ds, cfg: ConditionedTrainable(ds, cfg, seed, strides, entry, aux_weight), "conditioned", **run)
-
-
-_RUN_OPTIONS = ("data", "out", "preset", "steps", "resume", "max_minutes", "seed", "threads")
-
-
-def _run_options(given: dict) -> dict:
-    """The options every training command shares, from its arguments."""
-    return {k: given[k] for k in _RUN_OPTIONS}
-
-
-def _train_bc(make, field, data, out, preset, steps, resume, max_minutes, seed, threads):
-    import dataclasses
-
-    from ohil.config import get_preset
-    from ohil.data.dataset import PrimitiveDataset
-    from ohil.train.loop import LoopConfig, TrainingDiverged, train
-
-    if steps is not None and steps < 1:
-        _fail(f"--steps must be at least 1, got {steps}")
-    _threads(threads)
-    with _user_errors(TrainingDiverged):
-        cfg = getattr(get_preset(preset), field)
-        if steps is not None:
-            cfg = dataclasses.replace(cfg, steps=steps)
-        task = make(PrimitiveDataset(data), cfg)
-        loop = LoopConfig(steps=cfg.steps, lr=cfg.lr, eval_every=min(cfg.eval_every, cfg.steps), seed=seed)
-        summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
-    last = summary["last"] or {}
-    state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
-    typer.echo(f"{state} at step {summary['steps']}; validation BC {last.get('val_loss', float('nan')):.4f} -> {out}")
-
-
-def _train_meta(trainable, data, out, inner_demo, preset, steps, overrides, resume, max_minutes, seed, threads):
-    import dataclasses
-
-    from ohil.config import get_preset
-    from ohil.data.dataset import PrimitiveDataset
-    from ohil.train.loop import LoopConfig, TrainingDiverged, train
-
-    if inner_demo not in EMBODIMENTS:
-        _fail(f"--inner-demo must be demonstrator or robot, got {inner_demo!r}")
-    if steps is not None and steps < 1:
-        _fail(f"--steps must be at least 1, got {steps}")
-    _threads(threads)
-    with _user_errors(TrainingDiverged):
-        cfg = get_preset(preset).daml
-        cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
-        if steps is not None:
-            cfg = dataclasses.replace(cfg, steps=steps)  # recorded as what the loop runs
-        dataset = PrimitiveDataset(data, cache=True)
-        task = trainable(dataset, inner_demo, cfg, seed)
-        n = cfg.steps if steps is None else steps
-        loop = LoopConfig(steps=n, lr=cfg.lr, eval_every=min(cfg.eval_every, n), seed=seed)
-        summary = train(task, loop, out, resume=resume, max_minutes=max_minutes)
-    last = summary["last"] or {}
-    state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
-    typer.echo(
-        f"{state} at step {summary['steps']}; validation BC after adaptation {last.get('val_loss', float('nan')):.4f}, "
-        f"before {last.get('val_bc_pre_adaptation', float('nan')):.4f} -> {out}"
-    )
+    model = {"strides": parse_int_list(conv_strides, "--conv-strides"), "entry": entry, "aux_weight": aux_weight}
+    overrides = {**overrides, "steps": steps}
+    _train_bc("conditioned", data, out, preset, overrides, resume, max_minutes, seed, threads, model)
 
 
 @app.command("segment")
@@ -683,7 +589,7 @@ def evaluate_adaptation_cmd(
 
     if suite not in ("pick-place", "push") or split not in ("train", "test") or tasks < 1:
         _fail("--suite must be pick-place or push, --split train or test, --tasks at least 1")
-    grid = _int_list(steps, "--steps")
+    grid = parse_int_list(steps, "--steps")
     if not grid or min(grid) < 0:
         _fail(f"--steps takes non-negative integers such as 1,5,20, got {steps!r}")
     _threads(threads)
@@ -709,7 +615,7 @@ def evaluate_compound_cmd(
         str, typer.Option(help="Comma-separated: composition, sliding-window, lstm.")
     ] = "composition,sliding-window",
     lstm_policy: Annotated[Optional[Path], typer.Option(help="LSTM baseline run (for --methods lstm).")] = None,
-    demo: Annotated[str, typer.Option(help="Adapt from the robot or the demonstrator demo.")] = "demonstrator",
+    demo_embodiment: DemoEmbodimentOption = "demonstrator",
     tasks: Annotated[int, typer.Option(min=1, help="Tasks (one demonstration each).")] = 10,
     trials: Annotated[int, typer.Option(min=1, help="Trials per task from new placements.")] = 3,
     eps: Annotated[
@@ -731,36 +637,44 @@ def evaluate_compound_cmd(
     threads: Annotated[int, typer.Option(help="torch CPU threads (per worker: 1).")] = 2,
 ) -> None:
     """Compound tasks from one demonstration: Algorithm 1 against the paper's baselines."""
-    from ohil.config import atomic_write_text, save_json
-    from ohil.evaluate.compound import METHODS, ModelPaths, Settings, choose_window, evaluate_compound, markdown_table
+    from ohil.evaluate.compound import METHODS, ModelPaths, Settings, run_evaluation
     from ohil.provenance import provenance
 
     chosen = [m.strip() for m in methods.split(",") if m.strip()]
     unknown = [m for m in chosen if m not in METHODS]
     if unknown:
         _fail(f"unknown method(s) {unknown}; choose from {list(METHODS)}")
-    if demo not in EMBODIMENTS:
-        _fail(f"--demo must be robot or demonstrator, got {demo!r}")
+    if demo_embodiment not in EMBODIMENTS:
+        _fail(f"--demo-embodiment must be robot or demonstrator, got {demo_embodiment!r}")
     if workers < 1:
         _fail("--workers must be at least 1")
     if eps is not None and not 0 < eps < 1:
         _fail(f"--eps must be in (0, 1), got {eps}")
+    grid = parse_int_list(windows, "--windows")
     origin = provenance(seed, preset)
     models = ModelPaths(
         str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None
     )
-    settings = Settings(demo, eps, window, seed, budget_multiple)
+    settings = Settings(demo_embodiment, eps, window, seed, budget_multiple)
     with _user_errors():
-        window_choice = None
-        if validation is not None and "sliding-window" in chosen:
-            grid = tuple(int(w) for w in windows.split(",") if w.strip())
-            window_choice = choose_window(validation, models, settings, grid, validation_tasks, 1, workers, threads)
-            settings = dataclasses.replace(settings, window=window_choice["chosen"])
-            typer.echo(f"sliding window: chose {settings.window} frames on {validation} ({window_choice['scores']})")
-        result = evaluate_compound(data, chosen, models, tasks, trials, settings, out, 2, workers, threads)
-    result["window_choice"] = window_choice
-    save_json(out / "results.json", {**origin, **result})
-    atomic_write_text(out / "table.md", markdown_table([result]))
+        result = run_evaluation(
+            data,
+            chosen,
+            models,
+            settings,
+            out,
+            origin,
+            tasks,
+            trials,
+            validation,
+            grid,
+            validation_tasks,
+            workers,
+            threads,
+        )
+    if result["window_choice"]:
+        choice = result["window_choice"]
+        typer.echo(f"sliding window: chose {choice['chosen']} frames on {validation} ({choice['scores']})")
     for m, row in result["methods"].items():
         lo, hi = row["wilson_95"]
         typer.echo(

@@ -12,11 +12,14 @@ Every command writes its resolved config as JSON beside its outputs (:func:`save
 
 from __future__ import annotations
 
+import ast
 import copy
 import dataclasses
+import inspect
 import json
 import os
 import tempfile
+import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,9 +31,9 @@ TEXTURE_SPLITS = ("train", "test")
 CAMERAS = ("far", "front")
 """The scene's fixed cameras (``sim/scene.py``)."""
 POSE_TARGETS = ("final", "subgoal")
+"""What DAML's auxiliary pose head can predict (see :func:`ohil.meta.adapt.pose_targets`)."""
 ADAPT_MODES = ("all", "context")
 """What DAML's inner step can adapt (see :class:`DAMLConfig`)."""
-"""What DAML's auxiliary pose head can predict (see :func:`ohil.meta.adapt.pose_targets`)."""
 
 
 @dataclass
@@ -155,7 +158,7 @@ class DAMLConfig:
     inner_steps: int = 1
     """Inner gradient steps per adaptation, in training and evaluation alike (the paper: 1)."""
     inner_loss: str = "linear"
-    """Adaptation objective: linear, temporal or bc (bc needs --inner-demo robot)."""
+    """Adaptation objective: linear, temporal or bc (bc needs robot one-shot demos: demonstrator videos have no actions)."""
     eval_every: int = 500
     """Validate and checkpoint every this many steps."""
     shift: int = 2
@@ -254,36 +257,45 @@ README's segmentation table; the ``paper`` preset keeps the paper's)."""
 
 PRESETS: dict[str, Preset] = {
     "tiny": Preset(
-        "tiny",
-        EnvConfig(image_size=(32, 32)),
-        DataConfig(4, 2, 2, 2),
-        PhaseConfig(8, 4, 1e-3, 4, encoder="small", output="remaining", body_steps=2, channels=8, hidden=16),
-        DAMLConfig(steps=6, meta_batch=2, frames=4, eval_every=3, first_order=True),
+        name="tiny",
+        env=EnvConfig(image_size=(32, 32)),
+        data=DataConfig(pick_place_subtasks=4, push_subtasks=2, demos_per_subtask=2, compound_tasks=2),
+        phase=PhaseConfig(
+            steps=8,
+            batch_size=4,
+            eval_every=4,
+            encoder="small",
+            output="remaining",
+            body_steps=2,
+            channels=8,
+            hidden=16,
+        ),
+        daml=DAMLConfig(steps=6, meta_batch=2, frames=4, eval_every=3, first_order=True),
         conditioned=BCConfig(steps=6, batch_size=8, eval_every=3),
         oracle=BCConfig(steps=6, batch_size=16, eval_every=3, shift=0),
     ),
     "quickstart": Preset(
-        "quickstart",
-        EnvConfig(),
-        DataConfig(60, 12, 3, 5),
-        PhaseConfig(1500, 32, 1e-3, 250, **CACHED_PHASE, body_steps=500),
-        DAMLConfig(steps=800, meta_batch=8, frames=10, eval_every=200, first_order=True),
+        name="quickstart",
+        env=EnvConfig(),
+        data=DataConfig(pick_place_subtasks=60, push_subtasks=12, demos_per_subtask=3, compound_tasks=5),
+        phase=PhaseConfig(steps=1500, batch_size=32, eval_every=250, **CACHED_PHASE, body_steps=500),
+        daml=DAMLConfig(steps=800, meta_batch=8, frames=10, eval_every=200, first_order=True),
         conditioned=BCConfig(steps=1500, batch_size=32, eval_every=250),
         oracle=BCConfig(steps=2000, batch_size=256, eval_every=500, shift=0),
     ),
     "default": Preset(
-        "default",
-        EnvConfig(),
-        DataConfig(400, 60, 4, 20),
-        PhaseConfig(5000, 32, 1e-3, 250, **CACHED_PHASE, body_steps=1500),
-        DAMLConfig(steps=6000, meta_batch=8, frames=15, eval_every=500),
+        name="default",
+        env=EnvConfig(),
+        data=DataConfig(pick_place_subtasks=400, push_subtasks=60, demos_per_subtask=4, compound_tasks=20),
+        phase=PhaseConfig(steps=5000, batch_size=32, eval_every=250, **CACHED_PHASE, body_steps=1500),
+        daml=DAMLConfig(steps=6000, meta_batch=8, frames=15, eval_every=500),
     ),
     "paper": Preset(
-        "paper",
-        EnvConfig(image_size=(128, 160)),
-        DataConfig(1800, 56, 8, 20),
-        PhaseConfig(20000, 16, 1e-3, 1000),
-        DAMLConfig(steps=30000, meta_batch=15, frames=100, eval_every=1000),
+        name="paper",
+        env=EnvConfig(image_size=(128, 160)),
+        data=DataConfig(pick_place_subtasks=1800, push_subtasks=56, demos_per_subtask=8, compound_tasks=20),
+        phase=PhaseConfig(steps=20000, batch_size=16, eval_every=1000),
+        daml=DAMLConfig(steps=30000, meta_batch=15, frames=100, eval_every=1000),
     ),
 }
 
@@ -293,6 +305,24 @@ def get_preset(name: str) -> Preset:
     if name not in PRESETS:
         raise UserError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
     return copy.deepcopy(PRESETS[name])
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """Each field's docstring (the string literal just below it in the class body), read
+    from the source: the one place a setting is explained, for the CLI's help and the docs."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for node, after in zip(body, body[1:], strict=False):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
+            docs[node.target.id] = inspect.cleandoc(after.value.value)
+    return docs
 
 
 def to_dict(obj: Any) -> Any:

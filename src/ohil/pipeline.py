@@ -52,6 +52,18 @@ class PipelineConfig:
     window: int = 20
     extra: dict = field(default_factory=dict)
 
+    @classmethod
+    def for_preset(cls, preset: str, workers: int = 2, seed: int = 0) -> PipelineConfig:
+        """The quickstart's sizes for ``preset``: ``tiny`` one task and trial per stage (a smoke
+        run, no time budget); any other preset the report's counts and a 5-minute DAML budget."""
+        from ohil.config import get_preset
+
+        get_preset(preset)  # an unknown name is refused here, before anything is written
+        if preset == "tiny":
+            return cls(preset, test_tasks=1, validation_tasks=1, segmentation_tasks=1, trials=1, workers=workers,
+                       seed=seed, daml_minutes=None)  # fmt: skip
+        return cls(preset, workers=workers, seed=seed)
+
 
 # fmt: off
 def stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
@@ -77,7 +89,7 @@ def stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
 
     generate = ["generate", "primitives", "--preset", p, "--split", "train", "--out", str(train)]
     # The learned loss's alpha 0.05 is too large a step on BC gradients (see the README): 0.01.
-    daml = ["train", "daml", "--data", str(train), "--inner-demo", "robot", "--inner-loss", "bc", "--first-order",
+    daml = ["train", "daml", "--data", str(train), "--demo-embodiment", "robot", "--inner-loss", "bc", "--first-order",
             "--alpha", "0.01", "--preset", p, "--out", str(r / "daml")]
     tasks = max(cfg.test_tasks, cfg.segmentation_tasks)
     compound = ["generate", "compound", "--suite", cfg.suite, "--split", "test", "--count", str(tasks),
@@ -86,7 +98,7 @@ def stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
                     str(cfg.validation_tasks), "--preset", p, "--out", str(val)]
     phases = ["--demonstrator-phase", str(r / "phase_demonstrator"), "--robot-phase", str(r / "phase_robot")]
     evaluate = ["evaluate", "compound", "--data", str(test), "--policy", str(r / "daml"), *phases,
-                "--demo", "robot", "--tasks", str(cfg.test_tasks), "--trials", str(cfg.trials),
+                "--demo-embodiment", "robot", "--tasks", str(cfg.test_tasks), "--trials", str(cfg.trials),
                 "--window", str(cfg.window), "--workers", str(cfg.workers), "--preset", p, "--out", str(out / "compound")]
     seg_eval = ["evaluate", "segmentation", *phases, "--data", str(test), "--validation", str(val), "--preset", p,
                 "--out", str(out / "segmentation.json")]

@@ -171,20 +171,20 @@ class MetaBatchSampler:
         self,
         dataset: PrimitiveDataset,
         batch_size: int,
-        inner_demo: str = "demonstrator",
+        demo_embodiment: str = "demonstrator",
         frames: int | None = 20,
         split: str = "train",
         seed: int = 0,
     ):
-        if inner_demo not in EMBODIMENTS:
-            raise UserError(f"inner_demo must be one of {EMBODIMENTS}, got {inner_demo!r}")
+        if demo_embodiment not in EMBODIMENTS:
+            raise UserError(f"demo_embodiment must be one of {EMBODIMENTS}, got {demo_embodiment!r}")
         if frames is None:
             raise UserError("MetaBatchSampler needs a frame count; pass frames=N")
-        self.dataset, self.batch_size, self.inner_demo, self.frames = dataset, batch_size, inner_demo, frames
+        self.dataset, self.batch_size, self.demo_embodiment, self.frames = dataset, batch_size, demo_embodiment, frames
         tasks = dataset.subtasks(split)
-        need_robot = 2 if inner_demo == "robot" else 1
+        need_robot = 2 if demo_embodiment == "robot" else 1
         self.tasks = [
-            (s, d) for s, d in sorted(tasks.items()) if len(d["robot"]) >= need_robot and len(d[inner_demo]) >= 1
+            (s, d) for s, d in sorted(tasks.items()) if len(d["robot"]) >= need_robot and len(d[demo_embodiment]) >= 1
         ]
         if not self.tasks:
             raise DataError(f"{dataset.path}: no {split} subtask has the demos a meta-batch needs")
@@ -197,7 +197,7 @@ class MetaBatchSampler:
         for p in picks:
             _, demos = self.tasks[p]
             outer = demos["robot"][self.rng.integers(len(demos["robot"]))]
-            pool = [n for n in demos[self.inner_demo] if n != outer]
+            pool = [n for n in demos[self.demo_embodiment] if n != outer]
             inner = pool[self.rng.integers(len(pool))]
             for prefix, name in (("inner", inner), ("outer", outer)):
                 length = self.dataset.demos[name].length

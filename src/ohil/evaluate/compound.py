@@ -49,7 +49,7 @@ class ModelPaths:
 
 @dataclass(frozen=True)
 class Settings:
-    demo_kind: str = "demonstrator"
+    demo_embodiment: str = "demonstrator"
     eps: float | None = None
     """Phase threshold 1 - eps for both predictors; None: each predictor's calibrated eps."""
     window: int = 20
@@ -117,39 +117,39 @@ class _Context:
         self.entries: dict[str, tuple] = {}
         self.adapted: dict[tuple, object] = {}
 
-    def budget(self, demo_kind: str, multiple: float) -> BudgetRule:
-        """The budget rule for a demo by ``demo_kind``: its speed ratio is the robot's mean
+    def budget(self, demo_embodiment: str, multiple: float) -> BudgetRule:
+        """The budget rule for a demo by ``demo_embodiment``: its speed ratio is the robot's mean
         training primitive length over that embodiment's (both from the phase checkpoints)."""
-        ratio = self.phases["robot"].mean_train_length / self.phases[demo_kind].mean_train_length
+        ratio = self.phases["robot"].mean_train_length / self.phases[demo_embodiment].mean_train_length
         return BudgetRule(multiple, ratio)
 
-    def entry(self, name: str, demo_kind: str):
+    def entry(self, name: str, demo_embodiment: str):
         """What the robot is given for a task: its specification (objects to place) and the
         demonstration (frames; a robot demo also has states and actions). No boundaries."""
-        key = (name, demo_kind)
+        key = (name, demo_embodiment)
         if key not in self.entries:
             with store.open_store(self.data, kind="compound") as f:
                 g = f["data"][name]
-                d = g[demo_kind]
+                d = g[demo_embodiment]
                 demo = {"image": d["obs/image"][()]}
                 if "actions" in d:
                     demo["action"], demo["state"] = d["actions"][()], d["obs/state"][()]
                 self.entries[key] = (store.task_from_json(g.attrs["task"]), demo)
         return self.entries[key]
 
-    def truth(self, name: str, demo_kind: str) -> list[tuple[int, int]]:
+    def truth(self, name: str, demo_embodiment: str) -> list[tuple[int, int]]:
         """The demonstration's true primitive segments: for scoring only, never for acting."""
         with store.open_store(self.data, kind="compound") as f:
-            return [tuple(b) for b in json.loads(f["data"][name][demo_kind].attrs["boundaries"])]
+            return [tuple(b) for b in json.loads(f["data"][name][demo_embodiment].attrs["boundaries"])]
 
-    def adapter(self, learner_key: str, name: str, demo_kind: str, demo: dict):
+    def adapter(self, learner_key: str, name: str, demo_embodiment: str, demo: dict):
         """adapt(start, end) -> policy for demo frames [start, end), cached across trials."""
         learner = self.learners[learner_key]
-        if learner.needs_actions and demo_kind != "robot":
+        if learner.needs_actions and demo_embodiment != "robot":
             raise UserError("this policy adapts with BC on actions: evaluate it from --demo robot")
 
         def adapt(start: int, end: int):
-            key = (learner_key, name, demo_kind, start, end)
+            key = (learner_key, name, demo_embodiment, start, end)
             if key not in self.adapted:
                 arrays = [demo["image"][start:end]]
                 if learner.needs_actions:
@@ -173,25 +173,25 @@ def run_trial(ctx: _Context, name: str, ti: int, method: str, k: int, s: Setting
     """One trial of one method on one task; returns its record (and writes its GIF if asked)."""
     from ohil.video import write_frames
 
-    spec, demo = ctx.entry(name, s.demo_kind)
-    budget = ctx.budget(s.demo_kind, s.budget_multiple)
+    spec, demo = ctx.entry(name, s.demo_embodiment)
+    budget = ctx.budget(s.demo_embodiment, s.budget_multiple)
     env = ctx.env
     obs, _ = env.reset(seed=derive_seed(s.seed, TRIAL_STREAM, ti, k), options={"task": spec})
     watched = _Watched(env)
     demo_eps = robot_eps = None
     with torch.no_grad():
         if method == "sliding-window":
-            adapt = ctx.adapter("daml", name, s.demo_kind, demo)
+            adapt = ctx.adapter("daml", name, s.demo_embodiment, demo)
             result = sliding_window(watched, obs, len(demo["image"]), s.window, adapt, budget=budget)
         else:
-            adapt = ctx.adapter("daml" if method == "composition" else "lstm", name, s.demo_kind, demo)
-            demo_phase, robot_phase = ctx.phases[s.demo_kind], ctx.phases["robot"]
+            adapt = ctx.adapter("daml" if method == "composition" else "lstm", name, s.demo_embodiment, demo)
+            demo_phase, robot_phase = ctx.phases[s.demo_embodiment], ctx.phases["robot"]
             demo_eps = demo_phase.eps if s.eps is None else s.eps
             robot_eps = robot_phase.eps if s.eps is None else s.eps
             result = compose(
                 watched, obs, demo["image"], demo_phase, robot_phase, adapt, demo_eps, budget, robot_eps=robot_eps
             )
-    true_segments = ctx.truth(name, s.demo_kind)  # scoring starts here
+    true_segments = ctx.truth(name, s.demo_embodiment)  # scoring starts here
     info = result.infos[-1] if result.infos else {"primitive_index": 0}
     n = len(true_segments)
     if video:
@@ -288,7 +288,7 @@ def evaluate_compound(
             for k in range(trials):
                 video = None
                 if out_dir is not None and ti < videos and k == 0:
-                    video = str(Path(out_dir) / "videos" / f"{suite}_{settings.demo_kind}_{m}_{name}.gif")
+                    video = str(Path(out_dir) / "videos" / f"{suite}_{settings.demo_embodiment}_{m}_{name}.gif")
                 items.append((len(items), name, ti, m, k, settings, video))
     records = _run_all(data, models, items, workers, f"evaluate {suite}", threads)
     rows = {}
@@ -301,11 +301,13 @@ def evaluate_compound(
         for r in rows["composition"]["per_trial"]:
             if r["trial"] == 0:
                 result = Segmentation([tuple(s) for s in r["segments"]], np.asarray(r["demo_phases"]), r["demo_eps"])
-                title = f"{suite} {r['task']} ({settings.demo_kind} demo, eps {r['demo_eps']})"
-                plot_segmentation(result, r["true_segments"], seg_dir / f"{r['task']}_{settings.demo_kind}.png", title)
+                title = f"{suite} {r['task']} ({settings.demo_embodiment} demo, eps {r['demo_eps']})"
+                plot_segmentation(
+                    result, r["true_segments"], seg_dir / f"{r['task']}_{settings.demo_embodiment}.png", title
+                )
     return {
         "suite": suite,
-        "demo": settings.demo_kind,
+        "demo_embodiment": settings.demo_embodiment,
         "tasks": len(names),
         "trials_per_task": trials,
         **asdict(settings),
@@ -352,6 +354,38 @@ def choose_window(
     }
 
 
+def run_evaluation(
+    data: Path,
+    methods: list[str],
+    models: ModelPaths,
+    settings: Settings,
+    out_dir: Path,
+    origin: dict,
+    tasks: int = 10,
+    trials: int = 3,
+    validation: Path | None = None,
+    windows: tuple[int, ...] = WINDOWS,
+    validation_tasks: int = 5,
+    workers: int = 1,
+    threads: int = 2,
+) -> dict:
+    """``ohil evaluate compound``: the sliding window's length chosen on ``validation`` (when
+    given and that method is asked for; else ``settings.window``), every method on ``data``,
+    and ``results.json`` (with ``origin``, the run's provenance) and ``table.md`` written
+    atomically in ``out_dir``. Returns what ``results.json`` holds."""
+    from ohil.config import atomic_write_text, save_json
+
+    window_choice = None
+    if validation is not None and "sliding-window" in methods:
+        window_choice = choose_window(validation, models, settings, windows, validation_tasks, 1, workers, threads)
+        settings = dataclasses.replace(settings, window=window_choice["chosen"])
+    result = evaluate_compound(data, methods, models, tasks, trials, settings, out_dir, 2, workers, threads)
+    result = {**origin, **result, "window_choice": window_choice}
+    save_json(Path(out_dir) / "results.json", result)
+    atomic_write_text(Path(out_dir) / "table.md", markdown_table([result]))
+    return result
+
+
 # ------------------------------------------------------------------ tables
 METHOD_LABELS = {"composition": "Ours (composition)", "sliding-window": "Sliding window", "lstm": "LSTM meta-learner"}
 
@@ -363,7 +397,7 @@ def _cell(row: dict) -> str:
 
 def markdown_table(results: list[dict]) -> str:
     """Methods as rows, suite x demonstration as columns (the layout of the paper's Tables 1 and 2)."""
-    columns = [(r["suite"], r["demo"]) for r in results]
+    columns = [(r["suite"], r["demo_embodiment"]) for r in results]
     methods = [m for m in METHODS if any(m in r["methods"] for r in results)]
     head = "| method | " + " | ".join(f"{s} ({d} demo)" for s, d in columns) + " |"
     lines = [head, "|" + " --- |" * (len(columns) + 1)]
@@ -384,5 +418,5 @@ def markdown_table(results: list[dict]) -> str:
                         f"; switches by the phase predictor / by the step budget: "
                         f"{row['phase_switches']} / {row['budget_switches']}"
                     )
-                lines.append(f"- {r['suite']} ({r['demo']} demo), {METHOD_LABELS[m]}: {text}{switches}")
+                lines.append(f"- {r['suite']} ({r['demo_embodiment']} demo), {METHOD_LABELS[m]}: {text}{switches}")
     return "\n".join(lines) + "\n"

@@ -14,6 +14,7 @@ reads the descriptor, that loss is higher.
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -23,6 +24,7 @@ from ohil.config import BCConfig, to_dict
 from ohil.data import store
 from ohil.data.dataset import PrimitiveDataset
 from ohil.data.store import DataError
+from ohil.errors import UserError
 from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy, task_descriptor
 from ohil.learners.oracle import OracleConfig, OracleStatePolicy
 from ohil.models.images import images_to_tensor, random_shift
@@ -209,3 +211,35 @@ def _other_subtask(subtasks: np.ndarray) -> np.ndarray:
                 out[i] = j
                 break
     return out
+
+
+def train_bc_run(
+    rung: str,
+    data: str | Path,
+    out: str | Path,
+    preset: str = "default",
+    overrides: dict | None = None,
+    model_options: dict | None = None,
+    resume: bool = False,
+    max_minutes: float | None = None,
+    seed: int = 0,
+) -> dict:
+    """``ohil train oracle`` / ``ohil train conditioned``: the preset's BC settings for
+    ``rung`` with ``overrides`` (None values keep the preset's), and the conditioned rung's
+    ``model_options`` (strides, entry, aux_weight). Returns the loop's summary."""
+    import dataclasses
+
+    from ohil.config import get_preset
+    from ohil.train.loop import LoopConfig, train
+
+    if rung not in ("oracle", "conditioned"):
+        raise UserError(f"unknown ladder rung {rung!r}; choose oracle or conditioned")
+    cfg = getattr(get_preset(preset), rung)
+    cfg = dataclasses.replace(cfg, **{k: v for k, v in (overrides or {}).items() if v is not None})
+    dataset = PrimitiveDataset(data)
+    if rung == "oracle":
+        task = OracleTrainable(dataset, cfg, seed)
+    else:
+        task = ConditionedTrainable(dataset, cfg, seed, **(model_options or {}))
+    loop = LoopConfig(steps=cfg.steps, lr=cfg.lr, eval_every=min(cfg.eval_every, cfg.steps), seed=seed)
+    return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)

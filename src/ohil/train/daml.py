@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -102,17 +103,19 @@ class DAMLTrainable:
     kind = MetaLearner.kind
     find_unused_parameters = True  # first-order steps leave the inner heads without gradients
 
-    def __init__(self, dataset: PrimitiveDataset, inner_demo: str, cfg: DAMLConfig, seed: int, val_batches: int = 4):
-        if cfg.inner_loss == "bc" and inner_demo != "robot":
-            raise UserError("--inner-loss bc needs --inner-demo robot (demonstrator videos have no actions)")
+    def __init__(
+        self, dataset: PrimitiveDataset, demo_embodiment: str, cfg: DAMLConfig, seed: int, val_batches: int = 4
+    ):
+        if cfg.inner_loss == "bc" and demo_embodiment != "robot":
+            raise UserError("--inner-loss bc needs --demo-embodiment robot (demonstrator videos have no actions)")
         dataset.require_robot()
-        self.dataset, self.inner_demo, self.cfg, self.seed = dataset, inner_demo, cfg, seed
+        self.dataset, self.demo_embodiment, self.cfg, self.seed = dataset, demo_embodiment, cfg, seed
         torch.manual_seed(seed)
         self.learner_cfg = self.build_config(dataset, cfg)
         self.model = self.build_model(self.learner_cfg)
         if cfg.warm_start:
             warm_start(self.model, cfg.warm_start, dataset)
-        self.sampler = MetaBatchSampler(dataset, cfg.meta_batch, inner_demo, cfg.frames, "train", seed)
+        self.sampler = MetaBatchSampler(dataset, cfg.meta_batch, demo_embodiment, cfg.frames, "train", seed)
         split = "valid" if dataset.subtasks("valid") else "train"
         self.validation_split = split
         if split == "train":
@@ -121,7 +124,7 @@ class DAMLTrainable:
                 "chosen on training data (recorded in the run's config as validation_split = train)",
                 stacklevel=2,
             )
-        val = MetaBatchSampler(dataset, cfg.meta_batch, inner_demo, cfg.frames, split, seed + 1)
+        val = MetaBatchSampler(dataset, cfg.meta_batch, demo_embodiment, cfg.frames, split, seed + 1)
         self.val_batches = [val.sample() for _ in range(val_batches)]
 
     @staticmethod
@@ -147,7 +150,7 @@ class DAMLTrainable:
         return {
             "data": str(self.dataset.path),
             "env_config": self.dataset.attrs.get("env_config"),
-            "inner_demo": self.inner_demo,
+            "demo_embodiment": self.demo_embodiment,
             "validation_split": self.validation_split,
             "daml": to_dict(self.cfg),
             "learner": to_dict(self.learner_cfg),
@@ -185,8 +188,10 @@ class LSTMTrainable(DAMLTrainable):
     kind = LSTMLearner.kind
     find_unused_parameters = True  # the policy's inner heads are DAML's and stay unused here
 
-    def __init__(self, dataset: PrimitiveDataset, inner_demo: str, cfg: DAMLConfig, seed: int, val_batches: int = 4):
-        super().__init__(dataset, inner_demo, dataclasses.replace(cfg, inner_loss="linear"), seed, val_batches)
+    def __init__(
+        self, dataset: PrimitiveDataset, demo_embodiment: str, cfg: DAMLConfig, seed: int, val_batches: int = 4
+    ):
+        super().__init__(dataset, demo_embodiment, dataclasses.replace(cfg, inner_loss="linear"), seed, val_batches)
 
     @staticmethod
     def build_config(dataset: PrimitiveDataset, cfg: DAMLConfig):
@@ -197,3 +202,35 @@ class LSTMTrainable(DAMLTrainable):
     @staticmethod
     def build_model(config):
         return LSTMLearner(config)
+
+
+TRAINABLES = {"daml": DAMLTrainable, "lstm": LSTMTrainable}
+"""``ohil train daml`` and ``ohil train lstm``: the same meta-batches, two learners."""
+
+
+def train_meta_run(
+    learner: str,
+    data: str | Path,
+    out: str | Path,
+    demo_embodiment: str = "demonstrator",
+    preset: str = "default",
+    overrides: dict | None = None,
+    resume: bool = False,
+    max_minutes: float | None = None,
+    seed: int = 0,
+) -> dict:
+    """``ohil train daml`` / ``ohil train lstm``: the preset's DAML settings with
+    ``overrides`` (None values keep the preset's; ``steps`` included), meta-trained on
+    ``data`` with one-shot demos by ``demo_embodiment``. Returns the loop's summary."""
+    from ohil.config import EMBODIMENTS, get_preset
+    from ohil.train.loop import LoopConfig, train
+
+    if learner not in TRAINABLES:
+        raise UserError(f"unknown meta-learner {learner!r}; choose from {sorted(TRAINABLES)}")
+    if demo_embodiment not in EMBODIMENTS:
+        raise UserError(f"--demo-embodiment must be demonstrator or robot, got {demo_embodiment!r}")
+    cfg = get_preset(preset).daml
+    cfg = dataclasses.replace(cfg, **{k: v for k, v in (overrides or {}).items() if v is not None})
+    task = TRAINABLES[learner](PrimitiveDataset(data, cache=True), demo_embodiment, cfg, seed)
+    loop = LoopConfig(steps=cfg.steps, lr=cfg.lr, eval_every=min(cfg.eval_every, cfg.steps), seed=seed)
+    return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)
