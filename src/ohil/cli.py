@@ -292,14 +292,28 @@ DAML_FLAGS = {
 }
 
 
-def _check_steps(steps: int | None) -> None:
+def _train(start, steps: int | None, threads: int, out: Path, report) -> None:
+    """Run a training command: ``start()`` returns the loop's summary; ``report(summary)``
+    says what it reached (the last validation numbers)."""
+    from ohil.train.loop import TrainingDiverged
+
     if steps is not None and steps < 1:
         _fail(f"--steps must be at least 1, got {steps}")
-
-
-def _finished(summary: dict, out: Path, what: str) -> None:
+    _threads(threads)
+    with _user_errors(TrainingDiverged):
+        summary = start()
     state = "finished" if summary["finished"] else "stopped by the time budget (rerun with --resume)"
-    typer.echo(f"{state} at step {summary['steps']}; {what} -> {out}")
+    typer.echo(f"{state} at step {summary['steps']}; {report(summary)} -> {out}")
+
+
+def _meta_report(summary: dict) -> str:
+    last = summary["last"] or {}
+    after, before = last.get("val_loss", float("nan")), last.get("val_bc_pre_adaptation", float("nan"))
+    return f"validation BC after adaptation {after:.4f}, before {before:.4f}"
+
+
+def _bc_report(summary: dict) -> str:
+    return f"validation BC {(summary['last'] or {}).get('val_loss', float('nan')):.4f}"
 
 
 @train_app.command("phase")
@@ -322,24 +336,15 @@ def train_phase(
     threads: ThreadsOption = 2,
 ) -> None:
     """Train a phase predictor (conv + LSTM to the phase t/T), optionally calibrating its eps."""
-    from ohil.train.loop import TrainingDiverged
     from ohil.train.phase import train_phase_run
 
     if embodiment not in EMBODIMENTS:
         _fail(f"--embodiment must be demonstrator or robot, got {embodiment!r}")
-    _check_steps(steps)
-    _threads(threads)
-    with _user_errors(TrainingDiverged):
+
+    def start() -> dict:
+        overrides["steps"] = steps
         summary = train_phase_run(
-            data,
-            embodiment,
-            out,
-            preset,
-            {**overrides, "steps": steps},
-            resume=resume,
-            max_minutes=max_minutes,
-            vgg16=vgg16,
-            seed=seed,
+            data, embodiment, out, preset, overrides, resume=resume, max_minutes=max_minutes, vgg16=vgg16, seed=seed
         )
         if calibrate and summary["stage"] == "predictor":  # also a run stopped by --max-minutes: its best.pt
             from ohil.evaluate.segmentation import calibrate_phase
@@ -349,22 +354,9 @@ def train_phase(
                 f"calibrated on {chosen['videos']} validation videos: eps {chosen['eps']}, min tail {chosen['min_tail']} "
                 f"(right count {chosen['right_count_share']:.0%}) -> {chosen['checkpoint']}"
             )
-    _finished(summary, out, f"best validation loss {summary['best_val_loss']:.5f}")
+        return summary
 
-
-def _train_meta(learner: str, data, out, demo_embodiment, preset, overrides, resume, max_minutes, seed, threads):
-    from ohil.train.daml import train_meta_run
-    from ohil.train.loop import TrainingDiverged
-
-    _check_steps(overrides["steps"])
-    _threads(threads)
-    with _user_errors(TrainingDiverged):
-        summary = train_meta_run(
-            learner, data, out, demo_embodiment, preset, overrides, resume=resume, max_minutes=max_minutes, seed=seed
-        )
-    last = summary["last"] or {}
-    after, before = last.get("val_loss", float("nan")), last.get("val_bc_pre_adaptation", float("nan"))
-    _finished(summary, out, f"validation BC after adaptation {after:.4f}, before {before:.4f}")
+    _train(start, steps, threads, out, lambda summary: f"best validation loss {summary['best_val_loss']:.5f}")
 
 
 @train_app.command("daml")
@@ -382,8 +374,13 @@ def train_daml(
     threads: ThreadsOption = 2,
 ) -> None:
     """Meta-train the DAML one-shot imitator (theta and the learned loss psi)."""
-    overrides = {**overrides, "steps": steps}
-    _train_meta("daml", data, out, demo_embodiment, preset, overrides, resume, max_minutes, seed, threads)
+    from ohil.train.daml import train_meta_run
+
+    overrides["steps"] = steps
+    _train(
+        lambda: train_meta_run("daml", data, out, demo_embodiment, preset, overrides, resume, max_minutes, seed),
+        steps, threads, out, _meta_report,
+    )  # fmt: skip
 
 
 @train_app.command("lstm")
@@ -401,22 +398,13 @@ def train_lstm(
     threads: ThreadsOption = 2,
 ) -> None:
     """Train the LSTM meta-learner baseline (Duan et al.): an LSTM reads the demo video."""
-    overrides = {**overrides, "steps": steps}
-    _train_meta("lstm", data, out, demo_embodiment, preset, overrides, resume, max_minutes, seed, threads)
+    from ohil.train.daml import train_meta_run
 
-
-def _train_bc(rung: str, data, out, preset, overrides, resume, max_minutes, seed, threads, model_options=None):
-    from ohil.train.bc import train_bc_run
-    from ohil.train.loop import TrainingDiverged
-
-    _check_steps(overrides["steps"])
-    _threads(threads)
-    with _user_errors(TrainingDiverged):
-        summary = train_bc_run(
-            rung, data, out, preset, overrides, model_options, resume=resume, max_minutes=max_minutes, seed=seed
-        )
-    last = summary["last"] or {}
-    _finished(summary, out, f"validation BC {last.get('val_loss', float('nan')):.4f}")
+    overrides["steps"] = steps
+    _train(
+        lambda: train_meta_run("lstm", data, out, demo_embodiment, preset, overrides, resume, max_minutes, seed),
+        steps, threads, out, _meta_report,
+    )  # fmt: skip
 
 
 @train_app.command("oracle")
@@ -433,8 +421,13 @@ def train_oracle(
     threads: ThreadsOption = 2,
 ) -> None:
     """Ladder rung 1: behaviour cloning from privileged state (positions, which is the target)."""
-    overrides = {**overrides, "steps": steps}
-    _train_bc("oracle", data, out, preset, overrides, resume, max_minutes, seed, threads)
+    from ohil.train.bc import train_bc_run
+
+    overrides["steps"] = steps
+    _train(
+        lambda: train_bc_run("oracle", data, out, preset, overrides, None, resume, max_minutes, seed),
+        steps, threads, out, _bc_report,
+    )  # fmt: skip
 
 
 @train_app.command("conditioned")
@@ -463,8 +456,13 @@ def train_conditioned(
     if entry not in ("input", "film"):
         _fail(f"--entry must be input or film, got {entry!r}")
     model = {"strides": parse_int_list(conv_strides, "--conv-strides"), "entry": entry, "aux_weight": aux_weight}
-    overrides = {**overrides, "steps": steps}
-    _train_bc("conditioned", data, out, preset, overrides, resume, max_minutes, seed, threads, model)
+    from ohil.train.bc import train_bc_run
+
+    overrides["steps"] = steps
+    _train(
+        lambda: train_bc_run("conditioned", data, out, preset, overrides, model, resume, max_minutes, seed),
+        steps, threads, out, _bc_report,
+    )  # fmt: skip
 
 
 @app.command("segment")
