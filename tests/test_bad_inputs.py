@@ -39,6 +39,17 @@ CASES = [
     ("out-is-dir", ["generate", "primitives", "--preset", "tiny", "--out", "{tmp}"], "is a directory"),
     ("unknown-adapt", ["train", "daml", "--data", "{tiny}", "--out", "{tmp}/run", "--adapt", "head"], "adapt"),
     (
+        "demo-embodiment",
+        ["train", "lstm", "--data", "{tiny}", "--out", "{tmp}/run", "--demo-embodiment", "human"],
+        "--demo-embodiment must be",
+    ),  # fmt: skip
+    ("inner-loss", ["train", "daml", "--data", "{tiny}", "--out", "{tmp}/run", "--inner-loss", "l2"], "inner_loss"),
+    (
+        "conv-strides",
+        ["train", "lstm", "--data", "{tiny}", "--out", "{tmp}/run", "--conv-strides", "2,,x"],
+        "--conv-strides takes",
+    ),  # fmt: skip
+    (
         "warm-start-wrong-kind",
         ["train", "daml", "--data", "{tiny}", "--out", "{tmp}/run", "--adapt", "context", "--warm-start", "{tiny}"],
         "checkpoint",
