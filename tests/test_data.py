@@ -138,6 +138,30 @@ def test_kills_in_the_merges_two_windows_resume_cleanly(tiny, tmp_path):
     _assert_same(tiny, out)
 
 
+def test_the_store_writer_leaves_the_output_alone_until_it_is_whole(tmp_path):
+    """An error while writing leaves OUT as it was and no temporary file; the root records
+    the sizes the episodes have; episodes of other sizes are refused."""
+    from ohil.data.store import StoreWriter, open_store, root_attr
+
+    out = tmp_path / "w.h5"
+    out.write_bytes(b"the previous version")
+    images, phases = np.zeros((3, 8, 8, 3), np.uint8), np.linspace(1 / 3, 1, 3)
+    with pytest.raises(RuntimeError, match="mid-write"), StoreWriter(out, "primitives") as w:
+        w.add_episode(w.data, "demo_000000", images, phases)
+        raise RuntimeError("mid-write")
+    assert out.read_bytes() == b"the previous version" and not list(tmp_path.glob(".w.h5.*"))
+    with pytest.raises(DataError, match="differ in image_shape"), StoreWriter(out, "primitives") as w:
+        w.add_episode(w.data, "demo_000000", images, phases)
+        w.add_episode(w.data, "demo_000001", np.zeros((3, 16, 16, 3), np.uint8), phases)
+    with StoreWriter(out, "primitives") as w:
+        w.add_episode(w.data, "demo_000000", images, phases, states=np.zeros((3, 5)), actions=np.zeros((3, 7)))
+        w.assign("demo_000000", "train")
+        w.attrs.update(texture_split="train")
+    with open_store(out, kind="primitives") as f:
+        assert root_attr(f, "action_dim") == 7 and root_attr(f, "state_dim") == 5
+        assert root_attr(f, "image_shape") == [8, 8, 3] and list(f["mask/train"][()]) == [b"demo_000000"]
+
+
 def test_rerun_with_another_config_is_refused(tiny, tmp_path):
     _make(tmp_path / "a.h5")
     with pytest.raises(DataError, match="another configuration"):

@@ -153,7 +153,7 @@ class StoreWriter:
     ``/mask/valid`` from :meth:`assign`::
 
         with StoreWriter(out, "primitives") as w:
-            w.add_episode(w.data, "demo_000000", images, phases, states, actions)
+            w.add_episode(w.data, "demo_000000", images, phases, states=states, actions=actions)
             w.assign("demo_000000", "train")
             w.attrs.update(texture_split="train", seed=0)
     """
@@ -174,33 +174,30 @@ class StoreWriter:
         self.data = self.file.create_group("data")
         return self
 
-    def _note(self, image_shape, action_dim=None, state_dim=None) -> None:
-        for key, value in (("image_shape", list(image_shape)), ("action_dim", action_dim), ("state_dim", state_dim)):
-            if value is None:
-                continue
-            known = self._dims.setdefault(key, value)
-            if known != value:
-                raise DataError(f"episodes of one data set differ in {key}: {known} and {value}")
-
     def add_episode(self, parent: h5py.Group, name: str, images, phases, **arrays) -> h5py.Group:
         """A new episode group ``parent/name`` holding the arrays (:func:`write_episode`)."""
         g = parent.create_group(name)
         write_episode(g, images, phases, **arrays)
-        self._noted(g)
+        self._record_dims(g)
         return g
 
     def copy_episode(self, source: h5py.Group, parent: h5py.Group, name: str) -> h5py.Group:
         """A copy of an episode group written elsewhere (e.g. a generation part file)."""
         source.file.copy(source, parent, name=name)
-        self._noted(parent[name])
+        self._record_dims(parent[name])
         return parent[name]
 
-    def _noted(self, g: h5py.Group) -> None:
-        self._note(
-            g["obs/image"].shape[1:],
-            int(g["actions"].shape[1]) if "actions" in g else None,
-            int(g["obs/state"].shape[1]) if "obs/state" in g else None,
-        )
+    def _record_dims(self, g: h5py.Group) -> None:
+        """Note the episode's image shape and action / state sizes; all episodes must agree."""
+        dims = {"image_shape": list(g["obs/image"].shape[1:])}
+        if "actions" in g:
+            dims["action_dim"] = int(g["actions"].shape[1])
+        if "obs/state" in g:
+            dims["state_dim"] = int(g["obs/state"].shape[1])
+        for key, value in dims.items():
+            known = self._dims.setdefault(key, value)
+            if known != value:
+                raise DataError(f"episodes of one data set differ in {key}: {known} and {value}")
 
     def assign(self, name: str, split: str) -> None:
         """Put demo ``name`` in the ``train`` or ``valid`` mask (primitive data sets)."""
