@@ -300,3 +300,24 @@ def test_a_dead_merges_temporary_file_is_removed(tiny, tmp_path):
     mine.write_bytes(b"in progress")
     _make(out)
     assert not stale.exists() and mine.exists() and out.exists()
+
+
+def test_a_perturbed_run_is_recorded_and_refused_as_another_configuration(tmp_path):
+    """``--perturb``: the robot demos change (their actions are the expert's corrections),
+    the demonstrator's do not, the file records it, and it is part of the configuration."""
+    from ohil.config import to_dict
+    from ohil.data import generate as gen
+
+    p = get_preset("tiny")
+    units = gen.primitive_units(p, "train", seed=0)[:2]
+    jobs = {amp: gen.Job("primitives", to_dict(p.env), 2, "train", perturb=amp) for amp in (0.0, 0.2)}
+    for amp, job in jobs.items():
+        gen.generate(units, job, tmp_path / f"{amp}.h5", {"seed": 0})
+    with h5py.File(tmp_path / "0.0.h5") as clean, h5py.File(tmp_path / "0.2.h5") as noisy:
+        assert clean.attrs["expert_perturbation"] == 0.0 and noisy.attrs["expert_perturbation"] == 0.2
+        for name in clean["data"]:
+            a, b = clean["data"][name], noisy["data"][name]
+            same = np.array_equal(a["obs/image"][()], b["obs/image"][()])
+            assert same == (a.attrs["embodiment"] == "demonstrator"), name
+    with pytest.raises(DataError, match="another configuration"):
+        gen.generate(units, jobs[0.0], tmp_path / "0.2.h5", {"seed": 0})

@@ -87,3 +87,32 @@ def test_expert_needs_a_reset_env(sim):
     env = sim.make("push")
     with pytest.raises(RuntimeError, match="reset"):
         Expert(env)
+
+
+def test_a_perturbed_expert_records_its_corrections_not_the_noise(sim):
+    """DART: the env executes action + noise, the episode records the expert's action, and
+    the expert steers the hand back, so the plan's end is reached all the same."""
+    env = sim.make("pick-place")
+    executed = []
+    step = env.step
+
+    def recording_step(action, *args, **kwargs):
+        executed.append(np.asarray(action).copy())
+        return step(action, *args, **kwargs)
+
+    env.step = recording_step
+    clean = run_expert(env, seed=2, render=False)
+    clean_end = env.hand_target().copy()
+    executed.clear()
+    noisy = run_expert(env, seed=2, render=False, perturb=0.3)
+    noisy_end = env.hand_target().copy()
+    assert clean.success and noisy.success
+    sent = np.asarray(executed)
+    assert np.abs(sent[:, :3] - noisy.actions[:, :3]).max() > 0.1, "the noise was not executed"
+    np.testing.assert_array_equal(sent[:, 3], noisy.actions[:, 3])  # the gripper is not perturbed
+    # Without the corrections the noise would add up along the way; with them the hand ends
+    # where the plan ends, to within one step's noise.
+    drift = np.abs(np.cumsum(sent[:, :3] - noisy.actions[:, :3], axis=0)).max() * env.config.action_scale
+    assert drift > 0.02 and np.linalg.norm(noisy_end - clean_end) < 0.015, (drift, noisy_end - clean_end)
+    again = run_expert(env, seed=2, render=False, perturb=0.3)
+    np.testing.assert_array_equal(again.actions, noisy.actions)  # the noise is seeded

@@ -182,6 +182,14 @@ def generate_primitives(
     workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 1,
     shard: Annotated[int, typer.Option(help="This shard's index (for cluster schedulers).")] = 0,
     num_shards: Annotated[int, typer.Option(help="Number of shards.")] = 1,
+    perturb: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="DART: noise (action units) on the robot expert's executed reach actions; the recorded "
+            "actions stay the expert's corrections. 0: none.",
+        ),
+    ] = 0.0,
 ) -> None:
     """Primitive demonstrations: K by the robot and K by the demonstrator per subtask."""
     from ohil.config import get_preset, to_dict
@@ -191,7 +199,7 @@ def generate_primitives(
         _fail(f"--split must be train or test, got {split!r}")
     with _user_errors():
         p = get_preset(preset)
-        job = Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split)
+        job = Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split, perturb)
         _run_generation(primitive_units(p, split, seed), job, out, preset, seed, workers, shard, num_shards)
 
 

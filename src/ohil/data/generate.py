@@ -59,6 +59,9 @@ class Job:
     demos: int
     """Demos per embodiment per unit."""
     texture_split: str
+    perturb: float = 0.0
+    """DART-style noise on the robot expert's executed actions (:func:`ohil.experts.run_expert`);
+    the recorded actions stay the expert's. 0: none."""
 
 
 def primitive_units(preset: Preset, split: str, seed: int) -> list[Unit]:
@@ -82,7 +85,7 @@ def _env(name: str, job: Job, embodiment: str):
     return sim.cached_make(name, **cfg)
 
 
-def _successful_episodes(env, spec, base_seed: int, code: int, count: int):
+def _successful_episodes(env, spec, base_seed: int, code: int, count: int, perturb: float = 0.0):
     """``count`` successful expert episodes of ``spec``, each from a new placement."""
     from ohil.experts import run_expert
 
@@ -90,7 +93,7 @@ def _successful_episodes(env, spec, base_seed: int, code: int, count: int):
     for k in range(count):
         for attempt in range(MAX_ATTEMPTS):
             seed = derive_seed(base_seed, code, k, attempt)
-            ep = run_expert(env, seed=seed, options={"task": spec})
+            ep = run_expert(env, seed=seed, options={"task": spec}, perturb=perturb)
             if ep.success:
                 episodes.append((seed, ep, env.placement))
                 break
@@ -113,7 +116,8 @@ def run_unit(unit: Unit, job: Job, path: Path) -> tuple[int, int]:
         f.attrs["seed"] = unit.seed
         for code, embodiment in enumerate(("robot", "demonstrator")):
             env = _env(unit.env, job, embodiment)
-            episodes, failed = _successful_episodes(env, spec, unit.seed, code, job.demos)
+            perturb = job.perturb if embodiment == "robot" else 0.0  # the demonstrator has no actions
+            episodes, failed = _successful_episodes(env, spec, unit.seed, code, job.demos, perturb)
             failures += failed
             for k, (seed, ep, placement) in enumerate(episodes):
                 g = f.create_group(f"{embodiment}_{k}")
@@ -197,7 +201,10 @@ def generate(
     if out.is_dir():
         raise DataError(f"--out {out} is a directory; give the HDF5 file to write, e.g. {out / 'data.h5'}")
     parts = out.with_name(out.name + ".parts")
-    run_config = {"job": dataclasses.asdict(job), "units": [dataclasses.asdict(u) for u in units]}
+    job_record = dataclasses.asdict(job)
+    if not job.perturb:
+        del job_record["perturb"]  # as data made before the option existed: their reruns still match
+    run_config = {"job": job_record, "units": [dataclasses.asdict(u) for u in units]}
     run_hash = hashlib.sha256(json.dumps(run_config, sort_keys=True).encode()).hexdigest()
     if out.exists():
         # Complete already (a kill just after the merge's rename can leave an empty parts folder).
@@ -287,6 +294,7 @@ def merge(units: list[Unit], job: Job, parts: Path, out: Path, root_attrs: dict)
             texture_split=job.texture_split,
             env_config=job.env_config,
             expert_failures=total_failures,
+            expert_perturbation=job.perturb,
             **root_attrs,
         )
 

@@ -106,17 +106,35 @@ class Episode:
         return label_runs(self.primitives.tolist())
 
 
-def run_expert(env: TabletopEnv, seed: int, options: dict | None = None, render: bool = True) -> Episode:
+PERTURB_CORRELATION = 0.8
+"""Step-to-step correlation of the perturbation :func:`run_expert` adds (AR(1))."""
+
+
+def run_expert(
+    env: TabletopEnv, seed: int, options: dict | None = None, render: bool = True, perturb: float = 0.0
+) -> Episode:
     """Reset ``env`` with ``seed`` and run its expert to the end of the task's plan.
 
     The expert's own generator is seeded from ``seed`` too, so an episode is a pure function
-    of (env config, seed, options). With ``render=False`` no images are made (fast checks).
+    of (env config, seed, options, perturb). With ``render=False`` no images are made (fast
+    checks). ``perturb`` > 0 (DART, Laskey et al. 2017): the env executes the expert's
+    reach action plus smooth noise of that standard deviation (action units, x/y/z, AR(1)),
+    while the episode records the expert's own action, which steers back to its plan from
+    wherever the noise put the hand: the corrective labels behaviour cloning lacks.
     """
     obs, info = env.reset(seed=seed, options=options)
     expert = Expert(env, seed=np.random.SeedSequence([seed, 7]))
+    noise_rng = np.random.default_rng([seed, 13])
+    noise = np.zeros(3)
     images, states, actions, phases, prims, privileged = [], [], [], [], [], []
     while not expert.done:
         action, step = expert.act()
+        executed = action
+        if perturb > 0:
+            innovation = noise_rng.normal(size=3) * np.sqrt(1 - PERTURB_CORRELATION**2)
+            noise = PERTURB_CORRELATION * noise + innovation
+            executed = action.copy()
+            executed[:3] = np.clip(action[:3] + perturb * noise, -1.0, 1.0)
         if render:
             images.append(obs["image"])
         states.append(obs["state"])
@@ -124,7 +142,7 @@ def run_expert(env: TabletopEnv, seed: int, options: dict | None = None, render:
         actions.append(action)
         phases.append(step.phase)
         prims.append(step.primitive)
-        obs, _, _, truncated, info = env.step(action, render=render)
+        obs, _, _, truncated, info = env.step(executed, render=render)
         if info.get("unstable"):
             break
     h, w = env.config.image_size
