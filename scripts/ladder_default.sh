@@ -3,7 +3,7 @@
 # its row of `ohil evaluate primitives`, with each stage's wall time in results/ladder_times.json.
 #
 #   bash scripts/ladder_default.sh                 # every stage (each skips what is done)
-#   STAGE=oracle bash scripts/ladder_default.sh    # data | oracle | conditioned | daml-context | table
+#   STAGE=oracle bash scripts/ladder_default.sh    # data | oracle | oracle-dart | conditioned | table
 #   bash scripts/ladder_default.sh --out results/ladder_times.json   # where the stage times go (default)
 #
 # Rows are reported once, at SEED (default 0, a seed no development run used: pilots ran at
@@ -19,6 +19,7 @@ TRIALS=${TRIALS:-3}
 STAGE=${STAGE:-all}
 THREADS=${THREADS:-2}
 DATA=data/default_train.h5
+DART_DATA=data/default_train_dart.h5  # the same subtasks' robot demos under DART noise (--perturb 0.3)
 TIMES=results/ladder_times.json
 if [[ ${1:-} == --out ]]; then TIMES=$2; fi
 
@@ -52,6 +53,14 @@ if [[ $STAGE == all || $STAGE == oracle ]]; then
   timed evaluate_oracle_push evaluate oracle_state_push checkpoints/oracle_state.pt push
 fi
 
+if [[ $STAGE == all || $STAGE == oracle-dart ]]; then
+  [[ -f $DART_DATA ]] || timed data_dart $OHIL generate primitives --preset default --split train --perturb 0.3 \
+    --out $DART_DATA --workers 2
+  train oracle_state_dart $OHIL train oracle --data $DART_DATA --preset default
+  timed evaluate_oracle_dart_pick_place evaluate oracle_state_dart checkpoints/oracle_state_dart.pt pick-place
+  timed evaluate_oracle_dart_push evaluate oracle_state_dart_push checkpoints/oracle_state_dart.pt push
+fi
+
 if [[ $STAGE == all || $STAGE == conditioned ]]; then
   train conditioned $OHIL train conditioned --data $DATA --preset default
   timed evaluate_conditioned_pick_place evaluate conditioned checkpoints/conditioned.pt pick-place
@@ -60,7 +69,7 @@ fi
 
 if [[ $STAGE == all || $STAGE == table ]]; then
   tables=()
-  for name in oracle_state oracle_state_push conditioned conditioned_push daml_context daml_context_push; do
+  for name in oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned conditioned_push daml_context daml_context_push; do
     [[ -f results/primitives_$name.json ]] && tables+=(results/primitives_$name.json)
   done
   $OHIL evaluate table "${tables[@]}" --out results/primitives_table.md > /dev/null
