@@ -300,6 +300,11 @@ PRESETS: dict[str, Preset] = {
 }
 
 
+def with_overrides(cfg: Any, overrides: dict | None) -> Any:
+    """``cfg`` with the given fields replaced; a None value keeps ``cfg``'s (an option not given)."""
+    return dataclasses.replace(cfg, **{k: v for k, v in (overrides or {}).items() if v is not None})
+
+
 def get_preset(name: str) -> Preset:
     """A fresh, deep copy of the named preset (changing it leaves :data:`PRESETS` alone)."""
     if name not in PRESETS:

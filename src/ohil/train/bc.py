@@ -227,19 +227,17 @@ def train_bc_run(
     """``ohil train oracle`` / ``ohil train conditioned``: the preset's BC settings for
     ``rung`` with ``overrides`` (None values keep the preset's), and the conditioned rung's
     ``model_options`` (strides, entry, aux_weight). Returns the loop's summary."""
-    import dataclasses
-
-    from ohil.config import get_preset
+    from ohil.config import get_preset, with_overrides
     from ohil.train.loop import LoopConfig, train
 
     if rung not in ("oracle", "conditioned"):
         raise UserError(f"unknown ladder rung {rung!r}; choose oracle or conditioned")
     cfg = getattr(get_preset(preset), rung)
-    cfg = dataclasses.replace(cfg, **{k: v for k, v in (overrides or {}).items() if v is not None})
+    cfg = with_overrides(cfg, overrides)
     dataset = PrimitiveDataset(data)
     if rung == "oracle":
         task = OracleTrainable(dataset, cfg, seed)
     else:
         task = ConditionedTrainable(dataset, cfg, seed, **(model_options or {}))
-    loop = LoopConfig(steps=cfg.steps, lr=cfg.lr, eval_every=min(cfg.eval_every, cfg.steps), seed=seed)
+    loop = LoopConfig.capped(cfg.steps, cfg.lr, cfg.eval_every, seed)
     return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)

@@ -222,7 +222,7 @@ def train_meta_run(
     """``ohil train daml`` / ``ohil train lstm``: the preset's DAML settings with
     ``overrides`` (None values keep the preset's; ``steps`` included), meta-trained on
     ``data`` with one-shot demos by ``demo_embodiment``. Returns the loop's summary."""
-    from ohil.config import EMBODIMENTS, get_preset
+    from ohil.config import EMBODIMENTS, get_preset, with_overrides
     from ohil.train.loop import LoopConfig, train
 
     if learner not in TRAINABLES:
@@ -230,7 +230,7 @@ def train_meta_run(
     if demo_embodiment not in EMBODIMENTS:
         raise UserError(f"--demo-embodiment must be demonstrator or robot, got {demo_embodiment!r}")
     cfg = get_preset(preset).daml
-    cfg = dataclasses.replace(cfg, **{k: v for k, v in (overrides or {}).items() if v is not None})
+    cfg = with_overrides(cfg, overrides)
     task = TRAINABLES[learner](PrimitiveDataset(data, cache=True), demo_embodiment, cfg, seed)
-    loop = LoopConfig(steps=cfg.steps, lr=cfg.lr, eval_every=min(cfg.eval_every, cfg.steps), seed=seed)
+    loop = LoopConfig.capped(cfg.steps, cfg.lr, cfg.eval_every, seed)
     return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)

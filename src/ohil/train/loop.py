@@ -61,6 +61,12 @@ class LoopConfig:
     seed: int = 0
     """Seeds model initialisation, batches and dropout."""
 
+    @classmethod
+    def capped(cls, steps: int, lr: float, eval_every: int, seed: int) -> LoopConfig:
+        """A run of ``steps`` that validates every ``eval_every`` steps, or once at its end
+        when it is shorter than that (what every training command runs)."""
+        return cls(steps=steps, lr=lr, eval_every=min(eval_every, steps), seed=seed)
+
     def __post_init__(self) -> None:
         if self.steps < 1 or self.eval_every < 1 or self.keep_last < 1:
             raise UserError("steps, eval_every and keep_last must be at least 1")

@@ -415,15 +415,14 @@ def train_phase_run(
     output, body_steps, steps), body pre-training into ``OUT/body`` when the encoder is
     ``small`` and ``body_steps`` > 0, then the predictor into ``OUT``. Both stages resume;
     ``max_minutes`` is shared between them. Returns the predictor's training summary."""
-    import dataclasses
     import time
 
-    from ohil.config import get_preset
+    from ohil.config import get_preset, with_overrides
     from ohil.train.loop import LoopConfig, load_checkpoint, train
 
     out = Path(out)
     p = get_preset(preset).phase
-    p = dataclasses.replace(p, **{k: v for k, v in (overrides or {}).items() if v is not None})
+    p = with_overrides(p, overrides)
     # The cached path reads each demo's frames once (body clips keep their own bank, the head
     # reads features): keeping every demo in the dataset's cache as well would hold them twice.
     end_to_end = p.encoder == "paper" or p.body_steps == 0
@@ -445,7 +444,7 @@ def train_phase_run(
         done = (body_dir / "last.pt").exists() and load_checkpoint(body_dir / "last.pt")["step"] >= p.body_steps
         if not done:
             body_task = BodyTrainable(dataset, embodiment, net, BodyTrainConfig(clip=p.body_clip, shift=p.shift), seed)
-            loop = LoopConfig(steps=p.body_steps, lr=p.lr, eval_every=min(p.eval_every, p.body_steps), seed=seed)
+            loop = LoopConfig.capped(p.body_steps, p.lr, p.eval_every, seed)
             summary = train(body_task, loop, body_dir, resume=resume, max_minutes=max_minutes)
             del body_task
             if not summary["finished"]:
@@ -456,5 +455,5 @@ def train_phase_run(
     if vgg16 is not None:
         task.model.load_vgg16_first_layer(vgg16)
     left = None if max_minutes is None else max(0.01, max_minutes - (time.monotonic() - started) / 60)
-    loop = LoopConfig(steps=p.steps, lr=p.lr, eval_every=min(p.eval_every, p.steps), seed=seed)
+    loop = LoopConfig.capped(p.steps, p.lr, p.eval_every, seed)
     return {**train(task, loop, out, resume=resume, max_minutes=left), "stage": "predictor"}
