@@ -15,6 +15,7 @@ from __future__ import annotations
 import ast
 import copy
 import dataclasses
+import functools
 import inspect
 import json
 import os
@@ -312,6 +313,7 @@ def get_preset(name: str) -> Preset:
     return copy.deepcopy(PRESETS[name])
 
 
+@functools.cache
 def field_docs(cls: type) -> dict[str, str]:
     """Each field's docstring (the string literal just below it in the class body), read
     from the source: the one place a setting is explained, for the CLI's help and the docs."""
