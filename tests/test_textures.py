@@ -20,7 +20,7 @@ def test_committed_split_matches_generator():
 
 def test_split_holds_out_whole_families_and_a_fifth_of_the_rest():
     ids = T.split_ids()
-    train, test = set(ids["train"]), set(ids["test"])
+    train, test = set(ids["train"]) | set(ids["validation"]), set(ids["test"])
     assert not train & test and len(train | test) == T.NUM_TEXTURES
     fams_test_only = [f for f in range(len(T.FAMILY_NAMES)) if not any(T.family_of(t) == f for t in train)]
     assert len(fams_test_only) == T.HELD_OUT_FAMILIES
@@ -46,3 +46,30 @@ def test_bad_texture_id():
 
     with pytest.raises(ValueError, match="texture id"):
         T.texture(T.NUM_TEXTURES)
+
+
+def test_validation_split_is_carved_from_training_and_leaves_test_alone():
+    ids = T.split_ids()
+    train, val, test = (set(ids[s]) for s in T.SPLITS)
+    assert not train & val and not train & test and not val & test
+    assert len(train | val | test) == T.NUM_TEXTURES
+    families = {s: {T.family_of(t) for t in ids[s]} for s in T.SPLITS}
+    val_only = families["validation"] - families["train"]
+    assert len(val_only) == T.VALIDATION_FAMILIES
+    for f in range(len(T.FAMILY_NAMES)):
+        if f in val_only or f not in families["train"]:  # whole validation or test families
+            continue
+        assert sum(T.family_of(t) == f for t in val) == round(T.VALIDATION_VARIANT_FRACTION * T.VARIANTS_PER_FAMILY)
+    assert T.split_of(ids["validation"][0]) == "validation"
+
+
+def test_validation_tasks_use_only_validation_textures():
+    import numpy as np
+
+    from ohil import sim
+
+    ids = set(T.split_ids()["validation"])
+    for name in ("pick-place", "push", "order-fulfillment-2"):
+        spec = sim.ENVS[name](np.random.default_rng(3), "validation")
+        used = {o.texture for o in spec.objects} | set(spec.receptacle_textures)
+        assert used <= ids

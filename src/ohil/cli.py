@@ -177,7 +177,9 @@ def _run_generation(units, job, out: Path, preset: str, seed: int, workers: int,
 def generate_primitives(
     out: Annotated[Path, typer.Option(help="HDF5 file to write.")],
     preset: Annotated[str, typer.Option(help="tiny, quickstart, default or paper.")] = "default",
-    split: Annotated[str, typer.Option(help="train (training textures) or test (held-out textures).")] = "train",
+    split: Annotated[
+        str, typer.Option(help="train, validation (textures carved from training's) or test (held out).")
+    ] = "train",
     seed: Annotated[int, typer.Option(min=0, help="Base seed of the data set.")] = 0,
     workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 1,
     shard: Annotated[int, typer.Option(help="This shard's index (for cluster schedulers).")] = 0,
@@ -195,8 +197,8 @@ def generate_primitives(
     from ohil.config import get_preset, to_dict
     from ohil.data.generate import Job, primitive_units
 
-    if split not in ("train", "test"):
-        _fail(f"--split must be train or test, got {split!r}")
+    if split not in ("train", "validation", "test"):
+        _fail(f"--split must be train, validation or test, got {split!r}")
     with _user_errors():
         p = get_preset(preset)
         job = Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split, perturb)
@@ -209,7 +211,7 @@ def generate_compound(
     out: Annotated[Path, typer.Option(help="HDF5 file to write.")],
     count: Annotated[Optional[int], typer.Option(help="Tasks; default: the preset's compound_tasks.")] = None,
     preset: Annotated[str, typer.Option(help="Preset (image size and count).")] = "default",
-    split: Annotated[str, typer.Option(help="validation (training textures) or test (held out).")] = "test",
+    split: Annotated[str, typer.Option(help="validation (validation textures) or test (held out).")] = "test",
     seed: Annotated[int, typer.Option(min=0, help="Base seed.")] = 0,
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 1,
     shard: Annotated[int, typer.Option(help="This shard's index.")] = 0,
@@ -229,8 +231,7 @@ def generate_compound(
         n = count if count is not None else p.data.compound_tasks
         if n < 1:
             _fail("--count must be at least 1")
-        texture_split = "train" if split == "validation" else "test"
-        job = Job("compound", to_dict(p.env), 1, texture_split)
+        job = Job("compound", to_dict(p.env), 1, split)
         _run_generation(compound_units(suite, n, split, seed), job, out, preset, seed, workers, shard, num_shards)
 
 
@@ -541,7 +542,7 @@ def evaluate_segmentation_cmd(
 def evaluate_primitives_cmd(
     policy: Annotated[Path, typer.Option(help="DAML run folder or checkpoint.")],
     suite: Annotated[str, typer.Option(help="pick-place or push.")] = "pick-place",
-    split: Annotated[str, typer.Option(help="Texture split of the subtasks: test (held out) or train.")] = "test",
+    split: Annotated[str, typer.Option(help="Texture split of the subtasks: test (held out), validation or train.")] = "test",
     tasks: Annotated[int, typer.Option(min=1, help="Held-out subtasks.")] = 10,
     trials: Annotated[int, typer.Option(min=1, help="Rollouts per subtask, each from a new placement.")] = 3,
     out: Annotated[Path, typer.Option(help="JSON file to write.")] = Path("results/primitives.json"),
@@ -558,8 +559,8 @@ def evaluate_primitives_cmd(
 
     if suite not in ("pick-place", "push"):
         _fail(f"--suite must be pick-place or push, got {suite!r}")
-    if split not in ("train", "test") or tasks < 1 or trials < 1:
-        _fail("--split must be train or test; --tasks and --trials at least 1")
+    if split not in ("train", "validation", "test") or tasks < 1 or trials < 1:
+        _fail("--split must be train, validation or test; --tasks and --trials at least 1")
     _threads(threads)
     origin = provenance(seed, preset)
     with _user_errors():

@@ -28,7 +28,7 @@ from typing import Any
 from ohil.errors import UserError
 
 EMBODIMENTS = ("robot", "demonstrator")
-TEXTURE_SPLITS = ("train", "test")
+TEXTURE_SPLITS = ("train", "validation", "test")
 CAMERAS = ("far", "front")
 """The scene's fixed cameras (``sim/scene.py``)."""
 POSE_TARGETS = ("final", "subgoal")
@@ -46,7 +46,8 @@ class EnvConfig:
     embodiment: str = "robot"
     """``robot`` (the Sawyer) or ``demonstrator`` (a hand of its own; video only)."""
     texture_split: str = "train"
-    """Textures tasks are sampled from: ``train`` or ``test`` (held out)."""
+    """Textures tasks are sampled from: ``train``, ``validation`` (carved from the training
+    textures, for pilots and choices) or ``test`` (held out, for reported rows)."""
     camera: str = "far"
     """Name of the fixed camera in the scene: ``far`` (low, from the far side of the table,
     framing the workspace with little occlusion by the arm) or ``front`` (the first

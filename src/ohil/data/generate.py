@@ -32,8 +32,8 @@ from ohil.errors import UserError
 from ohil.faults import kill_point
 from ohil.seeds import derive_seed
 
-SEED_RANGES = {"train": 0, "test": 1, "validation": 2, "compound-test": 3}
-"""Disjoint seed streams: primitive train / test data and compound validation / test tasks."""
+SEED_RANGES = {"train": 0, "test": 1, "validation": 2, "compound-test": 3, "primitive-validation": 4}
+"""Disjoint seed streams: primitive train / test / validation data and compound validation / test tasks."""
 MAX_ATTEMPTS = 5
 """Expert episodes tried per wanted demo before the unit fails (only successes are kept)."""
 VALID_FRACTION = store.VALID_FRACTION
@@ -67,7 +67,7 @@ class Job:
 def primitive_units(preset: Preset, split: str, seed: int) -> list[Unit]:
     d = preset.data
     kinds = ["pick-place"] * d.pick_place_subtasks + ["push"] * d.push_subtasks
-    stream = SEED_RANGES[split]
+    stream = SEED_RANGES["primitive-validation" if split == "validation" else split]
     return [Unit(j, env, derive_seed(seed, stream, j)) for j, env in enumerate(kinds)]
 
 

@@ -138,7 +138,7 @@ def sample_object(rng: np.random.Generator, texture: int) -> ObjectSpec:
 
 
 def sample_textures(rng: np.random.Generator, split: str, n: int) -> list[int]:
-    """``n`` distinct texture ids from the ``train`` or ``test`` split."""
+    """``n`` distinct texture ids from the ``train``, ``validation`` or ``test`` split."""
     ids = split_ids()[split]
     return [int(ids[i]) for i in rng.choice(len(ids), n, replace=False)]
 

@@ -3,9 +3,11 @@
 A texture id is ``family * VARIANTS_PER_FAMILY + variant``. Families differ in pattern
 (stripes, checkers, dots, noise, gradients, ...); variants of a family differ in colours,
 scale and phase. Everything is a pure function of the id, so a data set only needs to
-store ids. The held-out split (3 whole families plus 20% of the variants of every other
-family) lives in ``texture_split.json`` beside this file; :func:`make_split` regenerates
-it and a test checks the two agree.
+store ids. Three splits live in ``texture_split.json`` beside this file: ``test`` (held
+out: 3 whole families plus 20% of the variants of every other family), ``validation``
+(carved from what is left: 3 more whole families plus 10% of the variants of every other
+family; every pilot and choice is judged on it) and ``train`` (the rest).
+:func:`make_split` regenerates the file and a test checks the two agree.
 """
 
 from __future__ import annotations
@@ -25,7 +27,10 @@ TEXTURE_SIZE = 32
 SPLIT_FILE = Path(__file__).with_name("texture_split.json")
 HELD_OUT_FAMILIES = 3
 HELD_OUT_VARIANT_FRACTION = 0.2
+VALIDATION_FAMILIES = 3
+VALIDATION_VARIANT_FRACTION = 0.1
 SPLIT_SEED = 20190301
+SPLITS = ("train", "validation", "test")
 
 Pattern = Callable[[np.ndarray, np.ndarray, np.random.Generator, float], np.ndarray]
 """(u, v, rng, scale) -> values in [0, 1] (or a small integer index), u, v in [0, 1)."""
@@ -322,7 +327,9 @@ def texture(texture_id: int, size: int = TEXTURE_SIZE) -> np.ndarray:
 
 
 def make_split(seed: int = SPLIT_SEED) -> dict:
-    """The held-out split: whole families and, for the others, 20% of their variants."""
+    """The three splits: the held-out ``test`` textures (whole families and, for the others,
+    20% of their variants), then ``validation`` carved from the rest the same way (its own
+    draws, so the test split does not depend on it)."""
     rng = np.random.default_rng(seed)
     n_fam = len(FAMILY_NAMES)
     held_families = sorted(int(f) for f in rng.choice(n_fam, HELD_OUT_FAMILIES, replace=False))
@@ -331,45 +338,63 @@ def make_split(seed: int = SPLIT_SEED) -> dict:
         FAMILY_NAMES[f]: sorted(int(v) for v in rng.choice(VARIANTS_PER_FAMILY, n_held, replace=False))
         for f in range(n_fam)
     }
+    vrng = np.random.default_rng([seed, 1])
+    free = [f for f in range(n_fam) if f not in held_families]
+    val_families = sorted(int(f) for f in vrng.choice(free, VALIDATION_FAMILIES, replace=False))
+    n_val = round(VALIDATION_VARIANT_FRACTION * VARIANTS_PER_FAMILY)
+    val_variants = {}
+    for f in range(n_fam):
+        left = [v for v in range(VARIANTS_PER_FAMILY) if v not in set(held_variants[FAMILY_NAMES[f]])]
+        val_variants[FAMILY_NAMES[f]] = sorted(int(v) for v in vrng.choice(left, n_val, replace=False))
     return {
         "seed": seed,
         "variants_per_family": VARIANTS_PER_FAMILY,
         "families": list(FAMILY_NAMES),
         "held_out_families": [FAMILY_NAMES[f] for f in held_families],
         "held_out_variants": held_variants,
+        "validation_families": [FAMILY_NAMES[f] for f in val_families],
+        "validation_variants": val_variants,
     }
 
 
 @cache
 def split_ids() -> dict[str, tuple[int, ...]]:
-    """Texture ids of the ``train`` and ``test`` (held-out) splits, from the committed file."""
+    """Texture ids of the ``train``, ``validation`` and ``test`` (held-out) splits, from the
+    committed file."""
     try:
         spec = json.loads(SPLIT_FILE.read_text())
-    except (OSError, json.JSONDecodeError) as err:
+        spec["validation_families"], spec["validation_variants"]  # noqa: B018 - present since the validation split
+    except (OSError, json.JSONDecodeError, KeyError) as err:
         raise RuntimeError(
-            f"cannot read the texture split {SPLIT_FILE}: {err}; restore it from git or run "
+            f"cannot read the texture split {SPLIT_FILE}: {err!r}; restore it from git or run "
             "`python -m ohil.sim.textures` to regenerate it"
         ) from err
     if spec["families"] != list(FAMILY_NAMES) or spec["variants_per_family"] != VARIANTS_PER_FAMILY:
         raise RuntimeError(f"{SPLIT_FILE} was made for another texture bank; regenerate it")
     held_families = {FAMILY_NAMES.index(name) for name in spec["held_out_families"]}
-    train, test = [], []
+    val_families = {FAMILY_NAMES.index(name) for name in spec["validation_families"]}
+    out = {s: [] for s in SPLITS}
     for f, name in enumerate(FAMILY_NAMES):
-        held = set(spec["held_out_variants"][name])
+        held, val = set(spec["held_out_variants"][name]), set(spec["validation_variants"][name])
         for variant in range(VARIANTS_PER_FAMILY):
             tid = f * VARIANTS_PER_FAMILY + variant
-            (test if f in held_families or variant in held else train).append(tid)
-    return {"train": tuple(train), "test": tuple(test)}
+            if f in held_families or variant in held:
+                out["test"].append(tid)
+            elif f in val_families or variant in val:
+                out["validation"].append(tid)
+            else:
+                out["train"].append(tid)
+    return {s: tuple(v) for s, v in out.items()}
 
 
 def split_of(texture_id: int) -> str:
-    """``"train"`` or ``"test"`` for a texture id."""
-    return "test" if check_texture_id(texture_id) in _test_set() else "train"
+    """``"train"``, ``"validation"`` or ``"test"`` for a texture id."""
+    return _split_map()[check_texture_id(texture_id)]
 
 
 @cache
-def _test_set() -> frozenset[int]:
-    return frozenset(split_ids()["test"])
+def _split_map() -> dict[int, str]:
+    return {t: s for s, ids in split_ids().items() for t in ids}
 
 
 if __name__ == "__main__":
