@@ -289,9 +289,11 @@ def test_quickstart_on_tiny_writes_a_report_and_reuses_its_work(tmp_path):
 def test_ladder_rungs_through_the_cli(tiny, tmp_path):
     """`train oracle` / `train conditioned` and their rows of `evaluate primitives`, on tiny data:
     the env comes from the checkpoint's record, and each row reads only what its learner declares."""
-    for kind in ("oracle", "conditioned"):
+    bodies = {"oracle": [], "conditioned": ["--controller", str(tmp_path / "oracle")], "end-to-end": []}
+    for kind, extra in bodies.items():
         run = tmp_path / kind
-        _ohil("train", kind, "--data", tiny, "--out", run, "--preset", "tiny", "--threads", "1")
+        command = ("train", "conditioned", "--body", "end-to-end") if kind == "end-to-end" else ("train", kind)
+        _ohil(*command, "--data", tiny, "--out", run, "--preset", "tiny", "--threads", "1", *extra)
         out = tmp_path / f"{kind}.json"
         _ohil(
             "evaluate",
@@ -317,3 +319,6 @@ def test_ladder_rungs_through_the_cli(tiny, tmp_path):
             assert result["reads"] == ["privileged_state"] and "not_applicable" in rows["none"]
         else:
             assert result["reads"] == ["task"] and rows["none"]["trials"] == 1
+            assert result["learner"] == {"conditioned": "perception", "end-to-end": "conditioned"}[kind]
+        if kind == "conditioned":  # the perception's errors, scored against the truth
+            assert set(rows["robot"]["perception"]) & {"object", "receptacle"}

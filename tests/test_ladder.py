@@ -94,7 +94,7 @@ def test_conditioned_rung_trains_and_reads_its_descriptor(tiny, tmp_path):
     spec = json.loads(PrimitiveDataset(tiny).file["data"]["demo_000002"].attrs["task"])
     from ohil.data import store
 
-    told = learner.adapt_to(None, store.task_from_json(json.dumps(spec)))
+    told = learner.adapt_to(None, task_descriptor(store.task_from_json(json.dumps(spec))))
     np.testing.assert_allclose(told["context"].numpy(), task_descriptor(store.task_from_json(json.dumps(spec))))
     image, state = torch.rand(2, 3, 32, 32), torch.rand(2, 4)
     a, b = learner.act(told, image, state), learner.act(learner.unadapted(), image, state)

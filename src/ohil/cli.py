@@ -447,31 +447,82 @@ def train_conditioned(
     overrides: dict,
     preset: PresetOption = "default",
     steps: StepsOption = None,
+    body: Annotated[
+        str,
+        typer.Option(
+            help="perception (heat maps and positions, then a controller: needs the data's privileged positions) "
+            "or end-to-end (DAML's network told the descriptor: for data with no positions)."
+        ),
+    ] = "perception",
+    controller: Annotated[
+        Optional[Path],
+        typer.Option(help="perception: an `ohil train oracle` run or checkpoint to start the controller from."),
+    ] = None,
+    controller_mode: Annotated[
+        Optional[str],
+        typer.Option(
+            help="perception: frozen (the loaded controller as it is; the default with --controller), privileged "
+            "(BC on true positions; the default without) or estimates (BC on true positions and, from "
+            "--controller-start on, on the perception's estimates)."
+        ),
+    ] = None,
+    controller_start: Annotated[
+        float, typer.Option(min=0.0, max=1.0, help="perception: share of the run before estimates mode uses estimates.")
+    ] = 0.5,
+    validation_data: Annotated[
+        Optional[Path],
+        typer.Option(help="perception: a store on the validation textures to validate and choose best.pt on."),
+    ] = None,
+    heatmap_weight: Annotated[
+        float, typer.Option(min=0.0, help="perception: weight of the heat-map cross-entropy.")
+    ] = 1.0,
+    filters: Annotated[int, typer.Option(min=1, help="perception: conv filters per layer.")] = 32,
     conv_strides: Annotated[
-        Optional[str], typer.Option(help="Conv strides, one per layer, e.g. 2,2,1,1 (default: 2,2,1,1).")
+        Optional[str], typer.Option(help="end-to-end: conv strides, one per layer, e.g. 2,2,1,1 (default: 2,2,1,1).")
     ] = None,
     entry: Annotated[
-        str, typer.Option(help="Where the descriptor enters: input (constant image channels) or film (first layer).")
+        str, typer.Option(help="end-to-end: where the descriptor enters: input (image channels) or film (first layer).")
     ] = "input",
     aux_weight: Annotated[
-        Optional[float], typer.Option(min=0.0, help="Weight of the auxiliary position loss (default 1).")
+        Optional[float], typer.Option(min=0.0, help="end-to-end: weight of the auxiliary position loss (default 1).")
     ] = None,
     resume: ResumeOption = False,
     max_minutes: MinutesOption = None,
     seed: SeedOption = 0,
     threads: ThreadsOption = 2,
 ) -> None:
-    """Ladder rung 2: DAML's network told the target's and receptacle's appearance (BC)."""
+    """Ladder rung 2, told the target's and receptacle's appearance: perceive then act (default), or end to end."""
+    overrides["steps"] = steps
+    if body == "perception":
+        from ohil.train.perception import PerceptionOptions, train_perception_run
+
+        with _user_errors():
+            options = PerceptionOptions(
+                None if controller is None else str(controller), controller_mode, controller_start,
+                None if validation_data is None else str(validation_data), heatmap_weight, filters,
+            )  # fmt: skip
+        _train(
+            lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),
+            steps, threads, out, _perception_report,
+        )  # fmt: skip
+        return
+    if body != "end-to-end":
+        _fail(f"--body must be perception or end-to-end, got {body!r}")
     if entry not in ("input", "film"):
         _fail(f"--entry must be input or film, got {entry!r}")
     model = {"strides": parse_int_list(conv_strides, "--conv-strides"), "entry": entry, "aux_weight": aux_weight}
     from ohil.train.bc import train_bc_run
 
-    overrides["steps"] = steps
     _train(
         lambda: train_bc_run("conditioned", data, out, preset, overrides, model, resume, max_minutes, seed),
         steps, threads, out, _bc_report,
     )  # fmt: skip
+
+
+def _perception_report(summary: dict) -> str:
+    last = summary["last"] or {}
+    cm = " / ".join(f"{last.get(f'val_object_{c}_median_cm', float('nan')):.2f}" for c in "xyz")
+    return f"validation loss {last.get('val_loss', float('nan')):.4f}, target x / y / z median {cm} cm"
 
 
 @app.command("segment")
@@ -542,14 +593,22 @@ def evaluate_segmentation_cmd(
 def evaluate_primitives_cmd(
     policy: Annotated[Path, typer.Option(help="DAML run folder or checkpoint.")],
     suite: Annotated[str, typer.Option(help="pick-place or push.")] = "pick-place",
-    split: Annotated[str, typer.Option(help="Texture split of the subtasks: test (held out), validation or train.")] = "test",
+    split: Annotated[
+        str, typer.Option(help="Texture split of the subtasks: test (held out), validation or train.")
+    ] = "test",
     tasks: Annotated[int, typer.Option(min=1, help="Held-out subtasks.")] = 10,
     trials: Annotated[int, typer.Option(min=1, help="Rollouts per subtask, each from a new placement.")] = 3,
     out: Annotated[Path, typer.Option(help="JSON file to write.")] = Path("results/primitives.json"),
-    videos: Annotated[Optional[Path], typer.Option(help="Folder for rollout GIFs (first 2 tasks).")] = None,
+    videos: Annotated[
+        Optional[Path], typer.Option(help="Folder for rollout GIFs (of the first --video-tasks tasks).")
+    ] = None,
+    video_tasks: Annotated[
+        int, typer.Option(min=0, help="Tasks with GIFs (and, for a perception, heat-map GIFs).")
+    ] = 2,
     preset: Annotated[str, typer.Option(help="Preset the policy was trained at (recorded).")] = "default",
     seed: Annotated[int, typer.Option(min=0, help="Seed of the evaluation subtasks.")] = 0,
-    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 2,
+    threads: Annotated[int, typer.Option(help="torch CPU threads (with --workers 1).")] = 2,
+    workers: Annotated[int, typer.Option(min=1, help="Processes the subtasks are spread over (one thread each).")] = 1,
 ) -> None:
     """One-shot primitive success: adapted from a demonstrator video, a robot demo, or not at all."""
 
@@ -564,7 +623,9 @@ def evaluate_primitives_cmd(
     _threads(threads)
     origin = provenance(seed, preset)
     with _user_errors():
-        result = evaluate_primitives(policy, suite, tasks, trials, seed=seed, video_dir=videos, split=split)
+        result = evaluate_primitives(
+            policy, suite, tasks, trials, seed=seed, videos=video_tasks, video_dir=videos, split=split, workers=workers
+        )
     save_json(out, {**origin, **result})
     for row in result["rows"].values():
         if row.get("trials"):

@@ -242,6 +242,8 @@ class Preset:
     """The task-conditioned rung's behaviour cloning."""
     oracle: BCConfig = field(default_factory=lambda: BCConfig(steps=20000, batch_size=256, eval_every=2000, shift=0))
     """The oracle-state rung's behaviour cloning."""
+    perception: BCConfig = field(default_factory=lambda: BCConfig(steps=12000, batch_size=64, eval_every=1000, shift=0))
+    """The conditioned rung's perception (and controller): ``ohil train conditioned``'s default body."""
 
 
 CACHED_PHASE = {
@@ -275,6 +277,7 @@ PRESETS: dict[str, Preset] = {
         daml=DAMLConfig(steps=6, meta_batch=2, frames=4, eval_every=3, first_order=True),
         conditioned=BCConfig(steps=6, batch_size=8, eval_every=3),
         oracle=BCConfig(steps=6, batch_size=16, eval_every=3, shift=0),
+        perception=BCConfig(steps=6, batch_size=8, eval_every=3, shift=0),
     ),
     "quickstart": Preset(
         name="quickstart",
@@ -284,6 +287,7 @@ PRESETS: dict[str, Preset] = {
         daml=DAMLConfig(steps=800, meta_batch=8, frames=10, eval_every=200, first_order=True),
         conditioned=BCConfig(steps=1500, batch_size=32, eval_every=250),
         oracle=BCConfig(steps=2000, batch_size=256, eval_every=500, shift=0),
+        perception=BCConfig(steps=1500, batch_size=64, eval_every=250, shift=0),
     ),
     "default": Preset(
         name="default",

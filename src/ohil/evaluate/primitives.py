@@ -67,6 +67,179 @@ def one_shot_demo(env, seed: int, spec):
     return episode
 
 
+_WORKER: dict = {}
+
+
+def _worker_init(policy_run, suite: str, split: str, threads: int) -> None:
+    """Load the learner and make the envs once per process."""
+    from ohil import sim
+    from ohil.learners import load_learner
+
+    torch.set_num_threads(threads)
+    learner, ckpt = load_learner(policy_run)
+    options = env_options(ckpt, split)
+    envs = {e: sim.make(suite, embodiment=e, **options) for e in ("robot", "demonstrator")}
+    _WORKER.update(learner=learner, ckpt=ckpt, options=options, envs=envs, suite=suite, split=split)
+
+
+def _task_job(args) -> dict:
+    i, seed, trials, video_dir, videos = args
+    return evaluate_task(_WORKER, i, seed, trials, video_dir, videos)
+
+
+def evaluate_task(ctx: dict, i: int, seed: int, trials: int, video_dir, videos: int) -> dict:
+    """Every row's trials of held-out subtask ``i``: ``{"results": row -> trials, "references": demos}``."""
+    from ohil import sim
+    from ohil.experts import run_expert
+    from ohil.learners.conditioned import task_descriptor
+    from ohil.video import write_frames
+
+    learner, envs, suite, split = ctx["learner"], ctx["envs"], ctx["suite"], ctx["split"]
+    robot_env = envs["robot"]
+    plan = row_plan(learner)
+    task_seed = derive_seed(seed, EVAL_STREAM, i)
+    spec = sim.ENVS[suite](np.random.default_rng(task_seed), split)
+    demos = {e: one_shot_demo(envs[e], derive_seed(task_seed, 1, k), spec) for k, e in enumerate(envs)}
+    # A told rung gets the task's appearance descriptor, computed here: never the spec itself.
+    told = task_descriptor(spec) if "task" in learner.reads else None
+    params = {
+        "demonstrator": None
+        if plan["demonstrator"]
+        else learner.adapt_to(demo_tensors(demos["demonstrator"], False), told),
+        "robot": learner.adapt_to(demo_tensors(demos["robot"], True), told),
+        "none": None if plan["none"] else learner.unadapted(),
+    }
+    budget = 3 * max(len(d.images) for d in demos.values())
+    # The robot expert from each trial's own placement: the actions the rollout should take,
+    # for the open-loop error (which separates "which object" from closed-loop control).
+    episodes = [run_expert(robot_env, derive_seed(task_seed, 2, k), options={"task": spec}) for k in range(trials)]
+    references = [demo_tensors(ep, True) for ep in episodes]
+    privileged = [torch.as_tensor(ep.privileged) if "privileged_state" in learner.reads else None for ep in episodes]
+    with_video = video_dir is not None and i < videos
+    if with_video:
+        traces = {
+            row: learner.act(p, references[0].images, references[0].states, privileged[0]).numpy()
+            for row, p in params.items()
+            if p is not None
+        }
+        plot_action_traces(
+            references[0].actions.numpy(),
+            traces,
+            Path(video_dir) / f"{suite}_task{i:02d}_actions.png",
+            f"{suite} task {i} ({len(spec.objects)} objects): actions on trial 0's placement, no rollout",
+        )
+    explains = hasattr(learner, "explain")
+    results = {row: [] for row in ROWS}
+    for row in ROWS:
+        for k in range(trials):
+            if params[row] is None:
+                continue
+            open_loop = open_loop_error(learner, params[row], references[k], privileged=privileged[k])
+            obs, info = robot_env.reset(seed=derive_seed(task_seed, 2, k), options={"task": spec})
+            primitive = spec.primitives[0]
+            watch, frames, seen = StageWatch(), [obs["image"]], []
+            for _ in range(budget):
+                with torch.no_grad():
+                    if explains:  # what the perception saw, scored against the truth (never acted on)
+                        out = learner.explain(params[row], *observation_tensors(obs))
+                        action = out["action"][0].numpy()
+                        seen.append(_seen(out, robot_env.privileged_state(), action))
+                    else:
+                        action = policy_action(learner, params[row], obs, _privileged(learner, robot_env))
+                obs, _, _, truncated, info = robot_env.step(action)
+                watch.update(robot_env, primitive)
+                frames.append(obs["image"])
+                if info["success"] or truncated:
+                    break
+            record = {
+                "task": i,
+                "trial": k,
+                "success": bool(info["success"]),
+                "failure": watch.failure(robot_env, primitive, info["success"]),
+                "steps": len(frames) - 1,
+                "open_loop_mse": [round(float(v), 6) for v in open_loop],
+            }
+            if seen:
+                record["perception"] = perception_errors(seen)
+            results[row].append(record)
+            if with_video and k == 0:
+                write_frames(Path(video_dir) / f"{suite}_task{i:02d}_{row}.gif", np.asarray(frames))
+                if seen:
+                    from ohil.evaluate.perception_video import write_perception_gif
+
+                    write_perception_gif(
+                        Path(video_dir) / f"{suite}_task{i:02d}_{row}_perception.gif", frames, seen, learner
+                    )
+    return {"results": results, "references": [r.actions for r in references]}
+
+
+def observation_tensors(obs) -> tuple[torch.Tensor, torch.Tensor]:
+    from ohil.models.images import images_to_tensor
+
+    return images_to_tensor(obs["image"])[None], torch.as_tensor(obs["state"])[None]
+
+
+def _seen(out: dict, truth: np.ndarray, action: np.ndarray) -> dict:
+    return {
+        "estimate": out["estimate"][0].numpy(),
+        "truth": truth,
+        "heatmaps": torch.softmax(out["logits"][0].flatten(1), -1).reshape(out["logits"][0].shape).numpy(),
+        "grip": float(action[-1]),
+    }
+
+
+def perception_errors(seen: list[dict]) -> dict:
+    """One rollout's perception errors (cm) per coordinate: the median absolute error and the
+    episode's bias (the mean signed error) of the target (frames before the first gripper
+    close: the reach), the receptacle (the frames after it: carry and release, or every frame
+    of a push) and the goal (pushes)."""
+    est = np.stack([s["estimate"] for s in seen])
+    truth = np.stack([s["truth"] for s in seen])
+    err = (est[:, :7] - truth[:, :7]) * 100
+    push = truth[0, 7] > 0.5
+    closes = np.nonzero([s["grip"] > 0 for s in seen])[0]
+    first = int(closes[0]) if len(closes) and not push else len(seen)
+    parts = {"receptacle": (err[first:, 3:5] if not push else err[:, 3:5])}
+    if push:
+        parts["goal"] = err[:, 5:7]
+    else:
+        parts["object"] = err[:first, 0:3]
+    out = {}
+    for name, e in parts.items():
+        if len(e):
+            out[name] = {
+                "frames": len(e),
+                "median_abs_cm": np.median(np.abs(e), 0).round(3).tolist(),
+                "bias_cm": e.mean(0).round(3).tolist(),
+            }
+    return out
+
+
+def summarise_perception(trials: list[dict]) -> dict | None:
+    """Per coordinate over a row's trials: the median of the per-frame median errors, and the
+    median and 90th percentile of the per-episode |bias| (cm)."""
+    found = [t["perception"] for t in trials if "perception" in t]
+    if not found:
+        return None
+    out = {}
+    for name, coords in (("object", "xyz"), ("receptacle", "xy"), ("goal", "xy")):
+        rows = [p[name] for p in found if name in p]
+        if not rows:
+            continue
+        med = np.array([r["median_abs_cm"] for r in rows])
+        bias = np.abs(np.array([r["bias_cm"] for r in rows]))
+        out[name] = {
+            c: {
+                "median_abs_cm": round(float(np.median(med[:, d])), 3),
+                "bias_median_cm": round(float(np.median(bias[:, d])), 3),
+                "bias_p90_cm": round(float(np.percentile(bias[:, d], 90)), 3),
+            }
+            for d, c in enumerate(coords)
+        }
+        out[name]["episodes"] = len(rows)
+    return out
+
+
 def evaluate_primitives(
     policy_run,
     suite: str,
@@ -76,85 +249,35 @@ def evaluate_primitives(
     videos: int = 2,
     video_dir: Path | None = None,
     split: str = "test",
+    workers: int = 1,
 ) -> dict:
-    from ohil import sim
-    from ohil.experts import run_expert
-    from ohil.learners import load_learner
-    from ohil.video import write_frames
+    """Every row's success over ``tasks`` held-out subtasks x ``trials`` placements; with
+    ``workers > 1`` the subtasks are spread over processes (one torch thread each)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
 
-    learner, ckpt = load_learner(policy_run)
-    options = env_options(ckpt, split)
-    envs = {e: sim.make(suite, embodiment=e, **options) for e in ("robot", "demonstrator")}
-    robot_env = envs["robot"]
-    plan = row_plan(learner)
-    results = {row: [] for row in ROWS}
-    bar = tqdm(total=tasks * trials * len(ROWS), desc=f"evaluate {suite}", unit="trial")
-    all_refs = []
-    for i in range(tasks):
-        task_seed = derive_seed(seed, EVAL_STREAM, i)
-        spec = sim.ENVS[suite](np.random.default_rng(task_seed), split)
-        demos = {e: one_shot_demo(envs[e], derive_seed(task_seed, 1, k), spec) for k, e in enumerate(envs)}
-        told = spec if "task" in learner.reads else None
-        params = {
-            "demonstrator": None
-            if plan["demonstrator"]
-            else learner.adapt_to(demo_tensors(demos["demonstrator"], False), told),
-            "robot": learner.adapt_to(demo_tensors(demos["robot"], True), told),
-            "none": None if plan["none"] else learner.unadapted(),
-        }
-        budget = 3 * max(len(d.images) for d in demos.values())
-        # The robot expert from each trial's own placement: the actions the rollout should take,
-        # for the open-loop error (which separates "which object" from closed-loop control).
-        episodes = [run_expert(robot_env, derive_seed(task_seed, 2, k), options={"task": spec}) for k in range(trials)]
-        references = [demo_tensors(ep, True) for ep in episodes]
-        privileged = [
-            torch.as_tensor(ep.privileged) if "privileged_state" in learner.reads else None for ep in episodes
-        ]
-        all_refs += references
-        if video_dir is not None and i < videos:
-            traces = {
-                row: learner.act(p, references[0].images, references[0].states, privileged[0]).numpy()
-                for row, p in params.items()
-                if p is not None
-            }
-            plot_action_traces(
-                references[0].actions.numpy(),
-                traces,
-                Path(video_dir) / f"{suite}_task{i:02d}_actions.png",
-                f"{suite} task {i} ({len(spec.objects)} objects): actions on trial 0's placement, no rollout",
-            )
-        for row in ROWS:
-            for k in range(trials):
-                if params[row] is None:
-                    bar.update()
-                    continue
-                open_loop = open_loop_error(learner, params[row], references[k], privileged=privileged[k])
-                obs, info = robot_env.reset(seed=derive_seed(task_seed, 2, k), options={"task": spec})
-                primitive = spec.primitives[0]
-                watch, frames = StageWatch(), [obs["image"]]
-                for _ in range(budget):
-                    with torch.no_grad():
-                        action = policy_action(learner, params[row], obs, _privileged(learner, robot_env))
-                    obs, _, _, truncated, info = robot_env.step(action)
-                    watch.update(robot_env, primitive)
-                    frames.append(obs["image"])
-                    if info["success"] or truncated:
-                        break
-                failure = watch.failure(robot_env, primitive, info["success"])
-                results[row].append(
-                    {
-                        "task": i,
-                        "trial": k,
-                        "success": bool(info["success"]),
-                        "failure": failure,
-                        "steps": len(frames) - 1,
-                        "open_loop_mse": [round(float(v), 6) for v in open_loop],
-                    }
-                )
-                if video_dir is not None and i < videos and k == 0:
-                    write_frames(Path(video_dir) / f"{suite}_task{i:02d}_{row}.gif", np.asarray(frames))
+    jobs = [(i, seed, trials, video_dir, videos) for i in range(tasks)]
+    outs: list[dict] = []
+    bar = tqdm(total=tasks, desc=f"evaluate {suite}", unit="task")
+    if workers <= 1:
+        _worker_init(policy_run, suite, split, torch.get_num_threads())
+        for job in jobs:
+            outs.append(_task_job(job))
+            bar.update()
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(
+            workers, mp_context=ctx, initializer=_worker_init, initargs=(policy_run, suite, split, 1)
+        ) as pool:
+            for out in pool.map(_task_job, jobs):  # in task order
+                outs.append(out)
                 bar.update()
+        _worker_init(policy_run, suite, split, 1)  # this process's copy, for the summary
     bar.close()
+    learner, ckpt, options = _WORKER["learner"], _WORKER["ckpt"], _WORKER["options"]
+    plan = row_plan(learner)
+    results = {row: [t for o in outs for t in o["results"][row]] for row in ROWS}
+    all_actions = [a for o in outs for a in o["references"]]
     rows = {}
     for row, trials_ in results.items():
         if plan[row]:
@@ -177,7 +300,10 @@ def evaluate_primitives(
             else None,
             "per_trial": trials_,
         }
-    for env in envs.values():
+        perception = summarise_perception(trials_)
+        if perception is not None:
+            rows[row]["perception"] = perception
+    for env in _WORKER["envs"].values():
         env.close()
     return {
         "suite": suite,
@@ -192,10 +318,7 @@ def evaluate_primitives(
         "chance_level_pick_place": "about 1 / number of objects (3-5 here)",
         "open_loop_mse": "per action dimension, the row's actions against the robot expert's from each "
         "trial's placement (no rollout): the lateral dimensions show whether the target was identified",
-        "expert_action_variance_per_dim": torch.cat([r.actions for r in all_refs])
-        .var(0, unbiased=False)
-        .round(decimals=6)
-        .tolist(),
+        "expert_action_variance_per_dim": torch.cat(all_actions).var(0, unbiased=False).round(decimals=6).tolist(),
         "rows": rows,
     }
 

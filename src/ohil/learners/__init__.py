@@ -68,6 +68,7 @@ def _ensure_registered() -> None:
     import ohil.learners.conditioned  # noqa: F401
     import ohil.learners.meta  # noqa: F401
     import ohil.learners.oracle  # noqa: F401
+    import ohil.learners.perception  # noqa: F401
 
 
 def load_learner(path):

@@ -57,6 +57,21 @@ def task_descriptor(task, k: int = 0) -> np.ndarray:
     return np.r_[obj, rec, float(p.kind == "push")].astype(np.float32)
 
 
+def told_descriptor(task) -> torch.Tensor:
+    """The descriptor a told learner is handed (``task``: what :func:`task_descriptor` gave the
+    evaluator); the learners never see the task spec itself."""
+    if task is None:
+        raise UserError("this policy is told the task: pass task_descriptor(spec) of the demo's task")
+    try:
+        d = torch.as_tensor(np.asarray(task, dtype=np.float32))
+    except (TypeError, ValueError):
+        d = None
+    if d is None or d.shape != (DESCRIPTOR_DIM,):
+        shape = "a " + type(task).__name__ if d is None else f"shape {tuple(d.shape)}"
+        raise UserError(f"a told policy takes the {DESCRIPTOR_DIM}-d task_descriptor(spec), got {shape}")
+    return d
+
+
 @dataclass
 class ConditionedConfig:
     """The task-conditioned policy: DAML's network with the descriptor as its input context."""
@@ -105,10 +120,8 @@ class ConditionedPolicy(nn.Module):
 
     # -- the learner contract: "adapting" is being told the demo's task.
     def adapt_to(self, demo=None, task=None) -> Params:
-        if task is None:
-            raise UserError("the conditioned policy is told the task: pass the demo's task spec")
         params = dict(self.policy.named_parameters())
-        params["context"] = torch.as_tensor(task_descriptor(task))
+        params["context"] = told_descriptor(task)
         return params
 
     def unadapted(self) -> Params:

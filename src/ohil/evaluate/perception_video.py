@@ -1,0 +1,68 @@
+"""What the perception saw during a rollout, as a GIF: its heat map over each frame, with the
+estimated positions (crosses) and the true ones (circles) drawn through the camera.
+
+The true positions come from the simulator and are drawn to score, never given to the policy.
+Colours: the target object red, the receptacle yellow, the goal cyan. The heat map shown is
+the one the controller is using: the target's during the reach (before the first gripper
+close), then the receptacle's; the goal's on a push.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw
+
+SCALE = 4
+COLOURS = {"object": (255, 60, 60), "receptacle": (255, 220, 0), "goal": (0, 230, 255)}
+
+
+def _points(learner, vector: np.ndarray) -> dict[str, np.ndarray]:
+    """Image positions (u, v) of an (8,) privileged-layout vector's object, receptacle and goal."""
+    p = learner.perception
+    v = torch.as_tensor(vector, dtype=torch.float32)
+    ctx_z = 0.0
+    world = torch.stack(
+        [v[0:3], torch.cat([v[3:5], torch.tensor([ctx_z])]), torch.cat([v[5:7], torch.tensor([ctx_z])])]
+    )
+    uv = p.project(world).numpy()
+    push = vector[7] > 0.5
+    names = ("receptacle", "goal") if push else ("object", "receptacle")
+    return {n: uv[("object", "receptacle", "goal").index(n)] for n in names}
+
+
+def perception_frame(frame: np.ndarray, seen: dict, learner, reaching: bool) -> np.ndarray:
+    """One upscaled frame with the active heat map and the estimated and true points."""
+    h, w = frame.shape[:2]
+    push = seen["truth"][7] > 0.5
+    channel = 2 if push else (0 if reaching else 1)
+    heat = seen["heatmaps"][channel]
+    heat = heat / max(float(heat.max()), 1e-9)
+    heat = np.kron(heat, np.ones((SCALE * h // heat.shape[0], SCALE * w // heat.shape[1])))
+    img = np.kron(frame, np.ones((SCALE, SCALE, 1), np.uint8)).astype(np.float32)
+    alpha = 0.6 * heat[..., None]
+    img = img * (1 - alpha) + np.array([255.0, 0.0, 255.0]) * alpha
+    pil = Image.fromarray(img.clip(0, 255).astype(np.uint8))
+    draw = ImageDraw.Draw(pil)
+    for (name, uv), (_, true_uv) in zip(
+        _points(learner, seen["estimate"]).items(), _points(learner, seen["truth"]).items()
+    ):
+        c = COLOURS[name]
+        x, y = uv * SCALE
+        draw.line([x - 5, y - 5, x + 5, y + 5], fill=c, width=2)
+        draw.line([x - 5, y + 5, x + 5, y - 5], fill=c, width=2)
+        x, y = true_uv * SCALE
+        draw.ellipse([x - 5, y - 5, x + 5, y + 5], outline=c, width=2)
+    return np.asarray(pil)
+
+
+def write_perception_gif(path: Path, frames: list[np.ndarray], seen: list[dict], learner) -> None:
+    """The rollout's frames (one per step seen) with what the perception made of each."""
+    from ohil.video import write_frames
+
+    closes = [i for i, s in enumerate(seen) if s["grip"] > 0]
+    first = closes[0] if closes else len(seen)
+    out = [perception_frame(frames[i], s, learner, i < first) for i, s in enumerate(seen)]
+    write_frames(path, np.asarray(out))

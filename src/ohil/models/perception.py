@@ -1,0 +1,220 @@
+"""Perception: from an image, the robot state and a context, the primitive's task positions.
+
+The context says *what* to look for (the told task's appearance descriptor on the ladder's
+conditioned rung; what a demonstration produces for a one-shot learner); the network says
+*where* it is. Out come the positions a controller reads, in the layout of the simulator's
+privileged state (:meth:`ohil.sim.env.TabletopEnv.privileged_state`): the target object's
+xyz, the receptacle's xy, the goal's xy and the push flag (taken from the context).
+
+Design (measured in ``docs/perception.md``): the image, the context as constant input
+channels and two coordinate channels go through a few convs to maps at half the image's
+resolution. Three of the last layer's channels are *heat maps* (target object, receptacle,
+goal): their spatial softmax is trained by cross-entropy against a Gaussian at the true
+point's projected image position (dense supervision: regression alone confuses the
+objects). Each heat map's expected position is turned into a table position through the
+known camera (:class:`ohil.sim.camera.CameraModel`, kept here as numbers): back-projected
+onto the plane at the point's height (the object's half height, from the context; the
+table for the receptacle and goal). An MLP over every channel's soft-argmax keypoints,
+those table positions and the robot state adds a correction, trained by regression.
+
+Every pass works under :func:`torch.func.functional_call` (nothing is stored on the module
+during a pass; no BatchNorm), so an inner step can adapt the context.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from ohil.errors import UserError
+
+HEATMAPS = ("object", "receptacle", "goal")
+"""The heat-map channels, in order."""
+POSITION_DIM = 7
+"""Object xyz, receptacle xy, goal xy."""
+DM = 10.0
+"""Positions are regressed in decimetres (errors of a few cm are O(0.1-1))."""
+
+
+@dataclass
+class PerceptionConfig:
+    """Architecture of the perception network."""
+
+    image_size: tuple[int, int] = (64, 64)
+    """Input (height, width)."""
+    state_dim: int = 4
+    """Robot-state size (end-effector xyz first)."""
+    context_dim: int = 17
+    """Size of the context (the task descriptor on the conditioned rung)."""
+    half_height_index: int | None = 9
+    """Index in the context of the object's half height x 10 (the descriptor's), the height
+    of the plane its heat map is back-projected onto; None: the table plus 2.5 cm."""
+    push_index: int | None = 16
+    """Index in the context of the push flag (copied to the output); None: output 0."""
+    filters: int = 32
+    """Conv filters per layer."""
+    conv_layers: int = 4
+    """Conv layers: the first 5x5 with stride 2, the rest 3x3 with stride 1."""
+    hidden: int = 256
+    """Width of the correction MLP's two hidden layers."""
+    sigma: float = 1.0
+    """Standard deviation, in heat-map pixels, of the Gaussian the heat maps are trained toward."""
+    camera: dict = field(default_factory=dict)
+    """The camera (:meth:`ohil.sim.camera.CameraModel.to_dict`): ``pos``, ``rot``, ``fovy``."""
+    receptacle_z: float = 0.0
+    """Height of the plane the receptacle and goal heat maps are back-projected onto (the
+    table top, where their projected labels lie)."""
+
+    def __post_init__(self) -> None:
+        self.image_size = tuple(int(s) for s in self.image_size)
+        if min(self.filters, self.conv_layers, self.hidden, self.state_dim, self.context_dim) < 1:
+            raise UserError("perception sizes must be positive")
+        if self.conv_layers < 2:
+            raise UserError("the perception needs at least 2 conv layers (one for the heat maps)")
+        if self.sigma <= 0:
+            raise UserError(f"sigma must be positive, got {self.sigma}")
+        if self.camera and not {"pos", "rot", "fovy"} <= set(self.camera):
+            raise UserError("camera needs pos, rot and fovy (see ohil.sim.camera.CameraModel.to_dict)")
+
+    @property
+    def map_size(self) -> tuple[int, int]:
+        return ((self.image_size[0] + 1) // 2, (self.image_size[1] + 1) // 2)
+
+
+def soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """(N, C, h, w) logits -> (N, C, 2) expected (u, v) in pixels of an image of ``size``
+    (pixel centres at half-integers), each map covering the whole image."""
+    n, c, h, w = logits.shape
+    probs = F.softmax(logits.flatten(2), -1).reshape(n, c, h, w)
+    us = (torch.arange(w, dtype=logits.dtype) + 0.5) * (size[1] / w)
+    vs = (torch.arange(h, dtype=logits.dtype) + 0.5) * (size[0] / h)
+    return torch.stack([(probs.sum(2) * us).sum(-1), (probs.sum(3) * vs).sum(-1)], -1)
+
+
+def heatmap_targets(uv: torch.Tensor, size: tuple[int, int], map_size: tuple[int, int], sigma: float) -> torch.Tensor:
+    """(N, C, 2) image positions -> (N, C, h, w) normalised Gaussians on the heat-map grid."""
+    h, w = map_size
+    u = uv[..., 0:1] * (w / size[1]) - 0.5
+    v = uv[..., 1:2] * (h / size[0]) - 0.5
+    gx = torch.exp(-((torch.arange(w, dtype=uv.dtype) - u) ** 2) / (2 * sigma**2))  # (N, C, w)
+    gy = torch.exp(-((torch.arange(h, dtype=uv.dtype) - v) ** 2) / (2 * sigma**2))  # (N, C, h)
+    g = gy[..., :, None] * gx[..., None, :]
+    return g / g.flatten(2).sum(-1).clamp_min(1e-12)[..., None, None]
+
+
+class Perception(nn.Module):
+    """(images (N, 3, H, W) in [0, 1], states (N, S), context (N, D) or (D,)) -> estimates."""
+
+    def __init__(self, config: PerceptionConfig):
+        super().__init__()
+        self.config = c = config
+        if not c.camera:
+            raise UserError("the perception needs its camera (PerceptionConfig.camera); build it from the data's")
+        ch = 3 + c.context_dim + 2
+        convs, norms = [], []
+        for i in range(c.conv_layers):
+            k, s = (5, 2) if i == 0 else (3, 1)
+            out = c.filters
+            convs.append(nn.Conv2d(ch, out, k, stride=s, padding=k // 2))
+            norms.append(nn.GroupNorm(1, out))
+            ch = out
+        self.convs, self.norms = nn.ModuleList(convs), nn.ModuleList(norms)
+        self.heads = nn.Conv2d(c.filters, len(HEATMAPS), 1)
+        width = 2 * c.filters + 2 * len(HEATMAPS) + POSITION_DIM + c.state_dim
+        self.mlp = nn.Sequential(
+            nn.Linear(width, c.hidden),
+            nn.ReLU(),
+            nn.Linear(c.hidden, c.hidden),
+            nn.ReLU(),
+            nn.Linear(c.hidden, POSITION_DIM),
+        )
+        nn.init.zeros_(self.mlp[-1].weight)
+        nn.init.zeros_(self.mlp[-1].bias)  # starts as the camera's geometry alone
+        cam = c.camera
+        self.register_buffer("cam_pos", torch.tensor(cam["pos"], dtype=torch.float32), persistent=False)
+        self.register_buffer("cam_rot", torch.tensor(cam["rot"], dtype=torch.float32), persistent=False)
+        h = c.image_size[0]
+        focal = h / 2 / torch.tan(torch.deg2rad(torch.tensor(float(cam["fovy"]))) / 2)
+        self.register_buffer("focal", focal, persistent=False)
+
+    # ------------------------------------------------------------------ geometry
+    def project(self, points: torch.Tensor) -> torch.Tensor:
+        """World points (..., 3) -> (u, v) pixels (as :meth:`CameraModel.project`)."""
+        h, w = self.config.image_size
+        p = (points - self.cam_pos) @ self.cam_rot.T
+        depth = -p[..., 2]
+        return torch.stack([w / 2 + self.focal * p[..., 0] / depth, h / 2 - self.focal * p[..., 1] / depth], -1)
+
+    def back_project(self, uv: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """(u, v) pixels (..., 2) -> world points (..., 3) on the plane at height ``z`` (...)."""
+        h, w = self.config.image_size
+        ray = torch.stack(
+            [(uv[..., 0] - w / 2) / self.focal, -(uv[..., 1] - h / 2) / self.focal, -torch.ones_like(uv[..., 0])], -1
+        )
+        ray = ray @ self.cam_rot
+        t = (z - self.cam_pos[2]) / ray[..., 2]
+        return self.cam_pos + t[..., None] * ray
+
+    def plane_heights(self, context: torch.Tensor) -> torch.Tensor:
+        """(N, 3) heights of the object, receptacle and goal planes."""
+        c = self.config
+        n = len(context)
+        obj = context[:, c.half_height_index] / 10 if c.half_height_index is not None else torch.full((n,), 0.025)
+        rec = torch.full((n,), c.receptacle_z)
+        return torch.stack([obj, rec, rec], -1)
+
+    def label_points(self, privileged: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """(N, 3, 3) the world points the heat maps are trained toward, from the privileged
+        state: the object's centre, and the receptacle and goal on the table."""
+        z = self.plane_heights(context)
+        obj = privileged[:, 0:3]
+        rec = torch.cat([privileged[:, 3:5], z[:, 1:2]], -1)
+        goal = torch.cat([privileged[:, 5:7], z[:, 2:3]], -1)
+        return torch.stack([obj, rec, goal], 1)
+
+    # ------------------------------------------------------------------ passes
+    def forward(self, images: torch.Tensor, states: torch.Tensor, context: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
+        (N, 8): object xyz, receptacle xy, goal xy and the push flag."""
+        c = self.config
+        n, _, h, w = images.shape
+        if (h, w) != c.image_size:
+            raise UserError(f"images are {h}x{w} but this perception was built for {c.image_size[0]}x{c.image_size[1]}")
+        if context.dim() == 1:
+            context = context.expand(n, -1)
+        ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
+        xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
+        x = torch.cat([images, context[:, :, None, None].expand(-1, -1, h, w), xs, ys], 1)
+        for conv, norm in zip(self.convs, self.norms):
+            x = F.relu(norm(conv(x)))
+        logits = self.heads(x)
+        uv = soft_argmax_pixels(logits, c.image_size)
+        plane = self.back_project(uv, self.plane_heights(context))  # (N, 3, 3)
+        geometric = torch.cat([plane[:, 0], plane[:, 1, :2], plane[:, 2, :2]], -1)  # (N, 7)
+        keypoints = soft_argmax_pixels(x, c.image_size).flatten(1) / max(c.image_size)
+        features = torch.cat([keypoints, uv.flatten(1) / max(c.image_size), geometric * DM, states], -1)
+        positions = geometric + self.mlp(features) / DM
+        push = context[:, c.push_index : c.push_index + 1] if c.push_index is not None else torch.zeros(n, 1)
+        return {"logits": logits, "uv": uv, "estimate": torch.cat([positions, push], -1)}
+
+    def loss(
+        self, images, states, context, privileged, heatmap_weight: float = 1.0
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Heat-map cross-entropy (object maps on picks only; goal maps on pushes only, where
+        the goal differs from the receptacle) plus the position MSE in decimetres."""
+        c = self.config
+        out = self(images, states, context)
+        push = privileged[:, 7] > 0.5
+        mask = torch.stack([~push, torch.ones_like(push), push], 1).float()  # (N, 3)
+        targets = heatmap_targets(
+            self.project(self.label_points(privileged, context)), c.image_size, c.map_size, c.sigma
+        )
+        ce = -(targets * F.log_softmax(out["logits"].flatten(2), -1).reshape_as(targets)).flatten(2).sum(-1)
+        ce = (ce * mask).sum() / mask.sum()
+        coord_mask = torch.cat([mask[:, :1].expand(-1, 3), torch.ones(len(mask), 4)], 1)
+        err = ((out["estimate"][:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM) ** 2
+        mse = (err * coord_mask).sum() / coord_mask.sum()
+        return heatmap_weight * ce + mse, {"heatmap_ce": float(ce.detach()), "position_mse_dm": float(mse.detach())}

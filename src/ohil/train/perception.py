@@ -1,0 +1,270 @@
+"""Training perceive-then-act (``ohil train conditioned``, the default body) through the shared loop.
+
+Every frame of the training split's robot demos is decoded once into memory with its robot
+state, action, privileged state (a training signal only: it labels the heat maps and the
+positions) and the task's descriptor. A step draws a batch of frames and minimises the
+perception's loss (heat-map cross-entropy plus position MSE,
+:meth:`~ohil.models.perception.Perception.loss`) and, unless the controller is frozen, the
+controller's behaviour cloning: on the true positions (``privileged``), or on those and on
+the perception's own estimates (``estimates``, from ``controller_start`` of the run on), so
+that it learns to act on what the perception will give it. The controller starts from an
+``ohil train oracle`` checkpoint (``controller``) or from nothing.
+
+Validation runs on a fixed sample of frames of ``validation_data`` (a store made on the
+validation textures: ``ohil generate primitives --split validation``), else of the data's own
+validation subtasks; its metrics are the perception's loss and the median error of each
+coordinate, in cm: the target object's on the frames before the grasp, the receptacle's on
+the frames after it (and on pushes).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ohil.config import BCConfig, to_dict
+from ohil.data import store
+from ohil.data.dataset import PrimitiveDataset
+from ohil.data.store import DataError
+from ohil.errors import UserError
+from ohil.learners.conditioned import task_descriptor
+from ohil.learners.oracle import OracleConfig
+from ohil.learners.perception import PerceiveActConfig, PerceiveActPolicy
+from ohil.models.images import images_to_tensor
+from ohil.models.perception import PerceptionConfig
+
+VAL_FRAMES = 2048
+CONTROLLER_MODES = ("frozen", "privileged", "estimates")
+
+
+@dataclass
+class PerceptionOptions:
+    """What ``ohil train conditioned`` takes beyond the preset's BC settings."""
+
+    controller: str | None = None
+    """An ``ohil train oracle`` checkpoint (or run folder) to start the controller from; None:
+    train it from nothing on the true positions."""
+    controller_mode: str | None = None
+    """``frozen`` (the loaded controller as it is), ``privileged`` (BC on the true positions)
+    or ``estimates`` (BC on the true positions and on the perception's estimates); None:
+    frozen with a ``controller``, else privileged."""
+    controller_start: float = 0.5
+    """Share of the run after which ``estimates`` mode trains on the estimates too."""
+    validation_data: str | None = None
+    """A primitive store on the validation textures to validate on; None: the data's own
+    validation subtasks."""
+    heatmap_weight: float = 1.0
+    """Weight of the heat-map cross-entropy beside the position MSE (in decimetres)."""
+    filters: int = 32
+    """Conv filters per layer."""
+
+    def __post_init__(self) -> None:
+        if self.controller_mode is None:
+            self.controller_mode = "frozen" if self.controller is not None else "privileged"
+        if self.controller_mode not in CONTROLLER_MODES:
+            raise UserError(f"unknown controller mode {self.controller_mode!r}; choose from {CONTROLLER_MODES}")
+        if self.controller_mode == "frozen" and self.controller is None:
+            raise UserError("a frozen controller needs --controller (an `ohil train oracle` checkpoint)")
+        if not 0.0 <= self.controller_start <= 1.0:
+            raise UserError(f"controller_start must be in [0, 1], got {self.controller_start}")
+        if self.heatmap_weight < 0 or self.filters < 1:
+            raise UserError("heatmap_weight must be non-negative and filters positive")
+
+
+class PerceptionFrames:
+    """Every frame of some of a store's robot demos, in memory, with whether it comes before
+    the demo's first grasp (the first gripper close of a pick)."""
+
+    def __init__(self, dataset: PrimitiveDataset, splits: tuple[str, ...]):
+        names = [n for s in splits for n in dataset.demo_names(s, "robot")]
+        if not names:
+            raise DataError(f"{dataset.path}: no robot demonstrations in the {'/'.join(splits)} split")
+        parts = {k: [] for k in ("image", "state", "action", "privileged", "descriptor", "pre_grasp", "demo")}
+        for j, name in enumerate(tqdm(names, desc=f"load {dataset.path.name}", unit="demo", leave=False)):
+            g = dataset.file["data"][name]
+            if "privileged" not in g["obs"]:
+                raise DataError(
+                    f"{dataset.path}: robot demo {name} has no obs/privileged positions to supervise a perception "
+                    "with (imported data?); train the end-to-end body instead: `ohil train conditioned --body "
+                    "end-to-end`"
+                )
+            t = int(g.attrs["length"])
+            actions = g["actions"][()]
+            closes = np.nonzero(actions[:, -1] > 0)[0]
+            first = int(closes[0]) if len(closes) else t
+            parts["image"].append(g["obs"]["image"][()])
+            parts["state"].append(g["obs"]["state"][()])
+            parts["action"].append(actions)
+            parts["privileged"].append(g["obs"]["privileged"][()])
+            d = task_descriptor(store.task_from_json(g.attrs["task"]))
+            parts["descriptor"].append(np.repeat(d[None], t, 0))
+            parts["pre_grasp"].append(np.arange(t) < first)
+            parts["demo"].append(np.full(t, j))
+        self.arrays = {k: np.concatenate(v) for k, v in parts.items()}
+
+    def __len__(self) -> int:
+        return len(self.arrays["action"])
+
+    def take(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        return {k: v[idx] for k, v in self.arrays.items()}
+
+
+def tensors(batch: dict) -> tuple[torch.Tensor, ...]:
+    images = images_to_tensor(batch["image"])
+    return (images, *(torch.as_tensor(batch[k]) for k in ("state", "descriptor", "privileged", "action")))
+
+
+def coordinate_errors(
+    estimate: torch.Tensor, privileged: torch.Tensor, pre_grasp: torch.Tensor
+) -> dict[str, np.ndarray]:
+    """Absolute errors in cm per coordinate: ``object`` (N_pick_pre_grasp, 3) on pick frames
+    before the grasp, ``receptacle`` (N_rest, 2) on the other frames, ``goal`` on push frames."""
+    err = ((estimate[:, :7] - privileged[:, :7]).abs() * 100).numpy()
+    push = privileged[:, 7].numpy() > 0.5
+    pre = pre_grasp.numpy().astype(bool)
+    return {"object": err[~push & pre, 0:3], "receptacle": err[push | ~pre, 3:5], "goal": err[push, 5:7]}
+
+
+class PerceptionTrainable:
+    kind = PerceiveActPolicy.kind
+
+    def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, options: PerceptionOptions):
+        from ohil.learners import load_learner
+        from ohil.sim.camera import camera_model
+
+        dataset.require_robot()
+        self.dataset, self.cfg, self.seed, self.options = dataset, cfg, seed, options
+        if cfg.shift:
+            raise UserError("the perception reads the camera's geometry: train it with --shift 0")
+        torch.manual_seed(seed)
+        env = dataset.attrs.get("env_config") or {}
+        camera = camera_model(env.get("camera", "far"))
+        self.train_frames = PerceptionFrames(dataset, ("train",))
+        if options.validation_data is not None:
+            val = PrimitiveDataset(options.validation_data)
+            if val.image_shape != dataset.image_shape or (val.attrs.get("env_config") or {}).get("camera") != env.get(
+                "camera"
+            ):
+                raise DataError(
+                    f"{val.path}: made with another camera or image size than {dataset.path}; make the validation "
+                    "store with the same preset"
+                )
+            self.val_frames, self.validation_split = PerceptionFrames(val, ("train", "valid")), str(val.path)
+        elif dataset.demo_names("valid", "robot"):
+            self.val_frames, self.validation_split = PerceptionFrames(dataset, ("valid",)), "valid"
+        else:
+            warnings.warn(f"{dataset.path}: no validation subtasks; validating on training frames", stacklevel=2)
+            self.val_frames, self.validation_split = self.train_frames, "train"
+        rng = np.random.default_rng([seed, 1])
+        self.val_idx = rng.choice(len(self.val_frames), min(VAL_FRAMES, len(self.val_frames)), replace=False)
+        a = self.train_frames.arrays
+        action_scale = tuple(float(v) for v in dataset.action_std("train"))
+        controller_cfg = OracleConfig(
+            state_dim=a["state"].shape[1], privileged_dim=a["privileged"].shape[1], action_dim=a["action"].shape[1],
+            action_scale=action_scale,
+        )  # fmt: skip
+        oracle = None
+        if options.controller is not None:
+            oracle, ckpt = load_learner(options.controller)
+            if oracle.kind != "oracle-state":
+                raise UserError(
+                    f"--controller {options.controller}: a {oracle.kind!r} checkpoint; pass one of `ohil train oracle`"
+                )
+            controller_cfg = oracle.config
+            self.controller_source = {"path": str(ckpt["path"]), "step": ckpt["step"]}
+        else:
+            self.controller_source = None
+        perception = PerceptionConfig(
+            image_size=dataset.image_shape,
+            state_dim=a["state"].shape[1],
+            filters=options.filters,
+            camera=camera.to_dict(),
+        )
+        self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg))
+        if oracle is not None:
+            self.model.controller.load_state_dict(oracle.state_dict())
+        if options.controller_mode == "frozen":
+            self.model.controller.requires_grad_(False)
+
+    def config(self) -> dict:
+        return {
+            "data": str(self.dataset.path),
+            "env_config": self.dataset.attrs.get("env_config"),
+            "bc": to_dict(self.cfg),
+            "options": to_dict(self.options),
+            "controller_source": self.controller_source,
+            "model": to_dict(self.model.config),
+            "validation_split": self.validation_split,
+            "seed": self.seed,
+        }
+
+    def sample_batch(self, step: int) -> dict:
+        rng = np.random.default_rng([self.seed, step])
+        batch = self.train_frames.take(rng.integers(0, len(self.train_frames), self.cfg.batch_size))
+        late = self.options.controller_mode == "estimates" and step >= self.options.controller_start * self.steps
+        batch["on_estimates"] = np.full(self.cfg.batch_size, late)  # per row, so that DDP can shard it
+        return batch
+
+    steps = 1
+    """Set by :func:`train_perception_run` (the run's length, for ``controller_start``)."""
+
+    def loss(self, model, batch):
+        images, states, desc, privileged, actions = tensors(batch)
+        loss, parts = model.perception.loss(images, states, desc, privileged, self.options.heatmap_weight)
+        if self.options.controller_mode != "frozen":
+            bc = model.controller.loss(states, privileged, actions)
+            parts["bc_privileged"] = float(bc.detach())
+            loss = loss + bc
+            if batch["on_estimates"].all():
+                with torch.no_grad():
+                    est = model.perception(images, states, desc)["estimate"]
+                bc_est = model.controller.loss(states, est, actions)
+                parts["bc_estimates"] = float(bc_est.detach())
+                loss = loss + bc_est
+        return loss, parts
+
+    @torch.no_grad()
+    def validate(self, model) -> dict[str, float]:
+        sums, errs = {"val_loss": 0.0, "val_bc_on_estimates": 0.0}, {"object": [], "receptacle": [], "goal": []}
+        for chunk in np.array_split(self.val_idx, max(1, len(self.val_idx) // 256)):
+            batch = self.val_frames.take(chunk)
+            images, states, desc, privileged, actions = tensors(batch)
+            loss, _ = model.perception.loss(images, states, desc, privileged, self.options.heatmap_weight)
+            est = model.perception(images, states, desc)["estimate"]
+            sums["val_loss"] += float(loss) * len(chunk)
+            sums["val_bc_on_estimates"] += float(model.controller.loss(states, est, actions)) * len(chunk)
+            for k, v in coordinate_errors(est, privileged, torch.as_tensor(batch["pre_grasp"])).items():
+                errs[k].append(v)
+        out = {k: v / len(self.val_idx) for k, v in sums.items()}
+        for what, names in (("object", "xyz"), ("receptacle", "xy"), ("goal", "xy")):
+            e = np.concatenate(errs[what])
+            for d, name in enumerate(names):
+                out[f"val_{what}_{name}_median_cm"] = float(np.median(e[:, d])) if len(e) else float("nan")
+        return out
+
+
+def train_perception_run(
+    data: str | Path,
+    out: str | Path,
+    preset: str = "default",
+    overrides: dict | None = None,
+    options: PerceptionOptions | None = None,
+    resume: bool = False,
+    max_minutes: float | None = None,
+    seed: int = 0,
+) -> dict:
+    """``ohil train conditioned`` (the perception body): the preset's ``perception`` settings
+    with ``overrides`` (None values keep the preset's). Returns the loop's summary."""
+    from ohil.config import get_preset, with_overrides
+    from ohil.train.loop import LoopConfig, train
+
+    cfg = with_overrides(get_preset(preset).perception, overrides)
+    task = PerceptionTrainable(PrimitiveDataset(data), cfg, seed, options or PerceptionOptions())
+    task.steps = cfg.steps
+    loop = LoopConfig.capped(cfg.steps, cfg.lr, cfg.eval_every, seed)
+    return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)

@@ -1,0 +1,148 @@
+"""Perceive, then act: the camera model, the heat-map labels, the perception's training and
+the told rung's contract (it reads the descriptor and nothing else)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from ohil.config import BCConfig
+from ohil.data.dataset import PrimitiveDataset
+from ohil.learners import load_learner
+from ohil.learners.conditioned import task_descriptor
+from ohil.models.perception import Perception, PerceptionConfig, heatmap_targets, soft_argmax_pixels
+from ohil.sim.camera import camera_model
+
+
+def test_camera_projects_objects_onto_their_pixels(sim):
+    """The pinhole model from MuJoCo's camera lands on each object's segmentation centroid."""
+    env = sim.make("pick-place", image_size=(64, 64))
+    cam = camera_model("far")
+    gaps = []
+    for seed in range(3):
+        env.reset(seed=seed)
+        seg = env.segmentation((64, 64), hide_embodiment=True)
+        for i in range(len(env.task.objects)):
+            if i in env.task.preplaced:
+                continue
+            rows, cols = np.nonzero(seg == env.object_geom(i))
+            uv = cam.project(env.object_pos(i), (64, 64))
+            gaps.append(np.abs(uv - [cols.mean() + 0.5, rows.mean() + 0.5]).max())
+    env.close()
+    assert len(gaps) >= 6 and np.median(gaps) < 0.5 and max(gaps) < 1.5
+
+
+def test_back_projection_inverts_projection_in_numpy_and_torch():
+    cam = camera_model("far")
+    pts = np.array([[0.1, 0.6, 0.02], [-0.2, 0.75, 0.0], [0.0, 0.5, 0.05]])
+    uv = cam.project(pts, (64, 64))
+    np.testing.assert_allclose(cam.back_project(uv, (64, 64), pts[:, 2]), pts, atol=1e-9)
+    net = Perception(PerceptionConfig(camera=cam.to_dict()))
+    t = torch.tensor(pts, dtype=torch.float32)
+    np.testing.assert_allclose(net.project(t).numpy(), uv, atol=1e-3)
+    np.testing.assert_allclose(net.back_project(net.project(t), t[:, 2]).numpy(), pts, atol=1e-4)
+
+
+def test_heatmap_labels_peak_at_the_projected_point():
+    uv = torch.tensor([[[10.3, 40.7], [50.0, 20.5], [31.9, 31.9]]])
+    target = heatmap_targets(uv, (64, 64), (32, 32), sigma=1.0)
+    assert target.shape == (1, 3, 32, 32)
+    torch.testing.assert_close(target.flatten(2).sum(-1), torch.ones(1, 3))
+    back = soft_argmax_pixels(torch.log(target + 1e-30), (64, 64))
+    torch.testing.assert_close(back, uv, atol=0.05, rtol=0)
+
+
+def test_perception_fits_a_batch(tiny):
+    """Heat maps and positions are learnable: the loss on a fixed batch halves."""
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable, tensors
+
+    task = PerceptionTrainable(
+        PrimitiveDataset(tiny), BCConfig(steps=1, batch_size=32, shift=0), 0, PerceptionOptions()
+    )
+    batch = task.train_frames.take(np.arange(0, len(task.train_frames), max(1, len(task.train_frames) // 32)))
+    opt = torch.optim.Adam(task.model.parameters(), lr=3e-3)
+    images, states, desc, privileged, _ = tensors(batch)
+    first = None
+    for _ in range(60):
+        loss, parts = task.model.perception.loss(images, states, desc, privileged)
+        first = first or parts
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert parts["heatmap_ce"] < 0.7 * first["heatmap_ce"]
+    assert parts["position_mse_dm"] < 0.5 * first["position_mse_dm"]
+
+
+def test_told_learners_take_the_descriptor_not_the_spec(tiny, tmp_path):
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0, PerceptionOptions())
+    train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.kind == "perception" and learner.reads == {"task"}
+    from ohil import sim
+
+    spec = sim.ENVS["pick-place"](np.random.default_rng(0), "validation")
+    with pytest.raises(ValueError, match="task_descriptor"):
+        learner.adapt_to(None, spec)
+    params = learner.adapt_to(None, task_descriptor(spec))
+    a = learner.act(params, torch.rand(2, 3, 32, 32), torch.rand(2, 4))
+    assert a.shape == (2, 4) and torch.all(a.abs() <= 1)
+
+
+def test_poisoned_privileged_state_and_spec_leave_the_actions_alone(tiny, tmp_path, monkeypatch):
+    """The evaluator hands the told rung the descriptor alone: garbage in the privileged state
+    and in every spec field the descriptor does not read changes none of its actions."""
+    from ohil.evaluate import primitives as P
+    from ohil.learners.perception import PerceiveActPolicy
+    from ohil.sim.env import TabletopEnv
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0, PerceptionOptions())
+    train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
+    seen: list[np.ndarray] = []
+    explain = PerceiveActPolicy.explain
+
+    def recording(self, params, image, state):
+        out = explain(self, params, image, state)
+        seen.append(out["action"].numpy().copy())
+        return out
+
+    monkeypatch.setattr(PerceiveActPolicy, "explain", recording)
+
+    def run():
+        seen.clear()
+        P._worker_init(tmp_path / "run", "pick-place", "validation", 1)
+        P.evaluate_task(P._WORKER, 0, 0, 1, None, 0)
+        return np.concatenate(seen)
+
+    clean = run()
+    rng = np.random.default_rng(1)
+    monkeypatch.setattr(TabletopEnv, "privileged_state", lambda self, k=None: rng.normal(size=8).astype(np.float32) * 9)
+    np.testing.assert_array_equal(run(), clean)
+
+
+def test_the_descriptor_reads_only_the_target_and_receptacle_appearance(sim):
+    """Garbage in every other field of the spec (the distractors, the other receptacles'
+    textures, what is pre-placed, where the gripper starts, the name) leaves it unchanged."""
+    import dataclasses
+
+    from ohil.sim.tasks import sample_object
+
+    rng = np.random.default_rng(4)
+    for name in ("pick-place", "push"):
+        spec = sim.ENVS[name](rng, "test")
+        p = spec.primitives[0]
+        objects = tuple(
+            o if i == p.obj else sample_object(rng, int(rng.integers(0, 6000))) for i, o in enumerate(spec.objects)
+        )
+        slot = {"bin": 0, "container0": 1, "container1": 2}[p.receptacle]
+        textures = tuple(t if k == slot else int(rng.integers(0, 6000)) for k, t in enumerate(spec.receptacle_textures))
+        junk = dataclasses.replace(
+            spec, objects=objects, receptacle_textures=textures, preplaced=(), preplaced_in=None, start_above=None,
+            name="junk",
+        )  # fmt: skip
+        np.testing.assert_array_equal(task_descriptor(junk), task_descriptor(spec))
