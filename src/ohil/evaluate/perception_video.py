@@ -47,7 +47,7 @@ def perception_frame(frame: np.ndarray, seen: dict, learner, reaching: bool) -> 
     pil = Image.fromarray(img.clip(0, 255).astype(np.uint8))
     draw = ImageDraw.Draw(pil)
     for (name, uv), (_, true_uv) in zip(
-        _points(learner, seen["estimate"]).items(), _points(learner, seen["truth"]).items()
+        _points(learner, seen["estimate"]).items(), _points(learner, seen["truth"]).items(), strict=True
     ):
         c = COLOURS[name]
         x, y = uv * SCALE

@@ -188,7 +188,7 @@ class Perception(nn.Module):
         ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
         xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
         x = torch.cat([images, context[:, :, None, None].expand(-1, -1, h, w), xs, ys], 1)
-        for conv, norm in zip(self.convs, self.norms):
+        for conv, norm in zip(self.convs, self.norms, strict=True):
             x = F.relu(norm(conv(x)))
         logits = self.heads(x)
         uv = soft_argmax_pixels(logits, c.image_size)
