@@ -21,6 +21,27 @@ CASES = [
         "--steps must be",
     ),
     ("entry", ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--entry", "late"], "--entry"),
+    ("body", ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--body", "cnn"], "--body must be"),
+    (
+        "frozen-controller-missing",
+        ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--controller-mode", "frozen"],
+        "needs --controller",
+    ),
+    (
+        "controller-mode",
+        ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--controller-mode", "thawed"],
+        "controller mode",
+    ),
+    (
+        "perception-shift",
+        ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--shift", "2"],
+        "--shift 0",
+    ),
+    (
+        "controller-wrong-kind",
+        ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--controller", "{bad}/no_task.pt"],
+        "controller",
+    ),
     ("seed-negative", ["train", "oracle", "--data", "{tiny}", "--out", "{tmp}/run", "--seed", "-1"], "--seed"),
     ("fps-0", ["export", "lerobot", "{tiny}", "--out", "{tmp}/run", "--fps", "0"], "--fps must be"),
     ("crf-99", ["export", "lerobot", "{tiny}", "--out", "{tmp}/run", "--crf", "99"], "--crf must be"),

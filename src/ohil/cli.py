@@ -493,6 +493,12 @@ def train_conditioned(
 ) -> None:
     """Ladder rung 2, told the target's and receptacle's appearance: perceive then act (default), or end to end."""
     overrides["steps"] = steps
+    if body not in ("perception", "end-to-end"):
+        _fail(f"--body must be perception or end-to-end, got {body!r}")
+    if entry not in ("input", "film"):
+        _fail(f"--entry must be input or film, got {entry!r}")
+    if body == "perception" and (conv_strides is not None or aux_weight is not None or entry != "input"):
+        _fail("--conv-strides, --entry and --aux-weight set the end-to-end body: add --body end-to-end")
     if body == "perception":
         from ohil.train.perception import PerceptionOptions, train_perception_run
 
@@ -506,10 +512,6 @@ def train_conditioned(
             steps, threads, out, _perception_report,
         )  # fmt: skip
         return
-    if body != "end-to-end":
-        _fail(f"--body must be perception or end-to-end, got {body!r}")
-    if entry not in ("input", "film"):
-        _fail(f"--entry must be input or film, got {entry!r}")
     model = {"strides": parse_int_list(conv_strides, "--conv-strides"), "entry": entry, "aux_weight": aux_weight}
     from ohil.train.bc import train_bc_run
 

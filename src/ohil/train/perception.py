@@ -134,13 +134,13 @@ class PerceptionTrainable:
     kind = PerceiveActPolicy.kind
 
     def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, options: PerceptionOptions):
-        from ohil.learners import load_learner
         from ohil.sim.camera import camera_model
 
         dataset.require_robot()
         self.dataset, self.cfg, self.seed, self.options = dataset, cfg, seed, options
         if cfg.shift:
             raise UserError("the perception reads the camera's geometry: train it with --shift 0")
+        oracle, self.controller_source = _load_controller(options.controller)
         torch.manual_seed(seed)
         env = dataset.attrs.get("env_config") or {}
         camera = camera_model(env.get("camera", "far"))
@@ -168,17 +168,8 @@ class PerceptionTrainable:
             state_dim=a["state"].shape[1], privileged_dim=a["privileged"].shape[1], action_dim=a["action"].shape[1],
             action_scale=action_scale,
         )  # fmt: skip
-        oracle = None
-        if options.controller is not None:
-            oracle, ckpt = load_learner(options.controller)
-            if oracle.kind != "oracle-state":
-                raise UserError(
-                    f"--controller {options.controller}: a {oracle.kind!r} checkpoint; pass one of `ohil train oracle`"
-                )
+        if oracle is not None:
             controller_cfg = oracle.config
-            self.controller_source = {"path": str(ckpt["path"]), "step": ckpt["step"]}
-        else:
-            self.controller_source = None
         perception = PerceptionConfig(
             image_size=dataset.image_shape,
             state_dim=a["state"].shape[1],
@@ -246,6 +237,22 @@ class PerceptionTrainable:
             for d, name in enumerate(names):
                 out[f"val_{what}_{name}_median_cm"] = float(np.median(e[:, d])) if len(e) else float("nan")
         return out
+
+
+def _load_controller(path: str | None):
+    """The ``--controller`` oracle-state learner and where it came from (None, None without one)."""
+    from ohil.checkpoints import CheckpointError
+    from ohil.learners import load_learner
+
+    if path is None:
+        return None, None
+    try:
+        oracle, ckpt = load_learner(path)
+    except CheckpointError as err:
+        raise UserError(f"--controller: {err}; pass an `ohil train oracle` run or checkpoint") from err
+    if oracle.kind != "oracle-state":
+        raise UserError(f"--controller {path}: a {oracle.kind!r} checkpoint; pass an `ohil train oracle` run or checkpoint")
+    return oracle, {"path": str(ckpt["path"]), "step": ckpt["step"]}
 
 
 def train_perception_run(
