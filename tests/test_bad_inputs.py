@@ -103,6 +103,21 @@ CASES = [
         ],
         "--trials",
     ),
+    # Issue 24's unclear and silent cases (each row landed before its fix).
+    ("daml-meta-batch-0", ["train", "daml", "--data", "{tiny}", "--out", "{tmp}/run", "--meta-batch", "0"],
+     "--meta-batch must be positive, got 0"),
+    ("daml-frames-0", ["train", "daml", "--data", "{tiny}", "--out", "{tmp}/run", "--frames", "0"],
+     "--frames must be positive, got 0"),
+    ("out-under-a-file", ["generate", "primitives", "--preset", "tiny", "--out", "{bad}/afile/x.h5"],
+     "afile is a file, not a folder"),
+    (
+        "compound-tasks-beyond-the-store",
+        [
+            "evaluate", "compound", "--data", "{compound}", "--policy", "{tmp}/p", "--demonstrator-phase", "{tmp}/p",
+            "--robot-phase", "{tmp}/p", "--out", "{tmp}/run", "--tasks", "50",
+        ],
+        "holds 1 task; pass --tasks 1",
+    ),  # fmt: skip
     ("lerobot-info-list", ["import", "lerobot", "{bad}/lerobot", "--out", "{tmp}/run/x.h5"], "not a LeRobot info"),
     (
         "vgg16-text-file",
@@ -161,6 +176,7 @@ def bad(tiny, tmp_path_factory):
     (root / "lerobot" / "meta").mkdir(parents=True)
     (root / "lerobot" / "meta" / "info.json").write_text(json.dumps([1, 2, 3]))
     (root / "vgg.txt").write_text("not weights\n")
+    (root / "afile").write_text("a regular file where a folder is wanted\n")
     (root / "videos").mkdir()
     (root / "corrupt.mp4").write_bytes(b"\x00" * 4096)
     (root / "frames").mkdir()
@@ -173,8 +189,9 @@ def bad(tiny, tmp_path_factory):
 
 
 @pytest.mark.parametrize("case, argv, words", CASES, ids=[c[0] for c in CASES])
-def test_bad_input_gets_one_line_and_leaves_nothing(case, argv, words, tiny, bad, tmp_path):
-    args = [a.format(tmp=tmp_path, tiny=tiny, bad=bad) for a in argv]
+def test_bad_input_gets_one_line_and_leaves_nothing(case, argv, words, tiny, bad, tmp_path, request):
+    compound = request.getfixturevalue("tiny_compound") if "{compound}" in " ".join(argv) else None
+    args = [a.format(tmp=tmp_path, tiny=tiny, bad=bad, compound=compound) for a in argv]
     result = CliRunner().invoke(app, args)
     text = result.output + (result.stderr if result.stderr_bytes is not None else "")
     assert result.exit_code == 2, text
