@@ -146,3 +146,42 @@ def test_the_descriptor_reads_only_the_target_and_receptacle_appearance(sim):
             name="junk",
         )  # fmt: skip
         np.testing.assert_array_equal(task_descriptor(junk), task_descriptor(spec))
+
+
+def test_local_soft_argmax_is_not_pulled_toward_a_distractor():
+    from ohil.models.perception import local_soft_argmax_pixels
+
+    uv = torch.tensor([[[20.0, 30.0]]])
+    maps = heatmap_targets(uv, (64, 64), (32, 32), sigma=1.0)
+    maps = maps + 0.3 * heatmap_targets(torch.tensor([[[55.0, 8.0]]]), (64, 64), (32, 32), sigma=1.0)
+    logits = torch.log(maps + 1e-30)
+    pulled = soft_argmax_pixels(logits, (64, 64))
+    local = local_soft_argmax_pixels(logits, (64, 64), window=3)
+    assert (pulled - uv).abs().max() > 5
+    torch.testing.assert_close(local, uv, atol=0.1, rtol=0)
+
+
+def test_colour_augmentation_keeps_image_and_descriptor_in_agreement():
+    from ohil.train.perception import COLOUR_SLOTS, colour_augment
+
+    rng = np.random.default_rng(0)
+    colours = rng.uniform(40, 200, (16, 3))
+    images = np.broadcast_to(colours[:, None, None, :], (16, 8, 8, 3)).round().astype(np.uint8)
+    desc = np.zeros((16, 17), np.float32)
+    for s in COLOUR_SLOTS[::2]:  # the colour means
+        desc[:, s] = images[:, 0, 0] / 255.0
+    aug, aug_desc = colour_augment(images, desc, rng)
+    assert not np.array_equal(aug, images)
+    for s in COLOUR_SLOTS[::2]:
+        np.testing.assert_allclose(aug_desc[:, s], aug[:, 0, 0] / 255.0, atol=2 / 255)
+
+
+def test_cosine_schedule_falls_to_zero_and_resumes_where_it_was():
+    from ohil.train.loop import LoopConfig
+
+    loop = LoopConfig(steps=100, lr=1e-3, lr_schedule="cosine")
+    assert loop.lr_at(0) == pytest.approx(1e-3) and loop.lr_at(50) == pytest.approx(5e-4)
+    assert loop.lr_at(100) == pytest.approx(0.0, abs=1e-12)
+    assert LoopConfig(steps=100, lr=1e-3).lr_at(70) == 1e-3
+    with pytest.raises(ValueError, match="schedule"):
+        LoopConfig(lr_schedule="step")

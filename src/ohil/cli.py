@@ -477,6 +477,16 @@ def train_conditioned(
         float, typer.Option(min=0.0, help="perception: weight of the heat-map cross-entropy.")
     ] = 1.0,
     filters: Annotated[int, typer.Option(min=1, help="perception: conv filters per layer.")] = 32,
+    window: Annotated[
+        int,
+        typer.Option(min=0, help="perception: read each heat map within this many map pixels of its peak (0: all)."),
+    ] = 0,
+    init: Annotated[
+        Optional[Path], typer.Option(help="perception: a run of this command to start both networks from.")
+    ] = None,
+    colour_augment: Annotated[
+        bool, typer.Option(help="perception: permute colour channels and scale brightness, descriptor alike.")
+    ] = False,
     conv_strides: Annotated[
         Optional[str], typer.Option(help="end-to-end: conv strides, one per layer, e.g. 2,2,1,1 (default: 2,2,1,1).")
     ] = None,
@@ -505,7 +515,8 @@ def train_conditioned(
         with _user_errors():
             options = PerceptionOptions(
                 None if controller is None else str(controller), controller_mode, controller_start,
-                None if validation_data is None else str(validation_data), heatmap_weight, filters,
+                None if validation_data is None else str(validation_data), heatmap_weight, filters, window, None if init is None else str(init),
+                colour_augment,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -37,6 +37,16 @@ ADAPT_MODES = ("all", "context")
 """What DAML's inner step can adapt (see :class:`DAMLConfig`)."""
 
 
+def require_positive(cfg: Any, *names: str, at_least_zero: tuple[str, ...] = ()) -> None:
+    """A one-line UserError naming the first field of ``names`` that is not positive (or, for
+    ``at_least_zero``, negative), as its CLI option and its config field, with its value."""
+    for name in (*names, *at_least_zero):
+        value = getattr(cfg, name)
+        if value < 0 or (value == 0 and name not in at_least_zero):
+            want = "non-negative" if name in at_least_zero else "positive"
+            raise UserError(f"--{name.replace('_', '-')} must be {want}, got {value} ({type(cfg).__name__}.{name})")
+
+
 @dataclass
 class EnvConfig:
     """How an environment looks and moves."""
@@ -75,8 +85,7 @@ class EnvConfig:
             raise UserError(f"unknown camera {self.camera!r}; choose from {CAMERAS}")
         if self.texture_split not in TEXTURE_SPLITS:
             raise UserError(f"unknown texture split {self.texture_split!r}; choose from {TEXTURE_SPLITS}")
-        if self.frame_skip < 1 or self.action_scale <= 0 or self.max_steps_per_primitive < 1:
-            raise UserError("frame_skip, action_scale and max_steps_per_primitive must be positive")
+        require_positive(self, "frame_skip", "action_scale", "max_steps_per_primitive")
 
 
 @dataclass
@@ -135,10 +144,7 @@ class PhaseConfig:
     """Gaussian noise on cached features in training."""
 
     def __post_init__(self) -> None:
-        if min(self.steps, self.batch_size, self.eval_every, self.body_clip) < 1 or self.lr <= 0:
-            raise UserError("steps, batch_size, eval_every, body_clip and lr must be positive")
-        if self.body_steps < 0:
-            raise UserError(f"body_steps must be non-negative, got {self.body_steps}")
+        require_positive(self, "steps", "batch_size", "eval_every", "body_clip", "lr", at_least_zero=("body_steps",))
 
 
 @dataclass
@@ -198,8 +204,7 @@ class DAMLConfig:
             raise UserError(f"unknown pose_target {self.pose_target!r}; choose from {POSE_TARGETS}")
         if self.inner_steps < 1:
             raise UserError(f"inner_steps must be at least 1, got {self.inner_steps}")
-        if min(self.steps, self.meta_batch, self.frames, self.eval_every) < 1 or self.lr <= 0 or self.alpha < 0:
-            raise UserError("steps, meta_batch, frames, eval_every and lr must be positive")
+        require_positive(self, "steps", "meta_batch", "frames", "eval_every", "lr", at_least_zero=("alpha",))
         if self.inner_loss not in ("linear", "temporal", "bc"):
             raise UserError(f"unknown inner_loss {self.inner_loss!r}; choose linear, temporal or bc")
 
@@ -218,10 +223,13 @@ class BCConfig:
     """Validate and checkpoint every this many steps."""
     shift: int = 2
     """Random image shift in pixels (augmentation; the oracle has no images)."""
+    lr_schedule: str = "constant"
+    """``constant`` or ``cosine`` (from ``lr`` down to 0 over the run's ``steps``)."""
 
     def __post_init__(self) -> None:
-        if min(self.steps, self.batch_size, self.eval_every) < 1 or self.lr <= 0 or self.shift < 0:
-            raise UserError("steps, batch_size, eval_every and lr must be positive, shift non-negative")
+        require_positive(self, "steps", "batch_size", "eval_every", "lr", at_least_zero=("shift",))
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise UserError(f"--lr-schedule must be constant or cosine, got {self.lr_schedule!r}")
 
 
 @dataclass
@@ -348,10 +356,20 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+def make_parent(path: str | os.PathLike) -> None:
+    """Create ``path``'s folder; a one-line UserError if something on the way is a file."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as err:
+        blocker = next((p for p in [path.parent, *path.parent.parents] if p.exists() and not p.is_dir()), path.parent)
+        raise UserError(f"cannot write {path}: {blocker} is a file, not a folder; choose another output path") from err
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and a rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_parent(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as f:

@@ -258,6 +258,17 @@ def summarise(records: list[dict]) -> dict:
     }
 
 
+def _first_tasks(path: Path, names: list[str], tasks: int, option: str) -> list[str]:
+    """The first ``tasks`` task names of a store; refused if it holds fewer (never silently fewer)."""
+    if tasks > len(names):
+        n = len(names)
+        raise UserError(
+            f"{path} holds {n} task{'s' if n != 1 else ''}; pass {option} {n} (or generate more with "
+            "`ohil generate compound --count`)"
+        )
+    return names[:tasks]
+
+
 def evaluate_compound(
     data: Path,
     methods: list[str],
@@ -280,7 +291,7 @@ def evaluate_compound(
     if "lstm" in methods and not models.lstm:
         raise UserError("--methods lstm needs --lstm-policy (a run of `ohil train lstm`)")
     with store.open_store(data, kind="compound") as f:
-        names = sorted(f["data"])[:tasks]
+        names = _first_tasks(data, sorted(f["data"]), tasks, "--tasks")
         suite = str(f["data"][names[0]].attrs["suite"])
     items = []
     for m in methods:
@@ -329,7 +340,7 @@ def choose_window(
     """The sliding-window length with the best validation success (ties: mean progress, then shorter)."""
     with store.open_store(validation, kind="compound") as f:
         split = str(store.root_attr(f, "texture_split"))
-        names = sorted(f["data"])[:tasks]
+        names = _first_tasks(validation, sorted(f["data"]), tasks, "--validation-tasks")
     if split == "test":
         raise UserError(f"{validation}: held-out (test) textures; choose the window on a --split validation set")
     items = []

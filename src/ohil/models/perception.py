@@ -62,6 +62,10 @@ class PerceptionConfig:
     """Width of the correction MLP's two hidden layers."""
     sigma: float = 1.0
     """Standard deviation, in heat-map pixels, of the Gaussian the heat maps are trained toward."""
+    window: int = 0
+    """Half-width, in heat-map pixels, of the window around each heat map's peak that its
+    position is read from (a local soft-argmax: probability on a distractor elsewhere does not
+    pull the estimate toward it); 0: the whole map."""
     camera: dict = field(default_factory=dict)
     """The camera (:meth:`ohil.sim.camera.CameraModel.to_dict`): ``pos``, ``rot``, ``fovy``."""
     receptacle_z: float = 0.0
@@ -92,6 +96,20 @@ def soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int]) -> torch.Ten
     us = (torch.arange(w, dtype=logits.dtype) + 0.5) * (size[1] / w)
     vs = (torch.arange(h, dtype=logits.dtype) + 0.5) * (size[0] / h)
     return torch.stack([(probs.sum(2) * us).sum(-1), (probs.sum(3) * vs).sum(-1)], -1)
+
+
+def local_soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int], window: int) -> torch.Tensor:
+    """As :func:`soft_argmax_pixels`, over the (2 window + 1)^2 map pixels around each map's peak."""
+    n, c, h, w = logits.shape
+    flat = logits.flatten(2)
+    peak = flat.argmax(-1)  # (N, C)
+    py, px = peak // w, peak % w
+    ys, xs = torch.arange(h), torch.arange(w)
+    near_y = (ys.view(1, 1, h) - py[..., None]).abs() <= window  # (N, C, h)
+    near_x = (xs.view(1, 1, w) - px[..., None]).abs() <= window
+    near = (near_y[..., :, None] & near_x[..., None, :]).flatten(2)
+    masked = flat.masked_fill(~near, float("-inf")).reshape(n, c, h, w)
+    return soft_argmax_pixels(masked, size)
 
 
 def heatmap_targets(uv: torch.Tensor, size: tuple[int, int], map_size: tuple[int, int], sigma: float) -> torch.Tensor:
@@ -191,7 +209,10 @@ class Perception(nn.Module):
         for conv, norm in zip(self.convs, self.norms, strict=True):
             x = F.relu(norm(conv(x)))
         logits = self.heads(x)
-        uv = soft_argmax_pixels(logits, c.image_size)
+        if c.window:
+            uv = local_soft_argmax_pixels(logits, c.image_size, c.window)
+        else:
+            uv = soft_argmax_pixels(logits, c.image_size)
         plane = self.back_project(uv, self.plane_heights(context))  # (N, 3, 3)
         geometric = torch.cat([plane[:, 0], plane[:, 1, :2], plane[:, 2, :2]], -1)  # (N, 7)
         keypoints = soft_argmax_pixels(x, c.image_size).flatten(1) / max(c.image_size)

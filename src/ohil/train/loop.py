@@ -60,18 +60,29 @@ class LoopConfig:
     """Stop if a loss exceeds this many times the first loss."""
     seed: int = 0
     """Seeds model initialisation, batches and dropout."""
+    lr_schedule: str = "constant"
+    """``constant``, or ``cosine``: the learning rate falls from ``lr`` to 0 along a half
+    cosine over ``steps`` (a function of the step alone, so a resumed run follows it)."""
 
     @classmethod
-    def capped(cls, steps: int, lr: float, eval_every: int, seed: int) -> LoopConfig:
+    def capped(cls, steps: int, lr: float, eval_every: int, seed: int, lr_schedule: str = "constant") -> LoopConfig:
         """A run of ``steps`` that validates every ``eval_every`` steps, or once at its end
         when it is shorter than that (what every training command runs)."""
-        return cls(steps=steps, lr=lr, eval_every=min(eval_every, steps), seed=seed)
+        return cls(steps=steps, lr=lr, eval_every=min(eval_every, steps), seed=seed, lr_schedule=lr_schedule)
+
+    def lr_at(self, step: int) -> float:
+        """The learning rate of step ``step``."""
+        if self.lr_schedule == "cosine":
+            return self.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, self.steps) / self.steps))
+        return self.lr
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.eval_every < 1 or self.keep_last < 1:
             raise UserError("steps, eval_every and keep_last must be at least 1")
         if self.lr <= 0:
             raise UserError(f"lr must be positive, got {self.lr}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise UserError(f"unknown lr schedule {self.lr_schedule!r}; choose constant or cosine")
 
 
 class Trainable(Protocol):
@@ -266,6 +277,8 @@ def train(
                 f"loss became {value:.4g} at step {step} (first loss {first_loss:.4g}); last good checkpoint: {good}. "
                 "Lower the learning rate (or check the data) and rerun with --resume"
             )
+        for group in optimizer.param_groups:
+            group["lr"] = loop.lr_at(step)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = nn.utils.clip_grad_norm_(model.parameters(), loop.grad_clip if loop.grad_clip > 0 else math.inf)

@@ -62,6 +62,15 @@ class PerceptionOptions:
     """Weight of the heat-map cross-entropy beside the position MSE (in decimetres)."""
     filters: int = 32
     """Conv filters per layer."""
+    window: int = 0
+    """Half-width (heat-map pixels) of the local soft-argmax around each peak; 0: global."""
+    init: str | None = None
+    """A ``train conditioned`` (perception) run or checkpoint to start both networks from
+    (e.g. to fine-tune its controller on its own estimates); None: from scratch."""
+    colour_augment: bool = False
+    """Permute each training frame's colour channels and scale its brightness, and the
+    descriptor's colour statistics with it (so that image and descriptor still agree): more
+    distinct-looking textures from the same data."""
 
     def __post_init__(self) -> None:
         if self.controller_mode is None:
@@ -112,6 +121,23 @@ class PerceptionFrames:
 
     def take(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         return {k: v[idx] for k, v in self.arrays.items()}
+
+
+COLOUR_SLOTS = (slice(0, 3), slice(3, 6), slice(10, 13), slice(13, 16))
+"""The descriptor's RGB triples: the object's colour mean and std, the receptacle's."""
+
+
+def colour_augment(images: np.ndarray, descriptors: np.ndarray, rng: np.random.Generator):
+    """Each frame's RGB channels in a random order and its brightness scaled by 0.75-1.05,
+    with the descriptor's colour means and standard deviations changed alike."""
+    n = len(images)
+    perms = np.stack([rng.permutation(3) for _ in range(n)])
+    scale = rng.uniform(0.75, 1.05, n).astype(np.float32)
+    out = np.take_along_axis(images, perms[:, None, None, :], axis=-1).astype(np.float32) * scale[:, None, None, None]
+    desc = descriptors.copy()
+    for s in COLOUR_SLOTS:
+        desc[:, s] = np.take_along_axis(descriptors[:, s], perms, axis=1) * scale[:, None]
+    return out.clip(0, 255).astype(np.uint8), desc
 
 
 def tensors(batch: dict) -> tuple[torch.Tensor, ...]:
@@ -174,11 +200,19 @@ class PerceptionTrainable:
             image_size=dataset.image_shape,
             state_dim=a["state"].shape[1],
             filters=options.filters,
+            window=options.window,
             camera=camera.to_dict(),
         )
         self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg))
         if oracle is not None:
             self.model.controller.load_state_dict(oracle.state_dict())
+        self.init_source = None
+        if options.init is not None:
+            from ohil.checkpoints import load_checkpoint, load_weights
+
+            ckpt = load_checkpoint(options.init, PerceiveActPolicy.kind)
+            load_weights(self.model, ckpt)
+            self.init_source = {"path": str(ckpt["path"]), "step": ckpt["step"]}
         if options.controller_mode == "frozen":
             self.model.controller.requires_grad_(False)
 
@@ -189,6 +223,7 @@ class PerceptionTrainable:
             "bc": to_dict(self.cfg),
             "options": to_dict(self.options),
             "controller_source": self.controller_source,
+            "init_source": self.init_source,
             "model": to_dict(self.model.config),
             "validation_split": self.validation_split,
             "seed": self.seed,
@@ -199,6 +234,8 @@ class PerceptionTrainable:
         batch = self.train_frames.take(rng.integers(0, len(self.train_frames), self.cfg.batch_size))
         late = self.options.controller_mode == "estimates" and step >= self.options.controller_start * self.steps
         batch["on_estimates"] = np.full(self.cfg.batch_size, late)  # per row, so that DDP can shard it
+        if self.options.colour_augment:
+            batch["image"], batch["descriptor"] = colour_augment(batch["image"], batch["descriptor"], rng)
         return batch
 
     steps = 1
@@ -251,7 +288,9 @@ def _load_controller(path: str | None):
     except CheckpointError as err:
         raise UserError(f"--controller: {err}; pass an `ohil train oracle` run or checkpoint") from err
     if oracle.kind != "oracle-state":
-        raise UserError(f"--controller {path}: a {oracle.kind!r} checkpoint; pass an `ohil train oracle` run or checkpoint")
+        raise UserError(
+            f"--controller {path}: a {oracle.kind!r} checkpoint; pass an `ohil train oracle` run or checkpoint"
+        )
     return oracle, {"path": str(ckpt["path"]), "step": ckpt["step"]}
 
 
@@ -273,5 +312,5 @@ def train_perception_run(
     cfg = with_overrides(get_preset(preset).perception, overrides)
     task = PerceptionTrainable(PrimitiveDataset(data), cfg, seed, options or PerceptionOptions())
     task.steps = cfg.steps
-    loop = LoopConfig.capped(cfg.steps, cfg.lr, cfg.eval_every, seed)
+    loop = LoopConfig.capped(cfg.steps, cfg.lr, cfg.eval_every, seed, cfg.lr_schedule)
     return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)

@@ -1,0 +1,89 @@
+"""The control step of perceive-then-act (perception + controller, batch 1, one thread)
+against two references in the same run: the end-to-end conditioned network (DAML's) and
+the simulator's own step (10 physics steps + a 64x64 render), which is the budget a policy
+must stay under to keep up.
+
+Usage: ``python benchmarks/control_step.py --policy checkpoints/perception.pt --out results/control_step.json``
+
+Reports the median and 95th percentile in ms, and each as a ratio to the references.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from ohil import sim  # selects the GL backend before mujoco is imported
+from ohil.config import save_json
+from ohil.provenance import provenance
+
+
+def _times(fn, repeats: int) -> np.ndarray:
+    for _ in range(10):
+        fn()
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return np.asarray(out) * 1000
+
+
+def _summary(ms: np.ndarray) -> dict:
+    return {"median_ms": round(float(np.median(ms)), 3), "p95_ms": round(float(np.percentile(ms, 95)), 3)}
+
+
+def main() -> None:
+    from ohil.learners import load_learner
+    from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy
+    from ohil.models.policy import PolicyConfig
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--policy", required=True, help="a `train conditioned` (perception) run or checkpoint")
+    ap.add_argument("--repeats", type=int, default=300)
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    learner, _ = load_learner(a.policy)
+    h, w = learner.image_size
+    env = sim.make("pick-place", image_size=(h, w))
+    obs, _ = env.reset(seed=0)
+    params = learner.adapt_to(None, np.zeros(17, np.float32))
+    image = torch.as_tensor(obs["image"]).movedim(-1, 0)[None].float() / 255
+    state = torch.as_tensor(obs["state"])[None]
+    e2e = ConditionedPolicy(
+        ConditionedConfig(
+            PolicyConfig(image_size=(h, w), context_dim=17, bias_channels=8, pose_dim=5, strides=(2, 2, 1, 1))
+        )
+    ).eval()
+    e2e_params = e2e.adapt_to(None, np.zeros(17, np.float32))
+    rng = np.random.default_rng(0)
+
+    def sim_step():
+        env.step(rng.uniform(-1, 1, 4))
+
+    with torch.no_grad():
+        ours = _times(lambda: learner.act(params, image, state), a.repeats)
+        end_to_end = _times(lambda: e2e.act(e2e_params, image, state), a.repeats)
+    stepped = _times(sim_step, a.repeats)
+    env.close()
+    result = {
+        **provenance(0, "default", f"python benchmarks/control_step.py --policy {a.policy} --out {a.out}"),
+        "threads": 1,
+        "batch": 1,
+        "image_size": [h, w],
+        "perception_and_controller": _summary(ours),
+        "end_to_end_conditioned": _summary(end_to_end),
+        "simulator_step_with_render": _summary(stepped),
+        "ratio_to_end_to_end_median": round(float(np.median(ours) / np.median(end_to_end)), 3),
+        "ratio_to_simulator_step_median": round(float(np.median(ours) / np.median(stepped)), 3),
+    }
+    save_json(a.out, result)
+    print(result)
+
+
+if __name__ == "__main__":
+    main()
