@@ -14,9 +14,9 @@ revision and seed) and a Markdown table beside it.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import shlex
 import sys
-import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
