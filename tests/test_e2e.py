@@ -7,14 +7,16 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 
 
-def _ohil(*args):
+def _ohil(*args, log: bool = False):
+    """Run the CLI as a user would (stderr not a terminal); its stdout, or with ``log`` all it printed."""
     r = subprocess.run([sys.executable, "-m", "ohil.cli", *map(str, args)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
-    return r.stdout
+    return r.stdout + r.stderr if log else r.stdout
 
 
 def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
@@ -258,7 +260,10 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
 
 def test_quickstart_on_tiny_writes_a_report_and_reuses_its_work(tmp_path):
     out = tmp_path / "qs"
-    _ohil("quickstart", "--preset", "tiny", "--out", out)
+    log = _ohil("quickstart", "--preset", "tiny", "--out", out, log=True)
+    # A log, not a terminal: whole progress lines with count, rate and time left, not a carriage-return flood.
+    assert len(log.encode()) < 200_000 and "\r" not in log
+    assert re.search(r"^\S.*: \d+/\d+ \(\d+%\) [\d.]+(e[-+]\d+)? \w+/s, (\d\d:\d\d left|done in)", log, re.M), log[-2000:]
     for rel in (
         "report.html",
         "pipeline.json",
