@@ -23,7 +23,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from tqdm import tqdm
+from ohil.progress import tqdm
 
 from ohil.config import EnvConfig, Preset, to_dict
 from ohil.data import store

@@ -57,7 +57,7 @@ def import_videos(
     progress: bool = True,
 ) -> dict:
     """Decode, fit and store every demonstration under ``root``; report what was skipped and why."""
-    from tqdm import tqdm
+    from ohil.progress import tqdm
 
     if embodiment not in EMBODIMENTS:
         raise UserError(f"embodiment must be demonstrator or robot, got {embodiment!r}")

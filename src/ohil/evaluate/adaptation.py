@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 import torch
-from tqdm import tqdm
+from ohil.progress import tqdm
 
 from ohil.errors import UserError
 from ohil.evaluate.rollout import action_names, demo_tensors, open_loop_error, reach_length

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
+from ohil.progress import tqdm
 
 from ohil.compose import BudgetRule, compose, sliding_window
 from ohil.data import store

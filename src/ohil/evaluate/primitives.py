@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
+from ohil.progress import tqdm
 
 from ohil.evaluate.rollout import StageWatch, action_names, demo_tensors, open_loop_error, policy_action, wilson
 from ohil.seeds import derive_seed

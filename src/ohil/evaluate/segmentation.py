@@ -172,7 +172,7 @@ def choose(
 ) -> tuple[dict, list[dict]]:
     """The parameters of ``grid`` whose segmenter gets the most right counts on ``videos``,
     ties broken by the lower mean boundary error, then by the grid's order."""
-    from tqdm import tqdm
+    from ohil.progress import tqdm
 
     rows = []
     for params in tqdm(grid, desc=desc or "choose on validation", unit="setting", disable=desc is None):
@@ -377,7 +377,7 @@ def evaluate_segmentation(
         if calibration is not None:
             chosen["learned"] = {"eps": calibration["eps"], "min_tail": calibration["min_tail"]}
         suites = {}
-        from tqdm import tqdm
+        from ohil.progress import tqdm
 
         for path in tqdm(test_data, desc=f"{embodiment}: held-out suites", unit="suite"):
             videos = load_compound_videos([path], embodiment, size)

@@ -12,7 +12,7 @@ import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
-from tqdm import tqdm
+from ohil.progress import tqdm
 
 from ohil.config import EMBODIMENTS, TEXTURE_SPLITS
 

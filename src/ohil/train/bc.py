@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
+from ohil.progress import tqdm
 
 from ohil.config import BCConfig, to_dict
 from ohil.data import store

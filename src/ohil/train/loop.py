@@ -30,7 +30,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
-from tqdm import tqdm
+from ohil.progress import tqdm
 
 from ohil.checkpoints import CheckpointError, atomic_save, load_checkpoint, load_weights  # noqa: F401 - re-exported
 from ohil.config import atomic_write_text, save_json, to_dict

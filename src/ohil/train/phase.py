@@ -268,7 +268,7 @@ class FeatureCache:
             if stored.get("digest") == digest and set(names) <= set(stored["features"]):
                 return cls(digest, names, {n: stored["features"][n] for n in names})
             warnings.warn(f"{path}: made by another body or for other demos; recomputing it", stacklevel=2)
-        from tqdm import tqdm
+        from ohil.progress import tqdm
 
         model.encoder.eval()
         features = {}
@@ -296,7 +296,7 @@ class FrameBank:
     """Every frame of some demos in one array, with each demo's offset and length."""
 
     def __init__(self, dataset: PrimitiveDataset, names: list[str]):
-        from tqdm import tqdm
+        from ohil.progress import tqdm
 
         arrays = [dataset.read(n)["image"] for n in tqdm(names, desc="load frames", unit="demo", leave=False)]
         self.lengths = np.array([len(a) for a in arrays])
