@@ -1,14 +1,17 @@
 """Every committed result is what its recorded command writes, from the repository's own paths.
 
 For each JSON under ``results/``: it records ``command``, ``git_rev`` and ``seed``; the
-command names the file (or its folder) as its ``--out``; and no argument is an absolute
-path (a result must be reproducible from a clean checkout, not from one machine's files).
+command names the file (or its folder) as its ``--out``; no argument is an absolute path (a
+result must be reproducible from a clean checkout, not from one machine's files); and its
+revision is a clean commit of this repository's history (not ``-dirty``, not unknown).
 """
 
 from __future__ import annotations
 
 import json
 import shlex
+import subprocess
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -32,7 +35,24 @@ def check_result(path: Path, root: Path = ROOT) -> list[str]:
     if not any(out.rstrip("/") in (rel, path.parent.relative_to(root).as_posix()) for out in outs):
         problems.append(f"its command's --out ({outs or 'none'}) is not {rel}")
     problems += [f"absolute path {a!r} in its command" for a in args if a.startswith("/")]
+    rev = str(record.get("git_rev", ""))
+    if rev.endswith("-dirty"):
+        problems.append(f"made from uncommitted code ({rev}): remake it from a clean checkout")
+    elif not _known_commit(rev):
+        problems.append(f"revision {rev!r} is not a commit of this repository")
     return problems
+
+
+@cache
+def _known_commit(rev: str) -> bool:
+    """Whether ``rev`` is a commit of this repository."""
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True)
+
+    if git("rev-parse", "--is-shallow-repository").stdout.strip() == "true":
+        return True  # a shallow clone cannot tell: trust it
+    return len(rev) >= 7 and git("cat-file", "-e", f"{rev}^{{commit}}").returncode == 0
 
 
 def test_there_are_results_to_check():
@@ -58,6 +78,10 @@ def test_the_check_catches_a_foreign_out_and_an_absolute_path(tmp_path):
     )
     problems = check_result(bad, tmp_path)
     assert any("--out" in p for p in problems) and any("absolute path" in p for p in problems)
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     good = tmp_path / "results" / "z.json"
-    good.write_text(json.dumps({"command": "ohil bench experts --out results/z.json", "git_rev": "a", "seed": 0}))
+    good.write_text(json.dumps({"command": "ohil bench experts --out results/z.json", "git_rev": head, "seed": 0}))
     assert check_result(good, tmp_path) == []
+    for rev, words in ((head + "-dirty", "uncommitted"), ("0123456789abcdef", "not a commit")):
+        good.write_text(json.dumps({"command": "ohil bench experts --out results/z.json", "git_rev": rev, "seed": 0}))
+        assert any(words in p for p in check_result(good, tmp_path)), rev
