@@ -26,3 +26,46 @@ if [[ $STAGE == all || $STAGE == data ]]; then
   [[ -f $VAL_DATA ]] || timed data_validation $OHIL generate primitives --preset quickstart --split validation \
     --perturb 0.3 --out $VAL_DATA --workers 2
 fi
+
+finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }
+
+# The controller is the oracle rung on DART data (checkpoints/oracle_state_dart.pt, made by
+# scripts/ladder_default.sh); the perception trains with it frozen, validated on validation
+# textures, 10,000 steps of 64 frames with a cosine learning rate (chosen by 8-minute pilots).
+if [[ $STAGE == all || $STAGE == train ]]; then
+  if [[ ! -f checkpoints/perception.pt ]]; then
+    finished runs/perception || timed train_perception $OHIL train conditioned --data $DATA --preset default \
+      --controller checkpoints/oracle_state_dart.pt --validation-data $VAL_DATA --steps 10000 \
+      --lr-schedule cosine --eval-every 1000 --out runs/perception $([[ -f runs/perception/last.pt ]] && echo --resume)
+    cp runs/perception/best.pt checkpoints/perception.pt
+  fi
+fi
+
+evaluate() {  # evaluate NAME SUITE SPLIT SEED
+  $OHIL evaluate primitives --policy checkpoints/perception.pt --suite "$2" --split "$3" --seed "$4" --tasks 20 \
+    --trials 3 --workers 2 --videos "results/primitive_videos/$1" --video-tasks 3 --out "results/primitives_$1.json" \
+    --preset default
+}
+
+if [[ $STAGE == all || $STAGE == evaluate ]]; then
+  # Validation first (the development stream, seed 1); the test rows once, at seeds 0 and 2.
+  timed evaluate_validation evaluate perception_validation pick-place validation 1
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    timed "evaluate_pick_place_seed$seed" evaluate "perception$suffix" pick-place test $seed
+    timed "evaluate_push_seed$seed" evaluate "perception_push$suffix" push test $seed
+  done
+fi
+
+if [[ $STAGE == all || $STAGE == table ]]; then
+  $PY scripts/perception_table.py results/primitives_perception_validation.json results/primitives_perception.json \
+    results/primitives_perception_seed2.json results/primitives_perception_push.json \
+    results/primitives_perception_push_seed2.json --out results/perception_table.json > /dev/null
+  tables=()
+  for name in oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned \
+    perception perception_seed2 perception_push perception_push_seed2; do
+    [[ -f results/primitives_$name.json ]] && tables+=(results/primitives_$name.json)
+  done
+  $OHIL evaluate table "${tables[@]}" --out results/primitives_table.md > /dev/null
+  $PY scripts/docs_results.py
+fi

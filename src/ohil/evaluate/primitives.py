@@ -358,7 +358,9 @@ def plot_action_traces(expert: np.ndarray, traces: dict[str, np.ndarray], path: 
 
 
 def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
-    """One row per policy: success [95% Wilson] of each adaptation source, and failure stages."""
+    """One row per evaluation: success [95% Wilson] of each adaptation source, and failure
+    stages; where one checkpoint was evaluated on one suite and split at several seeds, a
+    pooled row follows (the trials summed, their interval recomputed)."""
 
     def cell(row: dict) -> str:
         if not row.get("trials"):
@@ -370,21 +372,46 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
         values = row.get("open_loop_mse_per_action_dim")
         return "-" if not values else " ".join(f"{v:.3f}" for v in values)
 
+    def pooled(rows: list[dict]) -> dict:
+        if any(not r.get("trials") for r in rows):
+            return rows[0]
+        n, s = sum(r["trials"] for r in rows), sum(r["successes"] for r in rows)
+        failures: dict[str, int] = {}
+        for r in rows:
+            for k, v in r.get("failures", {}).items():
+                failures[k] = failures.get(k, 0) + v
+        return {"trials": n, "successes": s, "success_rate": s / n, "wilson_95": wilson(s, n), "failures": failures}
+
     lines = [
-        "| policy | learner (reads) | suite | step | adapted from demonstrator video | adapted from robot demo "
-        "| no adaptation | failures (adapted from robot demo) | open-loop MSE per action dim, robot demo / none |",
-        "|" + " --- |" * 9,
+        "| policy | learner (reads) | suite | split, seed | step | adapted from demonstrator video "
+        "| adapted from robot demo | no adaptation | failures (adapted from robot demo) "
+        "| open-loop MSE per action dim, robot demo / none |",
+        "|" + " --- |" * 10,
     ]
+    groups: dict[tuple, list[int]] = {}
     for i, r in enumerate(results):
-        rows = r["rows"]
-        label = labels[i] if labels else Path(r["checkpoint"]).name
-        fails = ", ".join(
-            f"{k} {v}" for k, v in sorted(rows["robot"].get("failures", {}).items(), key=lambda kv: -kv[1])
-        )
+        groups.setdefault((r["checkpoint"], r.get("suite"), r.get("split")), []).append(i)
+
+    def line(label, r, rows, where):
+        fails = ", ".join(f"{k} {v}" for k, v in sorted(rows["robot"].get("failures", {}).items(), key=lambda kv: -kv[1]))
         learner = r.get("learner", "daml") + (f" ({', '.join(r['reads'])})" if r.get("reads") else "")
-        lines.append(
-            f"| {label} | {learner} | {r.get('suite', '?')} | {r['training_step']} | {cell(rows['demonstrator'])} "
-            f"| {cell(rows['robot'])} "
-            f"| {cell(rows['none'])} | {fails or 'none'} | {mse(rows['robot'])} / {mse(rows['none'])} |"
+        return (
+            f"| {label} | {learner} | {r.get('suite', '?')} | {where} | {r['training_step']} "
+            f"| {cell(rows['demonstrator'])} | {cell(rows['robot'])} | {cell(rows['none'])} | {fails or 'none'} "
+            f"| {mse(rows['robot'])} / {mse(rows['none'])} |"
         )
+
+    for members in groups.values():
+        for i in members:
+            r = results[i]
+            label = labels[i] if labels else Path(r["checkpoint"]).name
+            lines.append(line(label, r, r["rows"], f"{r.get('split', '?')}, {r.get('seed', '?')}"))
+        if len(members) > 1:
+            r = results[members[0]]
+            label = labels[members[0]] if labels else Path(r["checkpoint"]).name
+            rows = {k: pooled([results[i]["rows"][k] for i in members]) for k in ROWS}
+            for k in ROWS:
+                rows[k].setdefault("open_loop_mse_per_action_dim", None)
+            seeds = ", ".join(str(results[i].get("seed", "?")) for i in members)
+            lines.append(line(f"**{label}**", r, rows, f"{r.get('split', '?')}, **pooled (seeds {seeds})**"))
     return "\n".join(lines) + "\n"

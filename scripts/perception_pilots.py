@@ -1,0 +1,85 @@
+"""The perception's 8-minute pilots in one table (validation textures, development seed 1).
+
+    .venv/bin/python scripts/perception_pilots.py --runs runs --out results/perception_pilots.json
+
+Reads each pilot's run folder (``RUNS/pilot_perc_X``: its config and last validation metrics)
+and its closed-loop evaluation (``RUNS/pilot_perc_X_val.json``: ``ohil evaluate primitives
+--split validation --seed 1 --tasks 10 --trials 2``), and writes one row per pilot with what
+it changed, its steps, the validation-frame median errors, the closed-loop success and the
+per-episode target bias. Each row keeps the revision its evaluation recorded (the pilots ran while the code was being written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+
+def main() -> None:
+    from ohil.config import atomic_write_text, save_json
+    from ohil.provenance import provenance
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=Path, default=Path("runs"))
+    ap.add_argument("--out", type=Path, required=True)
+    a = ap.parse_args()
+    rows = []
+    for run in sorted(a.runs.glob("pilot_perc_?")):
+        config = json.loads((run / "config.json").read_text())
+        summary = json.loads((run / "summary.json").read_text())
+        ev_path = run.with_name(run.name + "_val.json")
+        ev = json.loads(ev_path.read_text()) if ev_path.exists() else None
+        opts, bc = config["task"]["options"], config["task"]["bc"]
+        changed = [f"lr {bc.get('lr_schedule', 'constant')}"]
+        if opts.get("colour_augment"):
+            changed.append("colour augmentation")
+        if opts.get("window"):
+            changed.append(f"local soft-argmax (window {opts['window']})")
+        last = summary["last"]
+        row = {
+            "pilot": run.name,
+            "changed": ", ".join(changed),
+            "steps": summary["steps"],
+            "seconds": round(summary["seconds"]),
+            "val_frames_target_median_cm": [round(last[f"val_object_{c}_median_cm"], 2) for c in "xyz"],
+            "val_frames_receptacle_median_cm": [round(last[f"val_receptacle_{c}_median_cm"], 2) for c in "xy"],
+        }
+        if ev is not None:
+            robot = ev["rows"]["robot"]
+            p = robot["perception"]["object"]
+            row.update(
+                closed_loop_successes=robot["successes"],
+                closed_loop_trials=robot["trials"],
+                closed_loop_failures=robot["failures"],
+                target_bias_median_cm=[p[c]["bias_median_cm"] for c in "xyz"],
+                target_bias_p90_cm=[p[c]["bias_p90_cm"] for c in "xyz"],
+                evaluation_git_rev=ev.get("git_rev"),
+            )
+        rows.append(row)
+    origin = provenance(1, "default", ".venv/bin/python " + shlex.join(sys.argv))
+    save_json(a.out, {**origin, "split": "validation", "rows": rows})
+    lines = [
+        "| pilot | changed | steps (s) | val frames: target x/y/z median cm | receptacle x/y | closed loop "
+        "(validation, 10 x 2) | target per-episode bias x/y/z median (p90) cm |",
+        "|" + " --- |" * 7,
+    ]
+    for r in rows:
+        t = "/".join(f"{v:.2f}" for v in r["val_frames_target_median_cm"])
+        rec = "/".join(f"{v:.2f}" for v in r["val_frames_receptacle_median_cm"])
+        cl = f"{r['closed_loop_successes']}/{r['closed_loop_trials']}" if "closed_loop_trials" in r else "-"
+        bias = "-"
+        if "target_bias_median_cm" in r:
+            bias = " / ".join(
+                f"{m:.2f} ({p:.2f})" for m, p in zip(r["target_bias_median_cm"], r["target_bias_p90_cm"], strict=True)
+            )
+        lines.append(f"| {r['pilot']} | {r['changed']} | {r['steps']} ({r['seconds']}) | {t} | {rec} | {cl} | {bias} |")
+    table = "\n".join(lines) + f"\n\nWritten by `{origin['command']}` (revision {origin['git_rev']}).\n"
+    atomic_write_text(a.out.with_suffix(".md"), table)
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
