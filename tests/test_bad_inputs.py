@@ -272,3 +272,48 @@ def test_an_internal_error_keeps_its_traceback(monkeypatch):
     monkeypatch.setattr("ohil.data.inspect.validate", broken)
     r = CliRunner().invoke(cli.app, ["data", "validate", "whatever.h5"])
     assert r.exit_code != 2 and isinstance(r.exception, ValueError)
+
+
+@pytest.mark.parametrize("writer", ["frames", "text", "checkpoint", "store"])
+def test_a_refused_write_names_the_output_not_its_temporary_file(writer, tmp_path, monkeypatch, capsys):
+    """Writing into a folder the user may not write (simulated: root may write anywhere) is one
+    line naming the path they gave, with no library traceback after it (imageio's __del__)."""
+    import builtins
+
+    import h5py
+    import numpy as np
+
+    out = tmp_path / "ro" / {"frames": "x.gif", "text": "x.json", "checkpoint": "x.pt", "store": "x.h5"}[writer]
+    real_open = builtins.open
+
+    def refuse(file, mode="r", *args, **kwargs):
+        if "ro" in str(file) and any(m in mode for m in "wax+"):
+            raise PermissionError(13, "Permission denied", str(file))
+        return real_open(file, mode, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", refuse)
+    monkeypatch.setattr(h5py, "File", lambda name, mode="r", **kw: refuse(name, mode))
+    from ohil.errors import UserError
+
+    with pytest.raises(UserError) as info:
+        if writer == "frames":
+            from ohil.video import write_frames
+
+            write_frames(out, np.zeros((2, 8, 8, 3), np.uint8))
+        elif writer == "text":
+            from ohil.config import atomic_write_text
+
+            atomic_write_text(out, "{}")
+        elif writer == "checkpoint":
+            from ohil.checkpoints import atomic_save
+
+            atomic_save({"kind": "x"}, out)
+        else:
+            from ohil.data.store import StoreWriter
+
+            with StoreWriter(out, "primitives"):
+                pass
+    message = str(info.value)
+    assert f"cannot write {out}: permission denied" in message and ".tmp" not in message
+    assert "Exception ignored" not in capsys.readouterr().err
+    assert not list(out.parent.glob(".*tmp*"))
