@@ -20,6 +20,7 @@ BEGIN, END = "<!-- results:begin (scripts/docs_results.py) -->", "<!-- results:e
 TABLES = {
     "primitives_table.md": "The competence ladder: primitive success per rung",
     "perception_table.md": "What the perception sees: errors per coordinate",
+    "perception_pilots.md": "The perception's pilots (validation textures)",
     "offset_curve.md": "How precise must perception be? The controller against a constant offset",
     "control_step.md": "The control step",
 }

@@ -263,7 +263,9 @@ def test_quickstart_on_tiny_writes_a_report_and_reuses_its_work(tmp_path):
     log = _ohil("quickstart", "--preset", "tiny", "--out", out, log=True)
     # A log, not a terminal: whole progress lines with count, rate and time left, not a carriage-return flood.
     assert len(log.encode()) < 200_000 and "\r" not in log
-    assert re.search(r"^\S.*: \d+/\d+ \(\d+%\) [\d.]+(e[-+]\d+)? \w+/s, (\d\d:\d\d left|done in)", log, re.M), log[-2000:]
+    assert re.search(r"^\S.*: \d+/\d+ \(\d+%\) [\d.]+(e[-+]\d+)? \w+/s, (\d\d:\d\d left|done in)", log, re.M), log[
+        -2000:
+    ]
     for rel in (
         "report.html",
         "pipeline.json",

@@ -21,9 +21,16 @@ class CheckpointError(UserError):
 
 def atomic_save(obj: dict, path: Path) -> None:
     """``torch.save`` to a temporary file, then rename: a kill never leaves half a file."""
+    from ohil.errors import check_writable, refused_write
+
     tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    check_writable(tmp, path)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except PermissionError as err:
+        Path(tmp).unlink(missing_ok=True)
+        raise refused_write(path, err) from err
 
 
 def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:

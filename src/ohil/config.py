@@ -19,7 +19,6 @@ import functools
 import inspect
 import json
 import os
-import tempfile
 import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -368,13 +367,18 @@ def make_parent(path: str | os.PathLike) -> None:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and a rename."""
+    from ohil.errors import refused_write
+
     path = Path(path)
     make_parent(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        with os.fdopen(fd, "w") as f:
+        with open(tmp, "w") as f:
             f.write(text)
         os.replace(tmp, path)
+    except PermissionError as err:
+        Path(tmp).unlink(missing_ok=True)
+        raise refused_write(path, err) from err
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -31,16 +31,28 @@ def write_frames(path: str | os.PathLike, frames: np.ndarray, fps: int = 20) -> 
     frames = np.asarray(frames, dtype=np.uint8)
     if frames.ndim != 4 or frames.shape[-1] != 3 or len(frames) == 0:
         raise UserError(f"frames must be a non-empty (T, H, W, 3) array, got shape {frames.shape}")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    from ohil.config import make_parent
+    from ohil.errors import check_writable, refused_write
+
+    make_parent(path)
     tmp = path.with_name(f".{path.stem}.tmp{suffix}")
+    check_writable(tmp, path)  # before imageio opens it: a refusal inside imageio leaves a __del__ traceback
+    try:
+        _write(tmp, frames, suffix, fps)
+        os.replace(tmp, path)
+    except PermissionError as err:
+        Path(tmp).unlink(missing_ok=True)
+        raise refused_write(path, err) from err
+    return path
+
+
+def _write(tmp: Path, frames: np.ndarray, suffix: str, fps: int) -> None:
     if suffix == ".png":
         iio.imwrite(tmp, strip(frames))
     elif suffix == ".gif":
         iio.imwrite(tmp, frames, duration=1000 / fps, loop=0)
     else:
         iio.imwrite(tmp, frames, fps=fps, codec="libx264", macro_block_size=1)
-    os.replace(tmp, path)
-    return path
 
 
 def fit_frames(frames: np.ndarray, size: tuple[int, int]) -> np.ndarray:

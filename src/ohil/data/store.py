@@ -170,7 +170,12 @@ class StoreWriter:
     def __enter__(self) -> StoreWriter:
         self.out.parent.mkdir(parents=True, exist_ok=True)
         remove_dead_temporaries(self.out)
-        self.file = h5py.File(self.tmp, "w")
+        try:
+            self.file = h5py.File(self.tmp, "w")
+        except PermissionError as err:
+            from ohil.errors import refused_write
+
+            raise refused_write(self.out, err) from err
         self.data = self.file.create_group("data")
         return self
 

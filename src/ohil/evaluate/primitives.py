@@ -393,7 +393,9 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
         groups.setdefault((r["checkpoint"], r.get("suite"), r.get("split")), []).append(i)
 
     def line(label, r, rows, where):
-        fails = ", ".join(f"{k} {v}" for k, v in sorted(rows["robot"].get("failures", {}).items(), key=lambda kv: -kv[1]))
+        fails = ", ".join(
+            f"{k} {v}" for k, v in sorted(rows["robot"].get("failures", {}).items(), key=lambda kv: -kv[1])
+        )
         learner = r.get("learner", "daml") + (f" ({', '.join(r['reads'])})" if r.get("reads") else "")
         return (
             f"| {label} | {learner} | {r.get('suite', '?')} | {where} | {r['training_step']} "
