@@ -23,13 +23,13 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from ohil.progress import tqdm
 
 from ohil.config import EnvConfig, Preset, to_dict
 from ohil.data import store
 from ohil.data.store import DataError
 from ohil.errors import UserError
 from ohil.faults import kill_point
+from ohil.progress import tqdm
 from ohil.seeds import derive_seed
 
 SEED_RANGES = {"train": 0, "test": 1, "validation": 2, "compound-test": 3, "primitive-validation": 4}

@@ -93,6 +93,7 @@ def import_lerobot(
 ) -> dict:
     """A local LeRobot v3 data set as primitive demonstrations in our store (see the module doc)."""
     from PIL import Image
+
     from ohil.progress import tqdm
 
     root = Path(root)

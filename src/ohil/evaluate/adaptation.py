@@ -18,10 +18,10 @@ import dataclasses
 
 import numpy as np
 import torch
-from ohil.progress import tqdm
 
 from ohil.errors import UserError
 from ohil.evaluate.rollout import action_names, demo_tensors, open_loop_error, reach_length
+from ohil.progress import tqdm
 from ohil.seeds import derive_seed
 
 CAPACITY_STREAM = 11

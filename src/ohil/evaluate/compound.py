@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from ohil.progress import tqdm
 
 from ohil.compose import BudgetRule, compose, sliding_window
 from ohil.data import store
 from ohil.errors import UserError
 from ohil.evaluate.rollout import StageWatch, demo_from_arrays, matching_env_options, policy_action, wilson
+from ohil.progress import tqdm
 from ohil.seeds import derive_seed
 
 METHODS = ("composition", "sliding-window", "lstm")

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from ohil.progress import tqdm
 
 from ohil.evaluate.rollout import StageWatch, action_names, demo_tensors, open_loop_error, policy_action, wilson
+from ohil.progress import tqdm
 from ohil.seeds import derive_seed
 
 EVAL_STREAM = 7

@@ -12,9 +12,9 @@ import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
-from ohil.progress import tqdm
 
 from ohil.config import EMBODIMENTS, TEXTURE_SPLITS
+from ohil.progress import tqdm
 
 TEST_SEED_OFFSET = 1_000_000
 

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from ohil.progress import tqdm
 
 from ohil.config import BCConfig, to_dict
 from ohil.data import store
@@ -29,6 +28,7 @@ from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy, task
 from ohil.learners.oracle import OracleConfig, OracleStatePolicy
 from ohil.models.images import images_to_tensor, random_shift
 from ohil.models.policy import PolicyConfig
+from ohil.progress import tqdm
 
 VAL_FRAMES = 2048
 

@@ -30,12 +30,12 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
-from ohil.progress import tqdm
 
 from ohil.checkpoints import CheckpointError, atomic_save, load_checkpoint, load_weights  # noqa: F401 - re-exported
 from ohil.config import atomic_write_text, save_json, to_dict
 from ohil.errors import UserError
 from ohil.faults import kill_point
+from ohil.progress import tqdm
 
 
 class TrainingDiverged(RuntimeError):

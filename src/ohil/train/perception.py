@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from ohil.progress import tqdm
 
 from ohil.config import BCConfig, to_dict
 from ohil.data import store
@@ -37,6 +36,7 @@ from ohil.learners.oracle import OracleConfig
 from ohil.learners.perception import PerceiveActConfig, PerceiveActPolicy
 from ohil.models.images import images_to_tensor
 from ohil.models.perception import PerceptionConfig
+from ohil.progress import tqdm
 
 VAL_FRAMES = 2048
 CONTROLLER_MODES = ("frozen", "privileged", "estimates")
