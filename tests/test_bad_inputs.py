@@ -317,3 +317,16 @@ def test_a_refused_write_names_the_output_not_its_temporary_file(writer, tmp_pat
     assert f"cannot write {out}: permission denied" in message and ".tmp" not in message
     assert "Exception ignored" not in capsys.readouterr().err
     assert not list(out.parent.glob(".*tmp*"))
+
+
+def test_frames_of_another_size_name_the_phase_predictor_and_its_file(bad):
+    import torch
+
+    from ohil.errors import UserError
+    from ohil.models.phase import load_phase_predictor
+
+    predictor = load_phase_predictor(bad / "phase")
+    with pytest.raises(UserError) as info:
+        predictor.encode(torch.zeros(1, 2, 3, 48, 48))
+    message = str(info.value)
+    assert "48x48" in message and "robot phase predictor" in message and str(bad / "phase") in message
