@@ -51,6 +51,8 @@ def _user_errors(*also: type[BaseException]):
     try:
         yield
     except (UserError, *also) as err:
+        if sys.stderr.isatty():
+            typer.echo("", err=True)  # off the line of a progress bar that was running
         _fail(str(err))
 
 

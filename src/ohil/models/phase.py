@@ -144,7 +144,11 @@ class PhasePredictor(nn.Module):
     def _check(self, x: torch.Tensor) -> None:
         if tuple(x.shape[-2:]) != self.config.image_size:
             h, w = self.config.image_size
-            raise UserError(f"frames are {x.shape[-2]}x{x.shape[-1]} but this phase predictor was built for {h}x{w}")
+            which = f"the {getattr(self, 'embodiment', '?')} phase predictor {getattr(self, 'checkpoint_path', '')}".rstrip()
+            raise UserError(
+                f"frames are {x.shape[-2]}x{x.shape[-1]} but {which} was built for {h}x{w}: use data made at "
+                f"{h}x{w} (the preset it was trained at) or retrain the predictor on this data"
+            )
 
     def encode(self, frames: torch.Tensor) -> torch.Tensor:
         """(B, T, 3, H, W) float -> (B, T, features): per-frame, no memory of other frames."""
