@@ -242,6 +242,8 @@ def test_nan_actions_are_blamed_on_the_data_not_the_learning_rate(tiny, tmp_path
     text = r.output + (r.stderr if r.stderr_bytes is not None else "")
     assert r.exit_code == 2 and "the data is corrupt, not the learning rate" in text and "outer_action" in text, text
     assert not (tmp_path / "run" / "last.pt").exists()
+    # What it leaves behind is named, with what a rerun does with it (issue 24).
+    assert "config.json" in text and "tb/" in text and "a rerun starts over" in text, text
 
 
 def test_a_write_the_user_may_not_make_is_one_line(monkeypatch, capsys):
