@@ -332,3 +332,28 @@ def test_frames_of_another_size_name_the_phase_predictor_and_its_file(bad):
         predictor.encode(torch.zeros(1, 2, 3, 48, 48))
     message = str(info.value)
     assert "48x48" in message and "robot phase predictor" in message and str(bad / "phase") in message
+
+
+def test_ctrl_c_in_generation_says_what_is_kept_and_how_to_resume(tmp_path, monkeypatch, capsys):
+    import sys
+
+    from ohil import cli
+    from ohil.data import generate as gen
+
+    real, calls = gen.run_unit, []
+
+    def interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) > 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(gen, "run_unit", interrupted)
+    out = tmp_path / "x.h5"
+    monkeypatch.setattr(sys, "argv", ["ohil", "generate", "primitives", "--preset", "tiny", "--out", str(out)])
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main()
+    assert exit_info.value.code == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and f"{out}.parts" in err and "2 of 6 units" in err, err
+    assert f"ohil generate primitives --preset tiny --out {out}" in err, err
