@@ -342,3 +342,17 @@ def test_lerobot_import_lists_segments_too_short_to_keep(tiny_compound, tmp_path
     from ohil.data.inspect import validate
 
     assert validate(tmp_path / "back.h5")["demos"] == summary["demos"]
+
+
+def test_an_imported_lerobot_set_exports_at_its_own_fps_and_robot_type(tmp_path):
+    """Re-exporting an imported store keeps the source's fps and robot_type (issue 24: it wrote
+    the simulator's 40 fps and "sawyer", so time ran 2.67x too fast)."""
+    root = tmp_path / "their_robot"
+    write_independent_v3(root, fps=15)
+    back = tmp_path / "theirs.h5"
+    _ohil("import", "lerobot", root, "--out", back, "--image-size", "32", "--valid-fraction", "0")
+    again = tmp_path / "again"
+    _ohil("export", "lerobot", back, "--out", again)
+    info = json.loads((again / "meta" / "info.json").read_text())
+    assert info["fps"] == 15 and info["robot_type"] == "test_arm", info
+    assert info["features"]["observation.images.image"]["info"]["video.fps"] == 15
