@@ -356,3 +356,22 @@ def test_an_imported_lerobot_set_exports_at_its_own_fps_and_robot_type(tmp_path)
     info = json.loads((again / "meta" / "info.json").read_text())
     assert info["fps"] == 15 and info["robot_type"] == "test_arm", info
     assert info["features"]["observation.images.image"]["info"]["video.fps"] == 15
+
+
+def test_full_chroma_export_keeps_colours_that_420_loses(tmp_path):
+    """yuv444p (--pix-fmt) keeps every pixel's colour at crf 0; yuv420p, the default, halves chroma."""
+    from ohil.data.lerobot_write import LeRobotEpisode, write_lerobot
+    from ohil.video import read_frames
+
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, (6, 32, 32, 3)).astype(np.uint8)
+    ep = LeRobotEpisode(images, "t", ["t"] * 6, np.zeros((6, 4), np.float32), np.zeros((6, 4), np.float32))
+    err = {}
+    for fmt in ("yuv420p", "yuv444p"):
+        out = tmp_path / fmt
+        write_lerobot([ep], out, fps=10, crf=0, pix_fmt=fmt)
+        info = json.loads((out / "meta" / "info.json").read_text())
+        assert info["features"]["observation.images.image"]["info"]["video.pix_fmt"] == fmt
+        video = next((out / "videos").rglob("*.mp4"))
+        err[fmt] = np.abs(read_frames(video).astype(float) - images).mean()
+    assert err["yuv444p"] < 2 < err["yuv420p"], err
