@@ -861,8 +861,18 @@ def export_lerobot_cmd(
     path: Annotated[Path, typer.Argument(help="Our primitive or compound data set (.h5).")],
     out: Annotated[Path, typer.Option(help="LeRobot data-set folder to create (must not exist).")],
     embodiment: Annotated[str, typer.Option(help="Export the robot's demos or the demonstrator's.")] = "robot",
-    fps: Annotated[Optional[int], typer.Option(help="Frame rate (default: the simulator's control rate).")] = None,
+    fps: Annotated[
+        Optional[int],
+        typer.Option(help="Frame rate (default: an imported store's source fps, else the simulator's control rate)."),
+    ] = None,
     crf: Annotated[int, typer.Option(help="H.264 quality (0 best, 51 worst).")] = 10,
+    pix_fmt: Annotated[
+        str,
+        typer.Option(
+            help="yuv420p (plays everywhere; half-resolution chroma loses ~5/255 per pixel at small frames) or "
+            "yuv444p (full chroma; larger files, not every player decodes it: results/video_export.json)."
+        ),
+    ] = "yuv420p",
 ) -> None:
     """Write a data set as LeRobot v3.0 (parquet + mp4, per-frame subtask_index)."""
     from ohil.data.lerobot_write import export_lerobot
@@ -873,7 +883,7 @@ def export_lerobot_cmd(
         _fail(f"--crf must be in [0, 51] (H.264 quality), got {crf}")
 
     with _user_errors():
-        summary = export_lerobot(path, out, embodiment, fps, crf)
+        summary = export_lerobot(path, out, embodiment, fps, crf, pix_fmt)
     typer.echo(
         f"wrote {out}: {summary['episodes']} episodes, {summary['frames']} frames, {summary['tasks']} tasks, "
         f"{summary['subtasks']} subtasks at {summary['fps']} fps"
@@ -883,7 +893,9 @@ def export_lerobot_cmd(
 def main() -> None:
     try:
         app()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
+        if str(err):  # a long command's note of what it kept (e.g. generate's finished units)
+            typer.secho(f"\n{err}", err=True, fg="yellow")
         sys.exit(130)
     except PermissionError as err:
         # Every command writes somewhere the user chose (--out, a run folder, results/).

@@ -226,12 +226,21 @@ def generate(
     todo = [u for u in mine if not _part_ok(part_path(parts, u.index))]
     frames = failures = 0
     args = [(u, job, str(part_path(parts, u.index))) for u in todo]
-    with tqdm(total=len(mine), initial=len(mine) - len(todo), desc=f"generate {job.kind}", unit="unit") as bar:
-        for _, f, fail in _map(_worker, args, workers):
-            frames += f
-            failures += fail
-            bar.update()
-            bar.set_postfix(frames=frames, expert_failures=failures)
+    try:
+        with tqdm(total=len(mine), initial=len(mine) - len(todo), desc=f"generate {job.kind}", unit="unit") as bar:
+            for _, f, fail in _map(_worker, args, workers):
+                frames += f
+                failures += fail
+                bar.update()
+                bar.set_postfix(frames=frames, expert_failures=failures)
+    except KeyboardInterrupt as err:
+        from ohil.provenance import command_line
+
+        done = sum(_part_ok(part_path(parts, u.index)) for u in mine)
+        raise Interrupted(
+            f"interrupted: {done} of {len(mine)} units are kept in {parts}; rerun `{command_line()}` to resume "
+            "(finished units are reused: the data comes out identical)"
+        ) from err
     merged = False
     if all(_part_ok(part_path(parts, u.index)) for u in units):
         merge(units, job, parts, out, {**root_attrs, "run_hash": run_hash})
@@ -239,6 +248,10 @@ def generate(
         shutil.rmtree(parts)  # everything is in ``out`` now; a rerun finds it complete
         merged = True
     return {"units_done_now": len(todo), "frames": frames, "expert_failures": failures, "merged": merged}
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a long command; its message says what was kept and how to resume."""
 
 
 def _map(fn, args: list, workers: int):

@@ -212,7 +212,12 @@ def import_lerobot(
     summary = write_primitive_store(
         demos,
         out,
-        {"source": str(root), "lerobot_fps": fps, **(attrs or {})},
+        {
+            "source": str(root),
+            "lerobot_fps": fps,
+            "lerobot_robot_type": str(info.get("robot_type") or ""),
+            **(attrs or {}),
+        },
         valid_fraction=valid_fraction,
         seed=seed,
         splits=splits or None,

@@ -106,7 +106,16 @@ def episodes_from_store(path: str | os.PathLike, embodiment: str = "robot") -> t
     return episodes, attrs
 
 
-def _encode_video(frames: Iterator[np.ndarray], path: Path, fps: int, size: tuple[int, int], crf: int) -> int:
+PIX_FMTS = ("yuv420p", "yuv444p")
+"""H.264 chroma layouts: ``yuv420p`` (every player; chroma at half resolution, so small frames
+lose some colour: ~5 of 255 per pixel at 32x32 even at crf 0) or ``yuv444p`` (full chroma:
+colours kept; larger files, and some players and browsers cannot decode it; measured in
+benchmarks/video_export.py)."""
+
+
+def _encode_video(
+    frames: Iterator[np.ndarray], path: Path, fps: int, size: tuple[int, int], crf: int, pix_fmt: str = "yuv420p"
+) -> int:
     import av
 
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -114,7 +123,7 @@ def _encode_video(frames: Iterator[np.ndarray], path: Path, fps: int, size: tupl
     with av.open(str(path), "w") as container:
         stream = container.add_stream("libx264", rate=fps)
         stream.height, stream.width = size
-        stream.pix_fmt = "yuv420p"
+        stream.pix_fmt = pix_fmt
         stream.options = {"crf": str(crf), "g": "2"}
         for image in frames:
             frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
@@ -158,8 +167,12 @@ def write_lerobot(
     robot_type: str | None = None,
     crf: int = 10,
     extra_info: dict | None = None,
+    pix_fmt: str = "yuv420p",
 ) -> dict:
-    """Write ``episodes`` as a LeRobot v3.0 data set in ``out`` (built in a temporary folder, then renamed)."""
+    """Write ``episodes`` as a LeRobot v3.0 data set in ``out`` (built in a temporary folder, then
+    renamed); ``pix_fmt`` is the video's chroma layout (:data:`PIX_FMTS`)."""
+    if pix_fmt not in PIX_FMTS:
+        raise UserError(f"unknown pixel format {pix_fmt!r}; choose from {PIX_FMTS}")
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -214,7 +227,7 @@ def write_lerobot(
                     "video.height": int(size[0]),
                     "video.width": int(size[1]),
                     "video.codec": "h264",
-                    "video.pix_fmt": "yuv420p",
+                    "video.pix_fmt": pix_fmt,
                     "video.is_depth_map": False,
                     "video.fps": fps,
                     "video.channels": 3,
@@ -246,7 +259,7 @@ def write_lerobot(
         pq.write_table(pa.table(columns), data_file)
 
         video_file = tmp / VIDEO_PATH.format(video_key=VIDEO_KEY, chunk_index=0, file_index=0)
-        _encode_video((im for e in episodes for im in e.images), video_file, fps, size, crf)
+        _encode_video((im for e in episodes for im in e.images), video_file, fps, size, crf, pix_fmt)
         pixels = np.concatenate([e.images[:: max(1, len(e.images) // 10)] for e in episodes]).astype(np.float32) / 255
         per_channel = {
             k: np.asarray(v).reshape(3, 1, 1).tolist()
@@ -303,15 +316,22 @@ def write_lerobot(
 
 
 def export_lerobot(
-    path: str | os.PathLike, out: str | os.PathLike, embodiment: str = "robot", fps: int | None = None, crf: int = 10
+    path: str | os.PathLike,
+    out: str | os.PathLike,
+    embodiment: str = "robot",
+    fps: int | None = None,
+    crf: int = 10,
+    pix_fmt: str = "yuv420p",
 ) -> dict:
     """Our data set (primitive or compound) as a LeRobot v3.0 data set of its ``embodiment``'s demos."""
     from ohil.sim.env import TabletopEnv
 
     episodes, attrs = episodes_from_store(path, embodiment)
-    fps = fps or int(TabletopEnv.metadata["render_fps"])
-    robot_type = "sawyer" if embodiment == "robot" else "demonstrator"
+    # An imported store keeps its source's clock and robot: re-exported, its time runs as recorded.
+    source_fps = attrs.get("lerobot_fps")
+    fps = fps or (int(round(float(source_fps))) if source_fps else int(TabletopEnv.metadata["render_fps"]))
+    robot_type = attrs.get("lerobot_robot_type") or ("sawyer" if embodiment == "robot" else "demonstrator")
     extra = {
         "ohil": {"source": str(path), "kind": attrs["kind"], "embodiment": embodiment, "git_rev": attrs.get("git_rev")}
     }
-    return write_lerobot(episodes, out, fps, robot_type, crf, extra)
+    return write_lerobot(episodes, out, fps, robot_type, crf, extra, pix_fmt)

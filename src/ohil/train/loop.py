@@ -266,16 +266,26 @@ def train(
             first_loss = value
         if not math.isfinite(value) or value > loop.explode_factor * max(first_loss, 1e-8):
             good = f"{last} (step {history[-1]['step']})" if history and last.exists() else "none yet"
+            if last.exists():
+                left = (
+                    f" {out} keeps its checkpoints, config.json and tb/: after the fix, a rerun with --resume "
+                    f"continues from {last}"
+                )
+            else:
+                left = (
+                    f" {out} keeps only config.json and tb/ (no checkpoint yet): after the fix, a rerun starts over "
+                    "and writes them anew"
+                )
             bad = _non_finite_inputs(batch)
             if bad:
                 raise TrainingDiverged(
                     f"loss became {value:.4g} at step {step}: the batch itself holds NaN or infinite values in "
                     f"{', '.join(bad)}; the data is corrupt, not the learning rate: check it with `ohil data validate` "
-                    f"and regenerate or re-import it (last good checkpoint: {good})"
+                    f"and regenerate or re-import it (last good checkpoint: {good}).{left}"
                 )
             raise TrainingDiverged(
                 f"loss became {value:.4g} at step {step} (first loss {first_loss:.4g}); last good checkpoint: {good}. "
-                "Lower the learning rate (or check the data) and rerun with --resume"
+                f"Lower the learning rate (or check the data).{left}"
             )
         for group in optimizer.param_groups:
             group["lr"] = loop.lr_at(step)
