@@ -375,3 +375,32 @@ def test_full_chroma_export_keeps_colours_that_420_loses(tmp_path):
         video = next((out / "videos").rglob("*.mp4"))
         err[fmt] = np.abs(read_frames(video).astype(float) - images).mean()
     assert err["yuv444p"] < 2 < err["yuv420p"], err
+
+
+def test_import_never_holds_out_a_subtask_that_cannot_serve(tmp_path):
+    """Validation needs subtasks of >= 2 robot demos (one to adapt on, one to score): a subtask
+    with one demo is never held out (issue 24: with 2 tasks, --valid-fraction 0.1 held out a
+    1-demo subtask and `train daml` stopped)."""
+    root = tmp_path / "their_robot"
+    write_independent_v3(root, episodes=5, tasks=3)  # task 2 has one demo, tasks 0 and 1 two each
+    for seed in range(4):
+        out = tmp_path / f"theirs{seed}.h5"
+        _ohil("import", "lerobot", root, "--out", out, "--image-size", "32", "--seed", str(seed))
+        with h5py.File(out) as f:
+            held = {f["data"][n.decode()].attrs["subtask_name"] for n in f["mask/valid"][()]}
+        assert held and "task number 2" not in held, held
+
+
+def test_a_split_without_usable_subtasks_says_so(tmp_path):
+    import pytest
+
+    from ohil.data.dataset import MetaBatchSampler, PrimitiveDataset
+
+    root = tmp_path / "their_robot"
+    write_independent_v3(root, episodes=3, tasks=3)  # one demo each: nothing can serve
+    out = tmp_path / "theirs.h5"
+    _ohil("import", "lerobot", root, "--out", out, "--image-size", "32")
+    with pytest.raises(ValueError) as info:
+        MetaBatchSampler(PrimitiveDataset(out), "train", 2, "robot", frames=4)
+    message = str(info.value)
+    assert "training" in message and ">= 2 robot demos" in message and "--valid-fraction 0" in message, message
