@@ -404,3 +404,19 @@ def test_a_split_without_usable_subtasks_says_so(tmp_path):
         MetaBatchSampler(PrimitiveDataset(out), "train", 2, "robot", frames=4)
     message = str(info.value)
     assert "training" in message and ">= 2 robot demos" in message and "--valid-fraction 0" in message, message
+
+
+def test_import_takes_an_explicit_primitive_kind_per_task_string(tmp_path):
+    """The kind is guessed from a task string's first word ("push the blue block" is push);
+    --primitive "TASK=KIND" says it outright, and a mapping that names no task is refused."""
+    root = tmp_path / "their_robot"
+    write_independent_v3(root)
+    out = tmp_path / "theirs.h5"
+    _ohil("import", "lerobot", root, "--out", out, "--image-size", "32", "--primitive", "task number 0=push")
+    with h5py.File(out) as f:
+        kinds = {g.attrs["subtask_name"]: g.attrs["primitive"] for g in f["data"].values()}
+    assert kinds == {"task number 0": "push", "task number 1": "unknown"}, kinds
+    r = _ohil("import", "lerobot", root, "--out", tmp_path / "x.h5", "--primitive", "task numbr 0=push", ok=False)
+    assert r.returncode == 2 and "matches no task" in r.stderr and "task number 0" in r.stderr, r.stderr
+    r = _ohil("import", "lerobot", root, "--out", tmp_path / "y.h5", "--primitive", "task number 0=grasp", ok=False)
+    assert r.returncode == 2 and "pick-place" in r.stderr, r.stderr
