@@ -842,17 +842,37 @@ def import_lerobot_cmd(
     embodiment: Annotated[
         Optional[str], typer.Option(help="robot or demonstrator (default: robot when actions exist).")
     ] = None,
-    valid_fraction: Annotated[float, typer.Option(help="Share of subtasks held out for validation.")] = 0.1,
+    valid_fraction: Annotated[
+        float,
+        typer.Option(help="Share of subtasks held out for validation (only subtasks with >= 2 demos are; 0: none)."),
+    ] = 0.1,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the validation split.")] = 0,
+    primitive: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            help='"TASK STRING=KIND" (repeatable): the primitive kind of a task string (pick-place or push); '
+            "without it the kind is the string's first word if that is a kind, else unknown."
+        ),
+    ] = None,
 ) -> None:
     """Import a LeRobot v3 data set, cut at its per-frame subtask_index, as primitive demos."""
     from ohil.data.lerobot_read import import_lerobot
 
     if embodiment not in (None, "robot", "demonstrator"):
         _fail(f"--embodiment must be robot or demonstrator, got {embodiment!r}")
+    mapping = {}
+    for item in primitive or []:
+        task, sep, kind = item.rpartition("=")
+        if not sep or not task.strip():
+            _fail(f'--primitive takes "TASK STRING=KIND", got {item!r}')
+        mapping[task.strip()] = kind.strip()
     size = _image_size(image_size)
     _run_import(
-        out, seed, lambda origin: import_lerobot(root, out, size, camera, embodiment, valid_fraction, seed, origin)
+        out,
+        seed,
+        lambda origin: import_lerobot(
+            root, out, size, camera, embodiment, valid_fraction, seed, origin, primitives=mapping
+        ),
     )
 
 

@@ -187,7 +187,12 @@ class MetaBatchSampler:
             (s, d) for s, d in sorted(tasks.items()) if len(d["robot"]) >= need_robot and len(d[demo_embodiment]) >= 1
         ]
         if not self.tasks:
-            raise DataError(f"{dataset.path}: no {split} subtask has the demos a meta-batch needs")
+            which = {"train": "training", "valid": "validation"}.get(split, split)
+            raise DataError(
+                f"{dataset.path}: no {which} subtask has the demos a meta-batch needs (each needs >= {need_robot} "
+                f"robot demos{'' if demo_embodiment == 'robot' else ' and a demonstrator video'}); import more "
+                "demos per task, or re-import with --valid-fraction 0 to keep every subtask for training"
+            )
         self.rng = np.random.default_rng(seed)
 
     def sample(self) -> dict[str, np.ndarray]:

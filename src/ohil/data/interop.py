@@ -74,6 +74,17 @@ def phase_labels(length: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ writing our store
+def servable_subtasks(demos: list[ImportedDemo]) -> list[str]:
+    """Subtasks (sorted) with at least 2 demos of the embodiment a learner is trained on: the
+    robot's where there are robot demos, else the demonstrator's (a video-only set)."""
+    embodiment = "robot" if any(d.embodiment == "robot" for d in demos) else "demonstrator"
+    counts: dict[str, int] = {}
+    for d in demos:
+        if d.embodiment == embodiment:
+            counts[d.subtask] = counts.get(d.subtask, 0) + 1
+    return sorted(s for s, c in counts.items() if c >= 2)
+
+
 def write_primitive_store(
     demos: list[ImportedDemo],
     out: str | os.PathLike,
@@ -85,7 +96,9 @@ def write_primitive_store(
     """Write ``demos`` as a primitive data set (atomically); subtasks are numbered by name.
 
     Validation subtasks are ``splits[name] == "valid"`` where given, else a seeded
-    ``valid_fraction`` of the subtasks (none when there is only one).
+    ``valid_fraction`` of the subtasks that can serve (:func:`servable_subtasks`: >= 2 demos
+    of the data's learner embodiment, so that one adapts and one scores), and only while a
+    servable subtask stays in training; none when there is only one subtask.
     """
     out = Path(out)
     if not demos:
@@ -93,9 +106,10 @@ def write_primitive_store(
     names = sorted({d.subtask for d in demos})
     index = {n: i for i, n in enumerate(names)}
     if splits is None:
-        n_valid = store.validation_count(len(names), valid_fraction)
+        servable = servable_subtasks(demos)
+        n_valid = min(store.validation_count(len(names), valid_fraction), max(0, len(servable) - 1))
         rng = np.random.default_rng(seed)
-        valid = {names[i] for i in rng.choice(len(names), n_valid, replace=False)}
+        valid = {servable[i] for i in rng.choice(len(servable), n_valid, replace=False)} if n_valid else set()
     else:
         valid = {n for n in names if splits.get(n) == "valid"}
     for d in demos:

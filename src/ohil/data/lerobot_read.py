@@ -90,8 +90,19 @@ def import_lerobot(
     seed: int = 0,
     attrs: dict | None = None,
     progress: bool = True,
+    primitives: dict[str, str] | None = None,
 ) -> dict:
-    """A local LeRobot v3 data set as primitive demonstrations in our store (see the module doc)."""
+    """A local LeRobot v3 data set as primitive demonstrations in our store (see the module doc).
+
+    Each demo's primitive kind is what our export recorded, else ``primitives[task string]``,
+    else the task string's first word where it names a kind ("push the blue block" is
+    ``push``), else ``unknown``; a ``primitives`` key that names no task string is refused."""
+    from ohil.sim.tasks import PRIMITIVE_KINDS
+
+    primitives = dict(primitives or {})
+    bad = {k: v for k, v in primitives.items() if v not in PRIMITIVE_KINDS}
+    if bad:
+        raise DataError(f"--primitive: unknown kind(s) {bad}; choose from {list(PRIMITIVE_KINDS)}")
     from PIL import Image
 
     from ohil.progress import tqdm
@@ -201,7 +212,7 @@ def import_lerobot(
                     frames[a:b],
                     name,
                     str(row.get("ohil/embodiment") or embodiment),
-                    _primitive_kind(name, row.get("ohil/primitive")),
+                    _primitive_kind(name, row.get("ohil/primitive"), primitives),
                     None if states is None else states[idx[a:b]],
                     None if actions is None else actions[idx[a:b]],
                     {"source_episode": ep, "source_frames": [a, b], "task_name": str(task)},
@@ -209,6 +220,12 @@ def import_lerobot(
             )
             if row.get("ohil/split"):
                 splits[name] = row["ohil/split"]
+    unmatched = sorted(set(primitives) - {d.subtask for d in demos})
+    if unmatched:
+        raise DataError(
+            f"--primitive: {unmatched} matches no task string of {root}; its task strings are "
+            f"{sorted({d.subtask for d in demos})}"
+        )
     summary = write_primitive_store(
         demos,
         out,
@@ -226,12 +243,15 @@ def import_lerobot(
     return summary
 
 
-def _primitive_kind(label: str, recorded: str | None) -> str:
-    """Our primitive kind where the export recorded it or the subtask string names it, else "unknown"."""
+def _primitive_kind(label: str, recorded: str | None, mapping: dict[str, str] | None = None) -> str:
+    """Our primitive kind where the export recorded it, the mapping names it or the subtask
+    string's first word is one, else "unknown"."""
     from ohil.sim.tasks import PRIMITIVE_KINDS
 
     if recorded and recorded in PRIMITIVE_KINDS:
         return recorded
+    if mapping and label in mapping:
+        return mapping[label]
     words = label.split(": ", 1)[-1].split()
     return words[0] if words and words[0] in PRIMITIVE_KINDS else "unknown"
 
