@@ -159,9 +159,15 @@ def _run_generation(units, job, out: Path, preset: str, seed: int, workers: int,
     def write_config():
         save_json(out.with_name(out.stem + ".config.json"), {**origin, "job": job, "units": len(units)})
 
-    summary = generate(
-        units, job, out, origin, workers=workers, shard=shard, num_shards=num_shards, on_start=write_config
-    )
+    from ohil.data.generate import Interrupted
+
+    try:
+        summary = generate(
+            units, job, out, origin, workers=workers, shard=shard, num_shards=num_shards, on_start=write_config
+        )
+    except Interrupted as err:  # typer turns a KeyboardInterrupt into exit 130 silently: say what was kept
+        typer.secho(f"\n{err}", err=True, fg="yellow")
+        raise typer.Exit(130) from err
     if summary.get("already_complete"):
         typer.echo(f"{out} is already complete (same configuration); nothing to do")
         return
@@ -913,9 +919,7 @@ def export_lerobot_cmd(
 def main() -> None:
     try:
         app()
-    except KeyboardInterrupt as err:
-        if str(err):  # a long command's note of what it kept (e.g. generate's finished units)
-            typer.secho(f"\n{err}", err=True, fg="yellow")
+    except KeyboardInterrupt:
         sys.exit(130)
     except PermissionError as err:
         # Every command writes somewhere the user chose (--out, a run folder, results/).
