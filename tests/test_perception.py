@@ -185,3 +185,12 @@ def test_cosine_schedule_falls_to_zero_and_resumes_where_it_was():
     assert LoopConfig(steps=100, lr=1e-3).lr_at(70) == 1e-3
     with pytest.raises(ValueError, match="schedule"):
         LoopConfig(lr_schedule="step")
+
+
+def test_a_push_estimate_holds_no_object_as_the_privileged_state_does():
+    """The controller was trained on privileged states whose object is zeros on a push."""
+    net = Perception(PerceptionConfig(camera=camera_model("far").to_dict()))
+    context = torch.rand(2, 17)
+    context[:, 16] = torch.tensor([1.0, 0.0])
+    est = net(torch.rand(2, 3, 64, 64), torch.rand(2, 4), context)["estimate"]
+    assert torch.all(est[0, :3] == 0) and torch.all(est[1, :3] != 0) and est[0, 7] == 1 and est[1, 7] == 0

@@ -219,6 +219,9 @@ class Perception(nn.Module):
         features = torch.cat([keypoints, uv.flatten(1) / max(c.image_size), geometric * DM, states], -1)
         positions = geometric + self.mlp(features) / DM
         push = context[:, c.push_index : c.push_index + 1] if c.push_index is not None else torch.zeros(n, 1)
+        # The privileged layout holds no object on a push (zeros): a controller trained on it
+        # must see the same, not whatever the object map found.
+        positions = torch.cat([positions[:, :3] * (1 - push), positions[:, 3:]], -1)
         return {"logits": logits, "uv": uv, "estimate": torch.cat([positions, push], -1)}
 
     def loss(
