@@ -340,9 +340,9 @@ def choose_window(
     """The sliding-window length with the best validation success (ties: mean progress, then shorter)."""
     with store.open_store(validation, kind="compound") as f:
         split = str(store.root_attr(f, "texture_split"))
+        if split == "test":
+            raise UserError(f"{validation}: held-out (test) textures; choose the window on a --split validation set")
         names = _first_tasks(validation, sorted(f["data"]), tasks, "--validation-tasks")
-    if split == "test":
-        raise UserError(f"{validation}: held-out (test) textures; choose the window on a --split validation set")
     items = []
     for w in windows:
         s = dataclasses.replace(settings, window=w, seed=settings.seed + 1)
