@@ -65,7 +65,7 @@ def _trial(args) -> bool:
 
 
 def main() -> None:
-    from tqdm import tqdm
+    from ohil.progress import tqdm
 
     from ohil.config import atomic_write_text, save_json
     from ohil.evaluate.rollout import wilson
