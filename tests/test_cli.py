@@ -41,7 +41,9 @@ def test_bench_experts_records_provenance(tmp_path):
     data = json.loads(out.read_text())
     assert {"command", "git_rev", "seed"} <= set(data)
     assert data["command"].startswith("ohil bench experts")
-    assert len(data["rows"]) == 6 and all(row["success_rate"] == 1.0 for row in data["rows"])  # 2 embodiments x 3 splits
+    assert len(data["rows"]) == 6 and all(
+        row["success_rate"] == 1.0 for row in data["rows"]
+    )  # 2 embodiments x 3 splits
 
 
 def test_quickstart_names_an_unknown_preset(tmp_path):

@@ -401,7 +401,7 @@ def test_a_split_without_usable_subtasks_says_so(tmp_path):
     out = tmp_path / "theirs.h5"
     _ohil("import", "lerobot", root, "--out", out, "--image-size", "32")
     with pytest.raises(ValueError) as info:
-        MetaBatchSampler(PrimitiveDataset(out), "train", 2, "robot", frames=4)
+        MetaBatchSampler(PrimitiveDataset(out), 2, "robot", frames=4, split="train")
     message = str(info.value)
     assert "training" in message and ">= 2 robot demos" in message and "--valid-fraction 0" in message, message
 

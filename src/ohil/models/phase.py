@@ -144,7 +144,10 @@ class PhasePredictor(nn.Module):
     def _check(self, x: torch.Tensor) -> None:
         if tuple(x.shape[-2:]) != self.config.image_size:
             h, w = self.config.image_size
-            which = f"the {getattr(self, 'embodiment', '?')} phase predictor {getattr(self, 'checkpoint_path', '')}".rstrip()
+            if hasattr(self, "checkpoint_path"):  # loaded: name which one, and its file
+                which = f"the {getattr(self, 'embodiment', '?')} phase predictor {self.checkpoint_path}"
+            else:
+                which = "this phase predictor"
             raise UserError(
                 f"frames are {x.shape[-2]}x{x.shape[-1]} but {which} was built for {h}x{w}: use data made at "
                 f"{h}x{w} (the preset it was trained at) or retrain the predictor on this data"
