@@ -65,10 +65,9 @@ def _trial(args) -> bool:
 
 
 def main() -> None:
-    from ohil.progress import tqdm
-
     from ohil.config import atomic_write_text, save_json
     from ohil.evaluate.rollout import wilson
+    from ohil.progress import tqdm
     from ohil.provenance import provenance
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
