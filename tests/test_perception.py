@@ -194,3 +194,63 @@ def test_a_push_estimate_holds_no_object_as_the_privileged_state_does():
     context[:, 16] = torch.tensor([1.0, 0.0])
     est = net(torch.rand(2, 3, 64, 64), torch.rand(2, 4), context)["estimate"]
     assert torch.all(est[0, :3] == 0) and torch.all(est[1, :3] != 0) and est[0, 7] == 1 and est[1, 7] == 0
+
+
+def test_crops_sample_the_pixels_around_their_centre():
+    """A crop of an image whose values are its pixel coordinates holds the coordinates of
+    the crop pixels' centres: the second look reads where it was told to."""
+    from ohil.models.perception import crop
+
+    u = torch.arange(64.0) + 0.5
+    image = torch.stack([u.view(1, 64).expand(64, 64), u.view(64, 1).expand(64, 64)])[None] / 64  # (1, 2, 64, 64)
+    centres = torch.tensor([[[20.0, 30.0], [41.5, 12.25]]])
+    crops = crop(image, centres, half=4.0, side=16) * 64  # (2, 2, 16, 16)
+    offsets = (torch.arange(16.0) + 0.5) / 2 - 4
+    for k in range(2):
+        torch.testing.assert_close(crops[k, 0, 0], centres[0, k, 0] + offsets, atol=1e-4, rtol=0)
+        torch.testing.assert_close(crops[k, 1, :, 0], centres[0, k, 1] + offsets, atol=1e-4, rtol=0)
+
+
+def test_the_second_look_maps_its_crop_labels_back_to_the_true_point():
+    """Crop labels built as the loss builds them, read back as the forward pass reads them,
+    land on the true image position: label and estimate agree on the crop's frame."""
+    config = PerceptionConfig(camera=camera_model("far").to_dict(), refine=6)
+    true_uv = torch.tensor([[[20.3, 33.9], [40.0, 12.6], [31.0, 31.0]]])
+    centres = true_uv + torch.tensor([[[1.7, -2.2], [-3.0, 0.4], [0.0, 0.0]]])
+    local = true_uv - (centres - config.refine)
+    side = config.crop_size
+    labels = heatmap_targets(local, (2 * config.refine,) * 2, (side, side), config.sigma)
+    back = centres - config.refine + soft_argmax_pixels(torch.log(labels + 1e-30), (2 * config.refine,) * 2)
+    torch.testing.assert_close(back, true_uv, atol=0.05, rtol=0)
+
+
+def test_a_second_look_fits_a_batch_and_starts_from_a_first_look_run(tiny, tmp_path):
+    """The crop heat maps learn (their loss on a fixed batch falls), and ``--init`` from a run
+    without a second look keeps its weights and starts only the new part fresh."""
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable, tensors
+
+    cfg = BCConfig(steps=2, batch_size=16, shift=0)
+    first = PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions())
+    train(first, LoopConfig(steps=2, lr=1e-3, eval_every=2), tmp_path / "first")
+    task = PerceptionTrainable(
+        PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(refine=6, init=str(tmp_path / "first"))
+    )
+    assert task.init_source["new_parameters"] == ["refiner"]
+    loaded = torch.load(tmp_path / "first" / "last.pt", weights_only=False)["model"]
+    torch.testing.assert_close(task.model.state_dict()["perception.heads.weight"], loaded["perception.heads.weight"])
+    batch = task.sample_batch(0)
+    assert batch["jitter"].shape == (16, 3, 2)
+    images, states, desc, privileged, _ = tensors(batch)
+    jitter = torch.as_tensor(batch["jitter"])
+    opt = torch.optim.Adam(task.model.parameters(), lr=3e-3)
+    start = None
+    for _ in range(40):
+        loss, parts = task.model.perception.loss(images, states, desc, privileged, jitter=jitter)
+        start = start or parts
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert start["crop_inside"] > 0  # some labels in the crops from the start
+    assert parts["crop_inside"] > 0.5  # the first look learns to put the crops on the points
+    assert parts["crop_ce"] < 0.7 * start["crop_ce"]

@@ -495,6 +495,14 @@ def train_conditioned(
     colour_augment: Annotated[
         bool, typer.Option(help="perception: permute colour channels and scale brightness, descriptor alike.")
     ] = False,
+    refine: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="perception: a second look at a crop this many image pixels either side of each first "
+            "estimate (0: none).",
+        ),
+    ] = 0,
     conv_strides: Annotated[
         Optional[str], typer.Option(help="end-to-end: conv strides, one per layer, e.g. 2,2,1,1 (default: 2,2,1,1).")
     ] = None,
@@ -523,8 +531,8 @@ def train_conditioned(
         with _user_errors():
             options = PerceptionOptions(
                 None if controller is None else str(controller), controller_mode, controller_start,
-                None if validation_data is None else str(validation_data), heatmap_weight, filters, window, None if init is None else str(init),
-                colour_augment,
+                None if validation_data is None else str(validation_data), heatmap_weight, filters, window,
+                None if init is None else str(init), colour_augment, refine,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

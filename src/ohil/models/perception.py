@@ -17,6 +17,13 @@ onto the plane at the point's height (the object's half height, from the context
 table for the receptacle and goal). An MLP over every channel's soft-argmax keypoints,
 those table positions and the robot state adds a correction, trained by regression.
 
+With ``refine`` > 0 the network takes a *second look*: around each first heat map's peak it
+crops ``2 refine`` image pixels square (bilinear, ``refine_scale`` crop pixels per image
+pixel), and a small conv net over the crop, the context and which point it looks for gives a
+finer heat map, trained like the first against the same projected point; its expected
+position replaces the first look's in the geometry. The first look finds the object among
+the others; the second places it within a fraction of an image pixel.
+
 Every pass works under :func:`torch.func.functional_call` (nothing is stored on the module
 during a pass; no BatchNorm), so an inner step can adapt the context.
 """
@@ -71,6 +78,16 @@ class PerceptionConfig:
     receptacle_z: float = 0.0
     """Height of the plane the receptacle and goal heat maps are back-projected onto (the
     table top, where their projected labels lie)."""
+    refine: int = 0
+    """Half-width, in image pixels, of the second look's crop around each first estimate; 0:
+    no second look."""
+    refine_scale: int = 2
+    """Crop pixels per image pixel in the second look."""
+    refine_layers: int = 3
+    """Conv layers (3x3, stride 1) of the second look."""
+    refine_jitter: float = 1.0
+    """Standard deviation, in image pixels, of the noise added to the crop centres in training
+    (so that the second look learns to correct first estimates that are off)."""
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
@@ -80,12 +97,19 @@ class PerceptionConfig:
             raise UserError("the perception needs at least 2 conv layers (one for the heat maps)")
         if self.sigma <= 0:
             raise UserError(f"sigma must be positive, got {self.sigma}")
+        if self.refine < 0 or self.refine_scale < 1 or self.refine_layers < 1 or self.refine_jitter < 0:
+            raise UserError("refine, refine_jitter must be >= 0 and refine_scale, refine_layers >= 1")
         if self.camera and not {"pos", "rot", "fovy"} <= set(self.camera):
             raise UserError("camera needs pos, rot and fovy (see ohil.sim.camera.CameraModel.to_dict)")
 
     @property
     def map_size(self) -> tuple[int, int]:
         return ((self.image_size[0] + 1) // 2, (self.image_size[1] + 1) // 2)
+
+    @property
+    def crop_size(self) -> int:
+        """Side of the second look's crop, in crop pixels."""
+        return 2 * self.refine * self.refine_scale
 
 
 def soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -123,6 +147,21 @@ def heatmap_targets(uv: torch.Tensor, size: tuple[int, int], map_size: tuple[int
     return g / g.flatten(2).sum(-1).clamp_min(1e-12)[..., None, None]
 
 
+def crop(images: torch.Tensor, centres: torch.Tensor, half: float, side: int) -> torch.Tensor:
+    """(N, C, H, W) images, (N, K, 2) centres in pixels -> (N * K, C, side, side) bilinear
+    crops ``2 half`` image pixels square around each centre (zeros outside the image)."""
+    n, k, _ = centres.shape
+    h, w = images.shape[-2:]
+    steps = (torch.arange(side, dtype=images.dtype) + 0.5) * (2 * half / side) - half  # pixel offsets
+    u = centres[..., 0, None] + steps  # (N, K, side)
+    v = centres[..., 1, None] + steps
+    gx = (2 * u / w - 1)[..., None, :].expand(n, k, side, side)
+    gy = (2 * v / h - 1)[..., :, None].expand(n, k, side, side)
+    grid = torch.stack([gx, gy], -1).reshape(n * k, side, side, 2)
+    source = images[:, None].expand(n, k, *images.shape[1:]).reshape(n * k, *images.shape[1:])
+    return F.grid_sample(source, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
 class Perception(nn.Module):
     """(images (N, 3, H, W) in [0, 1], states (N, S), context (N, D) or (D,)) -> estimates."""
 
@@ -141,6 +180,14 @@ class Perception(nn.Module):
             ch = out
         self.convs, self.norms = nn.ModuleList(convs), nn.ModuleList(norms)
         self.heads = nn.Conv2d(c.filters, len(HEATMAPS), 1)
+        if c.refine:
+            ch = 3 + c.context_dim + len(HEATMAPS) + 2
+            layers = []
+            for _ in range(c.refine_layers):
+                layers += [nn.Conv2d(ch, c.filters, 3, padding=1), nn.GroupNorm(1, c.filters), nn.ReLU()]
+                ch = c.filters
+            layers.append(nn.Conv2d(c.filters, 1, 1))
+            self.refiner = nn.Sequential(*layers)
         width = 2 * c.filters + 2 * len(HEATMAPS) + POSITION_DIM + c.state_dim
         self.mlp = nn.Sequential(
             nn.Linear(width, c.hidden),
@@ -194,9 +241,34 @@ class Perception(nn.Module):
         return torch.stack([obj, rec, goal], 1)
 
     # ------------------------------------------------------------------ passes
-    def forward(self, images: torch.Tensor, states: torch.Tensor, context: torch.Tensor) -> dict[str, torch.Tensor]:
+    def second_look(
+        self, images: torch.Tensor, context: torch.Tensor, centres: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Crops around ``centres`` (N, 3, 2) -> their heat-map ``logits`` (N, 3, s, s) and the
+        expected positions (N, 3, 2) in image pixels."""
+        c = self.config
+        n, k = centres.shape[:2]
+        side = c.crop_size
+        crops = crop(images, centres, float(c.refine), side)  # (N * 3, 3, s, s)
+        which = torch.eye(k, dtype=images.dtype).repeat(n, 1)  # (N * 3, 3)
+        ctx = context.repeat_interleave(k, 0)
+        lin = torch.linspace(-1.0, 1.0, side)
+        coords = torch.stack([lin.view(1, side).expand(side, side), lin.view(side, 1).expand(side, side)])
+        x = torch.cat(
+            [crops, torch.cat([ctx, which], -1)[:, :, None, None].expand(-1, -1, side, side),
+             coords.expand(n * k, -1, -1, -1)], 1,
+        )  # fmt: skip
+        logits = self.refiner(x).reshape(n, k, side, side)
+        local = soft_argmax_pixels(logits, (2 * c.refine, 2 * c.refine))  # pixels from the crop's corner
+        return logits, centres - c.refine + local
+
+    def forward(
+        self, images: torch.Tensor, states: torch.Tensor, context: torch.Tensor, jitter: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
         """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
-        (N, 8): object xyz, receptacle xy, goal xy and the push flag."""
+        (N, 8): object xyz, receptacle xy, goal xy and the push flag. With a second look, also
+        its ``crop_logits`` (N, 3, s, s), ``crop_centres`` and refined ``crop_uv`` (N, 3, 2);
+        ``jitter`` (N, 3, 2), in pixels, moves the crop centres (training)."""
         c = self.config
         n, _, h, w = images.shape
         if (h, w) != c.image_size:
@@ -213,32 +285,59 @@ class Perception(nn.Module):
             uv = local_soft_argmax_pixels(logits, c.image_size, c.window)
         else:
             uv = soft_argmax_pixels(logits, c.image_size)
-        plane = self.back_project(uv, self.plane_heights(context))  # (N, 3, 3)
+        out = {"logits": logits, "uv": uv}
+        point = uv
+        if c.refine:
+            # Centred on each map's peak (a map split between two objects has its mean between
+            # them), not differentiated through: the first look learns from its own loss.
+            centres = local_soft_argmax_pixels(logits.detach(), c.image_size, 2)
+            if jitter is not None:
+                centres = centres + jitter
+            out["crop_centres"] = centres
+            out["crop_logits"], out["crop_uv"] = self.second_look(images, context, centres)
+            point = out["crop_uv"]
+        plane = self.back_project(point, self.plane_heights(context))  # (N, 3, 3)
         geometric = torch.cat([plane[:, 0], plane[:, 1, :2], plane[:, 2, :2]], -1)  # (N, 7)
         keypoints = soft_argmax_pixels(x, c.image_size).flatten(1) / max(c.image_size)
-        features = torch.cat([keypoints, uv.flatten(1) / max(c.image_size), geometric * DM, states], -1)
+        features = torch.cat([keypoints, point.flatten(1) / max(c.image_size), geometric * DM, states], -1)
         positions = geometric + self.mlp(features) / DM
         push = context[:, c.push_index : c.push_index + 1] if c.push_index is not None else torch.zeros(n, 1)
         # The privileged layout holds no object on a push (zeros): a controller trained on it
         # must see the same, not whatever the object map found.
         positions = torch.cat([positions[:, :3] * (1 - push), positions[:, 3:]], -1)
-        return {"logits": logits, "uv": uv, "estimate": torch.cat([positions, push], -1)}
+        out["estimate"] = torch.cat([positions, push], -1)
+        return out
 
     def loss(
-        self, images, states, context, privileged, heatmap_weight: float = 1.0
+        self, images, states, context, privileged, heatmap_weight: float = 1.0, jitter: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """Heat-map cross-entropy (object maps on picks only; goal maps on pushes only, where
         the goal differs from the receptacle) plus the position MSE in decimetres."""
         c = self.config
-        out = self(images, states, context)
+        out = self(images, states, context, jitter)
         push = privileged[:, 7] > 0.5
         mask = torch.stack([~push, torch.ones_like(push), push], 1).float()  # (N, 3)
-        targets = heatmap_targets(
-            self.project(self.label_points(privileged, context)), c.image_size, c.map_size, c.sigma
-        )
+        true_uv = self.project(self.label_points(privileged, context))
+        targets = heatmap_targets(true_uv, c.image_size, c.map_size, c.sigma)
         ce = -(targets * F.log_softmax(out["logits"].flatten(2), -1).reshape_as(targets)).flatten(2).sum(-1)
         ce = (ce * mask).sum() / mask.sum()
+        parts = {}
+        if c.refine:
+            # The same points in crop pixels; a point outside its crop teaches nothing there.
+            local = true_uv - (out["crop_centres"] - c.refine)
+            inside = ((local > 0) & (local < 2 * c.refine)).all(-1).float() * mask
+            side = c.crop_size
+            crop_targets = heatmap_targets(local, (2 * c.refine,) * 2, (side, side), c.sigma)
+            crop_ce = -(crop_targets * F.log_softmax(out["crop_logits"].flatten(2), -1).reshape_as(crop_targets))
+            crop_ce = (crop_ce.flatten(2).sum(-1) * inside).sum() / inside.sum().clamp_min(1.0)
+            ce = ce + crop_ce
+            parts["crop_ce"] = float(crop_ce.detach())
+            parts["crop_inside"] = float(inside.sum() / mask.sum())
         coord_mask = torch.cat([mask[:, :1].expand(-1, 3), torch.ones(len(mask), 4)], 1)
         err = ((out["estimate"][:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM) ** 2
         mse = (err * coord_mask).sum() / coord_mask.sum()
-        return heatmap_weight * ce + mse, {"heatmap_ce": float(ce.detach()), "position_mse_dm": float(mse.detach())}
+        return heatmap_weight * ce + mse, {
+            "heatmap_ce": float(ce.detach()),
+            "position_mse_dm": float(mse.detach()),
+            **parts,
+        }

@@ -71,6 +71,9 @@ class PerceptionOptions:
     """Permute each training frame's colour channels and scale its brightness, and the
     descriptor's colour statistics with it (so that image and descriptor still agree): more
     distinct-looking textures from the same data."""
+    refine: int = 0
+    """Half-width, in image pixels, of the second look's crop around each first estimate
+    (:class:`~ohil.models.perception.PerceptionConfig`); 0: no second look."""
 
     def __post_init__(self) -> None:
         if self.controller_mode is None:
@@ -83,6 +86,8 @@ class PerceptionOptions:
             raise UserError(f"controller_start must be in [0, 1], got {self.controller_start}")
         if self.heatmap_weight < 0 or self.filters < 1:
             raise UserError("heatmap_weight must be non-negative and filters positive")
+        if self.refine < 0:
+            raise UserError(f"refine must be >= 0 (0: no second look), got {self.refine}")
 
 
 class PerceptionFrames:
@@ -202,17 +207,18 @@ class PerceptionTrainable:
             filters=options.filters,
             window=options.window,
             camera=camera.to_dict(),
+            refine=options.refine,
         )
         self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg))
         if oracle is not None:
             self.model.controller.load_state_dict(oracle.state_dict())
         self.init_source = None
         if options.init is not None:
-            from ohil.checkpoints import load_checkpoint, load_weights
+            from ohil.checkpoints import load_checkpoint
 
             ckpt = load_checkpoint(options.init, PerceiveActPolicy.kind)
-            load_weights(self.model, ckpt)
-            self.init_source = {"path": str(ckpt["path"]), "step": ckpt["step"]}
+            new = _load_init(self.model, ckpt)
+            self.init_source = {"path": str(ckpt["path"]), "step": ckpt["step"], "new_parameters": new}
         if options.controller_mode == "frozen":
             self.model.controller.requires_grad_(False)
 
@@ -236,6 +242,9 @@ class PerceptionTrainable:
         batch["on_estimates"] = np.full(self.cfg.batch_size, late)  # per row, so that DDP can shard it
         if self.options.colour_augment:
             batch["image"], batch["descriptor"] = colour_augment(batch["image"], batch["descriptor"], rng)
+        p = self.model.config.perception
+        if p.refine and p.refine_jitter:
+            batch["jitter"] = (rng.standard_normal((self.cfg.batch_size, 3, 2)) * p.refine_jitter).astype(np.float32)
         return batch
 
     steps = 1
@@ -243,7 +252,8 @@ class PerceptionTrainable:
 
     def loss(self, model, batch):
         images, states, desc, privileged, actions = tensors(batch)
-        loss, parts = model.perception.loss(images, states, desc, privileged, self.options.heatmap_weight)
+        jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
+        loss, parts = model.perception.loss(images, states, desc, privileged, self.options.heatmap_weight, jitter)
         if self.options.controller_mode != "frozen":
             bc = model.controller.loss(states, privileged, actions)
             parts["bc_privileged"] = float(bc.detach())
@@ -274,6 +284,24 @@ class PerceptionTrainable:
             for d, name in enumerate(names):
                 out[f"val_{what}_{name}_median_cm"] = float(np.median(e[:, d])) if len(e) else float("nan")
         return out
+
+
+def _load_init(model: torch.nn.Module, ckpt: dict) -> list[str]:
+    """Start ``model`` from ``ckpt``'s weights. Parts this model adds (a second look on a run
+    without one) start fresh and are returned by name; any weight that does not fit is an error."""
+    from ohil.checkpoints import CheckpointError
+
+    own = model.state_dict()
+    theirs = ckpt["model"]
+    unknown = sorted(set(theirs) - set(own))
+    misfit = sorted(k for k in set(theirs) & set(own) if theirs[k].shape != own[k].shape)
+    if unknown or misfit:
+        raise CheckpointError(
+            f"--init {ckpt.get('path', 'checkpoint')}: its weights do not fit this perception "
+            f"({', '.join((unknown + misfit)[:3])}); start it with the same --filters, or train from nothing"
+        )
+    model.load_state_dict(theirs, strict=False)
+    return sorted({k.split(".")[1] for k in set(own) - set(theirs)})
 
 
 def _load_controller(path: str | None):
