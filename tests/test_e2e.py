@@ -329,3 +329,13 @@ def test_ladder_rungs_through_the_cli(tiny, tmp_path):
             assert result["learner"] == {"conditioned": "perception", "end-to-end": "conditioned"}[kind]
         if kind == "conditioned":  # the perception's errors, scored against the truth
             assert set(rows["robot"]["perception"]) & {"object", "receptacle"}
+    # One shot on the perception body: `train encoder` and its rows, demonstrator video included.
+    _ohil("train", "encoder", "--data", tiny, "--body", tmp_path / "conditioned", "--out", tmp_path / "encoder",
+          "--preset", "tiny", "--threads", "1")  # fmt: skip
+    out = tmp_path / "encoder.json"
+    _ohil("evaluate", "primitives", "--policy", tmp_path / "encoder", "--tasks", "1", "--trials", "1", "--out", out,
+          "--preset", "tiny", "--threads", "1")  # fmt: skip
+    result = json.loads(out.read_text())
+    assert result["learner"] == "demo-encoder" and result["reads"] == []
+    assert all(result["rows"][row]["trials"] == 1 for row in ("robot", "demonstrator", "none"))
+    assert "perception" in result["rows"]["demonstrator"]

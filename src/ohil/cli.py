@@ -548,6 +548,57 @@ def train_conditioned(
     )  # fmt: skip
 
 
+@train_app.command("encoder")
+@config_options(BCConfig, BC_OPTIONS)
+def train_encoder(
+    data: DataOption,
+    out: RunOption,
+    overrides: dict,
+    preset: PresetOption = "default",
+    steps: StepsOption = None,
+    body: Annotated[
+        Path, typer.Option(help="An `ohil train conditioned` (perception) checkpoint or run: the frozen body.")
+    ] = Path("checkpoints/perception.pt"),
+    embodiment: Annotated[
+        str, typer.Option(help="Whose demos the encoder reads in training: robot, demonstrator or both.")
+    ] = "both",
+    frames: Annotated[int, typer.Option(min=1, help="Frames of the scored (other) demo per pair.")] = 8,
+    descriptor_weight: Annotated[
+        float, typer.Option(min=0.0, help="Weight of the context's error against the task descriptor (0: none).")
+    ] = 1.0,
+    demo_frames: Annotated[int, typer.Option(min=2, help="Frames the encoder reads from a demo.")] = 4,
+    validation_data: Annotated[
+        Optional[Path], typer.Option(help="A store on the validation textures to validate and choose best.pt on.")
+    ] = None,
+    resume: ResumeOption = False,
+    max_minutes: MinutesOption = None,
+    seed: SeedOption = 0,
+    threads: ThreadsOption = 2,
+) -> None:
+    """One shot on perceive-then-act: a demo encoder gives the frozen body its context from one demonstration."""
+    from ohil.train.encoder import EncoderOptions, train_encoder_run
+
+    overrides["steps"] = steps
+    with _user_errors():
+        options = EncoderOptions(
+            str(body), embodiment, frames, descriptor_weight, demo_frames,
+            None if validation_data is None else str(validation_data),
+        )  # fmt: skip
+    _train(
+        lambda: train_encoder_run(data, out, preset, overrides, options, resume, max_minutes, seed),
+        steps, threads, out, _encoder_report,
+    )  # fmt: skip
+
+
+def _encoder_report(summary: dict) -> str:
+    last = summary["last"] or {}
+    return (
+        f"validation perception loss {last.get('val_perception_loss', float('nan')):.4f}, descriptor MSE "
+        f"{last.get('val_descriptor_mse', float('nan')):.4f}, target x median "
+        f"{last.get('val_object_x_median_cm', float('nan')):.2f} cm"
+    )
+
+
 def _perception_report(summary: dict) -> str:
     last = summary["last"] or {}
     cm = " / ".join(f"{last.get(f'val_object_{c}_median_cm', float('nan')):.2f}" for c in "xyz")

@@ -251,6 +251,9 @@ class Preset:
     """The oracle-state rung's behaviour cloning."""
     perception: BCConfig = field(default_factory=lambda: BCConfig(steps=12000, batch_size=64, eval_every=1000, shift=0))
     """The conditioned rung's perception (and controller): ``ohil train conditioned``'s default body."""
+    encoder: BCConfig = field(default_factory=lambda: BCConfig(steps=3000, batch_size=16, eval_every=500, shift=0))
+    """The demo encoder on a frozen perceive-then-act body (``ohil train encoder``; ``batch_size``
+    counts demo pairs)."""
 
 
 CACHED_PHASE = {
@@ -285,6 +288,7 @@ PRESETS: dict[str, Preset] = {
         conditioned=BCConfig(steps=6, batch_size=8, eval_every=3),
         oracle=BCConfig(steps=6, batch_size=16, eval_every=3, shift=0),
         perception=BCConfig(steps=6, batch_size=8, eval_every=3, shift=0),
+        encoder=BCConfig(steps=4, batch_size=2, eval_every=2, shift=0),
     ),
     "quickstart": Preset(
         name="quickstart",
@@ -295,6 +299,7 @@ PRESETS: dict[str, Preset] = {
         conditioned=BCConfig(steps=1500, batch_size=32, eval_every=250),
         oracle=BCConfig(steps=2000, batch_size=256, eval_every=500, shift=0),
         perception=BCConfig(steps=1500, batch_size=64, eval_every=250, shift=0),
+        encoder=BCConfig(steps=600, batch_size=16, eval_every=200, shift=0),
     ),
     "default": Preset(
         name="default",

@@ -1,0 +1,251 @@
+"""Training the demo encoder (``ohil train encoder``) on a trained perceive-then-act body.
+
+Meta-training pairs, per training subtask: one demonstration (a robot demo or a
+demonstrator video, per ``embodiment``) that the encoder reads, and ``frames`` frames of
+*another* robot demo of the same subtask, on which the body's perception is scored through
+the encoder's context (its heat-map cross-entropy and position error: the meta-objective,
+amortised into one forward pass). The task's descriptor may serve as an auxiliary target
+(``descriptor_weight``; 0 turns it off). The body comes from an ``ohil train conditioned``
+checkpoint and stays frozen: only the encoder learns.
+
+Validation draws a fixed set of pairs from ``validation_data`` (a store on the validation
+textures), else the data's own validation subtasks, and reports the loss, the context's
+error against the descriptor and the perception's median errors (cm) with the encoded
+context, as ``train conditioned`` reports them with the told one.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ohil.config import BCConfig, to_dict
+from ohil.data import store
+from ohil.data.dataset import PrimitiveDataset
+from ohil.data.store import DataError
+from ohil.errors import UserError
+from ohil.learners.conditioned import task_descriptor
+from ohil.learners.encoder import DemoEncoderPolicy, EncoderLearnerConfig
+from ohil.models.demo_encoder import DemoEncoderConfig, frame_indices
+from ohil.models.images import images_to_tensor
+from ohil.progress import tqdm
+from ohil.train.perception import coordinate_errors
+
+EMBODIMENT_CHOICES = ("robot", "demonstrator", "both")
+VAL_PAIRS = 256
+
+
+@dataclass
+class EncoderOptions:
+    """What ``ohil train encoder`` takes beyond the preset's settings."""
+
+    body: str = "checkpoints/perception.pt"
+    """An ``ohil train conditioned`` (perception) checkpoint or run: the frozen body."""
+    embodiment: str = "both"
+    """Whose demos the encoder reads in training: ``robot``, ``demonstrator`` or ``both``."""
+    frames: int = 8
+    """Frames of the scored demo per pair."""
+    descriptor_weight: float = 1.0
+    """Weight of the context's squared error against the task's descriptor (0: none)."""
+    demo_frames: int = 4
+    """Frames the encoder reads from a demo."""
+    validation_data: str | None = None
+    """A primitive store on the validation textures; None: the data's validation subtasks."""
+
+    def __post_init__(self) -> None:
+        if self.embodiment not in EMBODIMENT_CHOICES:
+            raise UserError(f"--embodiment must be one of {EMBODIMENT_CHOICES}, got {self.embodiment!r}")
+        if self.frames < 1 or self.demo_frames < 2 or self.descriptor_weight < 0:
+            raise UserError("--frames must be >= 1, --demo-frames >= 2 and --descriptor-weight >= 0")
+
+
+class PairStore:
+    """Per subtask of some splits of a store: the encoder's frames of each of its demos, and
+    every frame of its robot demos (images, states, privileged positions) to score on."""
+
+    def __init__(self, dataset: PrimitiveDataset, splits: tuple[str, ...], demo_frames: int):
+        self.path = dataset.path
+        robot, encoded = {k: [] for k in ("image", "state", "privileged", "pre_grasp")}, []
+        self.subtasks = []  # (descriptor, [(start, length) of robot demos], {embodiment: [encoded index]})
+        for split in splits:
+            for s, demos in tqdm(sorted(dataset.subtasks(split).items()), desc=f"load {self.path.name}", unit="subtask",
+                                 leave=False):  # fmt: skip
+                if len(demos["robot"]) < 1:
+                    continue
+                spans, by_embodiment, descriptor = [], {"robot": [], "demonstrator": []}, None
+                for embodiment in ("robot", "demonstrator"):
+                    for name in demos[embodiment]:
+                        g = dataset.file["data"][name]
+                        images = g["obs"]["image"][()]
+                        by_embodiment[embodiment].append(len(encoded))
+                        encoded.append(images[frame_indices(len(images), demo_frames)])
+                        if embodiment != "robot":
+                            continue
+                        if "privileged" not in g["obs"]:
+                            raise DataError(
+                                f"{self.path}: robot demo {name} has no obs/privileged positions to score the "
+                                "perception on; the demo encoder needs data made by `ohil generate primitives`"
+                            )
+                        descriptor = task_descriptor(store.task_from_json(g.attrs["task"]))
+                        t = len(images)
+                        start = sum(len(v) for v in robot["image"])
+                        actions = g["actions"][()]
+                        closes = np.nonzero(actions[:, -1] > 0)[0]
+                        first = int(closes[0]) if len(closes) else t
+                        robot["image"].append(images)
+                        robot["state"].append(g["obs"]["state"][()])
+                        robot["privileged"].append(g["obs"]["privileged"][()])
+                        robot["pre_grasp"].append(np.arange(t) < first)
+                        spans.append((start, t))
+                self.subtasks.append((descriptor, spans, by_embodiment))
+        if not self.subtasks:
+            raise DataError(f"{self.path}: no subtask with a robot demo in the {'/'.join(splits)} split")
+        self.robot = {k: np.concatenate(v) for k, v in robot.items()}
+        self.encoded = np.stack(encoded)  # (demos, K, H, W, 3)
+
+    def pairs(self, rng: np.random.Generator, count: int, embodiment: str, frames: int) -> dict[str, np.ndarray]:
+        """``count`` pairs: each an encoded demo and ``frames`` frames of another robot demo of its subtask."""
+        out = {k: [] for k in ("demo", "descriptor", "image", "state", "privileged", "pre_grasp")}
+        usable = [
+            i
+            for i, (_, spans, by) in enumerate(self.subtasks)
+            if (len(spans) >= 2 if embodiment == "robot" else by["demonstrator"] or len(spans) >= 2)
+        ]
+        if not usable:
+            raise DataError(
+                f"{self.path}: no subtask has two robot demos (or a robot demo and a demonstrator video) to make a "
+                "pair from; generate more demos per subtask"
+            )
+        for i in rng.choice(usable, count):
+            descriptor, spans, by = self.subtasks[i]
+            scored = int(rng.integers(len(spans)))
+            which = embodiment if embodiment != "both" else ("robot", "demonstrator")[int(rng.integers(2))]
+            pool = [j for k, j in enumerate(by["robot"]) if k != scored] if which == "robot" else by["demonstrator"]
+            if not pool:  # this subtask lacks that embodiment's second demo: take the other
+                pool = by["demonstrator"] or [j for k, j in enumerate(by["robot"]) if k != scored]
+            out["demo"].append(self.encoded[pool[int(rng.integers(len(pool)))]])
+            out["descriptor"].append(descriptor)
+            start, t = spans[scored]
+            idx = start + rng.integers(0, t, frames)
+            for k in ("image", "state", "privileged", "pre_grasp"):
+                out[k].append(self.robot[k][idx])
+        return {k: np.stack(v) for k, v in out.items()}
+
+
+class EncoderTrainable:
+    kind = DemoEncoderPolicy.kind
+
+    def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, options: EncoderOptions):
+        from ohil.learners import load_learner
+
+        dataset.require_robot()
+        self.dataset, self.cfg, self.seed, self.options = dataset, cfg, seed, options
+        try:
+            body, ckpt = load_learner(options.body)
+        except Exception as err:  # CheckpointError or a missing file: say which option
+            raise UserError(f"--body {options.body}: {err}") from err
+        if body.kind != "perception":
+            raise UserError(
+                f"--body {options.body}: a {body.kind!r} checkpoint; pass an `ohil train conditioned` (perception) one"
+            )
+        self.body_source = {"path": str(ckpt["path"]), "step": ckpt["step"]}
+        if tuple(dataset.image_shape) != tuple(body.image_size):
+            raise DataError(
+                f"{dataset.path}: images are {dataset.image_shape} but the body was trained on {body.image_size}"
+            )
+        torch.manual_seed(seed)
+        self.train_pairs = PairStore(dataset, ("train",), options.demo_frames)
+        if options.validation_data is not None:
+            self.val_pairs, self.validation_split = (
+                PairStore(PrimitiveDataset(options.validation_data), ("train", "valid"), options.demo_frames),
+                str(options.validation_data),
+            )
+        elif dataset.demo_names("valid", "robot"):
+            self.val_pairs, self.validation_split = PairStore(dataset, ("valid",), options.demo_frames), "valid"
+        else:
+            warnings.warn(f"{dataset.path}: no validation subtasks; validating on training pairs", stacklevel=2)
+            self.val_pairs, self.validation_split = self.train_pairs, "train"
+        encoder = DemoEncoderConfig(
+            image_size=body.image_size, frames=options.demo_frames, context_dim=body.config.perception.context_dim
+        )
+        self.model = DemoEncoderPolicy(EncoderLearnerConfig(body.config, encoder))
+        self.model.body.load_state_dict(body.state_dict())
+        self.model.body.requires_grad_(False)
+        descriptors = np.stack([d for d, _, _ in self.train_pairs.subtasks])
+        self.model.mean_context.copy_(torch.as_tensor(descriptors.mean(0)))
+        self.val_batch = self.val_pairs.pairs(
+            np.random.default_rng([seed, 1]), VAL_PAIRS, options.embodiment, options.frames
+        )
+
+    def config(self) -> dict:
+        return {
+            "data": str(self.dataset.path),
+            "env_config": self.dataset.attrs.get("env_config"),
+            "bc": to_dict(self.cfg),
+            "options": to_dict(self.options),
+            "body_source": self.body_source,
+            "model": to_dict(self.model.config),
+            "validation_split": self.validation_split,
+            "seed": self.seed,
+        }
+
+    def sample_batch(self, step: int) -> dict:
+        rng = np.random.default_rng([self.seed, step])
+        return self.train_pairs.pairs(rng, self.cfg.batch_size, self.options.embodiment, self.options.frames)
+
+    def _forward(self, model, batch: dict):
+        b, f = batch["image"].shape[:2]
+        demo = images_to_tensor(batch["demo"].reshape(-1, *batch["demo"].shape[2:]))
+        context = model.encoder(demo.reshape(b, -1, *demo.shape[1:]))  # (B, D)
+        images = images_to_tensor(batch["image"].reshape(b * f, *batch["image"].shape[2:]))
+        states = torch.as_tensor(batch["state"].reshape(b * f, -1))
+        privileged = torch.as_tensor(batch["privileged"].reshape(b * f, -1))
+        return context, images, states, context.repeat_interleave(f, 0), privileged
+
+    def loss(self, model, batch):
+        context, images, states, per_frame, privileged = self._forward(model, batch)
+        loss, parts = model.body.perception.loss(images, states, per_frame, privileged)
+        descriptor_error = ((context - torch.as_tensor(batch["descriptor"])) ** 2).mean()
+        parts["descriptor_mse"] = float(descriptor_error.detach())
+        return loss + self.options.descriptor_weight * descriptor_error, parts
+
+    @torch.no_grad()
+    def validate(self, model) -> dict[str, float]:
+        context, images, states, per_frame, privileged = self._forward(model, self.val_batch)
+        loss, _ = model.body.perception.loss(images, states, per_frame, privileged)
+        descriptor_error = float(((context - torch.as_tensor(self.val_batch["descriptor"])) ** 2).mean())
+        est = model.body.perception(images, states, per_frame)["estimate"]
+        pre = torch.as_tensor(self.val_batch["pre_grasp"].reshape(-1))
+        out = {
+            "val_loss": float(loss) + self.options.descriptor_weight * descriptor_error,
+            "val_perception_loss": float(loss),
+            "val_descriptor_mse": descriptor_error,
+        }
+        for what, coords in coordinate_errors(est, privileged, pre).items():
+            for d, name in enumerate("xyz"[: coords.shape[1]] if what == "object" else "xy"):
+                out[f"val_{what}_{name}_median_cm"] = float(np.median(coords[:, d])) if len(coords) else float("nan")
+        return out
+
+
+def train_encoder_run(
+    data: str | Path,
+    out: str | Path,
+    preset: str = "default",
+    overrides: dict | None = None,
+    options: EncoderOptions | None = None,
+    resume: bool = False,
+    max_minutes: float | None = None,
+    seed: int = 0,
+) -> dict:
+    """``ohil train encoder``: the preset's ``encoder`` settings with ``overrides``."""
+    from ohil.config import get_preset, with_overrides
+    from ohil.train.loop import LoopConfig, train
+
+    cfg = with_overrides(get_preset(preset).encoder, overrides)
+    task = EncoderTrainable(PrimitiveDataset(data), cfg, seed, options or EncoderOptions())
+    loop = LoopConfig.capped(cfg.steps, cfg.lr, cfg.eval_every, seed, cfg.lr_schedule)
+    return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)

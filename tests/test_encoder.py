@@ -1,0 +1,106 @@
+"""One shot on perceive-then-act: the demo encoder reads frames only, and learns from pairs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from ohil.config import BCConfig
+from ohil.data.dataset import PrimitiveDataset
+from ohil.errors import UserError
+from ohil.learners import load_learner
+from ohil.meta.adapt import Demo
+from ohil.models.demo_encoder import DemoEncoder, DemoEncoderConfig, frame_indices
+
+
+def test_the_encoder_reads_evenly_spaced_frames_from_first_to_last():
+    np.testing.assert_array_equal(frame_indices(10, 4), [0, 3, 6, 9])
+    np.testing.assert_array_equal(frame_indices(1, 3), [0, 0, 0])
+    with pytest.raises(UserError, match="empty"):
+        frame_indices(0, 4)
+
+
+def test_the_encoders_push_flag_is_a_probability_and_its_input_is_checked():
+    enc = DemoEncoder(DemoEncoderConfig(image_size=(32, 32)))
+    out = enc(torch.rand(3, 4, 3, 32, 32) * 10)
+    assert out.shape == (3, 17) and torch.all((out[:, 16] > 0) & (out[:, 16] < 1))
+    with pytest.raises(UserError, match="4 frames of 32x32"):
+        enc(torch.rand(1, 3, 3, 32, 32))
+
+
+@pytest.fixture(scope="module")
+def encoder_run(tiny, tmp_path_factory):
+    """A perception body and a demo encoder on it, two steps each, on the tiny data."""
+    from ohil.train.encoder import EncoderOptions, EncoderTrainable
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    root = tmp_path_factory.mktemp("encoder")
+    cfg = BCConfig(steps=2, batch_size=4, shift=0)
+    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions()), LoopConfig(steps=2, eval_every=2),
+          root / "body")  # fmt: skip
+    task = EncoderTrainable(PrimitiveDataset(tiny), cfg, 0, EncoderOptions(body=str(root / "body"), frames=4))
+    train(task, LoopConfig(steps=2, eval_every=2), root / "encoder")
+    return task, root
+
+
+def test_adapting_reads_the_demos_frames_and_nothing_else(encoder_run):
+    """Garbage in a demo's states and actions leaves the context unchanged; a task is refused."""
+    _, root = encoder_run
+    learner, _ = load_learner(root / "encoder")
+    assert learner.kind == "demo-encoder" and learner.reads == frozenset() and not learner.needs_actions
+    images = torch.rand(12, 3, 32, 32)
+    clean = learner.adapt_to(Demo(images))["context"]
+    poisoned = learner.adapt_to(Demo(images, torch.full((12, 4), 1e6), torch.full((12, 4), float("nan"))))["context"]
+    torch.testing.assert_close(clean, poisoned, rtol=0, atol=0)
+    assert not torch.equal(clean, learner.adapt_to(Demo(torch.rand(12, 3, 32, 32)))["context"])
+    with pytest.raises(UserError, match="one-shot"):
+        learner.adapt_to(Demo(images), task=np.zeros(17, np.float32))
+    a = learner.act(learner.adapt_to(Demo(images)), torch.rand(2, 3, 32, 32), torch.rand(2, 4))
+    assert a.shape == (2, 4) and torch.all(a.abs() <= 1)
+    # No adaptation: the training demos' mean descriptor (or zeros), never a demo's.
+    assert torch.count_nonzero(learner.unadapted()["context"]) > 0
+    assert torch.count_nonzero(learner.zero_context()["context"]) == 0
+
+
+def test_the_body_stays_frozen_and_the_encoder_fits_a_batch(encoder_run):
+    """The meta-objective through the context trains the encoder alone: with no descriptor
+    target the perception's loss on a fixed batch of pairs still falls (the body is frozen,
+    so only the context can lower it), with it the context nears the descriptor, and no body
+    weight moves."""
+    task, _ = encoder_run
+    model = task.model
+    body_before = {k: v.clone() for k, v in model.body.state_dict().items()}
+    batch = task.sample_batch(0)
+    for weight in (0.0, 1.0):
+        task.options.descriptor_weight = weight
+        opt = torch.optim.Adam([p for p in model.encoder.parameters()], lr=3e-3)
+        first = None
+        for _ in range(40):
+            loss, parts = task.loss(model, batch)
+            first = first or {**parts, "loss": float(loss.detach())}
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        if weight == 0:
+            assert float(loss.detach()) < 0.97 * first["loss"]
+        else:
+            assert parts["descriptor_mse"] < 0.3 * first["descriptor_mse"]
+    for k, v in model.body.state_dict().items():
+        torch.testing.assert_close(v, body_before[k], rtol=0, atol=0)
+
+
+def test_a_body_of_the_wrong_kind_is_refused_by_name(tiny, tmp_path):
+    from ohil.train.encoder import EncoderOptions, EncoderTrainable
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.bc import OracleTrainable
+
+    train(OracleTrainable(PrimitiveDataset(tiny), BCConfig(steps=1, batch_size=4, shift=0), 0),
+          LoopConfig(steps=1, eval_every=1), tmp_path / "oracle")  # fmt: skip
+    with pytest.raises(UserError, match="--body .*oracle-state.*train conditioned"):
+        EncoderTrainable(
+            PrimitiveDataset(tiny), BCConfig(steps=1, shift=0), 0, EncoderOptions(body=str(tmp_path / "oracle"))
+        )
+    with pytest.raises(UserError, match="--embodiment"):
+        EncoderOptions(embodiment="hand")
