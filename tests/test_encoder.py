@@ -92,9 +92,9 @@ def test_the_body_stays_frozen_and_the_encoder_fits_a_batch(encoder_run):
 
 
 def test_a_body_of_the_wrong_kind_is_refused_by_name(tiny, tmp_path):
+    from ohil.train.bc import OracleTrainable
     from ohil.train.encoder import EncoderOptions, EncoderTrainable
     from ohil.train.loop import LoopConfig, train
-    from ohil.train.bc import OracleTrainable
 
     train(OracleTrainable(PrimitiveDataset(tiny), BCConfig(steps=1, batch_size=4, shift=0), 0),
           LoopConfig(steps=1, eval_every=1), tmp_path / "oracle")  # fmt: skip

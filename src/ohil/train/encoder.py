@@ -72,7 +72,7 @@ class PairStore:
         robot, encoded = {k: [] for k in ("image", "state", "privileged", "pre_grasp")}, []
         self.subtasks = []  # (descriptor, [(start, length) of robot demos], {embodiment: [encoded index]})
         for split in splits:
-            for s, demos in tqdm(sorted(dataset.subtasks(split).items()), desc=f"load {self.path.name}", unit="subtask",
+            for _, demos in tqdm(sorted(dataset.subtasks(split).items()), desc=f"load {self.path.name}", unit="subtask",
                                  leave=False):  # fmt: skip
                 if len(demos["robot"]) < 1:
                     continue
