@@ -22,6 +22,7 @@ nav:
       - Phase predictors and segmentation: segmentation.md
       - Competence ladder: ladder.md
       - Perceive, then act: perception.md
+      - "One shot: the demo encoder": one-shot.md
       - DAML: daml.md
       - Composition and compound evaluation: composition.md
       - Training loop: training.md

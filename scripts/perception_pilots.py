@@ -6,7 +6,9 @@ Reads each pilot's run folder (``RUNS/pilot_perc_X``: its config and last valida
 and its closed-loop evaluation (``RUNS/pilot_perc_X_val.json``: ``ohil evaluate primitives
 --split validation --seed 1 --tasks 10 --trials 2``), and writes one row per pilot with what
 it changed, its steps, the validation-frame median errors, the closed-loop success and the
-per-episode target bias. Each row keeps the revision its evaluation recorded (the pilots ran while the code was being written).
+per-episode target and receptacle bias. Each row keeps the revision its evaluation recorded
+(the pilots ran while the code was being written); rows already in ``--out`` whose run folders
+are gone (an earlier session's pilots) are kept as they were.
 """
 
 from __future__ import annotations
@@ -26,7 +28,10 @@ def main() -> None:
     ap.add_argument("--runs", type=Path, default=Path("runs"))
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
-    rows = []
+    # Pilots whose run folders are gone (an earlier session's) keep their rows from --out.
+    found = {run.name for run in a.runs.glob("pilot_perc_?")}
+    old = json.loads(a.out.read_text())["rows"] if a.out.exists() else []
+    rows = [r for r in old if r["pilot"] not in found]
     for run in sorted(a.runs.glob("pilot_perc_?")):
         config = json.loads((run / "config.json").read_text())
         summary = json.loads((run / "summary.json").read_text())
@@ -38,6 +43,10 @@ def main() -> None:
             changed.append("colour augmentation")
         if opts.get("window"):
             changed.append(f"local soft-argmax (window {opts['window']})")
+        if opts.get("refine"):
+            changed.append(f"second look (crop +-{opts['refine']} px)")
+        if opts.get("init"):
+            changed.append(f"started from {Path(opts['init']).name}")
         last = summary["last"]
         row = {
             "pilot": run.name,
@@ -50,9 +59,13 @@ def main() -> None:
         if ev is not None:
             robot = ev["rows"]["robot"]
             p = robot["perception"]["object"]
+            rec = robot["perception"]["receptacle"]
             row.update(
                 closed_loop_successes=robot["successes"],
                 closed_loop_trials=robot["trials"],
+                closed_loop_tasks_x_trials=[ev["tasks"], ev["trials_per_task"]],
+                receptacle_bias_median_cm=[rec[c]["bias_median_cm"] for c in "xy"],
+                receptacle_bias_p90_cm=[rec[c]["bias_p90_cm"] for c in "xy"],
                 closed_loop_failures=robot["failures"],
                 target_bias_median_cm=[p[c]["bias_median_cm"] for c in "xyz"],
                 target_bias_p90_cm=[p[c]["bias_p90_cm"] for c in "xyz"],
@@ -63,22 +76,30 @@ def main() -> None:
     save_json(a.out, {**origin, "split": "validation", "rows": rows})
     lines = [
         "| pilot | changed | steps (s) | val frames: target x/y/z median cm | receptacle x/y | closed loop "
-        "(validation, 10 x 2) | target per-episode bias x/y/z median (p90) cm |",
-        "|" + " --- |" * 7,
+        "(validation, tasks x trials) | target per-episode bias x/y/z median (p90) cm | receptacle bias x/y |",
+        "|" + " --- |" * 8,
     ]
     for r in rows:
         t = "/".join(f"{v:.2f}" for v in r["val_frames_target_median_cm"])
         rec = "/".join(f"{v:.2f}" for v in r["val_frames_receptacle_median_cm"])
-        cl = f"{r['closed_loop_successes']}/{r['closed_loop_trials']}" if "closed_loop_trials" in r else "-"
-        bias = "-"
+        cl, bias, rbias = "-", "-", "-"
+        if "closed_loop_trials" in r:
+            n, k = r.get("closed_loop_tasks_x_trials", (10, 2))  # the first pilots were scored on 10 x 2
+            cl = f"{r['closed_loop_successes']}/{r['closed_loop_trials']} ({n} x {k})"
         if "target_bias_median_cm" in r:
-            bias = " / ".join(
-                f"{m:.2f} ({p:.2f})" for m, p in zip(r["target_bias_median_cm"], r["target_bias_p90_cm"], strict=True)
-            )
-        lines.append(f"| {r['pilot']} | {r['changed']} | {r['steps']} ({r['seconds']}) | {t} | {rec} | {cl} | {bias} |")
+            bias = _bias(r["target_bias_median_cm"], r["target_bias_p90_cm"])
+        if "receptacle_bias_median_cm" in r:
+            rbias = _bias(r["receptacle_bias_median_cm"], r["receptacle_bias_p90_cm"])
+        lines.append(
+            f"| {r['pilot']} | {r['changed']} | {r['steps']} ({r['seconds']}) | {t} | {rec} | {cl} | {bias} | {rbias} |"
+        )
     table = "\n".join(lines) + f"\n\nWritten by `{origin['command']}` (revision {origin['git_rev']}).\n"
     atomic_write_text(a.out.with_suffix(".md"), table)
     print(table)
+
+
+def _bias(median: list[float], p90: list[float]) -> str:
+    return " / ".join(f"{m:.2f} ({p:.2f})" for m, p in zip(median, p90, strict=True))
 
 
 if __name__ == "__main__":
