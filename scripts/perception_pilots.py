@@ -45,6 +45,8 @@ def main() -> None:
             changed.append(f"local soft-argmax (window {opts['window']})")
         if opts.get("refine"):
             changed.append(f"second look (crop +-{opts['refine']} px)")
+        if opts.get("controller_mode") not in (None, "frozen"):
+            changed.append(f"controller trained on {opts['controller_mode']} from {opts.get('controller_start', 0.5):g}")
         if opts.get("init"):
             changed.append(f"started from {Path(opts['init']).name}")
         last = summary["last"]

@@ -2,10 +2,12 @@
 # The perception pilots of the second look (validation textures, development seed 1), two at a
 # time on one thread each, then their table (results/perception_pilots.md):
 #
-#   STEPS=900 bash scripts/perception_pilots.sh e f
+#   STEPS=900 bash scripts/perception_pilots.sh e f g
 #
 #   e: checkpoints/perception.pt + a second look (--refine 6), STEPS more steps, cosine
 #   f: checkpoints/perception.pt, STEPS more steps, cosine (the control: more training alone)
+#   g: checkpoints/perception.pt with its controller trained by BC on the true positions and on
+#      the perception's own estimates from the first step (--controller-mode estimates)
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
 # results/primitives_perception_validation.json (checkpoints/perception.pt itself).
@@ -19,6 +21,7 @@ VAL_DATA=data/validation_dart.h5
 declare -A EXTRA=(
   [e]="--init checkpoints/perception.pt --refine 6"
   [f]="--init checkpoints/perception.pt"
+  [g]="--init checkpoints/perception.pt --controller-mode estimates --controller-start 0"
 )
 pilot() {
   local run=runs/pilot_perc_$1

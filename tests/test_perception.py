@@ -254,3 +254,18 @@ def test_a_second_look_fits_a_batch_and_starts_from_a_first_look_run(tiny, tmp_p
     assert start["crop_inside"] > 0  # some labels in the crops from the start
     assert parts["crop_inside"] > 0.5  # the first look learns to put the crops on the points
     assert parts["crop_ce"] < 0.7 * start["crop_ce"]
+
+
+def test_a_second_look_is_evaluated_and_drawn(tiny, tmp_path):
+    """A perception with a second look runs through `evaluate primitives`: its trials score
+    the refined estimate and its GIF draws the crop."""
+    from ohil.evaluate.primitives import evaluate_primitives
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    cfg = BCConfig(steps=2, batch_size=8, shift=0)
+    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(refine=4)),
+          LoopConfig(steps=2, eval_every=2), tmp_path / "run")  # fmt: skip
+    result = evaluate_primitives(tmp_path / "run", "pick-place", 1, 1, videos=1, video_dir=tmp_path / "videos")
+    assert result["rows"]["robot"]["perception"]["receptacle"]["episodes"] == 1
+    assert (tmp_path / "videos" / "pick-place_task00_robot_perception.gif").stat().st_size > 0

@@ -23,7 +23,7 @@ def _points(learner, vector: np.ndarray) -> dict[str, np.ndarray]:
     """Image positions (u, v) of an (8,) privileged-layout vector's object, receptacle and goal."""
     p = learner.perception
     v = torch.as_tensor(vector, dtype=torch.float32)
-    ctx_z = 0.0
+    ctx_z = float(p.config.receptacle_z)
     world = torch.stack(
         [v[0:3], torch.cat([v[3:5], torch.tensor([ctx_z])]), torch.cat([v[5:7], torch.tensor([ctx_z])])]
     )
@@ -46,6 +46,11 @@ def perception_frame(frame: np.ndarray, seen: dict, learner, reaching: bool) -> 
     img = img * (1 - alpha) + np.array([255.0, 0.0, 255.0]) * alpha
     pil = Image.fromarray(img.clip(0, 255).astype(np.uint8))
     draw = ImageDraw.Draw(pil)
+    if "crop_centres" in seen:  # the second look's crop around the active point (white)
+        half = learner.perception.config.refine
+        x, y = seen["crop_centres"][channel] * SCALE
+        r = half * SCALE
+        draw.rectangle([x - r, y - r, x + r, y + r], outline=(255, 255, 255), width=1)
     for (name, uv), (_, true_uv) in zip(
         _points(learner, seen["estimate"]).items(), _points(learner, seen["truth"]).items(), strict=True
     ):

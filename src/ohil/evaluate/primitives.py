@@ -70,16 +70,16 @@ def one_shot_demo(env, seed: int, spec):
 _WORKER: dict = {}
 
 
-def _worker_init(policy_run, suite: str, split: str, threads: int) -> None:
-    """Load the learner and make the envs once per process."""
+def _worker_init(policy_run, suite: str, split: str, threads: int, envs: bool = True) -> None:
+    """Load the learner and (with ``envs``) make the envs, once per process."""
     from ohil import sim
     from ohil.learners import load_learner
 
     torch.set_num_threads(threads)
     learner, ckpt = load_learner(policy_run)
     options = env_options(ckpt, split)
-    envs = {e: sim.make(suite, embodiment=e, **options) for e in ("robot", "demonstrator")}
-    _WORKER.update(learner=learner, ckpt=ckpt, options=options, envs=envs, suite=suite, split=split)
+    made = {e: sim.make(suite, embodiment=e, **options) for e in ("robot", "demonstrator")} if envs else {}
+    _WORKER.update(learner=learner, ckpt=ckpt, options=options, envs=made, suite=suite, split=split)
 
 
 def _task_job(args) -> dict:
@@ -180,12 +180,15 @@ def observation_tensors(obs) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def _seen(out: dict, truth: np.ndarray, action: np.ndarray) -> dict:
-    return {
+    seen = {
         "estimate": out["estimate"][0].numpy(),
         "truth": truth,
         "heatmaps": torch.softmax(out["logits"][0].flatten(1), -1).reshape(out["logits"][0].shape).numpy(),
         "grip": float(action[-1]),
     }
+    if "crop_centres" in out:
+        seen["crop_centres"] = out["crop_centres"][0].numpy()
+    return seen
 
 
 def perception_errors(seen: list[dict]) -> dict:
@@ -272,7 +275,7 @@ def evaluate_primitives(
             for out in pool.map(_task_job, jobs):  # in task order
                 outs.append(out)
                 bar.update()
-        _worker_init(policy_run, suite, split, 1)  # this process's copy, for the summary
+        _worker_init(policy_run, suite, split, 1, envs=False)  # the learner, for the summary
     bar.close()
     learner, ckpt, options = _WORKER["learner"], _WORKER["ckpt"], _WORKER["options"]
     plan = row_plan(learner)

@@ -34,28 +34,40 @@ VAL_FRAMES = 2048
 
 
 class Frames:
-    """Every frame of one split's robot demos, in memory: state, action, privileged state,
-    the demo's subtask and task descriptor, and (if asked) the image."""
+    """Every frame of some splits' robot demos, in memory: state, action, privileged state,
+    the demo's subtask and task descriptor, whether the frame comes before the demo's first
+    grasp (its first gripper close), the demo's index and (if asked) the image."""
 
-    def __init__(self, dataset: PrimitiveDataset, split: str, images: bool):
-        names = dataset.demo_names(split, "robot")
+    def __init__(
+        self, dataset: PrimitiveDataset, splits: str | tuple[str, ...], images: bool, no_privileged: str | None = None
+    ):
+        """``no_privileged``: what to tell the user when a demo has no privileged positions."""
+        splits = (splits,) if isinstance(splits, str) else tuple(splits)
+        names = [n for s in splits for n in dataset.demo_names(s, "robot")]
         if not names:
-            raise DataError(f"{dataset.path}: no robot demonstrations in the {split!r} split")
-        parts = {k: [] for k in ("state", "action", "privileged", "image", "subtask", "descriptor")}
-        for name in tqdm(names, desc=f"load {split} frames", unit="demo", leave=False):
+            raise DataError(f"{dataset.path}: no robot demonstrations in the {'/'.join(splits)} split")
+        keys = ("state", "action", "privileged", "image", "subtask", "descriptor", "pre_grasp", "demo")
+        parts = {k: [] for k in keys}
+        for j, name in enumerate(tqdm(names, desc=f"load {dataset.path.name}", unit="demo", leave=False)):
             g = dataset.file["data"][name]
             if "privileged" not in g["obs"]:
                 raise DataError(
-                    f"{dataset.path}: robot demo {name} has no obs/privileged (made before the oracle rung "
-                    "existed, or imported); regenerate it with `ohil generate primitives`"
-                )
+                    f"{dataset.path}: robot demo {name} has no obs/privileged positions "
+                    + (no_privileged or "(made before the oracle rung existed, or imported); regenerate it with "
+                       "`ohil generate primitives`")
+                )  # fmt: skip
             t = int(g.attrs["length"])
+            actions = g["actions"][()]
+            closes = np.nonzero(actions[:, -1] > 0)[0]
+            first = int(closes[0]) if len(closes) else t
             parts["state"].append(g["obs"]["state"][()])
-            parts["action"].append(g["actions"][()])
+            parts["action"].append(actions)
             parts["privileged"].append(g["obs"]["privileged"][()])
             parts["subtask"].append(np.full(t, dataset.demos[name].subtask))
             d = task_descriptor(store.task_from_json(g.attrs["task"]))
             parts["descriptor"].append(np.repeat(d[None], t, 0))
+            parts["pre_grasp"].append(np.arange(t) < first)
+            parts["demo"].append(np.full(t, j))
             if images:
                 parts["image"].append(g["obs"]["image"][()])
         self.arrays = {k: np.concatenate(v) for k, v in parts.items() if v}

@@ -27,16 +27,14 @@ import numpy as np
 import torch
 
 from ohil.config import BCConfig, to_dict
-from ohil.data import store
 from ohil.data.dataset import PrimitiveDataset
 from ohil.data.store import DataError
 from ohil.errors import UserError
-from ohil.learners.conditioned import task_descriptor
 from ohil.learners.oracle import OracleConfig
 from ohil.learners.perception import PerceiveActConfig, PerceiveActPolicy
 from ohil.models.images import images_to_tensor
 from ohil.models.perception import PerceptionConfig
-from ohil.progress import tqdm
+from ohil.train.bc import Frames
 
 VAL_FRAMES = 2048
 CONTROLLER_MODES = ("frozen", "privileged", "estimates")
@@ -90,42 +88,16 @@ class PerceptionOptions:
             raise UserError(f"refine must be >= 0 (0: no second look), got {self.refine}")
 
 
-class PerceptionFrames:
-    """Every frame of some of a store's robot demos, in memory, with whether it comes before
-    the demo's first grasp (the first gripper close of a pick)."""
+NO_PRIVILEGED = (
+    "to supervise a perception with (imported data?); train the end-to-end body instead: `ohil train conditioned "
+    "--body end-to-end`"
+)
 
-    def __init__(self, dataset: PrimitiveDataset, splits: tuple[str, ...]):
-        names = [n for s in splits for n in dataset.demo_names(s, "robot")]
-        if not names:
-            raise DataError(f"{dataset.path}: no robot demonstrations in the {'/'.join(splits)} split")
-        parts = {k: [] for k in ("image", "state", "action", "privileged", "descriptor", "pre_grasp", "demo")}
-        for j, name in enumerate(tqdm(names, desc=f"load {dataset.path.name}", unit="demo", leave=False)):
-            g = dataset.file["data"][name]
-            if "privileged" not in g["obs"]:
-                raise DataError(
-                    f"{dataset.path}: robot demo {name} has no obs/privileged positions to supervise a perception "
-                    "with (imported data?); train the end-to-end body instead: `ohil train conditioned --body "
-                    "end-to-end`"
-                )
-            t = int(g.attrs["length"])
-            actions = g["actions"][()]
-            closes = np.nonzero(actions[:, -1] > 0)[0]
-            first = int(closes[0]) if len(closes) else t
-            parts["image"].append(g["obs"]["image"][()])
-            parts["state"].append(g["obs"]["state"][()])
-            parts["action"].append(actions)
-            parts["privileged"].append(g["obs"]["privileged"][()])
-            d = task_descriptor(store.task_from_json(g.attrs["task"]))
-            parts["descriptor"].append(np.repeat(d[None], t, 0))
-            parts["pre_grasp"].append(np.arange(t) < first)
-            parts["demo"].append(np.full(t, j))
-        self.arrays = {k: np.concatenate(v) for k, v in parts.items()}
 
-    def __len__(self) -> int:
-        return len(self.arrays["action"])
-
-    def take(self, idx: np.ndarray) -> dict[str, np.ndarray]:
-        return {k: v[idx] for k, v in self.arrays.items()}
+def perception_frames(dataset: PrimitiveDataset, splits: tuple[str, ...]) -> Frames:
+    """Every frame of some splits' robot demos with its image, privileged positions and
+    whether it comes before the demo's first grasp."""
+    return Frames(dataset, splits, images=True, no_privileged=NO_PRIVILEGED)
 
 
 COLOUR_SLOTS = (slice(0, 3), slice(3, 6), slice(10, 13), slice(13, 16))
@@ -175,7 +147,7 @@ class PerceptionTrainable:
         torch.manual_seed(seed)
         env = dataset.attrs.get("env_config") or {}
         camera = camera_model(env.get("camera", "far"))
-        self.train_frames = PerceptionFrames(dataset, ("train",))
+        self.train_frames = perception_frames(dataset, ("train",))
         if options.validation_data is not None:
             val = PrimitiveDataset(options.validation_data)
             if val.image_shape != dataset.image_shape or (val.attrs.get("env_config") or {}).get("camera") != env.get(
@@ -185,9 +157,9 @@ class PerceptionTrainable:
                     f"{val.path}: made with another camera or image size than {dataset.path}; make the validation "
                     "store with the same preset"
                 )
-            self.val_frames, self.validation_split = PerceptionFrames(val, ("train", "valid")), str(val.path)
+            self.val_frames, self.validation_split = perception_frames(val, ("train", "valid")), str(val.path)
         elif dataset.demo_names("valid", "robot"):
-            self.val_frames, self.validation_split = PerceptionFrames(dataset, ("valid",)), "valid"
+            self.val_frames, self.validation_split = perception_frames(dataset, ("valid",)), "valid"
         else:
             warnings.warn(f"{dataset.path}: no validation subtasks; validating on training frames", stacklevel=2)
             self.val_frames, self.validation_split = self.train_frames, "train"
