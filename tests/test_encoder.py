@@ -21,12 +21,19 @@ def test_the_encoder_reads_evenly_spaced_frames_from_first_to_last():
         frame_indices(0, 4)
 
 
-def test_the_encoders_push_flag_is_a_probability_and_its_input_is_checked():
-    enc = DemoEncoder(DemoEncoderConfig(image_size=(32, 32)))
-    out = enc(torch.rand(3, 4, 3, 32, 32) * 10)
+@pytest.mark.parametrize("pool", ["attention", "lstm"])
+def test_the_encoders_push_flag_is_a_probability_and_its_input_is_checked(pool):
+    enc = DemoEncoder(DemoEncoderConfig(image_size=(32, 32), pool=pool))
+    frames = torch.rand(3, 4, 3, 32, 32) * 10
+    out = enc(frames)
     assert out.shape == (3, 17) and torch.all((out[:, 16] > 0) & (out[:, 16] < 1))
+    # Both know each frame's place in the demo (the LSTM by its order, attention by an input):
+    # the same frames reversed are another demonstration.
+    assert not torch.allclose(enc(frames.flip(1)), out)
     with pytest.raises(UserError, match="4 frames of 32x32"):
         enc(torch.rand(1, 3, 3, 32, 32))
+    with pytest.raises(UserError, match="attention or lstm"):
+        DemoEncoderConfig(pool="mean")
 
 
 @pytest.fixture(scope="module")

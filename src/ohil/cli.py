@@ -570,6 +570,9 @@ def train_encoder(
     validation_data: Annotated[
         Optional[Path], typer.Option(help="A store on the validation textures to validate and choose best.pt on.")
     ] = None,
+    pool: Annotated[
+        str, typer.Option(help="attention, or lstm (an LSTM reads the frames in order: the paper's LSTM baseline).")
+    ] = "attention",
     resume: ResumeOption = False,
     max_minutes: MinutesOption = None,
     seed: SeedOption = 0,
@@ -582,7 +585,7 @@ def train_encoder(
     with _user_errors():
         options = EncoderOptions(
             str(body), embodiment, frames, descriptor_weight, demo_frames,
-            None if validation_data is None else str(validation_data),
+            None if validation_data is None else str(validation_data), pool,
         )  # fmt: skip
     _train(
         lambda: train_encoder_run(data, out, preset, overrides, options, resume, max_minutes, seed),

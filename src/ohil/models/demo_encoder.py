@@ -8,7 +8,8 @@ The encoder reads ``frames`` frames of the demo, evenly spaced from the first to
 difference to the first frame (what moved: the target; where it went: the receptacle). Per
 frame, convs give maps; their spatial soft-argmax keypoints and mean features, with the
 frame's place in the demo, make one vector; attention pooling over the frames and an MLP
-give the context. Its push flag (the last entry) leaves through a sigmoid, as the
+give the context (or an LSTM reads the frames in order: the paper's LSTM baseline on this
+body, ``pool="lstm"``). Its push flag (the last entry) leaves through a sigmoid, as the
 perception copies it to the controller, which was trained on 0 or 1.
 
 It reads images only: the same network serves robot demos and demonstrator videos (which
@@ -42,6 +43,10 @@ class DemoEncoderConfig:
     hidden: int = 128
     push_index: int | None = 16
     """Entry of the context that is a probability (the push flag): through a sigmoid."""
+    pool: str = "attention"
+    """How the frames' vectors become one: ``attention`` (weights from each frame's own
+    vector) or ``lstm`` (an LSTM read in time order, its last state: the paper's LSTM
+    baseline, on this body)."""
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
@@ -49,6 +54,8 @@ class DemoEncoderConfig:
             raise UserError(f"the demo encoder reads at least 2 frames (first and last), got {self.frames}")
         if min(self.context_dim, self.filters, self.conv_layers, self.hidden) < 1:
             raise UserError("demo-encoder sizes must be positive")
+        if self.pool not in ("attention", "lstm"):
+            raise UserError(f"the demo encoder pools by attention or lstm, got {self.pool!r}")
 
 
 def frame_indices(length: int, count: int) -> np.ndarray:
@@ -72,7 +79,10 @@ class DemoEncoder(nn.Module):
             ch = c.filters
         self.convs, self.norms = nn.ModuleList(convs), nn.ModuleList(norms)
         self.frame = nn.Sequential(nn.Linear(3 * c.filters + 1, c.hidden), nn.ReLU(), nn.Linear(c.hidden, c.hidden))
-        self.score = nn.Linear(c.hidden, 1)
+        if c.pool == "lstm":
+            self.lstm = nn.LSTM(c.hidden, c.hidden, batch_first=True)
+        else:
+            self.score = nn.Linear(c.hidden, 1)
         self.head = nn.Sequential(
             nn.ReLU(), nn.Linear(c.hidden, c.hidden), nn.ReLU(), nn.Linear(c.hidden, c.context_dim)
         )
@@ -90,8 +100,12 @@ class DemoEncoder(nn.Module):
         keypoints = soft_argmax_pixels(x, (1, 1)).flatten(1)  # (B K, 2 filters), in [0, 1]
         place = torch.linspace(0.0, 1.0, k).repeat(b)[:, None]
         per_frame = self.frame(torch.cat([keypoints, x.mean((2, 3)), place], -1)).reshape(b, k, -1)
-        weights = torch.softmax(self.score(per_frame), 1)  # attention over the frames
-        out = self.head((weights * per_frame).sum(1))
+        if c.pool == "lstm":
+            pooled = self.lstm(per_frame)[0][:, -1]
+        else:
+            weights = torch.softmax(self.score(per_frame), 1)  # attention over the frames
+            pooled = (weights * per_frame).sum(1)
+        out = self.head(pooled)
         if c.push_index is not None:
             i = c.push_index
             out = torch.cat([out[:, :i], torch.sigmoid(out[:, i : i + 1]), out[:, i + 1 :]], -1)

@@ -55,6 +55,8 @@ class EncoderOptions:
     """Frames the encoder reads from a demo."""
     validation_data: str | None = None
     """A primitive store on the validation textures; None: the data's validation subtasks."""
+    pool: str = "attention"
+    """``attention`` or ``lstm`` (:class:`~ohil.models.demo_encoder.DemoEncoderConfig`)."""
 
     def __post_init__(self) -> None:
         if self.embodiment not in EMBODIMENT_CHOICES:
@@ -170,7 +172,10 @@ class EncoderTrainable:
             warnings.warn(f"{dataset.path}: no validation subtasks; validating on training pairs", stacklevel=2)
             self.val_pairs, self.validation_split = self.train_pairs, "train"
         encoder = DemoEncoderConfig(
-            image_size=body.image_size, frames=options.demo_frames, context_dim=body.config.perception.context_dim
+            image_size=body.image_size,
+            frames=options.demo_frames,
+            context_dim=body.config.perception.context_dim,
+            pool=options.pool,
         )
         self.model = DemoEncoderPolicy(EncoderLearnerConfig(body.config, encoder))
         self.model.body.load_state_dict(body.state_dict())
