@@ -111,3 +111,89 @@ def test_a_body_of_the_wrong_kind_is_refused_by_name(tiny, tmp_path):
         )
     with pytest.raises(UserError, match="--embodiment"):
         EncoderOptions(embodiment="hand")
+
+
+def _small_daml():
+    from ohil.learners.daml_body import DAMLBodyConfig, DAMLBodyPolicy
+    from ohil.learners.oracle import OracleConfig
+    from ohil.learners.perception import PerceiveActConfig
+    from ohil.models.perception import PerceptionConfig
+    from ohil.sim.camera import camera_model
+
+    perception = PerceptionConfig(
+        image_size=(16, 16), filters=4, conv_layers=2, hidden=8, camera=camera_model("far").to_dict()
+    )
+    body = PerceiveActConfig(perception, OracleConfig(state_dim=4, privileged_dim=8, action_dim=4, hidden=16))
+    torch.manual_seed(0)
+    return DAMLBodyPolicy(DAMLBodyConfig(body, demo_frames=3, alpha=0.5))
+
+
+def test_damls_meta_gradient_through_the_inner_step_matches_finite_differences():
+    """The outer loss's derivative in the learned step sizes and in L_psi (which only the
+    inner step's gradient carries: second order) against central differences, in float64."""
+    model = _small_daml().double()
+    g = torch.Generator().manual_seed(1)
+    frames = torch.rand(2, 3, 3, 16, 16, generator=g, dtype=torch.float64)
+    states = torch.rand(2, 3, 4, generator=g, dtype=torch.float64)
+    actions = torch.rand(2, 3, 4, generator=g, dtype=torch.float64) * 2 - 1
+    robot = torch.tensor([True, False])
+    outer = torch.rand(4, 3, 16, 16, generator=g, dtype=torch.float64)
+    outer_states = torch.rand(4, 4, generator=g, dtype=torch.float64)
+    privileged = torch.rand(4, 8, generator=g, dtype=torch.float64) * 0.2
+    privileged[:, 7] = 0
+
+    def outer_loss():
+        ctx = model.contexts(frames, states, actions, robot, create_graph=True).repeat_interleave(2, 0)
+        return model.body.perception.loss(outer, outer_states, ctx, privileged)[0]
+
+    for param, index in ((model.log_alpha, 3), (model.psi.weight, (1, 2))):
+        (grad,) = torch.autograd.grad(outer_loss(), param)
+        h = 1e-5
+        with torch.no_grad():
+            param[index] += h
+        up = float(outer_loss().detach())
+        with torch.no_grad():
+            param[index] -= 2 * h
+        down = float(outer_loss().detach())
+        with torch.no_grad():
+            param[index] += h
+        numeric = (up - down) / (2 * h)
+        assert grad[index].item() == pytest.approx(numeric, rel=1e-4, abs=1e-9)
+        assert abs(numeric) > 1e-8  # the check is not of a zero
+
+
+def test_daml_adapts_from_a_robot_demo_or_a_video_and_is_told_nothing():
+    from ohil.meta.adapt import Demo
+
+    model = _small_daml()
+    images = torch.rand(7, 3, 16, 16)
+    robot = model.adapt_to(Demo(images, torch.rand(7, 4), torch.rand(7, 4)))["context"]
+    video = model.adapt_to(Demo(images))["context"]
+    start = model.unadapted()["context"]
+    assert not torch.allclose(robot, start) and not torch.allclose(video, start) and not torch.allclose(robot, video)
+    with pytest.raises(UserError, match="one-shot"):
+        model.adapt_to(Demo(images), task=np.zeros(17, np.float32))
+    assert model.reads == frozenset() and model.act({"context": robot}, images[:2], torch.rand(2, 4)).shape == (2, 4)
+
+
+def test_daml_trains_through_the_shared_command_on_the_frozen_body(encoder_run, tiny):
+    """`ohil train encoder --learner daml` in process: a run that loads as daml-perception,
+    starts from the mean training descriptor, and leaves the body's weights as they were."""
+    from ohil.meta.adapt import Demo
+    from ohil.train.encoder import EncoderOptions, EncoderTrainable
+    from ohil.train.loop import LoopConfig, train
+
+    _, root = encoder_run
+    task = EncoderTrainable(
+        PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=2, shift=0), 0,
+        EncoderOptions(body=str(root / "body"), frames=2, learner="daml"),
+    )  # fmt: skip
+    torch.testing.assert_close(task.model.context0.detach(), task.model.mean_context)
+    train(task, LoopConfig(steps=2, eval_every=2), root / "daml")
+    learner, ckpt = load_learner(root / "daml")
+    assert learner.kind == "daml-perception" and ckpt["config"]["task"]["options"]["learner"] == "daml"
+    body, _ = load_learner(root / "body")
+    for k, v in body.state_dict().items():
+        torch.testing.assert_close(learner.body.state_dict()[k], v, rtol=0, atol=0)
+    context = learner.adapt_to(Demo(torch.rand(6, 3, 32, 32), torch.rand(6, 4), torch.rand(6, 4)))["context"]
+    assert context.shape == (17,) and torch.isfinite(context).all()

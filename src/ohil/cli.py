@@ -573,19 +573,28 @@ def train_encoder(
     pool: Annotated[
         str, typer.Option(help="attention, or lstm (an LSTM reads the frames in order: the paper's LSTM baseline).")
     ] = "attention",
+    learner: Annotated[
+        str,
+        typer.Option(
+            help="encoder (a network reads the demo) or daml (an inner gradient step adapts a learned context: the "
+            "paper's method on this body)."
+        ),
+    ] = "encoder",
+    inner_steps: Annotated[int, typer.Option(min=1, help="daml: inner gradient steps.")] = 1,
+    first_order: Annotated[bool, typer.Option(help="daml: drop the inner step's second derivatives.")] = False,
     resume: ResumeOption = False,
     max_minutes: MinutesOption = None,
     seed: SeedOption = 0,
     threads: ThreadsOption = 2,
 ) -> None:
-    """One shot on perceive-then-act: a demo encoder gives the frozen body its context from one demonstration."""
+    """One shot on perceive-then-act: from one demonstration, the frozen body's context (an encoder, or DAML)."""
     from ohil.train.encoder import EncoderOptions, train_encoder_run
 
     overrides["steps"] = steps
     with _user_errors():
         options = EncoderOptions(
             str(body), embodiment, frames, descriptor_weight, demo_frames,
-            None if validation_data is None else str(validation_data), pool,
+            None if validation_data is None else str(validation_data), pool, learner, inner_steps, first_order,
         )  # fmt: skip
     _train(
         lambda: train_encoder_run(data, out, preset, overrides, options, resume, max_minutes, seed),

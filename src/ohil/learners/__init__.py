@@ -9,8 +9,9 @@ Kinds: ``daml`` (the paper's one-shot imitator), ``lstm`` (the LSTM meta-learner
 baseline), and the two lower rungs of the competence ladder: ``oracle-state`` (behaviour
 cloning from privileged state: positions and which object is the target) and
 ``conditioned`` (the DAML network told the target's and receptacle's appearance),
-``perception`` (perceive then act, told the same), and ``demo-encoder`` (the same body, its
-context read from the demonstration: one-shot).
+``perception`` (perceive then act, told the same), and two one-shot learners on the same body:
+``demo-encoder`` (its context read from the demonstration by a network) and
+``daml-perception`` (DAML's inner step adapts a learned context on the demonstration).
 
 The privileged ones say so (``reads``); the evaluations give them what they declare and
 nothing else, and the one-shot learners read only the demonstration and the robot's own
@@ -68,6 +69,7 @@ def register(kind: str):
 def _ensure_registered() -> None:
     # The modules register themselves on import; imported here to keep the layering one-way.
     import ohil.learners.conditioned  # noqa: F401
+    import ohil.learners.daml_body  # noqa: F401
     import ohil.learners.encoder  # noqa: F401
     import ohil.learners.meta  # noqa: F401
     import ohil.learners.oracle  # noqa: F401

@@ -68,6 +68,10 @@ class DemoEncoderPolicy(nn.Module):
             raise UserError(f"a demo's images are (T, 3, H, W), got shape {tuple(images.shape)}")
         return images[torch.as_tensor(frame_indices(len(images), self.config.encoder.frames))][None]
 
+    def contexts(self, frames, states=None, actions=None, robot=None, create_graph: bool = True) -> torch.Tensor:
+        """(B, K, 3, H, W) demo frames -> (B, D) contexts (the frames alone are read)."""
+        return self.encoder(frames)
+
     def adapt_to(self, demo, task=None) -> Params:
         if task is not None:
             raise UserError("the demo-encoder learner is one-shot: it takes the demonstration alone (task=None)")

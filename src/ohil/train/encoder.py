@@ -57,10 +57,21 @@ class EncoderOptions:
     """A primitive store on the validation textures; None: the data's validation subtasks."""
     pool: str = "attention"
     """``attention`` or ``lstm`` (:class:`~ohil.models.demo_encoder.DemoEncoderConfig`)."""
+    learner: str = "encoder"
+    """``encoder`` (a forward pass gives the context) or ``daml`` (an inner gradient step
+    adapts a learned initial context from the demo: the paper's method on this body)."""
+    inner_steps: int = 1
+    """daml: inner gradient steps."""
+    first_order: bool = False
+    """daml: drop the second derivatives of the inner step."""
 
     def __post_init__(self) -> None:
         if self.embodiment not in EMBODIMENT_CHOICES:
             raise UserError(f"--embodiment must be one of {EMBODIMENT_CHOICES}, got {self.embodiment!r}")
+        if self.learner not in ("encoder", "daml"):
+            raise UserError(f"--learner must be encoder or daml, got {self.learner!r}")
+        if self.inner_steps < 1:
+            raise UserError(f"--inner-steps must be at least 1, got {self.inner_steps}")
         if self.frames < 1 or self.demo_frames < 2 or self.descriptor_weight < 0:
             raise UserError("--frames must be >= 1, --demo-frames >= 2 and --descriptor-weight >= 0")
 
@@ -71,7 +82,8 @@ class PairStore:
 
     def __init__(self, dataset: PrimitiveDataset, splits: tuple[str, ...], demo_frames: int):
         self.path = dataset.path
-        robot, encoded = {k: [] for k in ("image", "state", "privileged", "pre_grasp")}, []
+        robot = {k: [] for k in ("image", "state", "privileged", "pre_grasp")}
+        encoded = {k: [] for k in ("image", "state", "action", "robot")}
         self.subtasks = []  # (descriptor, [(start, length) of robot demos], {embodiment: [encoded index]})
         for split in splits:
             for _, demos in tqdm(sorted(dataset.subtasks(split).items()), desc=f"load {self.path.name}", unit="subtask",
@@ -83,10 +95,16 @@ class PairStore:
                     for name in demos[embodiment]:
                         g = dataset.file["data"][name]
                         images = g["obs"]["image"][()]
-                        by_embodiment[embodiment].append(len(encoded))
-                        encoded.append(images[frame_indices(len(images), demo_frames)])
-                        if embodiment != "robot":
+                        idx = frame_indices(len(images), demo_frames)
+                        by_embodiment[embodiment].append(len(encoded["image"]))
+                        encoded["image"].append(images[idx])
+                        encoded["robot"].append(embodiment == "robot")
+                        if embodiment != "robot":  # a video: no states or actions (zeros, never read)
+                            encoded["state"].append(np.zeros((demo_frames, dataset.state_dim), np.float32))
+                            encoded["action"].append(np.zeros((demo_frames, dataset.action_dim), np.float32))
                             continue
+                        encoded["state"].append(g["obs"]["state"][()][idx])
+                        encoded["action"].append(g["actions"][()][idx])
                         if "privileged" not in g["obs"]:
                             raise DataError(
                                 f"{self.path}: robot demo {name} has no obs/privileged positions to score the "
@@ -107,11 +125,12 @@ class PairStore:
         if not self.subtasks:
             raise DataError(f"{self.path}: no subtask with a robot demo in the {'/'.join(splits)} split")
         self.robot = {k: np.concatenate(v) for k, v in robot.items()}
-        self.encoded = np.stack(encoded)  # (demos, K, H, W, 3)
+        self.encoded = {k: np.stack(v) for k, v in encoded.items()}  # (demos, K, ...): the demos read
 
     def pairs(self, rng: np.random.Generator, count: int, embodiment: str, frames: int) -> dict[str, np.ndarray]:
         """``count`` pairs: each an encoded demo and ``frames`` frames of another robot demo of its subtask."""
-        out = {k: [] for k in ("demo", "descriptor", "image", "state", "privileged", "pre_grasp")}
+        out = {k: [] for k in ("demo", "demo_state", "demo_action", "demo_robot", "descriptor", "image", "state",
+                               "privileged", "pre_grasp")}  # fmt: skip
         usable = [
             i
             for i, (_, spans, by) in enumerate(self.subtasks)
@@ -129,7 +148,14 @@ class PairStore:
             pool = [j for k, j in enumerate(by["robot"]) if k != scored] if which == "robot" else by["demonstrator"]
             if not pool:  # this subtask lacks that embodiment's second demo: take the other
                 pool = by["demonstrator"] or [j for k, j in enumerate(by["robot"]) if k != scored]
-            out["demo"].append(self.encoded[pool[int(rng.integers(len(pool)))]])
+            j = pool[int(rng.integers(len(pool)))]
+            for k, key in (
+                ("demo", "image"),
+                ("demo_state", "state"),
+                ("demo_action", "action"),
+                ("demo_robot", "robot"),
+            ):
+                out[k].append(self.encoded[key][j])
             out["descriptor"].append(descriptor)
             start, t = spans[scored]
             idx = start + rng.integers(0, t, frames)
@@ -139,7 +165,7 @@ class PairStore:
 
 
 class EncoderTrainable:
-    kind = DemoEncoderPolicy.kind
+    """Either one-shot learner on a frozen body: the demo encoder or DAML's inner step."""
 
     def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, options: EncoderOptions):
         from ohil.learners import load_learner
@@ -177,11 +203,21 @@ class EncoderTrainable:
             context_dim=body.config.perception.context_dim,
             pool=options.pool,
         )
-        self.model = DemoEncoderPolicy(EncoderLearnerConfig(body.config, encoder))
+        descriptors = torch.as_tensor(np.stack([d for d, _, _ in self.train_pairs.subtasks]).mean(0))
+        if options.learner == "daml":
+            from ohil.learners.daml_body import DAMLBodyConfig, DAMLBodyPolicy
+
+            self.model = DAMLBodyPolicy(
+                DAMLBodyConfig(body.config, demo_frames=options.demo_frames, steps=options.inner_steps)
+            )
+            with torch.no_grad():
+                self.model.context0.copy_(descriptors)  # start from the mean training descriptor
+        else:
+            self.model = DemoEncoderPolicy(EncoderLearnerConfig(body.config, encoder))
+        self.kind = self.model.kind
         self.model.body.load_state_dict(body.state_dict())
         self.model.body.requires_grad_(False)
-        descriptors = np.stack([d for d, _, _ in self.train_pairs.subtasks])
-        self.model.mean_context.copy_(torch.as_tensor(descriptors.mean(0)))
+        self.model.mean_context.copy_(descriptors)
         self.val_batch = self.val_pairs.pairs(
             np.random.default_rng([seed, 1]), VAL_PAIRS, options.embodiment, options.frames
         )
@@ -202,35 +238,54 @@ class EncoderTrainable:
         rng = np.random.default_rng([self.seed, step])
         return self.train_pairs.pairs(rng, self.cfg.batch_size, self.options.embodiment, self.options.frames)
 
-    def _forward(self, model, batch: dict):
+    def _forward(self, model, batch: dict, create_graph: bool):
         b, f = batch["image"].shape[:2]
         demo = images_to_tensor(batch["demo"].reshape(-1, *batch["demo"].shape[2:]))
-        context = model.encoder(demo.reshape(b, -1, *demo.shape[1:]))  # (B, D)
+        context = model.contexts(
+            demo.reshape(b, -1, *demo.shape[1:]),
+            torch.as_tensor(batch["demo_state"]),
+            torch.as_tensor(batch["demo_action"]),
+            torch.as_tensor(batch["demo_robot"]),
+            create_graph,
+        )  # (B, D)
         images = images_to_tensor(batch["image"].reshape(b * f, *batch["image"].shape[2:]))
         states = torch.as_tensor(batch["state"].reshape(b * f, -1))
         privileged = torch.as_tensor(batch["privileged"].reshape(b * f, -1))
         return context, images, states, context.repeat_interleave(f, 0), privileged
 
     def loss(self, model, batch):
-        context, images, states, per_frame, privileged = self._forward(model, batch)
+        create_graph = not (self.options.learner == "daml" and self.options.first_order)
+        context, images, states, per_frame, privileged = self._forward(model, batch, create_graph)
         loss, parts = model.body.perception.loss(images, states, per_frame, privileged)
         descriptor_error = ((context - torch.as_tensor(batch["descriptor"])) ** 2).mean()
         parts["descriptor_mse"] = float(descriptor_error.detach())
         return loss + self.options.descriptor_weight * descriptor_error, parts
 
-    @torch.no_grad()
     def validate(self, model) -> dict[str, float]:
-        context, images, states, per_frame, privileged = self._forward(model, self.val_batch)
-        loss, _ = model.body.perception.loss(images, states, per_frame, privileged)
-        descriptor_error = float(((context - torch.as_tensor(self.val_batch["descriptor"])) ** 2).mean())
-        est = model.body.perception(images, states, per_frame)["estimate"]
-        pre = torch.as_tensor(self.val_batch["pre_grasp"].reshape(-1))
+        """On the fixed validation pairs, in chunks of 32 pairs."""
+        n = len(self.val_batch["descriptor"])
+        sums = {"loss": 0.0, "descriptor": 0.0}
+        estimates, truths, pre = [], [], []
+        for chunk in np.array_split(np.arange(n), max(1, n // 32)):
+            batch = {k: v[chunk] for k, v in self.val_batch.items()}
+            with torch.enable_grad():  # DAML's inner step takes a gradient
+                context, images, states, per_frame, privileged = self._forward(model, batch, False)
+            with torch.no_grad():
+                context, per_frame = context.detach(), per_frame.detach()
+                loss, _ = model.body.perception.loss(images, states, per_frame, privileged)
+                sums["loss"] += float(loss) * len(chunk)
+                sums["descriptor"] += float(((context - torch.as_tensor(batch["descriptor"])) ** 2).mean()) * len(chunk)
+                estimates.append(model.body.perception(images, states, per_frame)["estimate"])
+            truths.append(privileged)
+            pre.append(torch.as_tensor(batch["pre_grasp"].reshape(-1)))
+        loss, descriptor_error = sums["loss"] / n, sums["descriptor"] / n
         out = {
-            "val_loss": float(loss) + self.options.descriptor_weight * descriptor_error,
-            "val_perception_loss": float(loss),
+            "val_loss": loss + self.options.descriptor_weight * descriptor_error,
+            "val_perception_loss": loss,
             "val_descriptor_mse": descriptor_error,
         }
-        for what, coords in coordinate_errors(est, privileged, pre).items():
+        errors = coordinate_errors(torch.cat(estimates), torch.cat(truths), torch.cat(pre))
+        for what, coords in errors.items():
             for d, name in enumerate("xyz"[: coords.shape[1]] if what == "object" else "xy"):
                 out[f"val_{what}_{name}_median_cm"] = float(np.median(coords[:, d])) if len(coords) else float("nan")
         return out
