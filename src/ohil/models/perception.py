@@ -313,8 +313,15 @@ class Perception(nn.Module):
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """Heat-map cross-entropy (object maps on picks only; goal maps on pushes only, where
         the goal differs from the receptacle) plus the position MSE in decimetres."""
+        return self.loss_of(self(images, states, context, jitter), context, privileged, heatmap_weight)
+
+    def loss_of(
+        self, out: dict[str, torch.Tensor], context, privileged, heatmap_weight: float = 1.0
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """:meth:`loss` of a forward pass's output ``out`` (so that a caller can reuse it)."""
         c = self.config
-        out = self(images, states, context, jitter)
+        if context.dim() == 1:
+            context = context.expand(len(privileged), -1)
         push = privileged[:, 7] > 0.5
         mask = torch.stack([~push, torch.ones_like(push), push], 1).float()  # (N, 3)
         true_uv = self.project(self.label_points(privileged, context))

@@ -225,15 +225,14 @@ class PerceptionTrainable:
     def loss(self, model, batch):
         images, states, desc, privileged, actions = tensors(batch)
         jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
-        loss, parts = model.perception.loss(images, states, desc, privileged, self.options.heatmap_weight, jitter)
+        out = model.perception(images, states, desc, jitter)
+        loss, parts = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight)
         if self.options.controller_mode != "frozen":
             bc = model.controller.loss(states, privileged, actions)
             parts["bc_privileged"] = float(bc.detach())
             loss = loss + bc
-            if batch["on_estimates"].all():
-                with torch.no_grad():
-                    est = model.perception(images, states, desc)["estimate"]
-                bc_est = model.controller.loss(states, est, actions)
+            if batch["on_estimates"].all():  # the same pass's estimates, as constants
+                bc_est = model.controller.loss(states, out["estimate"].detach(), actions)
                 parts["bc_estimates"] = float(bc_est.detach())
                 loss = loss + bc_est
         return loss, parts
