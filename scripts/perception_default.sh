@@ -29,15 +29,28 @@ fi
 
 finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }
 
-# The controller is the oracle rung on DART data (checkpoints/oracle_state_dart.pt, made by
-# scripts/ladder_default.sh); the perception trains with it frozen, validated on validation
-# textures, 10,000 steps of 64 frames with a cosine learning rate (chosen by 8-minute pilots).
+# Stage 1, the first look: the perception with the oracle rung on DART data as its controller
+# (checkpoints/oracle_state_dart.pt, made by scripts/ladder_default.sh), frozen, validated on
+# validation textures, 10,000 steps of 64 frames with a cosine learning rate (chosen by
+# 8-minute pilots) -> checkpoints/perception_first_look.pt.
+# Stage 2, from it: a second look at a crop around each first estimate (--refine 6) and the
+# controller trained by BC on the true positions and on the perception's own estimates
+# (--controller-mode estimates), 1,600 steps (chosen by the pilots e and g of
+# results/perception_pilots.md) -> checkpoints/perception.pt.
 if [[ $STAGE == all || $STAGE == train ]]; then
-  if [[ ! -f checkpoints/perception.pt ]]; then
+  if [[ ! -f checkpoints/perception_first_look.pt ]]; then
     finished runs/perception || timed train_perception $OHIL train conditioned --data $DATA --preset default \
       --controller checkpoints/oracle_state_dart.pt --validation-data $VAL_DATA --steps 10000 \
       --lr-schedule cosine --eval-every 1000 --out runs/perception $([[ -f runs/perception/last.pt ]] && echo --resume)
-    cp runs/perception/best.pt checkpoints/perception.pt
+    cp runs/perception/best.pt checkpoints/perception_first_look.pt
+  fi
+  if [[ ! -f checkpoints/perception.pt ]]; then
+    finished runs/perception_refine || timed train_perception_refine $OHIL train conditioned --data $DATA \
+      --preset default --controller checkpoints/oracle_state_dart.pt --validation-data $VAL_DATA \
+      --init checkpoints/perception_first_look.pt --refine 6 --controller-mode estimates --controller-start 0 \
+      --steps 1600 --lr-schedule cosine --eval-every 400 --out runs/perception_refine \
+      $([[ -f runs/perception_refine/last.pt ]] && echo --resume)
+    cp runs/perception_refine/best.pt checkpoints/perception.pt
   fi
 fi
 
