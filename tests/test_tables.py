@@ -1,0 +1,36 @@
+"""The primitives table: rows of one checkpoint pool over seeds, and never across checkpoints."""
+
+from __future__ import annotations
+
+import json
+
+from ohil.evaluate.primitives import markdown_table
+from ohil.evaluate.tables import load_evaluations
+
+
+def _evaluation(seed: int, step: int, successes: int) -> dict:
+    row = {"trials": 10, "successes": successes, "success_rate": successes / 10, "wilson_95": [0.0, 1.0],
+           "failures": {"grasp": 10 - successes}}  # fmt: skip
+    na = {"not_applicable": "told"}
+    return {"command": "x", "git_rev": "abcdef0123", "seed": seed, "checkpoint": "checkpoints/p.pt", "suite": "push",
+            "split": "test", "learner": "perception", "reads": ["task"], "training_step": step,
+            "rows": {"robot": row, "demonstrator": na, "none": na}}  # fmt: skip
+
+
+def test_a_replaced_checkpoint_of_the_same_name_is_not_pooled_with_the_new_one(tmp_path):
+    (tmp_path / "superseded").mkdir()
+    paths = []
+    for where, seed, step, s in (
+        ("superseded", 0, 100, 2),
+        ("superseded", 2, 100, 4),
+        (".", 0, 50, 9),
+        (".", 2, 50, 7),
+    ):
+        p = tmp_path / where / f"r{seed}_{step}.json"
+        p.write_text(json.dumps(_evaluation(seed, step, s)))
+        paths.append(p)
+    _, loaded = load_evaluations(paths)
+    table = markdown_table(loaded)
+    assert "6/20" in table and "16/20" in table  # each checkpoint's two seeds pooled
+    assert "22/40" not in table  # never the four together
+    assert table.count("p.pt (superseded, abcdef0)") == 3  # two seeds and their pooled row
