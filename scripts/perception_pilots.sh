@@ -1,27 +1,28 @@
 #!/usr/bin/env bash
-# The perception pilots of the second look (validation textures, development seed 1), two at a
-# time on one thread each, then their table (results/perception_pilots.md):
+# The perception pilots of the second look (validation textures, development seed 1), side by
+# side on one thread each, then their table (results/perception_pilots.md):
 #
-#   STEPS=900 bash scripts/perception_pilots.sh e f g
+#   STEPS=400 bash scripts/perception_pilots.sh e f g     (what results/perception_pilots.md ran)
 #
-#   e: checkpoints/perception.pt + a second look (--refine 6), STEPS more steps, cosine
-#   f: checkpoints/perception.pt, STEPS more steps, cosine (the control: more training alone)
-#   g: checkpoints/perception.pt with its controller trained by BC on the true positions and on
+#   e: checkpoints/perception_first_look.pt (then named perception.pt) + a second look
+#      (--refine 6), STEPS more steps, cosine
+#   f: the same first look, STEPS more steps, cosine (the control: more training alone)
+#   g: the same first look with its controller trained by BC on the true positions and on
 #      the perception's own estimates from the first step (--controller-mode estimates)
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
-# results/primitives_perception_validation.json (checkpoints/perception.pt itself).
+# results/superseded/primitives_perception_validation.json (the first look, then checkpoints/perception.pt).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OHIL=${OHIL:-.venv/bin/ohil}
 PY=${PY:-.venv/bin/python}
-STEPS=${STEPS:-900}
+STEPS=${STEPS:-400}
 DATA=data/default_train_dart.h5
 VAL_DATA=data/validation_dart.h5
 declare -A EXTRA=(
-  [e]="--init checkpoints/perception.pt --refine 6"
-  [f]="--init checkpoints/perception.pt"
-  [g]="--init checkpoints/perception.pt --controller-mode estimates --controller-start 0"
+  [e]="--init checkpoints/perception_first_look.pt --refine 6"
+  [f]="--init checkpoints/perception_first_look.pt"
+  [g]="--init checkpoints/perception_first_look.pt --controller-mode estimates --controller-start 0"
 )
 pilot() {
   local run=runs/pilot_perc_$1
