@@ -33,7 +33,8 @@ finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.
 # (checkpoints/oracle_state_dart.pt, made by scripts/ladder_default.sh), frozen, validated on
 # validation textures, 10,000 steps of 64 frames with a cosine learning rate (chosen by
 # 8-minute pilots) -> checkpoints/perception_first_look.pt.
-# Stage 2, from it: a second look at a crop around each first estimate (--refine 6) and the
+# Stage 2, from it: a second look at a crop around the target's and the receptacle's first
+# estimates (--refine 6 --refine-points 2; the goal keeps its first look) and the
 # controller trained by BC on the true positions and on the perception's own estimates
 # (--controller-mode estimates), 1,600 steps (chosen by the pilots e and g of
 # results/perception_pilots.md) -> checkpoints/perception.pt.
@@ -47,7 +48,8 @@ if [[ $STAGE == all || $STAGE == train ]]; then
   if [[ ! -f checkpoints/perception.pt ]]; then
     finished runs/perception_refine || timed train_perception_refine $OHIL train conditioned --data $DATA \
       --preset default --controller checkpoints/oracle_state_dart.pt --validation-data $VAL_DATA \
-      --init checkpoints/perception_first_look.pt --refine 6 --controller-mode estimates --controller-start 0 \
+      --init checkpoints/perception_first_look.pt --refine 6 --refine-points 2 --controller-mode estimates \
+      --controller-start 0 \
       --steps 1600 --lr-schedule cosine --eval-every 400 --out runs/perception_refine \
       $([[ -f runs/perception_refine/last.pt ]] && echo --resume)
     cp runs/perception_refine/best.pt checkpoints/perception.pt
@@ -76,8 +78,8 @@ if [[ $STAGE == all || $STAGE == table ]]; then
     results/primitives_perception_push_seed2.json --out results/perception_table.json > /dev/null
   tables=()
   for name in oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned \
-    superseded/primitives_perception superseded/primitives_perception_seed2 superseded/primitives_perception_push \
-    superseded/primitives_perception_push_seed2 \
+    superseded/first_look/primitives_perception superseded/first_look/primitives_perception_seed2 \
+    superseded/first_look/primitives_perception_push superseded/first_look/primitives_perception_push_seed2 \
     perception perception_seed2 perception_push perception_push_seed2; do
     path=results/primitives_$name.json
     [[ $name == superseded/* ]] && path=results/$name.json

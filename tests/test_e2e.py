@@ -334,8 +334,10 @@ def test_ladder_rungs_through_the_cli(tiny, tmp_path):
           "--preset", "tiny", "--threads", "1")  # fmt: skip
     out = tmp_path / "encoder.json"
     _ohil("evaluate", "primitives", "--policy", tmp_path / "encoder", "--tasks", "1", "--trials", "1", "--out", out,
-          "--preset", "tiny", "--threads", "1")  # fmt: skip
+          "--preset", "tiny", "--threads", "1", "--videos", tmp_path / "videos", "--video-tasks", "1")  # fmt: skip
     result = json.loads(out.read_text())
     assert result["learner"] == "demo-encoder" and result["reads"] == []
     assert all(result["rows"][row]["trials"] == 1 for row in ("robot", "demonstrator", "none"))
     assert "perception" in result["rows"]["demonstrator"]
+    for row in ("robot", "demonstrator"):  # what it took from each demo, beside the adapted heat map
+        assert (tmp_path / "videos" / f"pick-place_task00_{row}_understood.png").stat().st_size > 0

@@ -264,7 +264,7 @@ def test_a_second_look_is_evaluated_and_drawn(tiny, tmp_path):
     from ohil.train.perception import PerceptionOptions, PerceptionTrainable
 
     cfg = BCConfig(steps=2, batch_size=8, shift=0)
-    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(refine=4)),
+    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(refine=4, refine_points=2)),
           LoopConfig(steps=2, eval_every=2), tmp_path / "run")  # fmt: skip
     result = evaluate_primitives(tmp_path / "run", "pick-place", 1, 1, videos=1, video_dir=tmp_path / "videos")
     assert result["rows"]["robot"]["perception"]["receptacle"]["episodes"] == 1

@@ -4,7 +4,7 @@ For each JSON under ``results/``: it records ``command``, ``git_rev`` and ``seed
 command names the file (or its folder) as its ``--out``; no argument is an absolute path (a
 result must be reproducible from a clean checkout, not from one machine's files); and its
 revision is a clean commit of this repository's history (not ``-dirty``, not unknown). A result
-moved unchanged into ``results/superseded/`` (a later checkpoint replaced the one it scored)
+moved unchanged into ``results/superseded/TAG/`` (a later checkpoint replaced the one it scored)
 names its original place as its ``--out``.
 """
 
@@ -34,7 +34,7 @@ def check_result(path: Path, root: Path = ROOT) -> list[str]:
     args = shlex.split(command)
     rel = path.relative_to(root).as_posix()
     if rel.startswith("results/superseded/"):  # kept as it was written, where it was written
-        rel = "results/" + rel[len("results/superseded/") :]
+        rel = "results/" + rel.split("/", 3)[3]
         path = root / rel
     outs = [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--out"]
     if not any(out.rstrip("/") in (rel, path.parent.relative_to(root).as_posix()) for out in outs):
@@ -93,11 +93,11 @@ def test_the_check_catches_a_foreign_out_and_an_absolute_path(tmp_path):
 
 
 def test_a_superseded_result_names_its_original_place(tmp_path):
-    (tmp_path / "results" / "superseded").mkdir(parents=True)
+    (tmp_path / "results" / "superseded" / "old").mkdir(parents=True)
     record = {"command": "ohil evaluate primitives --out results/a.json", "git_rev": "abc", "seed": 0}
-    kept = tmp_path / "results" / "superseded" / "a.json"
+    kept = tmp_path / "results" / "superseded" / "old" / "a.json"
     kept.write_text(json.dumps(record))
     assert not any("--out" in p for p in check_result(kept, tmp_path))
-    moved = tmp_path / "results" / "superseded" / "b.json"
+    moved = tmp_path / "results" / "superseded" / "old" / "b.json"
     moved.write_text(json.dumps(record))
     assert any("--out" in p for p in check_result(moved, tmp_path))

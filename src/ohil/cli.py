@@ -503,6 +503,14 @@ def train_conditioned(
             "estimate (0: none).",
         ),
     ] = 0,
+    refine_points: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            max=3,
+            help="perception: heat maps with a second look, in order object, receptacle, goal (2: not the goal).",
+        ),
+    ] = 3,
     conv_strides: Annotated[
         Optional[str], typer.Option(help="end-to-end: conv strides, one per layer, e.g. 2,2,1,1 (default: 2,2,1,1).")
     ] = None,
@@ -532,7 +540,7 @@ def train_conditioned(
             options = PerceptionOptions(
                 None if controller is None else str(controller), controller_mode, controller_start,
                 None if validation_data is None else str(validation_data), heatmap_weight, filters, window,
-                None if init is None else str(init), colour_augment, refine,
+                None if init is None else str(init), colour_augment, refine, refine_points,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

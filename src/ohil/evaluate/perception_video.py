@@ -46,7 +46,7 @@ def perception_frame(frame: np.ndarray, seen: dict, learner, reaching: bool) -> 
     img = img * (1 - alpha) + np.array([255.0, 0.0, 255.0]) * alpha
     pil = Image.fromarray(img.clip(0, 255).astype(np.uint8))
     draw = ImageDraw.Draw(pil)
-    if "crop_centres" in seen:  # the second look's crop around the active point (white)
+    if "crop_centres" in seen and channel < len(seen["crop_centres"]):  # the second look's crop (white)
         half = learner.perception.config.refine
         x, y = seen["crop_centres"][channel] * SCALE
         r = half * SCALE
@@ -71,3 +71,20 @@ def write_perception_gif(path: Path, frames: list[np.ndarray], seen: list[dict],
     first = closes[0] if closes else len(seen)
     out = [perception_frame(frames[i], s, learner, i < first) for i, s in enumerate(seen)]
     write_frames(path, np.asarray(out))
+
+
+def write_understanding_png(path: Path, demo_images: np.ndarray, frame: np.ndarray, seen: dict, learner) -> None:
+    """What a one-shot learner took from its demo: the demo's frames it reads (evenly spaced,
+    first to last) beside the heat map that the adapted perception gives on the rollout's
+    first frame, with its estimated (crosses) and true (circles) positions."""
+    from ohil.models.demo_encoder import frame_indices
+    from ohil.video import write_frames
+
+    count = getattr(getattr(learner.config, "encoder", None), "frames", None) or getattr(
+        learner.config, "demo_frames", 4
+    )
+    demo = np.asarray(demo_images)[frame_indices(len(demo_images), count)]
+    demo = [np.kron(f, np.ones((SCALE, SCALE, 1), np.uint8)) for f in demo]
+    rollout = perception_frame(frame, seen, learner, reaching=True)
+    gap = np.full((rollout.shape[0], 8, 3), 255, np.uint8)  # a white bar between demo and rollout
+    write_frames(path, np.concatenate([*demo, gap, rollout], axis=1)[None])

@@ -165,11 +165,16 @@ def evaluate_task(ctx: dict, i: int, seed: int, trials: int, video_dir, videos: 
             if with_video and k == 0:
                 write_frames(Path(video_dir) / f"{suite}_task{i:02d}_{row}.gif", np.asarray(frames))
                 if seen:
-                    from ohil.evaluate.perception_video import write_perception_gif
+                    from ohil.evaluate.perception_video import write_perception_gif, write_understanding_png
 
                     write_perception_gif(
                         Path(video_dir) / f"{suite}_task{i:02d}_{row}_perception.gif", frames, seen, learner
                     )
+                    if not learner.reads and row in demos:  # a one-shot learner: what it took from the demo
+                        write_understanding_png(
+                            Path(video_dir) / f"{suite}_task{i:02d}_{row}_understood.png",
+                            demos[row].images, frames[0], seen[0], learner,
+                        )  # fmt: skip
     return {"results": results, "references": [r.actions for r in references]}
 
 

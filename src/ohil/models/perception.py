@@ -88,6 +88,9 @@ class PerceptionConfig:
     refine_jitter: float = 1.0
     """Standard deviation, in image pixels, of the noise added to the crop centres in training
     (so that the second look learns to correct first estimates that are off)."""
+    refine_points: int = 3
+    """How many of the heat maps, in :data:`HEATMAPS` order, get the second look: 3 (all), or 2
+    (the object and the receptacle; the goal, a bare spot on the table, keeps its first look)."""
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
@@ -99,6 +102,8 @@ class PerceptionConfig:
             raise UserError(f"sigma must be positive, got {self.sigma}")
         if self.refine < 0 or self.refine_scale < 1 or self.refine_layers < 1 or self.refine_jitter < 0:
             raise UserError("refine, refine_jitter must be >= 0 and refine_scale, refine_layers >= 1")
+        if not 1 <= self.refine_points <= len(HEATMAPS):
+            raise UserError(f"refine_points must be 1-{len(HEATMAPS)}, got {self.refine_points}")
         if self.camera and not {"pos", "rot", "fovy"} <= set(self.camera):
             raise UserError("camera needs pos, rot and fovy (see ohil.sim.camera.CameraModel.to_dict)")
 
@@ -244,13 +249,13 @@ class Perception(nn.Module):
     def second_look(
         self, images: torch.Tensor, context: torch.Tensor, centres: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Crops around ``centres`` (N, 3, 2) -> their heat-map ``logits`` (N, 3, s, s) and the
-        expected positions (N, 3, 2) in image pixels."""
+        """Crops around ``centres`` (N, K, 2) of the first K heat maps -> their heat-map
+        ``logits`` (N, K, s, s) and the expected positions (N, K, 2) in image pixels."""
         c = self.config
         n, k = centres.shape[:2]
         side = c.crop_size
-        crops = crop(images, centres, float(c.refine), side)  # (N * 3, 3, s, s)
-        which = torch.eye(k, dtype=images.dtype).repeat(n, 1)  # (N * 3, 3)
+        crops = crop(images, centres, float(c.refine), side)  # (N * K, 3, s, s)
+        which = torch.eye(len(HEATMAPS), dtype=images.dtype)[:k].repeat(n, 1)  # (N * K, 3)
         ctx = context.repeat_interleave(k, 0)
         lin = torch.linspace(-1.0, 1.0, side)
         coords = torch.stack([lin.view(1, side).expand(side, side), lin.view(side, 1).expand(side, side)])
@@ -267,8 +272,9 @@ class Perception(nn.Module):
     ) -> dict[str, torch.Tensor]:
         """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
         (N, 8): object xyz, receptacle xy, goal xy and the push flag. With a second look, also
-        its ``crop_logits`` (N, 3, s, s), ``crop_centres`` and refined ``crop_uv`` (N, 3, 2);
-        ``jitter`` (N, 3, 2), in pixels, moves the crop centres (training)."""
+        its ``crop_logits`` (N, K, s, s), ``crop_centres`` and refined ``crop_uv`` (N, K, 2) of
+        the first K = ``refine_points`` maps; ``jitter`` (N, 3, 2), in pixels, moves the crop
+        centres (training)."""
         c = self.config
         n, _, h, w = images.shape
         if (h, w) != c.image_size:
@@ -290,12 +296,13 @@ class Perception(nn.Module):
         if c.refine:
             # Centred on each map's peak (a map split between two objects has its mean between
             # them), not differentiated through: the first look learns from its own loss.
-            centres = local_soft_argmax_pixels(logits.detach(), c.image_size, 2)
+            k = c.refine_points
+            centres = local_soft_argmax_pixels(logits[:, :k].detach(), c.image_size, 2)
             if jitter is not None:
-                centres = centres + jitter
+                centres = centres + jitter[:, :k]
             out["crop_centres"] = centres
             out["crop_logits"], out["crop_uv"] = self.second_look(images, context, centres)
-            point = out["crop_uv"]
+            point = torch.cat([out["crop_uv"], uv[:, k:]], 1)
         plane = self.back_project(point, self.plane_heights(context))  # (N, 3, 3)
         geometric = torch.cat([plane[:, 0], plane[:, 1, :2], plane[:, 2, :2]], -1)  # (N, 7)
         keypoints = soft_argmax_pixels(x, c.image_size).flatten(1) / max(c.image_size)
@@ -331,15 +338,16 @@ class Perception(nn.Module):
         parts = {}
         if c.refine:
             # The same points in crop pixels; a point outside its crop teaches nothing there.
-            local = true_uv - (out["crop_centres"] - c.refine)
-            inside = ((local > 0) & (local < 2 * c.refine)).all(-1).float() * mask
+            k = c.refine_points
+            local = true_uv[:, :k] - (out["crop_centres"] - c.refine)
+            inside = ((local > 0) & (local < 2 * c.refine)).all(-1).float() * mask[:, :k]
             side = c.crop_size
             crop_targets = heatmap_targets(local, (2 * c.refine,) * 2, (side, side), c.sigma)
             crop_ce = -(crop_targets * F.log_softmax(out["crop_logits"].flatten(2), -1).reshape_as(crop_targets))
             crop_ce = (crop_ce.flatten(2).sum(-1) * inside).sum() / inside.sum().clamp_min(1.0)
             ce = ce + crop_ce
             parts["crop_ce"] = float(crop_ce.detach())
-            parts["crop_inside"] = float(inside.sum() / mask.sum())
+            parts["crop_inside"] = float(inside.sum() / mask[:, :k].sum().clamp_min(1.0))
         coord_mask = torch.cat([mask[:, :1].expand(-1, 3), torch.ones(len(mask), 4)], 1)
         err = ((out["estimate"][:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM) ** 2
         mse = (err * coord_mask).sum() / coord_mask.sum()

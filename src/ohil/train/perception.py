@@ -72,6 +72,8 @@ class PerceptionOptions:
     refine: int = 0
     """Half-width, in image pixels, of the second look's crop around each first estimate
     (:class:`~ohil.models.perception.PerceptionConfig`); 0: no second look."""
+    refine_points: int = 3
+    """How many heat maps get the second look: 3 (all) or 2 (not the goal)."""
 
     def __post_init__(self) -> None:
         if self.controller_mode is None:
@@ -180,6 +182,7 @@ class PerceptionTrainable:
             window=options.window,
             camera=camera.to_dict(),
             refine=options.refine,
+            refine_points=options.refine_points,
         )
         self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg))
         if oracle is not None:
