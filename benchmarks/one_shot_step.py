@@ -14,6 +14,8 @@ scored), drawn at random (the cost does not depend on the pixels). Reports the m
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 import time
 
 import numpy as np
@@ -42,7 +44,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--body", required=True, help="a `train conditioned` (perception) run or checkpoint")
-    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
@@ -86,7 +88,7 @@ def main() -> None:
     }
     ref = float(np.median(rows["told_perception_step"]))
     result = {
-        **provenance(0, "default", f"python benchmarks/one_shot_step.py --body {a.body} --out {a.out}"),
+        **provenance(0, "default", "python " + shlex.join(["benchmarks/one_shot_step.py", *sys.argv[1:]])),
         "threads": a.threads,
         "pairs": b,
         "demo_frames": k,
