@@ -11,7 +11,6 @@ Reports the median and 95th percentile in ms, and each as a ratio to the referen
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 import torch
@@ -19,21 +18,7 @@ import torch
 from ohil import sim  # selects the GL backend before mujoco is imported
 from ohil.config import save_json
 from ohil.provenance import provenance
-
-
-def _times(fn, repeats: int) -> np.ndarray:
-    for _ in range(10):
-        fn()
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t)
-    return np.asarray(out) * 1000
-
-
-def _summary(ms: np.ndarray) -> dict:
-    return {"median_ms": round(float(np.median(ms)), 3), "p95_ms": round(float(np.percentile(ms, 95)), 3)}
+from timing import summary, times
 
 
 def main() -> None:
@@ -66,18 +51,18 @@ def main() -> None:
         env.step(rng.uniform(-1, 1, 4))
 
     with torch.no_grad():
-        ours = _times(lambda: learner.act(params, image, state), a.repeats)
-        end_to_end = _times(lambda: e2e.act(e2e_params, image, state), a.repeats)
-    stepped = _times(sim_step, a.repeats)
+        ours = times(lambda: learner.act(params, image, state), a.repeats)
+        end_to_end = times(lambda: e2e.act(e2e_params, image, state), a.repeats)
+    stepped = times(sim_step, a.repeats)
     env.close()
     result = {
         **provenance(0, "default", f"python benchmarks/control_step.py --policy {a.policy} --out {a.out}"),
         "threads": 1,
         "batch": 1,
         "image_size": [h, w],
-        "perception_and_controller": _summary(ours),
-        "end_to_end_conditioned": _summary(end_to_end),
-        "simulator_step_with_render": _summary(stepped),
+        "perception_and_controller": summary(ours),
+        "end_to_end_conditioned": summary(end_to_end),
+        "simulator_step_with_render": summary(stepped),
         "ratio_to_end_to_end_median": round(float(np.median(ours) / np.median(end_to_end)), 3),
         "ratio_to_simulator_step_median": round(float(np.median(ours) / np.median(stepped)), 3),
     }

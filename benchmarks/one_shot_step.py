@@ -16,24 +16,13 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
-import time
 
 import numpy as np
 import torch
 
 from ohil.config import save_json
 from ohil.provenance import provenance
-
-
-def _times(fn, repeats: int) -> np.ndarray:
-    for _ in range(3):
-        fn()
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t)
-    return np.asarray(out) * 1000
+from timing import summary, times
 
 
 def main() -> None:
@@ -81,10 +70,10 @@ def main() -> None:
         return run
 
     rows = {
-        "told_perception_step": _times(told, a.repeats),
-        "demo_encoder_step": _times(step(encoder), a.repeats),
-        "daml_first_order_step": _times(step(daml, False), a.repeats),
-        "daml_second_order_step": _times(step(daml, True), a.repeats),
+        "told_perception_step": times(told, a.repeats, warmup=3),
+        "demo_encoder_step": times(step(encoder), a.repeats, warmup=3),
+        "daml_first_order_step": times(step(daml, False), a.repeats, warmup=3),
+        "daml_second_order_step": times(step(daml, True), a.repeats, warmup=3),
     }
     ref = float(np.median(rows["told_perception_step"]))
     result = {
@@ -95,11 +84,7 @@ def main() -> None:
         "scored_frames_per_pair": f,
         "refine": body.config.perception.refine,
         **{
-            name: {
-                "median_ms": round(float(np.median(ms)), 2),
-                "p95_ms": round(float(np.percentile(ms, 95)), 2),
-                "ratio_to_told_median": round(float(np.median(ms)) / ref, 3),
-            }
+            name: {**summary(ms), "ratio_to_told_median": round(float(np.median(ms)) / ref, 3)}
             for name, ms in rows.items()
         },
     }
