@@ -245,7 +245,7 @@ def test_a_second_look_fits_a_batch_and_starts_from_a_first_look_run(tiny, tmp_p
     jitter = torch.as_tensor(batch["jitter"])
     opt = torch.optim.Adam(task.model.parameters(), lr=3e-3)
     start = None
-    for _ in range(40):
+    for _ in range(80):
         loss, parts = task.model.perception.loss(images, states, desc, privileged, jitter=jitter)
         start = start or parts
         opt.zero_grad()

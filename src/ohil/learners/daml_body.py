@@ -29,7 +29,7 @@ from torch import nn
 
 from ohil.errors import UserError
 from ohil.learners import Params, register
-from ohil.learners.perception import PerceiveActConfig, PerceiveActPolicy
+from ohil.learners.perception import OneShotOnBody, PerceiveActConfig
 from ohil.models.demo_encoder import frame_indices
 from ohil.models.perception import DM, HEATMAPS, POSITION_DIM
 
@@ -55,29 +55,17 @@ class DAMLBodyConfig:
             raise UserError("daml-perception needs demo_frames >= 2, steps >= 1 and positive alpha and clip")
 
 
-class DAMLBodyPolicy(nn.Module):
+class DAMLBodyPolicy(OneShotOnBody):
     kind = "daml-perception"
-    needs_actions = False
-    reads = frozenset()
 
     def __init__(self, config: DAMLBodyConfig):
-        super().__init__()
+        super().__init__(config.body)
         self.config = config
-        self.body = PerceiveActPolicy(config.body)
         d = config.body.perception.context_dim
         self.context0 = nn.Parameter(torch.zeros(d))
         self.log_alpha = nn.Parameter(torch.full((d,), math.log(config.alpha)))
         features = 2 * len(HEATMAPS) + POSITION_DIM
         self.psi = nn.Linear(features, features)  # L_psi: the learned loss for videos
-        self.register_buffer("mean_context", torch.zeros(d))
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        return self.config.body.perception.image_size
-
-    @property
-    def perception(self):
-        return self.body.perception
 
     def inner_loss(self, context, frames, states, actions, robot) -> torch.Tensor:
         """The sum over demos of each one's mean inner loss (so that each demo's context gets
@@ -124,13 +112,6 @@ class DAMLBodyPolicy(nn.Module):
     def unadapted(self) -> Params:
         """No demonstration: the learned initial context, before the inner step."""
         return {"context": self.context0.detach().clone()}
-
-    @torch.no_grad()
-    def explain(self, params: Params, image, state) -> dict[str, torch.Tensor]:
-        return self.body.explain(params, image, state)
-
-    def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:
-        return self.explain(params, image, state)["action"]
 
 
 @register(DAMLBodyPolicy.kind)

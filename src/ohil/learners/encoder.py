@@ -15,11 +15,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import torch
-from torch import nn
 
 from ohil.errors import UserError
 from ohil.learners import Params, register
-from ohil.learners.perception import PerceiveActConfig, PerceiveActPolicy
+from ohil.learners.perception import OneShotOnBody, PerceiveActConfig
 from ohil.models.demo_encoder import DemoEncoder, DemoEncoderConfig, frame_indices
 
 
@@ -41,26 +40,13 @@ class EncoderLearnerConfig:
             raise UserError("the demo encoder and the perception must read the same image size")
 
 
-class DemoEncoderPolicy(nn.Module):
+class DemoEncoderPolicy(OneShotOnBody):
     kind = "demo-encoder"
-    needs_actions = False
-    reads = frozenset()
 
     def __init__(self, config: EncoderLearnerConfig):
-        super().__init__()
+        super().__init__(config.body)
         self.config = config
-        self.body = PerceiveActPolicy(config.body)
         self.encoder = DemoEncoder(config.encoder)
-        self.register_buffer("mean_context", torch.zeros(config.encoder.context_dim))
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        return self.config.body.perception.image_size
-
-    @property
-    def perception(self):
-        """The body's perception (what :mod:`ohil.evaluate.perception_video` draws)."""
-        return self.body.perception
 
     def demo_frames(self, images: torch.Tensor) -> torch.Tensor:
         """(T, 3, H, W) demo images -> (1, K, 3, H, W) the frames the encoder reads."""
@@ -84,13 +70,6 @@ class DemoEncoderPolicy(nn.Module):
 
     def zero_context(self) -> Params:
         return {"context": torch.zeros_like(self.mean_context)}
-
-    @torch.no_grad()
-    def explain(self, params: Params, image, state) -> dict[str, torch.Tensor]:
-        return self.body.explain(params, image, state)
-
-    def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:
-        return self.explain(params, image, state)["action"]
 
 
 @register(DemoEncoderPolicy.kind)

@@ -83,6 +83,36 @@ class PerceiveActPolicy(nn.Module):
         return self.explain(params, image, state)["action"]
 
 
+class OneShotOnBody(nn.Module):
+    """What the one-shot learners on this body share: the body (perception and controller,
+    whose ``explain`` acts on a context in ``params``), the mean training context and the
+    learner contract's ``act``. A subclass says how a demonstration becomes the context."""
+
+    needs_actions = False
+    reads = frozenset()
+
+    def __init__(self, body: PerceiveActConfig):
+        super().__init__()
+        self.body = PerceiveActPolicy(body)
+        self.register_buffer("mean_context", torch.zeros(body.perception.context_dim))
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.body.image_size
+
+    @property
+    def perception(self) -> Perception:
+        """The body's perception (what :mod:`ohil.evaluate.perception_video` draws)."""
+        return self.body.perception
+
+    @torch.no_grad()
+    def explain(self, params: Params, image, state) -> dict[str, torch.Tensor]:
+        return self.body.explain(params, image, state)
+
+    def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:
+        return self.explain(params, image, state)["action"]
+
+
 @register(PerceiveActPolicy.kind)
 def build(task: dict) -> PerceiveActPolicy:
     return PerceiveActPolicy(PerceiveActConfig(**task["model"]))
