@@ -46,7 +46,9 @@ def main() -> None:
         if opts.get("refine"):
             changed.append(f"second look (crop +-{opts['refine']} px)")
         if opts.get("controller_mode") not in (None, "frozen"):
-            changed.append(f"controller trained on {opts['controller_mode']} from {opts.get('controller_start', 0.5):g}")
+            changed.append(
+                f"controller trained on {opts['controller_mode']} from {opts.get('controller_start', 0.5):g}"
+            )
         if opts.get("init"):
             changed.append(f"started from {Path(opts['init']).name}")
         last = summary["last"]
