@@ -78,12 +78,8 @@ if [[ $STAGE == all || $STAGE == table ]]; then
     results/primitives_perception_push_seed2.json --out results/perception_table.json > /dev/null
   tables=()
   for name in oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned \
-    superseded/first_look/primitives_perception superseded/first_look/primitives_perception_seed2 \
-    superseded/first_look/primitives_perception_push superseded/first_look/primitives_perception_push_seed2 \
     perception perception_seed2 perception_push perception_push_seed2; do
-    path=results/primitives_$name.json
-    [[ $name == superseded/* ]] && path=results/$name.json
-    [[ -f $path ]] && tables+=("$path")
+    [[ -f results/primitives_$name.json ]] && tables+=(results/primitives_$name.json)
   done
   $OHIL evaluate table "${tables[@]}" --out results/primitives_table.md > /dev/null
   $PY scripts/docs_results.py

@@ -11,7 +11,7 @@
 #      the perception's own estimates from the first step (--controller-mode estimates)
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
-# results/superseded/primitives_perception_validation.json (the first look, then checkpoints/perception.pt).
+# the first look's validation row (results/superseded_perception_first_look.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OHIL=${OHIL:-.venv/bin/ohil}

@@ -3,9 +3,7 @@
 For each JSON under ``results/``: it records ``command``, ``git_rev`` and ``seed``; the
 command names the file (or its folder) as its ``--out``; no argument is an absolute path (a
 result must be reproducible from a clean checkout, not from one machine's files); and its
-revision is a clean commit of this repository's history (not ``-dirty``, not unknown). A result
-moved unchanged into ``results/superseded/TAG/`` (a later checkpoint replaced the one it scored)
-names its original place as its ``--out``.
+revision is a clean commit of this repository's history (not ``-dirty``, not unknown).
 """
 
 from __future__ import annotations
@@ -33,9 +31,6 @@ def check_result(path: Path, root: Path = ROOT) -> list[str]:
         return problems
     args = shlex.split(command)
     rel = path.relative_to(root).as_posix()
-    if rel.startswith("results/superseded/"):  # kept as it was written, where it was written
-        rel = "results/" + rel.split("/", 3)[3]
-        path = root / rel
     outs = [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--out"]
     if not any(out.rstrip("/") in (rel, path.parent.relative_to(root).as_posix()) for out in outs):
         problems.append(f"its command's --out ({outs or 'none'}) is not {rel}")
@@ -90,14 +85,3 @@ def test_the_check_catches_a_foreign_out_and_an_absolute_path(tmp_path):
     for rev, words in ((head + "-dirty", "uncommitted"), ("0123456789abcdef", "not a commit")):
         good.write_text(json.dumps({"command": "ohil bench experts --out results/z.json", "git_rev": rev, "seed": 0}))
         assert any(words in p for p in check_result(good, tmp_path)), rev
-
-
-def test_a_superseded_result_names_its_original_place(tmp_path):
-    (tmp_path / "results" / "superseded" / "old").mkdir(parents=True)
-    record = {"command": "ohil evaluate primitives --out results/a.json", "git_rev": "abc", "seed": 0}
-    kept = tmp_path / "results" / "superseded" / "old" / "a.json"
-    kept.write_text(json.dumps(record))
-    assert not any("--out" in p for p in check_result(kept, tmp_path))
-    moved = tmp_path / "results" / "superseded" / "old" / "b.json"
-    moved.write_text(json.dumps(record))
-    assert any("--out" in p for p in check_result(moved, tmp_path))

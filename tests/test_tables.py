@@ -18,19 +18,14 @@ def _evaluation(seed: int, step: int, successes: int) -> dict:
 
 
 def test_a_replaced_checkpoint_of_the_same_name_is_not_pooled_with_the_new_one(tmp_path):
-    (tmp_path / "superseded").mkdir()
+    """Two trainings saved under one file name (told apart by their step counts) pool apart."""
     paths = []
-    for where, seed, step, s in (
-        ("superseded", 0, 100, 2),
-        ("superseded", 2, 100, 4),
-        (".", 0, 50, 9),
-        (".", 2, 50, 7),
-    ):
-        p = tmp_path / where / f"r{seed}_{step}.json"
+    for seed, step, s in ((0, 100, 2), (2, 100, 4), (0, 50, 9), (2, 50, 7)):
+        p = tmp_path / f"r{seed}_{step}.json"
         p.write_text(json.dumps(_evaluation(seed, step, s)))
         paths.append(p)
     _, loaded = load_evaluations(paths)
     table = markdown_table(loaded)
     assert "6/20" in table and "16/20" in table  # each checkpoint's two seeds pooled
     assert "22/40" not in table  # never the four together
-    assert table.count("p.pt (superseded, abcdef0)") == 3  # two seeds and their pooled row
+    assert table.count("| **p.pt** |") == 2  # one pooled row per checkpoint

@@ -397,10 +397,10 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
         "|" + " --- |" * 10,
     ]
     # One checkpoint's rows pool over seeds; a file of the same name trained anew (another step
-    # count, or moved to results/superseded/) is another checkpoint.
+    # count) is another checkpoint.
     groups: dict[tuple, list[int]] = {}
     for i, r in enumerate(results):
-        key = (r["checkpoint"], r.get("training_step"), r.get("superseded", False), r.get("suite"), r.get("split"))
+        key = (r["checkpoint"], r.get("training_step"), r.get("suite"), r.get("split"))
         groups.setdefault(key, []).append(i)
 
     def line(label, r, rows, where):
@@ -417,19 +417,14 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
     for members in groups.values():
         for i in members:
             r = results[i]
-            label = labels[i] if labels else _label(r)
+            label = labels[i] if labels else Path(r["checkpoint"]).name
             lines.append(line(label, r, r["rows"], f"{r.get('split', '?')}, {r.get('seed', '?')}"))
         if len(members) > 1:
             r = results[members[0]]
-            label = labels[members[0]] if labels else _label(r)
+            label = labels[members[0]] if labels else Path(r["checkpoint"]).name
             rows = {k: pooled([results[i]["rows"][k] for i in members]) for k in ROWS}
             for k in ROWS:
                 rows[k].setdefault("open_loop_mse_per_action_dim", None)
             seeds = ", ".join(str(results[i].get("seed", "?")) for i in members)
             lines.append(line(f"**{label}**", r, rows, f"{r.get('split', '?')}, **pooled (seeds {seeds})**"))
     return "\n".join(lines) + "\n"
-
-
-def _label(result: dict) -> str:
-    name = Path(result["checkpoint"]).name
-    return f"{name} (superseded, {str(result.get('git_rev', '?'))[:7]})" if result.get("superseded") else name

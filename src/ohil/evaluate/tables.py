@@ -18,8 +18,6 @@ def load_evaluations(paths: list[Path]) -> tuple[str, list[dict]]:
             raise UserError(f"{p}: not a readable JSON file ({err})") from err
         if not isinstance(r, dict) or ("methods" not in r and "rows" not in r):
             raise UserError(f"{p}: neither a compound (`methods`) nor a primitive (`rows`) evaluation")
-        # Moved unchanged to results/superseded/: a later checkpoint replaced the one it scored.
-        r["superseded"] = "superseded" in Path(p).parts
         loaded.append(r)
     kinds = {"methods" in r for r in loaded}
     if len(kinds) > 1:
