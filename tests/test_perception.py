@@ -269,3 +269,13 @@ def test_a_second_look_is_evaluated_and_drawn(tiny, tmp_path):
     result = evaluate_primitives(tmp_path / "run", "pick-place", 1, 1, videos=1, video_dir=tmp_path / "videos")
     assert result["rows"]["robot"]["perception"]["receptacle"]["episodes"] == 1
     assert (tmp_path / "videos" / "pick-place_task00_robot_perception.gif").stat().st_size > 0
+
+
+def test_every_bc_command_runs_the_schedule_it_is_given(tiny, tmp_path):
+    """`--lr-schedule` reaches the loop of `train oracle` as it does `train conditioned`'s."""
+    import json
+
+    from ohil.train.bc import train_bc_run
+
+    train_bc_run("oracle", tiny, tmp_path / "run", "tiny", {"lr_schedule": "cosine", "steps": 2})
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["loop"]["lr_schedule"] == "cosine"

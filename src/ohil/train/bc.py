@@ -251,5 +251,5 @@ def train_bc_run(
         task = OracleTrainable(dataset, cfg, seed)
     else:
         task = ConditionedTrainable(dataset, cfg, seed, **(model_options or {}))
-    loop = LoopConfig.capped(cfg.steps, cfg.lr, cfg.eval_every, seed)
+    loop = LoopConfig.of(cfg, seed)
     return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)

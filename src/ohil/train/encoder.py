@@ -307,5 +307,5 @@ def train_encoder_run(
 
     cfg = with_overrides(get_preset(preset).encoder, overrides)
     task = EncoderTrainable(PrimitiveDataset(data), cfg, seed, options or EncoderOptions())
-    loop = LoopConfig.capped(cfg.steps, cfg.lr, cfg.eval_every, seed, cfg.lr_schedule)
+    loop = LoopConfig.of(cfg, seed)
     return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)

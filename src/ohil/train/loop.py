@@ -70,6 +70,11 @@ class LoopConfig:
         when it is shorter than that (what every training command runs)."""
         return cls(steps=steps, lr=lr, eval_every=min(eval_every, steps), seed=seed, lr_schedule=lr_schedule)
 
+    @classmethod
+    def of(cls, cfg, seed: int) -> LoopConfig:
+        """The loop of a :class:`~ohil.config.BCConfig` run (steps, lr, eval_every, lr_schedule)."""
+        return cls.capped(cfg.steps, cfg.lr, cfg.eval_every, seed, cfg.lr_schedule)
+
     def lr_at(self, step: int) -> float:
         """The learning rate of step ``step``."""
         if self.lr_schedule == "cosine":

@@ -314,5 +314,5 @@ def train_perception_run(
     cfg = with_overrides(get_preset(preset).perception, overrides)
     task = PerceptionTrainable(PrimitiveDataset(data), cfg, seed, options or PerceptionOptions())
     task.steps = cfg.steps
-    loop = LoopConfig.capped(cfg.steps, cfg.lr, cfg.eval_every, seed, cfg.lr_schedule)
+    loop = LoopConfig.of(cfg, seed)
     return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)
