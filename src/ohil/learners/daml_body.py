@@ -30,7 +30,6 @@ from torch import nn
 from ohil.errors import UserError
 from ohil.learners import Params, register
 from ohil.learners.perception import OneShotOnBody, PerceiveActConfig
-from ohil.models.demo_encoder import frame_indices
 from ohil.models.perception import DM, HEATMAPS, POSITION_DIM
 
 
@@ -67,6 +66,10 @@ class DAMLBodyPolicy(OneShotOnBody):
         features = 2 * len(HEATMAPS) + POSITION_DIM
         self.psi = nn.Linear(features, features)  # L_psi: the learned loss for videos
 
+    @property
+    def frames_read(self) -> int:
+        return self.config.demo_frames
+
     def inner_loss(self, context, frames, states, actions, robot) -> torch.Tensor:
         """The sum over demos of each one's mean inner loss (so that each demo's context gets
         the gradient of its own): BC for robot demos, L_psi for videos. ``context`` (B, D),
@@ -99,7 +102,7 @@ class DAMLBodyPolicy(OneShotOnBody):
     def adapt_to(self, demo, task=None) -> Params:
         if task is not None:
             raise UserError("daml-perception is one-shot: it takes the demonstration alone (task=None)")
-        idx = torch.as_tensor(frame_indices(len(demo.images), self.config.demo_frames))
+        idx = self.demo_indices(len(demo.images))
         frames = demo.images[idx][None]
         s = self.config.body.controller
         robot = demo.actions is not None and demo.states is not None

@@ -19,7 +19,7 @@ import torch
 from ohil.errors import UserError
 from ohil.learners import Params, register
 from ohil.learners.perception import OneShotOnBody, PerceiveActConfig
-from ohil.models.demo_encoder import DemoEncoder, DemoEncoderConfig, frame_indices
+from ohil.models.demo_encoder import DemoEncoder, DemoEncoderConfig
 
 
 @dataclass
@@ -48,11 +48,15 @@ class DemoEncoderPolicy(OneShotOnBody):
         self.config = config
         self.encoder = DemoEncoder(config.encoder)
 
+    @property
+    def frames_read(self) -> int:
+        return self.config.encoder.frames
+
     def demo_frames(self, images: torch.Tensor) -> torch.Tensor:
         """(T, 3, H, W) demo images -> (1, K, 3, H, W) the frames the encoder reads."""
         if images.dim() != 4:
             raise UserError(f"a demo's images are (T, 3, H, W), got shape {tuple(images.shape)}")
-        return images[torch.as_tensor(frame_indices(len(images), self.config.encoder.frames))][None]
+        return images[self.demo_indices(len(images))][None]
 
     def contexts(self, frames, states=None, actions=None, robot=None, create_graph: bool = True) -> torch.Tensor:
         """(B, K, 3, H, W) demo frames -> (B, D) contexts (the frames alone are read)."""

@@ -105,6 +105,17 @@ class OneShotOnBody(nn.Module):
         """The body's perception (what :mod:`ohil.evaluate.perception_video` draws)."""
         return self.body.perception
 
+    @property
+    def frames_read(self) -> int:
+        """How many frames of a demo the learner reads (each subclass's config says)."""
+        raise NotImplementedError
+
+    def demo_indices(self, length: int) -> torch.Tensor:
+        """The frames of a demo of ``length`` frames that it reads: evenly spaced, first to last."""
+        from ohil.models.demo_encoder import frame_indices
+
+        return torch.as_tensor(frame_indices(length, self.frames_read))
+
     @torch.no_grad()
     def explain(self, params: Params, image, state) -> dict[str, torch.Tensor]:
         return self.body.explain(params, image, state)

@@ -24,16 +24,16 @@ import numpy as np
 import torch
 
 from ohil.config import BCConfig, to_dict
-from ohil.data import store
 from ohil.data.dataset import PrimitiveDataset
 from ohil.data.store import DataError
 from ohil.errors import UserError
-from ohil.learners.conditioned import task_descriptor
 from ohil.learners.encoder import DemoEncoderPolicy, EncoderLearnerConfig
 from ohil.models.demo_encoder import DemoEncoderConfig, frame_indices
 from ohil.models.images import images_to_tensor
-from ohil.progress import tqdm
+from ohil.train.bc import Frames
 from ohil.train.perception import coordinate_errors
+
+NO_PRIVILEGED = "to score the perception on; the demo encoder needs data made by `ohil generate primitives`"
 
 EMBODIMENT_CHOICES = ("robot", "demonstrator", "both")
 VAL_PAIRS = 256
@@ -82,60 +82,52 @@ class PairStore:
 
     def __init__(self, dataset: PrimitiveDataset, splits: tuple[str, ...], demo_frames: int):
         self.path = dataset.path
-        robot = {k: [] for k in ("image", "state", "privileged", "pre_grasp")}
+        frames = Frames(dataset, splits, images=True, no_privileged=NO_PRIVILEGED)
+        self.robot = {k: frames.arrays[k] for k in ("image", "state", "privileged", "pre_grasp")}
+        demo = frames.arrays["demo"]
+        starts = np.flatnonzero(np.r_[True, demo[1:] != demo[:-1]])
+        lengths = np.diff(np.r_[starts, len(demo)])
+        spans: dict[int, list[tuple[int, int]]] = {}  # subtask -> (start, length) of its robot demos
+        for start, t in zip(starts, lengths, strict=True):
+            spans.setdefault(int(frames.arrays["subtask"][start]), []).append((int(start), int(t)))
         encoded = {k: [] for k in ("image", "state", "action", "robot")}
         self.subtasks = []  # (descriptor, [(start, length) of robot demos], {embodiment: [encoded index]})
         for split in splits:
-            for _, demos in tqdm(sorted(dataset.subtasks(split).items()), desc=f"load {self.path.name}", unit="subtask",
-                                 leave=False):  # fmt: skip
-                if len(demos["robot"]) < 1:
+            for s, demos in sorted(dataset.subtasks(split).items()):
+                if s not in spans:
                     continue
-                spans, by_embodiment, descriptor = [], {"robot": [], "demonstrator": []}, None
-                for embodiment in ("robot", "demonstrator"):
-                    for name in demos[embodiment]:
-                        g = dataset.file["data"][name]
-                        images = g["obs"]["image"][()]
-                        idx = frame_indices(len(images), demo_frames)
-                        by_embodiment[embodiment].append(len(encoded["image"]))
-                        encoded["image"].append(images[idx])
-                        encoded["robot"].append(embodiment == "robot")
-                        if embodiment != "robot":  # a video: no states or actions (zeros, never read)
-                            encoded["state"].append(np.zeros((demo_frames, dataset.state_dim), np.float32))
-                            encoded["action"].append(np.zeros((demo_frames, dataset.action_dim), np.float32))
-                            continue
-                        encoded["state"].append(g["obs"]["state"][()][idx])
-                        encoded["action"].append(g["actions"][()][idx])
-                        if "privileged" not in g["obs"]:
-                            raise DataError(
-                                f"{self.path}: robot demo {name} has no obs/privileged positions to score the "
-                                "perception on; the demo encoder needs data made by `ohil generate primitives`"
-                            )
-                        descriptor = task_descriptor(store.task_from_json(g.attrs["task"]))
-                        t = len(images)
-                        start = sum(len(v) for v in robot["image"])
-                        actions = g["actions"][()]
-                        closes = np.nonzero(actions[:, -1] > 0)[0]
-                        first = int(closes[0]) if len(closes) else t
-                        robot["image"].append(images)
-                        robot["state"].append(g["obs"]["state"][()])
-                        robot["privileged"].append(g["obs"]["privileged"][()])
-                        robot["pre_grasp"].append(np.arange(t) < first)
-                        spans.append((start, t))
-                self.subtasks.append((descriptor, spans, by_embodiment))
+                by_embodiment = {"robot": [], "demonstrator": []}
+                for start, t in spans[s]:  # a robot demo's frames, from those already in memory
+                    idx = start + frame_indices(t, demo_frames)
+                    by_embodiment["robot"].append(len(encoded["image"]))
+                    for k, key in (("image", "image"), ("state", "state"), ("action", "action")):
+                        encoded[k].append(frames.arrays[key][idx])
+                    encoded["robot"].append(True)
+                for name in demos["demonstrator"]:  # a video: no states or actions (zeros, never read)
+                    images = dataset.file["data"][name]["obs"]["image"]
+                    by_embodiment["demonstrator"].append(len(encoded["image"]))
+                    encoded["image"].append(images[()][frame_indices(len(images), demo_frames)])
+                    encoded["state"].append(np.zeros((demo_frames, dataset.state_dim), np.float32))
+                    encoded["action"].append(np.zeros((demo_frames, dataset.action_dim), np.float32))
+                    encoded["robot"].append(False)
+                descriptor = frames.arrays["descriptor"][spans[s][0][0]]
+                self.subtasks.append((descriptor, spans[s], by_embodiment))
         if not self.subtasks:
             raise DataError(f"{self.path}: no subtask with a robot demo in the {'/'.join(splits)} split")
-        self.robot = {k: np.concatenate(v) for k, v in robot.items()}
         self.encoded = {k: np.stack(v) for k, v in encoded.items()}  # (demos, K, ...): the demos read
+        self._usable: dict[str, list[int]] = {}
 
     def pairs(self, rng: np.random.Generator, count: int, embodiment: str, frames: int) -> dict[str, np.ndarray]:
         """``count`` pairs: each an encoded demo and ``frames`` frames of another robot demo of its subtask."""
         out = {k: [] for k in ("demo", "demo_state", "demo_action", "demo_robot", "descriptor", "image", "state",
                                "privileged", "pre_grasp")}  # fmt: skip
-        usable = [
-            i
-            for i, (_, spans, by) in enumerate(self.subtasks)
-            if (len(spans) >= 2 if embodiment == "robot" else by["demonstrator"] or len(spans) >= 2)
-        ]
+        usable = self._usable.get(embodiment)
+        if usable is None:  # the subtasks that can make a pair, once per embodiment
+            usable = self._usable[embodiment] = [
+                i
+                for i, (_, spans, by) in enumerate(self.subtasks)
+                if (len(spans) >= 2 if embodiment == "robot" else by["demonstrator"] or len(spans) >= 2)
+            ]
         if not usable:
             raise DataError(
                 f"{self.path}: no subtask has two robot demos (or a robot demo and a demonstrator video) to make a "
