@@ -27,7 +27,7 @@ SCRIPT=scripts/one_shot_default.sh
 # shellcheck source=scripts/timed.sh
 source scripts/timed.sh
 declare -A FLAGS=(
-  [encoder]="--learner encoder --pool attention"
+  [encoder]="--learner encoder --pool attention --colour-maps 4 --look-weight 1 --perception-weight 0"
   [lstm]="--learner encoder --pool lstm"
   [daml]="--learner daml --descriptor-weight 0"
 )
@@ -46,8 +46,11 @@ evaluate() {  # evaluate POLICY NAME SUITE SPLIT SEED
 for learner in $LEARNERS; do
   if [[ $STAGE == pilot ]]; then
     timed "pilot_$learner" train "$learner" "runs/pilot_one_shot_$learner" "$PILOT_STEPS"
-    $OHIL evaluate primitives --policy "runs/pilot_one_shot_$learner" --suite pick-place --split validation \
-      --seed 1 --tasks 10 --trials 2 --workers 2 --out "runs/pilot_one_shot_${learner}_val.json" --preset default
+    for suite in pick-place push; do
+      $OHIL evaluate primitives --policy "runs/pilot_one_shot_$learner" --suite $suite --split validation \
+        --seed 1 --tasks 10 --trials 2 --workers 2 --out "runs/pilot_one_shot_${learner}_${suite}_val.json" \
+        --preset default
+    done
   fi
   if [[ $STAGE == all || $STAGE == train ]]; then
     if [[ ! -f checkpoints/one_shot_$learner.pt ]]; then

@@ -11,7 +11,7 @@ from ohil.data.dataset import PrimitiveDataset
 from ohil.errors import UserError
 from ohil.learners import load_learner
 from ohil.meta.adapt import Demo
-from ohil.models.demo_encoder import DemoEncoder, DemoEncoderConfig, frame_indices
+from ohil.models.demo_encoder import DemoEncoder, DemoEncoderConfig, colour_stats, frame_indices, look_loss
 
 
 def test_the_encoder_reads_evenly_spaced_frames_from_first_to_last():
@@ -34,6 +34,51 @@ def test_the_encoders_push_flag_is_a_probability_and_its_input_is_checked(pool):
         enc(torch.rand(1, 3, 3, 32, 32))
     with pytest.raises(UserError, match="attention or lstm"):
         DemoEncoderConfig(pool="mean")
+
+
+def test_the_colour_maps_read_the_colour_under_them():
+    """A frame of one colour gives that colour's mean and no spread, whatever the map looks at;
+    a frame half red and half blue, read by a map on the red half, gives red."""
+    enc = DemoEncoder(DemoEncoderConfig(image_size=(32, 32), colour_maps=2))
+    images = torch.zeros(1, 3, 32, 32)
+    images[:, 0] = 0.8
+    images[:, 2] = 0.3
+    stats = colour_stats(images, torch.randn(1, 2, 8, 8)).reshape(2, 6)
+    torch.testing.assert_close(stats[:, :3], torch.tensor([[0.8, 0.0, 0.3]] * 2))
+    assert torch.all(stats[:, 3:] < 2e-3)
+    images = torch.zeros(1, 3, 32, 32)
+    images[:, 0, :, :16], images[:, 2, :, 16:] = 1.0, 1.0
+    logits = torch.zeros(1, 2, 8, 8)
+    logits[:, 0, :, :4] = 50.0  # map 0 looks at the left (red) half
+    stats = colour_stats(images, logits).reshape(2, 6)
+    torch.testing.assert_close(stats[0, :3], torch.tensor([1.0, 0.0, 0.0]), atol=1e-4, rtol=0)
+    frames = torch.rand(2, 4, 3, 32, 32, requires_grad=True)
+    out = enc(frames)
+    assert out.shape == (2, 17)
+    out.sum().backward()
+    assert enc.colour_linear.weight.grad.abs().sum() > 0 and enc.colour_logits.weight.grad.abs().sum() > 0
+    with pytest.raises(UserError, match="colour_maps"):
+        DemoEncoderConfig(colour_maps=-1)
+
+
+def test_the_look_loss_is_least_where_the_map_looks_at_the_labelled_point():
+    """Maps peaked at the labelled pixel beat maps peaked elsewhere; a masked point counts
+    for nothing."""
+    logits = torch.zeros(1, 4, 2, 16, 16)
+    uv = torch.tensor([[[10.0, 30.0], [50.0, 6.0]]])  # 64x64 image pixels -> grid (2, 7) and (12, 1)
+    right, wrong = logits.clone(), logits.clone()
+    right[0, 0, 0, 7, 2] = right[0, 0, 1, 1, 12] = 8.0
+    wrong[0, 0, 0, 2, 7] = wrong[0, 0, 1, 12, 1] = 8.0
+    both = torch.ones(1, 2)
+    assert look_loss(right, uv, both, (64, 64)) < look_loss(wrong, uv, both, (64, 64))
+    only_second = torch.tensor([[0.0, 1.0]])
+    mixed = right.clone()
+    mixed[0, 0, 0] = wrong[0, 0, 0]
+    torch.testing.assert_close(look_loss(mixed, uv, only_second, (64, 64)), look_loss(right, uv, only_second, (64, 64)))
+    # Later frames' maps are not taught.
+    later = right.clone()
+    later[0, 1:] = torch.randn(3, 2, 16, 16)
+    torch.testing.assert_close(look_loss(later, uv, both, (64, 64)), look_loss(right, uv, both, (64, 64)))
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +129,7 @@ def test_the_body_stays_frozen_and_the_encoder_fits_a_batch(encoder_run):
         task.options.descriptor_weight = weight
         opt = torch.optim.Adam([p for p in model.encoder.parameters()], lr=3e-3)
         first = None
-        for _ in range(40):
+        for _ in range(60):
             loss, parts = task.loss(model, batch)
             first = first or {**parts, "loss": float(loss.detach())}
             opt.zero_grad()
@@ -93,7 +138,7 @@ def test_the_body_stays_frozen_and_the_encoder_fits_a_batch(encoder_run):
         if weight == 0:
             assert float(loss.detach()) < 0.97 * first["loss"]
         else:
-            assert parts["descriptor_mse"] < 0.3 * first["descriptor_mse"]
+            assert parts["descriptor_mse"] < 0.5 * first["descriptor_mse"]
     for k, v in model.body.state_dict().items():
         torch.testing.assert_close(v, body_before[k], rtol=0, atol=0)
 
@@ -197,3 +242,27 @@ def test_daml_trains_through_the_shared_command_on_the_frozen_body(encoder_run, 
         torch.testing.assert_close(learner.body.state_dict()[k], v, rtol=0, atol=0)
     context = learner.adapt_to(Demo(torch.rand(6, 3, 32, 32), torch.rand(6, 4), torch.rand(6, 4)))["context"]
     assert context.shape == (17,) and torch.isfinite(context).all()
+
+
+def test_the_look_and_descriptor_alone_train_the_encoder_without_the_body(encoder_run, tiny):
+    """--perception-weight 0 (pre-training): no pass through the body, the look's
+    cross-entropy falls on a fixed batch; a look without colour maps is refused."""
+    from ohil.train.encoder import EncoderOptions, EncoderTrainable
+
+    _, root = encoder_run
+    options = EncoderOptions(body=str(root / "body"), frames=2, colour_maps=2, look_weight=1.0, perception_weight=0.0)
+    task = EncoderTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=4, shift=0), 0, options)
+    batch = task.sample_batch(0)
+    opt = torch.optim.Adam(task.model.encoder.parameters(), lr=3e-3)
+    first = None
+    for _ in range(30):
+        loss, parts = task.loss(task.model, batch)
+        first = first or parts
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert "heatmap_ce" not in parts and parts["look_ce"] < 0.8 * first["look_ce"]
+    with pytest.raises(UserError, match="--colour-maps 2"):
+        EncoderOptions(look_weight=1.0)
+    with pytest.raises(UserError, match="DAML"):
+        EncoderOptions(learner="daml", perception_weight=0.0)

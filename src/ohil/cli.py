@@ -581,6 +581,30 @@ def train_encoder(
     pool: Annotated[
         str, typer.Option(help="attention, or lstm (an LSTM reads the frames in order: the paper's LSTM baseline).")
     ] = "attention",
+    colour_maps: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="encoder: attention maps per frame that read the colour under them, with a linear path to "
+            "the context (0: none).",
+        ),
+    ] = 0,
+    perception_weight: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="Weight of the body's perception loss on the other demo's frames (0: learn from the "
+            "descriptor and the look alone, with no pass through the body: fast pre-training).",
+        ),
+    ] = 1.0,
+    look_weight: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="encoder: weight of the cross-entropy that teaches the first frame's first two colour maps "
+            "to look at the target and the receptacle (needs --colour-maps 2 or more; 0: none).",
+        ),
+    ] = 0.0,
     learner: Annotated[
         str,
         typer.Option(
@@ -603,6 +627,7 @@ def train_encoder(
         options = EncoderOptions(
             str(body), embodiment, frames, descriptor_weight, demo_frames,
             None if validation_data is None else str(validation_data), pool, learner, inner_steps, first_order,
+            colour_maps=colour_maps, look_weight=look_weight, perception_weight=perception_weight,
         )  # fmt: skip
     _train(
         lambda: train_encoder_run(data, out, preset, overrides, options, resume, max_minutes, seed),

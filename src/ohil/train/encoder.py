@@ -28,7 +28,7 @@ from ohil.data.dataset import PrimitiveDataset
 from ohil.data.store import DataError
 from ohil.errors import UserError
 from ohil.learners.encoder import DemoEncoderPolicy, EncoderLearnerConfig
-from ohil.models.demo_encoder import DemoEncoderConfig, frame_indices
+from ohil.models.demo_encoder import DemoEncoderConfig, frame_indices, look_loss
 from ohil.models.images import images_to_tensor
 from ohil.train.bc import Frames
 from ohil.train.perception import coordinate_errors
@@ -64,6 +64,16 @@ class EncoderOptions:
     """daml: inner gradient steps."""
     first_order: bool = False
     """daml: drop the second derivatives of the inner step."""
+    colour_maps: int = 0
+    """encoder: attention maps per frame that read colours (:class:`~ohil.models.demo_encoder.DemoEncoderConfig`)."""
+    perception_weight: float = 1.0
+    """Weight of the body's perception loss on the other demo's frames (the meta-objective;
+    0: the encoder learns from the descriptor and its look alone, with no pass through the
+    body, several times faster: a pre-training stage)."""
+    look_weight: float = 0.0
+    """encoder: weight of the cross-entropy that teaches the first frame's first two colour
+    maps to look at the target and the receptacle (:func:`~ohil.models.demo_encoder.look_loss`;
+    needs ``colour_maps >= 2``)."""
 
     def __post_init__(self) -> None:
         if self.embodiment not in EMBODIMENT_CHOICES:
@@ -72,8 +82,33 @@ class EncoderOptions:
             raise UserError(f"--learner must be encoder or daml, got {self.learner!r}")
         if self.inner_steps < 1:
             raise UserError(f"--inner-steps must be at least 1, got {self.inner_steps}")
+        if self.look_weight < 0 or (self.look_weight > 0 and self.colour_maps < 2):
+            raise UserError("--look-weight must be >= 0, and teaches colour maps: pass --colour-maps 2 or more")
+        if self.perception_weight < 0 or (self.perception_weight == 0 and self.learner == "daml"):
+            raise UserError("--perception-weight must be >= 0, and above 0 for DAML (its inner step needs the body)")
+        if self.perception_weight == 0 and self.descriptor_weight == 0 and self.look_weight == 0:
+            raise UserError("--perception-weight, --descriptor-weight and --look-weight are all 0: nothing to learn")
+        if self.colour_maps and self.learner == "daml":
+            raise UserError("--colour-maps belongs to the encoder learner; DAML has no encoder")
         if self.frames < 1 or self.demo_frames < 2 or self.descriptor_weight < 0:
             raise UserError("--frames must be >= 1, --demo-frames >= 2 and --descriptor-weight >= 0")
+
+
+def start_positions(attrs, descriptor: np.ndarray) -> np.ndarray:
+    """(8,) the privileged-state layout at a demonstrator video's first frame, from its stored
+    placement: the target object (its centre at its half height) and the receptacle (for
+    training the encoder's look only: a video has no privileged state of its own)."""
+    import json
+
+    placement = json.loads(attrs["placement"])
+    out = np.zeros(8, np.float32)
+    if attrs["primitive"] == "push":
+        out[7] = 1.0
+    else:
+        x, y = placement["objects"][int(attrs["target"])][:2]
+        out[0:3] = x, y, descriptor[9] / 10  # descriptor: half size in decimetres
+    out[3:5] = out[5:7] = placement["receptacles"][str(attrs["receptacle"])]
+    return out
 
 
 class PairStore:
@@ -90,7 +125,7 @@ class PairStore:
         spans: dict[int, list[tuple[int, int]]] = {}  # subtask -> (start, length) of its robot demos
         for start, t in zip(starts, lengths, strict=True):
             spans.setdefault(int(frames.arrays["subtask"][start]), []).append((int(start), int(t)))
-        encoded = {k: [] for k in ("image", "state", "action", "robot")}
+        encoded = {k: [] for k in ("image", "state", "action", "robot", "start")}
         self.subtasks = []  # (descriptor, [(start, length) of robot demos], {embodiment: [encoded index]})
         for split in splits:
             for s, demos in sorted(dataset.subtasks(split).items()):
@@ -103,6 +138,7 @@ class PairStore:
                     for k, key in (("image", "image"), ("state", "state"), ("action", "action")):
                         encoded[k].append(frames.arrays[key][idx])
                     encoded["robot"].append(True)
+                    encoded["start"].append(frames.arrays["privileged"][start])
                 for name in demos["demonstrator"]:  # a video: no states or actions (zeros, never read)
                     images = dataset.file["data"][name]["obs"]["image"]
                     by_embodiment["demonstrator"].append(len(encoded["image"]))
@@ -111,6 +147,8 @@ class PairStore:
                     encoded["action"].append(np.zeros((demo_frames, dataset.action_dim), np.float32))
                     encoded["robot"].append(False)
                 descriptor = frames.arrays["descriptor"][spans[s][0][0]]
+                for name in demos["demonstrator"]:
+                    encoded["start"].append(start_positions(dataset.file["data"][name].attrs, descriptor))
                 self.subtasks.append((descriptor, spans[s], by_embodiment))
         if not self.subtasks:
             raise DataError(f"{self.path}: no subtask with a robot demo in the {'/'.join(splits)} split")
@@ -119,8 +157,8 @@ class PairStore:
 
     def pairs(self, rng: np.random.Generator, count: int, embodiment: str, frames: int) -> dict[str, np.ndarray]:
         """``count`` pairs: each an encoded demo and ``frames`` frames of another robot demo of its subtask."""
-        out = {k: [] for k in ("demo", "demo_state", "demo_action", "demo_robot", "descriptor", "image", "state",
-                               "privileged", "pre_grasp")}  # fmt: skip
+        out = {k: [] for k in ("demo", "demo_state", "demo_action", "demo_robot", "demo_start", "descriptor", "image",
+                               "state", "privileged", "pre_grasp")}  # fmt: skip
         usable = self._usable.get(embodiment)
         if usable is None:  # the subtasks that can make a pair, once per embodiment
             usable = self._usable[embodiment] = [
@@ -146,6 +184,7 @@ class PairStore:
                 ("demo_state", "state"),
                 ("demo_action", "action"),
                 ("demo_robot", "robot"),
+                ("demo_start", "start"),
             ):
                 out[k].append(self.encoded[key][j])
             out["descriptor"].append(descriptor)
@@ -194,6 +233,7 @@ class EncoderTrainable:
             frames=options.demo_frames,
             context_dim=body.config.perception.context_dim,
             pool=options.pool,
+            colour_maps=options.colour_maps,
         )
         descriptors = torch.as_tensor(np.stack([d for d, _, _ in self.train_pairs.subtasks]).mean(0))
         if options.learner == "daml":
@@ -233,25 +273,47 @@ class EncoderTrainable:
     def _forward(self, model, batch: dict, create_graph: bool):
         b, f = batch["image"].shape[:2]
         demo = images_to_tensor(batch["demo"].reshape(-1, *batch["demo"].shape[2:]))
-        context = model.contexts(
-            demo.reshape(b, -1, *demo.shape[1:]),
-            torch.as_tensor(batch["demo_state"]),
-            torch.as_tensor(batch["demo_action"]),
-            torch.as_tensor(batch["demo_robot"]),
-            create_graph,
-        )  # (B, D)
+        demo = demo.reshape(b, -1, *demo.shape[1:])
+        maps = None
+        if self.options.look_weight > 0:  # the encoder's own pass, for its colour maps
+            context, maps = model.encoder.encode(demo)
+        else:
+            context = model.contexts(
+                demo,
+                torch.as_tensor(batch["demo_state"]),
+                torch.as_tensor(batch["demo_action"]),
+                torch.as_tensor(batch["demo_robot"]),
+                create_graph,
+            )  # (B, D)
         images = images_to_tensor(batch["image"].reshape(b * f, *batch["image"].shape[2:]))
         states = torch.as_tensor(batch["state"].reshape(b * f, -1))
         privileged = torch.as_tensor(batch["privileged"].reshape(b * f, -1))
-        return context, images, states, context.repeat_interleave(f, 0), privileged
+        return context, images, states, context.repeat_interleave(f, 0), privileged, maps
+
+    def _look(self, model, batch: dict, maps: torch.Tensor) -> torch.Tensor:
+        """The look loss: the first frame's maps 0 and 1 on the target and the receptacle."""
+        perception = model.body.perception
+        start = torch.as_tensor(batch["demo_start"])
+        uv = perception.project(perception.label_points(start, torch.as_tensor(batch["descriptor"])))[:, :2]
+        mask = torch.stack([start[:, 7] < 0.5, torch.ones(len(start), dtype=torch.bool)], 1).float()
+        return look_loss(maps, uv, mask, perception.config.image_size)
 
     def loss(self, model, batch):
         create_graph = not (self.options.learner == "daml" and self.options.first_order)
-        context, images, states, per_frame, privileged = self._forward(model, batch, create_graph)
-        loss, parts = model.body.perception.loss(images, states, per_frame, privileged)
+        context, images, states, per_frame, privileged, maps = self._forward(model, batch, create_graph)
+        if self.options.perception_weight > 0:
+            loss, parts = model.body.perception.loss(images, states, per_frame, privileged)
+            loss = self.options.perception_weight * loss
+        else:
+            loss, parts = torch.zeros(()), {}
         descriptor_error = ((context - torch.as_tensor(batch["descriptor"])) ** 2).mean()
         parts["descriptor_mse"] = float(descriptor_error.detach())
-        return loss + self.options.descriptor_weight * descriptor_error, parts
+        loss = loss + self.options.descriptor_weight * descriptor_error
+        if maps is not None:
+            look = self._look(model, batch, maps)
+            parts["look_ce"] = float(look.detach())
+            loss = loss + self.options.look_weight * look
+        return loss, parts
 
     def validate(self, model) -> dict[str, float]:
         """On the fixed validation pairs, in chunks of 32 pairs."""
@@ -261,7 +323,7 @@ class EncoderTrainable:
         for chunk in np.array_split(np.arange(n), max(1, n // 32)):
             batch = {k: v[chunk] for k, v in self.val_batch.items()}
             with torch.enable_grad():  # DAML's inner step takes a gradient
-                context, images, states, per_frame, privileged = self._forward(model, batch, False)
+                context, images, states, per_frame, privileged, _ = self._forward(model, batch, False)
             with torch.no_grad():
                 context, per_frame = context.detach(), per_frame.detach()
                 loss, _ = model.body.perception.loss(images, states, per_frame, privileged)
