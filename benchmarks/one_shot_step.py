@@ -1,5 +1,6 @@
 """One meta-training step of each one-shot learner on the perception body, in the same run:
-the demo encoder (a forward pass gives the context), DAML's inner step on the context in
+the demo encoder (a forward pass gives the context; also with 4 colour maps, and its
+pre-training step alone, without the body), DAML's inner step on the context in
 first order and in second order, against the body's own told step (the perception's loss
 on the same frames with the true descriptor, no demo at all) as the reference.
 
@@ -52,8 +53,12 @@ def main() -> None:
     descriptor = torch.rand(b, 17)
 
     encoder = DemoEncoderPolicy(EncoderLearnerConfig(body.config, DemoEncoderConfig(image_size=(h, w), frames=k)))
+    colour = DemoEncoderPolicy(
+        EncoderLearnerConfig(body.config, DemoEncoderConfig(image_size=(h, w), frames=k, colour_maps=4))
+    )
+    colour_alone = colour.encoder
     daml = DAMLBodyPolicy(DAMLBodyConfig(body.config, demo_frames=k))
-    for m in (encoder, daml):
+    for m in (encoder, colour, daml):
         m.body.load_state_dict(body.state_dict())
         m.body.requires_grad_(False)
 
@@ -69,9 +74,14 @@ def main() -> None:
 
         return run
 
+    def pretrain():  # --perception-weight 0: the encoder alone, on the descriptor
+        ((colour_alone(demo) - descriptor) ** 2).mean().backward()
+
     rows = {
         "told_perception_step": times(told, a.repeats, warmup=3),
         "demo_encoder_step": times(step(encoder), a.repeats, warmup=3),
+        "demo_encoder_colour_maps_step": times(step(colour), a.repeats, warmup=3),
+        "demo_encoder_colour_maps_pretrain_step": times(pretrain, a.repeats, warmup=3),
         "daml_first_order_step": times(step(daml, False), a.repeats, warmup=3),
         "daml_second_order_step": times(step(daml, True), a.repeats, warmup=3),
     }

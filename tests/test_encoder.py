@@ -266,3 +266,26 @@ def test_the_look_and_descriptor_alone_train_the_encoder_without_the_body(encode
         EncoderOptions(look_weight=1.0)
     with pytest.raises(UserError, match="DAML"):
         EncoderOptions(learner="daml", perception_weight=0.0)
+
+
+def test_init_starts_the_encoder_from_an_earlier_run_and_refuses_one_that_does_not_fit(encoder_run, tiny):
+    from ohil.train.encoder import EncoderOptions, EncoderTrainable
+
+    _, root = encoder_run
+    earlier, _ = load_learner(root / "encoder")
+    cfg = BCConfig(steps=2, batch_size=4, shift=0)
+    task = EncoderTrainable(
+        PrimitiveDataset(tiny), cfg, 0, EncoderOptions(body=str(root / "body"), frames=2, init=str(root / "encoder"))
+    )
+    for k, v in earlier.encoder.state_dict().items():
+        torch.testing.assert_close(task.model.encoder.state_dict()[k], v, rtol=0, atol=0)
+    assert task.config()["init_source"]["path"].endswith("best.pt") or task.config()["init_source"]["step"] >= 0
+    with pytest.raises(UserError, match="--colour-maps"):
+        EncoderTrainable(
+            PrimitiveDataset(tiny), cfg, 0,
+            EncoderOptions(body=str(root / "body"), frames=2, colour_maps=2, init=str(root / "encoder")),
+        )  # fmt: skip
+    with pytest.raises(UserError, match="--init"):
+        EncoderTrainable(
+            PrimitiveDataset(tiny), cfg, 0, EncoderOptions(body=str(root / "body"), init=str(root / "body"))
+        )

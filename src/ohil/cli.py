@@ -597,6 +597,13 @@ def train_encoder(
             "descriptor and the look alone, with no pass through the body: fast pre-training).",
         ),
     ] = 1.0,
+    init: Annotated[
+        Optional[Path],
+        typer.Option(
+            help="An `ohil train encoder` run or checkpoint of the same learner and sizes to start from (e.g. one "
+            "pre-trained with --perception-weight 0)."
+        ),
+    ] = None,
     look_weight: Annotated[
         float,
         typer.Option(
@@ -628,6 +635,7 @@ def train_encoder(
             str(body), embodiment, frames, descriptor_weight, demo_frames,
             None if validation_data is None else str(validation_data), pool, learner, inner_steps, first_order,
             colour_maps=colour_maps, look_weight=look_weight, perception_weight=perception_weight,
+            init=None if init is None else str(init),
         )  # fmt: skip
     _train(
         lambda: train_encoder_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -70,6 +70,9 @@ class EncoderOptions:
     """Weight of the body's perception loss on the other demo's frames (the meta-objective;
     0: the encoder learns from the descriptor and its look alone, with no pass through the
     body, several times faster: a pre-training stage)."""
+    init: str | None = None
+    """An ``ohil train encoder`` run or checkpoint of the same learner and sizes to start from
+    (a pre-training stage); the body still comes from ``body``."""
     look_weight: float = 0.0
     """encoder: weight of the cross-entropy that teaches the first frame's first two colour
     maps to look at the target and the receptacle (:func:`~ohil.models.demo_encoder.look_loss`;
@@ -247,12 +250,34 @@ class EncoderTrainable:
         else:
             self.model = DemoEncoderPolicy(EncoderLearnerConfig(body.config, encoder))
         self.kind = self.model.kind
+        self.init_source = None
+        if options.init is not None:
+            self.init_source = self._load_init(options.init)
         self.model.body.load_state_dict(body.state_dict())
         self.model.body.requires_grad_(False)
         self.model.mean_context.copy_(descriptors)
         self.val_batch = self.val_pairs.pairs(
             np.random.default_rng([seed, 1]), VAL_PAIRS, options.embodiment, options.frames
         )
+
+    def _load_init(self, path: str) -> dict:
+        """Start every weight from an earlier run of this learner (``--init``)."""
+        from ohil.checkpoints import CheckpointError, load_weights
+        from ohil.learners import load_learner
+
+        try:
+            learner, ckpt = load_learner(path)
+        except Exception as err:  # CheckpointError or a missing file: say which option
+            raise UserError(f"--init {path}: {err}") from err
+        if learner.kind != self.model.kind:
+            raise UserError(f"--init {path}: a {learner.kind!r} run; this trains a {self.model.kind!r}")
+        try:
+            load_weights(self.model, ckpt)
+        except CheckpointError as err:
+            raise UserError(
+                f"--init {path}: {err}; start with the same --colour-maps, --pool and --demo-frames"
+            ) from err
+        return {"path": str(ckpt["path"]), "step": ckpt["step"]}
 
     def config(self) -> dict:
         return {
@@ -261,6 +286,7 @@ class EncoderTrainable:
             "bc": to_dict(self.cfg),
             "options": to_dict(self.options),
             "body_source": self.body_source,
+            "init_source": self.init_source,
             "model": to_dict(self.model.config),
             "validation_split": self.validation_split,
             "seed": self.seed,
