@@ -23,6 +23,8 @@ TABLES = {
     "perception_pilots.md": "The perception's pilots (validation textures)",
     "offset_curve.md": "How precise must perception be? The controller against a constant offset",
     "control_step.md": "The control step",
+    "descriptor_tolerance.md": "How precise must a one-shot context be? The body against noise on the descriptor",
+    "one_shot_pilots.md": "The one-shot learners' pilots (validation textures)",
 }
 
 

@@ -6,7 +6,7 @@
 #
 #   bash scripts/one_shot_default.sh                      # every stage (each skips what is done)
 #   STAGE=pilot bash scripts/one_shot_default.sh          # pilot | train | evaluate | table
-#   LEARNERS="encoder daml lstm" STEPS=3000 bash scripts/one_shot_default.sh
+#   LEARNERS="encoder daml lstm" STEPS=1000 PRE_STEPS=3000 bash scripts/one_shot_default.sh
 #
 # Pilots (8 minutes each) and choices are judged on validation textures (seed 1); the test rows
 # run once per final checkpoint, at SEEDS (default "0 2").
@@ -16,8 +16,9 @@ OHIL=${OHIL:-.venv/bin/ohil}
 PY=${PY:-.venv/bin/python}
 STAGE=${STAGE:-all}
 LEARNERS=${LEARNERS:-encoder}
-STEPS=${STEPS:-3000}
-PILOT_STEPS=${PILOT_STEPS:-600}
+STEPS=${STEPS:-1000}
+PRE_STEPS=${PRE_STEPS:-3000}
+PILOT_STEPS=${PILOT_STEPS:-1000}
 SEEDS=${SEEDS:-0 2}
 DATA=data/default_train_dart.h5
 VAL_DATA=data/validation_dart.h5
@@ -26,16 +27,36 @@ TIMES=${TIMES:-results/one_shot_times.json}
 SCRIPT=scripts/one_shot_default.sh
 # shellcheck source=scripts/timed.sh
 source scripts/timed.sh
+# The encoders (attention, and the LSTM baseline) train in two stages: pre-training on the
+# descriptor and the look alone (--perception-weight 0, fast), then the meta-objective through
+# the frozen body from it (--init). DAML trains in one.
+ENCODER="--learner encoder --colour-maps 4 --look-weight 1"
+declare -A PRE=(
+  [encoder]="$ENCODER --pool attention --perception-weight 0"
+  [lstm]="$ENCODER --pool lstm --perception-weight 0"
+)
 declare -A FLAGS=(
-  [encoder]="--learner encoder --pool attention --colour-maps 4 --look-weight 1 --perception-weight 0"
-  [lstm]="--learner encoder --pool lstm"
+  [encoder]="$ENCODER --pool attention --lr 3e-4"
+  [lstm]="$ENCODER --pool lstm --lr 3e-4"
   [daml]="--learner daml --descriptor-weight 0"
 )
 finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }
-train() {  # train NAME RUN STEPS
-  # shellcheck disable=SC2086
-  finished "$2" || $OHIL train encoder --data $DATA --body $BODY --validation-data $VAL_DATA --preset default \
-    --steps "$3" --lr-schedule cosine --out "$2" ${FLAGS[$1]} $([[ -f $2/last.pt ]] && echo --resume)
+run_train() {  # run_train RUN STEPS FLAGS...
+  local run=$1 steps=$2
+  shift 2
+  finished "$run" || $OHIL train encoder --data $DATA --body $BODY --validation-data $VAL_DATA --preset default \
+    --steps "$steps" --lr-schedule cosine --out "$run" "$@" $([[ -f $run/last.pt ]] && echo --resume)
+}
+train() {  # train NAME RUN STEPS: its pre-training stage (RUN_pre, PRE_STEPS) first, where it has one
+  if [[ -n ${PRE[$1]:-} ]]; then
+    # shellcheck disable=SC2086
+    run_train "$2_pre" "$PRE_STEPS" ${PRE[$1]}
+    # shellcheck disable=SC2086
+    run_train "$2" "$3" ${FLAGS[$1]} --init "$2_pre"
+  else
+    # shellcheck disable=SC2086
+    run_train "$2" "$3" ${FLAGS[$1]}
+  fi
 }
 evaluate() {  # evaluate POLICY NAME SUITE SPLIT SEED
   $OHIL evaluate primitives --policy "$1" --suite "$3" --split "$4" --seed "$5" --tasks 20 --trials 3 \
