@@ -289,3 +289,23 @@ def test_init_starts_the_encoder_from_an_earlier_run_and_refuses_one_that_does_n
         EncoderTrainable(
             PrimitiveDataset(tiny), cfg, 0, EncoderOptions(body=str(root / "body"), init=str(root / "body"))
         )
+
+
+def test_permuting_colours_moves_the_frames_channels_and_the_descriptors_colours_alike():
+    from ohil.train.encoder import COLOUR_ENTRIES, EncoderOptions, permute_colours
+
+    rng = np.random.default_rng(0)
+    descriptor = rng.random((8, 17)).astype(np.float32)
+    demo = np.zeros((8, 4, 6, 6, 3), np.float32)
+    demo[:] = descriptor[:, None, None, None, 0:3]  # frames of the object's mean colour
+    batch = {"demo": demo, "descriptor": descriptor, "image": np.ones((8, 2, 6, 6, 3))}
+    out = permute_colours(batch, np.random.default_rng(1))
+    np.testing.assert_allclose(out["demo"][:, 0, 0, 0], out["descriptor"][:, 0:3])
+    assert not np.allclose(out["descriptor"][:, 0:3], descriptor[:, 0:3])  # some pair was permuted
+    np.testing.assert_array_equal(out["descriptor"][:, 6:10], descriptor[:, 6:10])  # shape, size: untouched
+    np.testing.assert_array_equal(out["descriptor"][:, 16], descriptor[:, 16])
+    for a, b in COLOUR_ENTRIES:  # each triple is a permutation of its own entries
+        np.testing.assert_allclose(np.sort(out["descriptor"][:, a:b], 1), np.sort(descriptor[:, a:b], 1))
+    assert out["image"] is batch["image"] and batch["demo"] is demo and np.all(batch["descriptor"] == descriptor)
+    with pytest.raises(UserError, match="--perception-weight 0"):
+        EncoderOptions(permute_colours=True)

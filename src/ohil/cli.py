@@ -489,6 +489,13 @@ def train_conditioned(
         int,
         typer.Option(min=0, help="perception: read each heat map within this many map pixels of its peak (0: all)."),
     ] = 0,
+    permute_colours: Annotated[
+        bool,
+        typer.Option(
+            help="Pre-training only (--perception-weight 0): permute each pair's RGB channels in its demo frames "
+            "and its descriptor alike (6x the training colours)."
+        ),
+    ] = False,
     init: Annotated[
         Optional[Path], typer.Option(help="perception: a run of this command to start both networks from.")
     ] = None,
@@ -597,6 +604,13 @@ def train_encoder(
             "descriptor and the look alone, with no pass through the body: fast pre-training).",
         ),
     ] = 1.0,
+    permute_colours: Annotated[
+        bool,
+        typer.Option(
+            help="Pre-training only (--perception-weight 0): permute each pair's RGB channels in its demo frames "
+            "and its descriptor alike (6x the training colours)."
+        ),
+    ] = False,
     init: Annotated[
         Optional[Path],
         typer.Option(
@@ -635,7 +649,7 @@ def train_encoder(
             str(body), embodiment, frames, descriptor_weight, demo_frames,
             None if validation_data is None else str(validation_data), pool, learner, inner_steps, first_order,
             colour_maps=colour_maps, look_weight=look_weight, perception_weight=perception_weight,
-            init=None if init is None else str(init),
+            init=None if init is None else str(init), permute_colours=permute_colours,
         )  # fmt: skip
     _train(
         lambda: train_encoder_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -70,6 +70,9 @@ class EncoderOptions:
     """Weight of the body's perception loss on the other demo's frames (the meta-objective;
     0: the encoder learns from the descriptor and its look alone, with no pass through the
     body, several times faster: a pre-training stage)."""
+    permute_colours: bool = False
+    """Pre-training only (``perception_weight`` 0): permute each pair's RGB channels in its
+    demo frames and its descriptor alike (:func:`permute_colours`)."""
     init: str | None = None
     """An ``ohil train encoder`` run or checkpoint of the same learner and sizes to start from
     (a pre-training stage); the body still comes from ``body``."""
@@ -91,10 +94,34 @@ class EncoderOptions:
             raise UserError("--perception-weight must be >= 0, and above 0 for DAML (its inner step needs the body)")
         if self.perception_weight == 0 and self.descriptor_weight == 0 and self.look_weight == 0:
             raise UserError("--perception-weight, --descriptor-weight and --look-weight are all 0: nothing to learn")
+        if self.permute_colours and self.perception_weight > 0:
+            raise UserError(
+                "--permute-colours changes the demo's colours but not the scored frames'; use it with "
+                "--perception-weight 0 (pre-training) only"
+            )
         if self.colour_maps and self.learner == "daml":
             raise UserError("--colour-maps belongs to the encoder learner; DAML has no encoder")
         if self.frames < 1 or self.demo_frames < 2 or self.descriptor_weight < 0:
             raise UserError("--frames must be >= 1, --demo-frames >= 2 and --descriptor-weight >= 0")
+
+
+COLOUR_ENTRIES = ((0, 3), (3, 6), (10, 13), (13, 16))
+"""The descriptor's RGB triples: the object's colour mean and std, the receptacle's."""
+
+
+def permute_colours(batch: dict, rng: np.random.Generator) -> dict:
+    """Each pair's demo frames with their RGB channels in a random order, and its descriptor's
+    colour entries in the same order: a texture of permuted colours, rendered under white
+    light, is what the frames would show (6x the colours of the training textures). The
+    scored frames are left alone, so only a run that does not score them through the body
+    (``perception_weight`` 0) may use it."""
+    demo, descriptor = batch["demo"].copy(), batch["descriptor"].copy()
+    for i in range(len(demo)):
+        order = rng.permutation(3)
+        demo[i] = demo[i][..., order]
+        for a, b in COLOUR_ENTRIES:
+            descriptor[i, a:b] = descriptor[i, a:b][order]
+    return {**batch, "demo": demo, "descriptor": descriptor}
 
 
 def start_positions(attrs, descriptor: np.ndarray) -> np.ndarray:
@@ -294,7 +321,8 @@ class EncoderTrainable:
 
     def sample_batch(self, step: int) -> dict:
         rng = np.random.default_rng([self.seed, step])
-        return self.train_pairs.pairs(rng, self.cfg.batch_size, self.options.embodiment, self.options.frames)
+        batch = self.train_pairs.pairs(rng, self.cfg.batch_size, self.options.embodiment, self.options.frames)
+        return permute_colours(batch, rng) if self.options.permute_colours else batch
 
     def _forward(self, model, batch: dict, create_graph: bool):
         b, f = batch["image"].shape[:2]
