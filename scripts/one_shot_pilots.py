@@ -30,6 +30,8 @@ def _changed(options: dict, bc: dict) -> str:
     if options.get("look_weight"):
         out.append(f"look weight {options['look_weight']:g}")
     out.append(f"perception weight {options.get('perception_weight', 1.0):g}")
+    if options.get("permute_colours"):
+        out.append("RGB permuted")
     out.append(f"descriptor weight {options.get('descriptor_weight', 1.0):g}")
     out.append(f"lr {bc['lr']:g} {bc.get('lr_schedule', 'constant')}")
     if options.get("init"):
