@@ -489,13 +489,6 @@ def train_conditioned(
         int,
         typer.Option(min=0, help="perception: read each heat map within this many map pixels of its peak (0: all)."),
     ] = 0,
-    permute_colours: Annotated[
-        bool,
-        typer.Option(
-            help="Pre-training only (--perception-weight 0): permute each pair's RGB channels in its demo frames "
-            "and its descriptor alike (6x the training colours)."
-        ),
-    ] = False,
     init: Annotated[
         Optional[Path], typer.Option(help="perception: a run of this command to start both networks from.")
     ] = None,
