@@ -168,10 +168,8 @@ def look_loss(logits: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor, image_
     (B, P) which count (a push has no target object). The label is a Gaussian of ``sigma``
     map pixels: at image resolution, 1.5 keeps most of its mass inside a 5-pixel object, so
     the map that fits it reads the object's colour, not the table's around it."""
-    from ohil.models.perception import heatmap_targets
+    from ohil.models.perception import heatmap_cross_entropy, heatmap_targets
 
-    p = uv.shape[1]
-    first = logits[:, 0, :p]  # (B, P, h, w)
-    targets = heatmap_targets(uv, image_size, first.shape[-2:], sigma)
-    ce = -(targets * F.log_softmax(first.flatten(2), -1).reshape_as(targets)).flatten(2).sum(-1)
+    first = logits[:, 0, : uv.shape[1]]  # (B, P, h, w)
+    ce = heatmap_cross_entropy(first, heatmap_targets(uv, image_size, first.shape[-2:], sigma))
     return (ce * mask).sum() / mask.sum().clamp_min(1.0)

@@ -152,6 +152,12 @@ def heatmap_targets(uv: torch.Tensor, size: tuple[int, int], map_size: tuple[int
     return g / g.flatten(2).sum(-1).clamp_min(1e-12)[..., None, None]
 
 
+def heatmap_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """(N, C, h, w) logits and target distributions -> (N, C) cross-entropy of each map's
+    spatial softmax against its target."""
+    return -(targets * F.log_softmax(logits.flatten(2), -1).reshape_as(targets)).flatten(2).sum(-1)
+
+
 def crop(images: torch.Tensor, centres: torch.Tensor, half: float, side: int) -> torch.Tensor:
     """(N, C, H, W) images, (N, K, 2) centres in pixels -> (N * K, C, side, side) bilinear
     crops ``2 half`` image pixels square around each centre (zeros outside the image)."""
@@ -333,7 +339,7 @@ class Perception(nn.Module):
         mask = torch.stack([~push, torch.ones_like(push), push], 1).float()  # (N, 3)
         true_uv = self.project(self.label_points(privileged, context))
         targets = heatmap_targets(true_uv, c.image_size, c.map_size, c.sigma)
-        ce = -(targets * F.log_softmax(out["logits"].flatten(2), -1).reshape_as(targets)).flatten(2).sum(-1)
+        ce = heatmap_cross_entropy(out["logits"], targets)
         ce = (ce * mask).sum() / mask.sum()
         parts = {}
         if c.refine:
@@ -343,8 +349,8 @@ class Perception(nn.Module):
             inside = ((local > 0) & (local < 2 * c.refine)).all(-1).float() * mask[:, :k]
             side = c.crop_size
             crop_targets = heatmap_targets(local, (2 * c.refine,) * 2, (side, side), c.sigma)
-            crop_ce = -(crop_targets * F.log_softmax(out["crop_logits"].flatten(2), -1).reshape_as(crop_targets))
-            crop_ce = (crop_ce.flatten(2).sum(-1) * inside).sum() / inside.sum().clamp_min(1.0)
+            crop_ce = heatmap_cross_entropy(out["crop_logits"], crop_targets)
+            crop_ce = (crop_ce * inside).sum() / inside.sum().clamp_min(1.0)
             ce = ce + crop_ce
             parts["crop_ce"] = float(crop_ce.detach())
             parts["crop_inside"] = float(inside.sum() / mask[:, :k].sum().clamp_min(1.0))
