@@ -67,8 +67,9 @@ def main() -> None:
             privileged = torch.as_tensor(batch["privileged"][chunk].reshape(len(chunk) * f, -1))
             per_frame = context[chunk].repeat_interleave(f, 0)
             with torch.no_grad():
-                loss, _ = perception.loss(images, states, per_frame, privileged)
-                estimates.append(perception(images, states, per_frame)["estimate"])
+                seen = perception(images, states, per_frame)  # one pass for the loss and the estimates
+                loss, _ = perception.loss_of(seen, per_frame, privileged)
+                estimates.append(seen["estimate"])
             losses.append(float(loss) * len(chunk))
             truths.append(privileged)
             pre.append(torch.as_tensor(batch["pre_grasp"][chunk].reshape(-1)))

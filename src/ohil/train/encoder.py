@@ -162,6 +162,7 @@ class PairStore:
                 if s not in spans:
                     continue
                 by_embodiment = {"robot": [], "demonstrator": []}
+                descriptor = frames.arrays["descriptor"][spans[s][0][0]]
                 for start, t in spans[s]:  # a robot demo's frames, from those already in memory
                     idx = start + frame_indices(t, demo_frames)
                     by_embodiment["robot"].append(len(encoded["image"]))
@@ -176,8 +177,6 @@ class PairStore:
                     encoded["state"].append(np.zeros((demo_frames, dataset.state_dim), np.float32))
                     encoded["action"].append(np.zeros((demo_frames, dataset.action_dim), np.float32))
                     encoded["robot"].append(False)
-                descriptor = frames.arrays["descriptor"][spans[s][0][0]]
-                for name in demos["demonstrator"]:
                     encoded["start"].append(start_positions(dataset.file["data"][name].attrs, descriptor))
                 self.subtasks.append((descriptor, spans[s], by_embodiment))
         if not self.subtasks:
@@ -324,25 +323,33 @@ class EncoderTrainable:
         batch = self.train_pairs.pairs(rng, self.cfg.batch_size, self.options.embodiment, self.options.frames)
         return permute_colours(batch, rng) if self.options.permute_colours else batch
 
-    def _forward(self, model, batch: dict, create_graph: bool):
-        b, f = batch["image"].shape[:2]
+    def _context(self, model, batch: dict, create_graph: bool):
+        """The encoded (B, D) contexts of the pairs' demos, and the colour maps' logits where
+        the look is trained (else None)."""
+        b = len(batch["demo"])
         demo = images_to_tensor(batch["demo"].reshape(-1, *batch["demo"].shape[2:]))
         demo = demo.reshape(b, -1, *demo.shape[1:])
-        maps = None
         if self.options.look_weight > 0:  # the encoder's own pass, for its colour maps
-            context, maps = model.encoder.encode(demo)
-        else:
-            context = model.contexts(
-                demo,
-                torch.as_tensor(batch["demo_state"]),
-                torch.as_tensor(batch["demo_action"]),
-                torch.as_tensor(batch["demo_robot"]),
-                create_graph,
-            )  # (B, D)
+            return model.encoder.encode(demo)
+        context = model.contexts(
+            demo,
+            torch.as_tensor(batch["demo_state"]),
+            torch.as_tensor(batch["demo_action"]),
+            torch.as_tensor(batch["demo_robot"]),
+            create_graph,
+        )
+        return context, None
+
+    @staticmethod
+    def _scored(batch: dict):
+        """The scored frames, flattened: images, states and privileged positions (B F, ...)."""
+        b, f = batch["image"].shape[:2]
         images = images_to_tensor(batch["image"].reshape(b * f, *batch["image"].shape[2:]))
-        states = torch.as_tensor(batch["state"].reshape(b * f, -1))
-        privileged = torch.as_tensor(batch["privileged"].reshape(b * f, -1))
-        return context, images, states, context.repeat_interleave(f, 0), privileged, maps
+        return (
+            images,
+            torch.as_tensor(batch["state"].reshape(b * f, -1)),
+            torch.as_tensor(batch["privileged"].reshape(b * f, -1)),
+        )
 
     def _look(self, model, batch: dict, maps: torch.Tensor) -> torch.Tensor:
         """The look loss: the first frame's maps 0 and 1 on the target and the receptacle."""
@@ -354,8 +361,10 @@ class EncoderTrainable:
 
     def loss(self, model, batch):
         create_graph = not (self.options.learner == "daml" and self.options.first_order)
-        context, images, states, per_frame, privileged, maps = self._forward(model, batch, create_graph)
-        if self.options.perception_weight > 0:
+        context, maps = self._context(model, batch, create_graph)
+        if self.options.perception_weight > 0:  # pre-training never builds the scored frames
+            images, states, privileged = self._scored(batch)
+            per_frame = context.repeat_interleave(batch["image"].shape[1], 0)
             loss, parts = model.body.perception.loss(images, states, per_frame, privileged)
             loss = self.options.perception_weight * loss
         else:
@@ -377,13 +386,15 @@ class EncoderTrainable:
         for chunk in np.array_split(np.arange(n), max(1, n // 32)):
             batch = {k: v[chunk] for k, v in self.val_batch.items()}
             with torch.enable_grad():  # DAML's inner step takes a gradient
-                context, images, states, per_frame, privileged, _ = self._forward(model, batch, False)
+                context = self._context(model, batch, False)[0].detach()
+            images, states, privileged = self._scored(batch)
             with torch.no_grad():
-                context, per_frame = context.detach(), per_frame.detach()
-                loss, _ = model.body.perception.loss(images, states, per_frame, privileged)
+                per_frame = context.repeat_interleave(batch["image"].shape[1], 0)
+                seen = model.body.perception(images, states, per_frame)  # one pass for the loss and the estimates
+                loss, _ = model.body.perception.loss_of(seen, per_frame, privileged)
                 sums["loss"] += float(loss) * len(chunk)
                 sums["descriptor"] += float(((context - torch.as_tensor(batch["descriptor"])) ** 2).mean()) * len(chunk)
-                estimates.append(model.body.perception(images, states, per_frame)["estimate"])
+                estimates.append(seen["estimate"])
             truths.append(privileged)
             pre.append(torch.as_tensor(batch["pre_grasp"].reshape(-1)))
         loss, descriptor_error = sums["loss"] / n, sums["descriptor"] / n
