@@ -224,18 +224,24 @@ class PairStore:
         return {k: np.stack(v) for k, v in out.items()}
 
 
+def _learner_at(flag: str, path: str):
+    """``load_learner(path)``, its failure (a missing file, a checkpoint of no known kind)
+    named by the option that passed it."""
+    from ohil.learners import load_learner
+
+    try:
+        return load_learner(path)
+    except Exception as err:  # CheckpointError or a missing file: say which option
+        raise UserError(f"{flag} {path}: {err}") from err
+
+
 class EncoderTrainable:
     """Either one-shot learner on a frozen body: the demo encoder or DAML's inner step."""
 
     def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, options: EncoderOptions):
-        from ohil.learners import load_learner
-
         dataset.require_robot()
         self.dataset, self.cfg, self.seed, self.options = dataset, cfg, seed, options
-        try:
-            body, ckpt = load_learner(options.body)
-        except Exception as err:  # CheckpointError or a missing file: say which option
-            raise UserError(f"--body {options.body}: {err}") from err
+        body, ckpt = _learner_at("--body", options.body)
         if body.kind != "perception":
             raise UserError(
                 f"--body {options.body}: a {body.kind!r} checkpoint; pass an `ohil train conditioned` (perception) one"
@@ -289,12 +295,8 @@ class EncoderTrainable:
     def _load_init(self, path: str) -> dict:
         """Start every weight from an earlier run of this learner (``--init``)."""
         from ohil.checkpoints import CheckpointError, load_weights
-        from ohil.learners import load_learner
 
-        try:
-            learner, ckpt = load_learner(path)
-        except Exception as err:  # CheckpointError or a missing file: say which option
-            raise UserError(f"--init {path}: {err}") from err
+        learner, ckpt = _learner_at("--init", path)
         if learner.kind != self.model.kind:
             raise UserError(f"--init {path}: a {learner.kind!r} run; this trains a {self.model.kind!r}")
         try:
