@@ -279,3 +279,67 @@ def test_every_bc_command_runs_the_schedule_it_is_given(tiny, tmp_path):
 
     train_bc_run("oracle", tiny, tmp_path / "run", "tiny", {"lr_schedule": "cosine", "steps": 2})
     assert json.loads((tmp_path / "run" / "config.json").read_text())["loop"]["lr_schedule"] == "cosine"
+
+
+def test_a_held_point_keeps_the_episodes_first_estimate_and_only_its_own_columns():
+    from ohil.learners.perception import hold_estimate
+
+    push = torch.tensor([[0.0, 0.0, 0.0, 0.5, 0.1, 0.36, 0.1, 1.0]])
+    memory: dict = {}
+    assert torch.equal(hold_estimate(push, memory, ("goal",)), push)
+    later = push + torch.tensor([[0.0, 0.0, 0.0, -0.05, 0.02, 0.3, -0.2, 0.0]])
+    held = hold_estimate(later, memory, ("goal",))
+    assert torch.equal(held[:, 5:7], push[:, 5:7])  # the goal: from the first frame
+    assert torch.equal(held[:, 3:5], later[:, 3:5])  # the pushed receptacle moves: read every frame
+    assert torch.equal(hold_estimate(later, {}, ()), later)
+    pick = torch.tensor([[0.6, 0.0, 0.02, 0.5, 0.1, 0.5, 0.1, 0.0]])
+    memory = {}
+    hold_estimate(pick, memory, ("goal", "receptacle"))
+    moved = pick + 0.1 * torch.ones(1, 8) * torch.tensor([[1, 1, 1, 1, 1, 1, 1, 0.0]])
+    held = hold_estimate(moved, memory, ("goal", "receptacle"))
+    assert torch.equal(held[:, 3:7], pick[:, 3:7]) and torch.equal(held[:, :3], moved[:, :3])
+    assert torch.equal(hold_estimate(moved, {"first": pick}, ("goal",)), moved)  # a pick's goal is its receptacle
+
+
+def test_holding_is_per_episode_and_set_by_the_evaluation(tiny, tmp_path):
+    """Each rollout gets a fresh memory (`begin_episode`), so a held goal never leaks from one
+    trial to the next; `--hold` reaches the learner and the result records it; an unknown
+    name is refused with the names it takes."""
+    from ohil.errors import UserError
+    from ohil.evaluate import primitives as P
+    from ohil.learners import begin_episode
+    from ohil.learners.perception import MEMORY
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0, PerceptionOptions())
+    train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.hold == ()
+    with pytest.raises(UserError, match="receptacle"):
+        learner.hold = ("target",)
+    from ohil import sim
+
+    params = learner.adapt_to(None, task_descriptor(sim.ENVS["push"](np.random.default_rng(0), "validation")))
+    learner.hold = ("goal",)
+    a, b = begin_episode(learner, params), begin_episode(learner, params)
+    assert a[MEMORY] is not b[MEMORY] and MEMORY not in params
+    images, states = torch.rand(3, 3, 32, 32), torch.rand(3, 4)
+    first = learner.explain(a, images[:1], states[:1])["estimate"]
+    later = learner.explain(a, images[2:], states[2:])["estimate"]
+    assert torch.equal(later[:, 5:7], first[:, 5:7])
+    fresh = learner.explain(b, images[2:], states[2:])["estimate"]
+    assert torch.equal(fresh, learner.explain(params, images[2:], states[2:])["estimate"])
+    result = P.evaluate_primitives(tmp_path / "run", "push", 1, 1, videos=0, split="validation", hold=["goal"])
+    assert result["hold"] == ["goal"]
+    with pytest.raises(UserError, match="holds nothing"):
+        P._worker_init(_oracle_run(tiny, tmp_path), "push", "validation", 1, envs=False, hold=["goal"])
+
+
+def _oracle_run(tiny, tmp_path):
+    from ohil.train.bc import OracleTrainable
+    from ohil.train.loop import LoopConfig, train
+
+    train(OracleTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0),
+          LoopConfig(steps=2, eval_every=2), tmp_path / "oracle")  # fmt: skip
+    return tmp_path / "oracle"

@@ -511,6 +511,20 @@ def train_conditioned(
             help="perception: heat maps with a second look, in order object, receptacle, goal (2: not the goal).",
         ),
     ] = 3,
+    goal_frames: Annotated[
+        str,
+        typer.Option(
+            help="perception: push frames that train the goal: all, or still (before the receptacle moves: what a "
+            "body that holds the goal reads)."
+        ),
+    ] = "all",
+    hold: Annotated[
+        str,
+        typer.Option(
+            help="perception: estimates the body holds for the episode from its first frame, comma-separated: goal "
+            "(a push's), receptacle (a pick's), or none."
+        ),
+    ] = "none",
     conv_strides: Annotated[
         Optional[str], typer.Option(help="end-to-end: conv strides, one per layer, e.g. 2,2,1,1 (default: 2,2,1,1).")
     ] = None,
@@ -540,7 +554,8 @@ def train_conditioned(
             options = PerceptionOptions(
                 None if controller is None else str(controller), controller_mode, controller_start,
                 None if validation_data is None else str(validation_data), heatmap_weight, filters, window,
-                None if init is None else str(init), colour_augment, refine, refine_points,
+                None if init is None else str(init), colour_augment, refine, refine_points, goal_frames,
+                tuple(h for h in hold.split(",") if h and h != "none"),
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),
@@ -749,6 +764,13 @@ def evaluate_primitives_cmd(
     seed: Annotated[int, typer.Option(min=0, help="Seed of the evaluation subtasks.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads (with --workers 1).")] = 2,
     workers: Annotated[int, typer.Option(min=1, help="Processes the subtasks are spread over (one thread each).")] = 1,
+    hold: Annotated[
+        Optional[str],
+        typer.Option(
+            help="A perception body's estimates held for the episode from its first frame, comma-separated: "
+            "goal (a push's), receptacle (a pick's), or none; default: the checkpoint's own."
+        ),
+    ] = None,
 ) -> None:
     """One-shot primitive success: adapted from a demonstrator video, a robot demo, or not at all."""
 
@@ -764,7 +786,16 @@ def evaluate_primitives_cmd(
     origin = provenance(seed, preset)
     with _user_errors():
         result = evaluate_primitives(
-            policy, suite, tasks, trials, seed=seed, videos=video_tasks, video_dir=videos, split=split, workers=workers
+            policy,
+            suite,
+            tasks,
+            trials,
+            seed=seed,
+            videos=video_tasks,
+            video_dir=videos,
+            split=split,
+            workers=workers,
+            hold=None if hold is None else [h for h in hold.split(",") if h and h != "none"],
         )
     save_json(out, {**origin, **result})
     for row in result["rows"].values():

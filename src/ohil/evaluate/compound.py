@@ -29,6 +29,7 @@ from ohil.compose import BudgetRule, compose, sliding_window
 from ohil.data import store
 from ohil.errors import UserError
 from ohil.evaluate.rollout import StageWatch, demo_from_arrays, matching_env_options, policy_action, wilson
+from ohil.learners import begin_episode
 from ohil.progress import tqdm
 from ohil.seeds import derive_seed
 
@@ -155,7 +156,7 @@ class _Context:
                 if learner.needs_actions:
                     arrays += [demo["state"][start:end], demo["action"][start:end]]
                 self.adapted[key] = learner.adapt_to(demo_from_arrays(*arrays))
-            params = self.adapted[key]
+            params = begin_episode(learner, self.adapted[key])  # a fresh memory for this policy's run
             return lambda obs: policy_action(learner, params, obs)
 
         return adapt

@@ -12,7 +12,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ohil.errors import UserError
 from ohil.evaluate.rollout import StageWatch, action_names, demo_tensors, open_loop_error, policy_action, wilson
+from ohil.learners import begin_episode
 from ohil.progress import tqdm
 from ohil.seeds import derive_seed
 
@@ -70,13 +72,18 @@ def one_shot_demo(env, seed: int, spec):
 _WORKER: dict = {}
 
 
-def _worker_init(policy_run, suite: str, split: str, threads: int, envs: bool = True) -> None:
-    """Load the learner and (with ``envs``) make the envs, once per process."""
+def _worker_init(policy_run, suite: str, split: str, threads: int, envs: bool = True, hold=None) -> None:
+    """Load the learner and (with ``envs``) make the envs, once per process; ``hold``
+    (a list of names, or None for the checkpoint's own) sets what a body holds per episode."""
     from ohil import sim
     from ohil.learners import load_learner
 
     torch.set_num_threads(threads)
     learner, ckpt = load_learner(policy_run)
+    if hold is not None:
+        if not hasattr(learner, "hold"):
+            raise UserError(f"--hold applies to the perception body's learners; {learner.kind!r} holds nothing")
+        learner.hold = hold
     options = env_options(ckpt, split)
     made = {e: sim.make(suite, embodiment=e, **options) for e in ("robot", "demonstrator")} if envs else {}
     _WORKER.update(learner=learner, ckpt=ckpt, options=options, envs=made, suite=suite, split=split)
@@ -136,16 +143,17 @@ def evaluate_task(ctx: dict, i: int, seed: int, trials: int, video_dir, videos: 
                 continue
             open_loop = open_loop_error(learner, params[row], references[k], privileged=privileged[k])
             obs, info = robot_env.reset(seed=derive_seed(task_seed, 2, k), options={"task": spec})
+            episode = begin_episode(learner, params[row])  # a fresh memory for each rollout
             primitive = spec.primitives[0]
             watch, frames, seen = StageWatch(), [obs["image"]], []
             for _ in range(budget):
                 with torch.no_grad():
                     if explains:  # what the perception saw, scored against the truth (never acted on)
-                        out = learner.explain(params[row], *observation_tensors(obs))
+                        out = learner.explain(episode, *observation_tensors(obs))
                         action = out["action"][0].numpy()
                         seen.append(_seen(out, robot_env.privileged_state(), action))
                     else:
-                        action = policy_action(learner, params[row], obs, _privileged(learner, robot_env))
+                        action = policy_action(learner, episode, obs, _privileged(learner, robot_env))
                 obs, _, _, truncated, info = robot_env.step(action)
                 watch.update(robot_env, primitive)
                 frames.append(obs["image"])
@@ -258,9 +266,11 @@ def evaluate_primitives(
     video_dir: Path | None = None,
     split: str = "test",
     workers: int = 1,
+    hold: list[str] | None = None,
 ) -> dict:
     """Every row's success over ``tasks`` held-out subtasks x ``trials`` placements; with
-    ``workers > 1`` the subtasks are spread over processes (one torch thread each)."""
+    ``workers > 1`` the subtasks are spread over processes (one torch thread each). ``hold``
+    overrides what a perception body holds for the episode (None: the checkpoint's own)."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -268,19 +278,19 @@ def evaluate_primitives(
     outs: list[dict] = []
     bar = tqdm(total=tasks, desc=f"evaluate {suite}", unit="task")
     if workers <= 1:
-        _worker_init(policy_run, suite, split, torch.get_num_threads())
+        _worker_init(policy_run, suite, split, torch.get_num_threads(), hold=hold)
         for job in jobs:
             outs.append(_task_job(job))
             bar.update()
     else:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=_worker_init, initargs=(policy_run, suite, split, 1)
+            workers, mp_context=ctx, initializer=_worker_init, initargs=(policy_run, suite, split, 1, True, hold)
         ) as pool:
             for out in pool.map(_task_job, jobs):  # in task order
                 outs.append(out)
                 bar.update()
-        _worker_init(policy_run, suite, split, 1, envs=False)  # the learner, for the summary
+        _worker_init(policy_run, suite, split, 1, envs=False, hold=hold)  # the learner, for the summary
     bar.close()
     learner, ckpt, options = _WORKER["learner"], _WORKER["ckpt"], _WORKER["options"]
     plan = row_plan(learner)
@@ -321,6 +331,7 @@ def evaluate_primitives(
         "checkpoint": learner.checkpoint_path,
         "learner": learner.kind,
         "reads": sorted(learner.reads),
+        **({"hold": list(learner.hold)} if hasattr(learner, "hold") else {}),
         "env_config": options,
         "training_step": ckpt["step"],
         "chance_level_pick_place": "about 1 / number of objects (3-5 here)",

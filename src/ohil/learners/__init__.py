@@ -52,6 +52,17 @@ class Learner(Protocol):
         """Actions (N, A) in [-1, 1] for images (N, 3, H, W) and states (N, S)."""
 
 
+def begin_episode(learner, params: Params | None) -> Params | None:
+    """The parameters for one fresh episode (a rollout, or one primitive of a composition).
+
+    A learner with memory across the frames of an episode defines ``begin(params)``, which
+    returns the parameters with that memory emptied; for the others ``params`` are returned
+    as they are. Call it once per episode, never share its result between episodes.
+    """
+    begin = getattr(learner, "begin", None)
+    return params if begin is None or params is None else begin(params)
+
+
 REGISTRY: dict[str, Callable[[dict], Any]] = {}
 """Checkpoint kind -> builder from the checkpoint's ``config["task"]`` (weights loaded after)."""
 

@@ -27,6 +27,25 @@ from ohil.learners.conditioned import DESCRIPTOR_DIM, told_descriptor
 from ohil.learners.oracle import OracleConfig, OracleStatePolicy
 from ohil.models.perception import Perception, PerceptionConfig
 
+MEMORY = "episode memory"
+"""The key of the per-episode memory in a rollout's parameters (see :meth:`PerceiveActPolicy.begin`)."""
+
+HOLDABLE = {
+    "goal": "a push's goal (the estimate's columns 5:7), which does not move and which the "
+    "pushed receptacle covers or leaves",
+    "receptacle": "a pick's receptacle and goal (columns 3:7), which the carried object and the arm cover",
+}
+"""What the body can hold for the episode: estimated on the episode's first frame, then kept."""
+
+
+def check_hold(hold) -> tuple[str, ...]:
+    """``hold`` as a tuple of :data:`HOLDABLE` names; a one-line error names an unknown one."""
+    hold = tuple(hold)
+    unknown = [h for h in hold if h not in HOLDABLE]
+    if unknown:
+        raise UserError(f"cannot hold {unknown}: the body holds {sorted(HOLDABLE)} (or nothing)")
+    return hold
+
 
 @dataclass
 class PerceiveActConfig:
@@ -34,6 +53,11 @@ class PerceiveActConfig:
 
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     controller: OracleConfig = field(default_factory=OracleConfig)
+    hold: tuple[str, ...] = ()
+    """Estimates held for the episode from its first frame (names of :data:`HOLDABLE`): the
+    points that do not move in a primitive, read while nothing covers them. Only a rollout
+    holds (its parameters come from :func:`ohil.learners.begin_episode`); training and
+    batched calls without an episode memory estimate every frame."""
 
     def __post_init__(self) -> None:
         if isinstance(self.perception, dict):
@@ -42,6 +66,33 @@ class PerceiveActConfig:
             self.controller = OracleConfig(**self.controller)
         if self.perception.context_dim != DESCRIPTOR_DIM:
             raise UserError(f"the conditioned rung's context is the {DESCRIPTOR_DIM}-d descriptor")
+        self.hold = check_hold(self.hold)
+
+
+def hold_estimate(estimate: torch.Tensor, memory: dict, hold: tuple[str, ...]) -> torch.Tensor:
+    """``estimate`` (N, 8) with the held points replaced by the episode's first estimate of them.
+
+    ``memory`` is the episode's (empty at its start): the first call stores its first row's
+    estimate there, and every row of every later call gets the held columns from it. The push
+    flag (column 7) says which points apply: a push's goal, or a pick's receptacle and goal.
+    """
+    if not hold:
+        return estimate
+    if "first" not in memory:
+        memory["first"] = estimate[:1].clone()
+    first = memory["first"]
+    push = bool(first[0, 7] > 0.5)
+    columns = []
+    if "goal" in hold and push:
+        columns.append(slice(5, 7))
+    if "receptacle" in hold and not push:
+        columns.append(slice(3, 7))
+    if not columns:
+        return estimate
+    estimate = estimate.clone()
+    for c in columns:
+        estimate[:, c] = first[:, c]
+    return estimate
 
 
 class PerceiveActPolicy(nn.Module):
@@ -56,6 +107,15 @@ class PerceiveActPolicy(nn.Module):
         self.controller = OracleStatePolicy(config.controller)
 
     @property
+    def hold(self) -> tuple[str, ...]:
+        """What a rollout holds for the episode (settable: ``ohil evaluate primitives --hold``)."""
+        return self.config.hold
+
+    @hold.setter
+    def hold(self, value) -> None:
+        self.config.hold = check_hold(value)
+
+    @property
     def image_size(self) -> tuple[int, int]:
         return self.config.perception.image_size
 
@@ -67,15 +127,25 @@ class PerceiveActPolicy(nn.Module):
         """No task told: a zero descriptor (shows how much the perception relies on it)."""
         return {"context": torch.zeros(DESCRIPTOR_DIM)}
 
+    def begin(self, params: Params) -> Params:
+        """``params`` for a fresh episode: with an empty memory for what it holds."""
+        return {**params, MEMORY: {}}
+
     @torch.no_grad()
     def explain(self, params: Params, image, state) -> dict[str, torch.Tensor]:
-        """The actions and what led to them: ``estimate`` (N, 8), heat-map ``logits`` and ``uv``."""
+        """The actions and what led to them: ``estimate`` (N, 8), heat-map ``logits`` and ``uv``.
+
+        With an episode memory (``params`` from :meth:`begin`) the :attr:`hold` points come
+        from the episode's first frame; ``estimate`` is then what the controller acted on.
+        """
         context = params["context"]
         perception = {k[len("perception.") :]: v for k, v in params.items() if k.startswith("perception.")}
         if perception:
             out = functional_call(self.perception, perception, (image, state, context))
         else:
             out = self.perception(image, state, context)
+        if MEMORY in params:
+            out["estimate"] = hold_estimate(out["estimate"], params[MEMORY], self.hold)
         out["action"] = self.controller(state, out["estimate"]).clamp(-1.0, 1.0)
         return out
 
@@ -115,6 +185,17 @@ class OneShotOnBody(nn.Module):
         from ohil.models.demo_encoder import frame_indices
 
         return torch.as_tensor(frame_indices(length, self.frames_read))
+
+    @property
+    def hold(self) -> tuple[str, ...]:
+        return self.body.hold
+
+    @hold.setter
+    def hold(self, value) -> None:
+        self.body.hold = value
+
+    def begin(self, params: Params) -> Params:
+        return self.body.begin(params)
 
     @torch.no_grad()
     def explain(self, params: Params, image, state) -> dict[str, torch.Tensor]:

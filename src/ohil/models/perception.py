@@ -329,14 +329,22 @@ class Perception(nn.Module):
         return self.loss_of(self(images, states, context, jitter), context, privileged, heatmap_weight)
 
     def loss_of(
-        self, out: dict[str, torch.Tensor], context, privileged, heatmap_weight: float = 1.0
+        self,
+        out: dict[str, torch.Tensor],
+        context,
+        privileged,
+        heatmap_weight: float = 1.0,
+        goal_mask: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """:meth:`loss` of a forward pass's output ``out`` (so that a caller can reuse it)."""
+        """:meth:`loss` of a forward pass's output ``out`` (so that a caller can reuse it).
+        ``goal_mask`` (N,) bool: the frames whose goal is trained (its heat map and its
+        position); None: every frame's."""
         c = self.config
         if context.dim() == 1:
             context = context.expand(len(privileged), -1)
         push = privileged[:, 7] > 0.5
-        mask = torch.stack([~push, torch.ones_like(push), push], 1).float()  # (N, 3)
+        goal = push if goal_mask is None else push & goal_mask
+        mask = torch.stack([~push, torch.ones_like(push), goal], 1).float()  # (N, 3)
         true_uv = self.project(self.label_points(privileged, context))
         targets = heatmap_targets(true_uv, c.image_size, c.map_size, c.sigma)
         ce = heatmap_cross_entropy(out["logits"], targets)
@@ -354,7 +362,8 @@ class Perception(nn.Module):
             ce = ce + crop_ce
             parts["crop_ce"] = float(crop_ce.detach())
             parts["crop_inside"] = float(inside.sum() / mask[:, :k].sum().clamp_min(1.0))
-        coord_mask = torch.cat([mask[:, :1].expand(-1, 3), torch.ones(len(mask), 4)], 1)
+        goal_coords = torch.ones(len(mask), 1) if goal_mask is None else goal_mask.float()[:, None]
+        coord_mask = torch.cat([mask[:, :1].expand(-1, 3), torch.ones(len(mask), 2), goal_coords.expand(-1, 2)], 1)
         err = ((out["estimate"][:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM) ** 2
         mse = (err * coord_mask).sum() / coord_mask.sum()
         return heatmap_weight * ce + mse, {

@@ -33,10 +33,17 @@ from ohil.progress import tqdm
 VAL_FRAMES = 2048
 
 
+STILL_M = 0.01
+"""How far (m) a receptacle may be from where it stood in a demo's first frame and still count
+as not yet moved (a push's goal is then where the first frame shows it)."""
+
+
 class Frames:
     """Every frame of some splits' robot demos, in memory: state, action, privileged state,
     the demo's subtask and task descriptor, whether the frame comes before the demo's first
-    grasp (its first gripper close), the demo's index and (if asked) the image."""
+    grasp (its first gripper close), whether the receptacle still stands where it stood in
+    the demo's first frame (within :data:`STILL_M`; always on a pick), the demo's index and
+    (if asked) the image."""
 
     def __init__(
         self, dataset: PrimitiveDataset, splits: str | tuple[str, ...], images: bool, no_privileged: str | None = None
@@ -46,7 +53,7 @@ class Frames:
         names = [n for s in splits for n in dataset.demo_names(s, "robot")]
         if not names:
             raise DataError(f"{dataset.path}: no robot demonstrations in the {'/'.join(splits)} split")
-        keys = ("state", "action", "privileged", "image", "subtask", "descriptor", "pre_grasp", "demo")
+        keys = ("state", "action", "privileged", "image", "subtask", "descriptor", "pre_grasp", "still", "demo")
         parts = {k: [] for k in keys}
         for j, name in enumerate(tqdm(names, desc=f"load {dataset.path.name}", unit="demo", leave=False)):
             g = dataset.file["data"][name]
@@ -62,7 +69,9 @@ class Frames:
             first = int(closes[0]) if len(closes) else t
             parts["state"].append(g["obs"]["state"][()])
             parts["action"].append(actions)
-            parts["privileged"].append(g["obs"]["privileged"][()])
+            privileged = g["obs"]["privileged"][()]
+            parts["privileged"].append(privileged)
+            parts["still"].append(np.linalg.norm(privileged[:, 3:5] - privileged[:1, 3:5], axis=1) < STILL_M)
             parts["subtask"].append(np.full(t, dataset.demos[name].subtask))
             d = task_descriptor(store.task_from_json(g.attrs["task"]))
             parts["descriptor"].append(np.repeat(d[None], t, 0))

@@ -38,6 +38,7 @@ from ohil.train.bc import Frames
 
 VAL_FRAMES = 2048
 CONTROLLER_MODES = ("frozen", "privileged", "estimates")
+GOAL_FRAMES = ("all", "still")
 
 
 @dataclass
@@ -74,14 +75,29 @@ class PerceptionOptions:
     (:class:`~ohil.models.perception.PerceptionConfig`); 0: no second look."""
     refine_points: int = 3
     """How many heat maps get the second look: 3 (all) or 2 (not the goal)."""
+    goal_frames: str = "all"
+    """Which push frames train the goal: ``all``, or ``still``: only those where the pushed
+    receptacle has not moved yet (what a body that holds the goal from the episode's first
+    frame reads; a container's goal, 14 cm beside where it stood, cannot be seen once it moves)."""
+    hold: tuple[str, ...] = ()
+    """What the trained body holds for the episode (:data:`~ohil.learners.perception.HOLDABLE`);
+    recorded in its config, overridable at evaluation."""
 
     def __post_init__(self) -> None:
+        from ohil.learners.perception import check_hold
+
         if self.controller_mode is None:
-            self.controller_mode = "frozen" if self.controller is not None else "privileged"
+            self.controller_mode = "frozen" if self.controller is not None or self.init is not None else "privileged"
         if self.controller_mode not in CONTROLLER_MODES:
             raise UserError(f"unknown controller mode {self.controller_mode!r}; choose from {CONTROLLER_MODES}")
-        if self.controller_mode == "frozen" and self.controller is None:
-            raise UserError("a frozen controller needs --controller (an `ohil train oracle` checkpoint)")
+        if self.controller_mode == "frozen" and self.controller is None and self.init is None:
+            raise UserError(
+                "a frozen controller needs --controller (an `ohil train oracle` checkpoint) or --init (a run whose "
+                "controller it keeps)"
+            )
+        if self.goal_frames not in GOAL_FRAMES:
+            raise UserError(f"unknown --goal-frames {self.goal_frames!r}; choose from {GOAL_FRAMES}")
+        self.hold = check_hold(self.hold)
         if not 0.0 <= self.controller_start <= 1.0:
             raise UserError(f"controller_start must be in [0, 1], got {self.controller_start}")
         if self.heatmap_weight < 0 or self.filters < 1:
@@ -125,14 +141,18 @@ def tensors(batch: dict) -> tuple[torch.Tensor, ...]:
 
 
 def coordinate_errors(
-    estimate: torch.Tensor, privileged: torch.Tensor, pre_grasp: torch.Tensor
+    estimate: torch.Tensor, privileged: torch.Tensor, pre_grasp: torch.Tensor, still: torch.Tensor | None = None
 ) -> dict[str, np.ndarray]:
     """Absolute errors in cm per coordinate: ``object`` (N_pick_pre_grasp, 3) on pick frames
-    before the grasp, ``receptacle`` (N_rest, 2) on the other frames, ``goal`` on push frames."""
+    before the grasp, ``receptacle`` (N_rest, 2) on the other frames, ``goal`` on push frames
+    and (given ``still``) ``goal_still`` on the push frames before the receptacle moves."""
     err = ((estimate[:, :7] - privileged[:, :7]).abs() * 100).numpy()
     push = privileged[:, 7].numpy() > 0.5
     pre = pre_grasp.numpy().astype(bool)
-    return {"object": err[~push & pre, 0:3], "receptacle": err[push | ~pre, 3:5], "goal": err[push, 5:7]}
+    out = {"object": err[~push & pre, 0:3], "receptacle": err[push | ~pre, 3:5], "goal": err[push, 5:7]}
+    if still is not None:
+        out["goal_still"] = err[push & still.numpy().astype(bool), 5:7]
+    return out
 
 
 class PerceptionTrainable:
@@ -184,7 +204,7 @@ class PerceptionTrainable:
             refine=options.refine,
             refine_points=options.refine_points,
         )
-        self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg))
+        self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg, options.hold))
         if oracle is not None:
             self.model.controller.load_state_dict(oracle.state_dict())
         self.init_source = None
@@ -229,7 +249,8 @@ class PerceptionTrainable:
         images, states, desc, privileged, actions = tensors(batch)
         jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
         out = model.perception(images, states, desc, jitter)
-        loss, parts = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight)
+        goal_mask = torch.as_tensor(batch["still"]) if self.options.goal_frames == "still" else None
+        loss, parts = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask)
         if self.options.controller_mode != "frozen":
             bc = model.controller.loss(states, privileged, actions)
             parts["bc_privileged"] = float(bc.detach())
@@ -242,18 +263,22 @@ class PerceptionTrainable:
 
     @torch.no_grad()
     def validate(self, model) -> dict[str, float]:
-        sums, errs = {"val_loss": 0.0, "val_bc_on_estimates": 0.0}, {"object": [], "receptacle": [], "goal": []}
+        sums = {"val_loss": 0.0, "val_bc_on_estimates": 0.0}
+        errs = {"object": [], "receptacle": [], "goal": [], "goal_still": []}
         for chunk in np.array_split(self.val_idx, max(1, len(self.val_idx) // 256)):
             batch = self.val_frames.take(chunk)
             images, states, desc, privileged, actions = tensors(batch)
-            loss, _ = model.perception.loss(images, states, desc, privileged, self.options.heatmap_weight)
-            est = model.perception(images, states, desc)["estimate"]
+            out = model.perception(images, states, desc)
+            goal_mask = torch.as_tensor(batch["still"]) if self.options.goal_frames == "still" else None
+            loss, _ = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask)
+            est = out["estimate"]
             sums["val_loss"] += float(loss) * len(chunk)
             sums["val_bc_on_estimates"] += float(model.controller.loss(states, est, actions)) * len(chunk)
-            for k, v in coordinate_errors(est, privileged, torch.as_tensor(batch["pre_grasp"])).items():
+            pre, still = torch.as_tensor(batch["pre_grasp"]), torch.as_tensor(batch["still"])
+            for k, v in coordinate_errors(est, privileged, pre, still).items():
                 errs[k].append(v)
         out = {k: v / len(self.val_idx) for k, v in sums.items()}
-        for what, names in (("object", "xyz"), ("receptacle", "xy"), ("goal", "xy")):
+        for what, names in (("object", "xyz"), ("receptacle", "xy"), ("goal", "xy"), ("goal_still", "xy")):
             e = np.concatenate(errs[what])
             for d, name in enumerate(names):
                 out[f"val_{what}_{name}_median_cm"] = float(np.median(e[:, d])) if len(e) else float("nan")
