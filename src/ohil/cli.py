@@ -518,6 +518,10 @@ def train_conditioned(
             "body that holds the goal reads)."
         ),
     ] = "all",
+    push_share: Annotated[
+        float,
+        typer.Option(min=0.0, max=0.99, help="perception: share of each batch drawn from push frames (0: uniform)."),
+    ] = 0.0,
     hold: Annotated[
         str,
         typer.Option(
@@ -555,7 +559,7 @@ def train_conditioned(
                 None if controller is None else str(controller), controller_mode, controller_start,
                 None if validation_data is None else str(validation_data), heatmap_weight, filters, window,
                 None if init is None else str(init), colour_augment, refine, refine_points, goal_frames,
-                tuple(h for h in hold.split(",") if h and h != "none"),
+                push_share, tuple(h for h in hold.split(",") if h and h != "none"),
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

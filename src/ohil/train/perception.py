@@ -79,6 +79,9 @@ class PerceptionOptions:
     """Which push frames train the goal: ``all``, or ``still``: only those where the pushed
     receptacle has not moved yet (what a body that holds the goal from the episode's first
     frame reads; a container's goal, 14 cm beside where it stood, cannot be seen once it moves)."""
+    push_share: float = 0.0
+    """Share of each batch drawn from push frames (the rest from picks); 0: frames drawn
+    uniformly (the default data holds about 7 pick frames to each push frame)."""
     hold: tuple[str, ...] = ()
     """What the trained body holds for the episode (:data:`~ohil.learners.perception.HOLDABLE`);
     recorded in its config, overridable at evaluation."""
@@ -95,6 +98,8 @@ class PerceptionOptions:
                 "a frozen controller needs --controller (an `ohil train oracle` checkpoint) or --init (a run whose "
                 "controller it keeps)"
             )
+        if not 0.0 <= self.push_share < 1.0:
+            raise UserError(f"push_share must be in [0, 1), got {self.push_share}")
         if self.goal_frames not in GOAL_FRAMES:
             raise UserError(f"unknown --goal-frames {self.goal_frames!r}; choose from {GOAL_FRAMES}")
         self.hold = check_hold(self.hold)
@@ -185,6 +190,12 @@ class PerceptionTrainable:
         else:
             warnings.warn(f"{dataset.path}: no validation subtasks; validating on training frames", stacklevel=2)
             self.val_frames, self.validation_split = self.train_frames, "train"
+        push = self.train_frames.arrays["privileged"][:, 7] > 0.5
+        self.push_idx, self.pick_idx = np.nonzero(push)[0], np.nonzero(~push)[0]
+        if options.push_share and not (len(self.push_idx) and len(self.pick_idx)):
+            raise DataError(
+                f"{dataset.path}: --push-share needs both push and pick & place demos in the training split"
+            )
         rng = np.random.default_rng([seed, 1])
         self.val_idx = rng.choice(len(self.val_frames), min(VAL_FRAMES, len(self.val_frames)), replace=False)
         a = self.train_frames.arrays
@@ -232,7 +243,13 @@ class PerceptionTrainable:
 
     def sample_batch(self, step: int) -> dict:
         rng = np.random.default_rng([self.seed, step])
-        batch = self.train_frames.take(rng.integers(0, len(self.train_frames), self.cfg.batch_size))
+        n = self.cfg.batch_size
+        if self.options.push_share:
+            pushes = int(round(self.options.push_share * n))
+            idx = np.r_[rng.choice(self.push_idx, pushes), rng.choice(self.pick_idx, n - pushes)]
+        else:
+            idx = rng.integers(0, len(self.train_frames), n)
+        batch = self.train_frames.take(idx)
         late = self.options.controller_mode == "estimates" and step >= self.options.controller_start * self.steps
         batch["on_estimates"] = np.full(self.cfg.batch_size, late)  # per row, so that DDP can shard it
         if self.options.colour_augment:
