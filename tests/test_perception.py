@@ -343,3 +343,44 @@ def _oracle_run(tiny, tmp_path):
     train(OracleTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0),
           LoopConfig(steps=2, eval_every=2), tmp_path / "oracle")  # fmt: skip
     return tmp_path / "oracle"
+
+
+def test_a_push_goal_trains_only_on_the_frames_before_the_receptacle_moves(tiny):
+    """`Frames.still` marks a push demo's frames until its receptacle leaves where it stood
+    (every pick frame is still); with `--goal-frames still` the goal's heat map and position
+    teach nothing on the other frames."""
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable, tensors
+
+    task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=1, batch_size=8, shift=0), 0, PerceptionOptions())
+    frames = task.train_frames
+    a = frames.arrays
+    push = a["privileged"][:, 7] > 0.5
+    assert push.any() and a["still"][~push].all()
+    moved = push & ~a["still"]
+    assert moved.any() and a["still"][push].any()
+    first = np.r_[True, a["demo"][1:] != a["demo"][:-1]]
+    assert a["still"][first].all()
+
+    net = task.model.perception
+    idx = np.r_[np.nonzero(push & a["still"])[0][:4], np.nonzero(moved)[0][:4]]
+    batch = frames.take(idx)
+    images, states, desc, privileged, _ = tensors(batch)
+    still = torch.as_tensor(batch["still"])
+    out = net(images, states, desc)
+    loss, _ = net.loss_of(out, desc, privileged, goal_mask=still)
+    logits_grad, est_grad = torch.autograd.grad(loss, [out["logits"], out["estimate"]])
+    assert logits_grad[still, 2].abs().sum() > 0 and est_grad[still, 5:7].abs().sum() > 0
+    assert torch.all(logits_grad[~still, 2] == 0) and torch.all(est_grad[~still, 5:7] == 0)
+    assert est_grad[~still, 3:5].abs().sum() > 0  # the pushed receptacle itself: every frame
+
+
+def test_push_share_sets_each_batchs_share_of_push_frames(tiny):
+    from ohil.errors import UserError
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    cfg = BCConfig(steps=2, batch_size=20, shift=0)
+    task = PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(push_share=0.5))
+    batch = task.sample_batch(0)
+    assert (batch["privileged"][:, 7] > 0.5).sum() == 10
+    with pytest.raises(UserError, match="push_share"):
+        PerceptionOptions(push_share=1.0)
