@@ -37,7 +37,12 @@ finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.
 # estimates (--refine 6 --refine-points 2; the goal keeps its first look) and the
 # controller trained by BC on the true positions and on the perception's own estimates
 # (--controller-mode estimates), 1,600 steps (chosen by the pilots e and g of
-# results/perception_pilots.md) -> checkpoints/perception.pt.
+# results/perception_pilots.md) -> checkpoints/perception_refine.pt.
+# Stage 3, from it: the push goal, held for the episode from its first frame (--hold goal) and
+# trained on the push frames before the receptacle moves (--goal-frames still), half of each
+# batch push frames (--push-share 0.5), the controller kept as stage 2 left it; GOAL_STEPS
+# steps (chosen by the pilots of results/goal_pilots.md) -> checkpoints/perception.pt.
+GOAL_STEPS=${GOAL_STEPS:-2000}
 if [[ $STAGE == all || $STAGE == train ]]; then
   if [[ ! -f checkpoints/perception_first_look.pt ]]; then
     finished runs/perception || timed train_perception $OHIL train conditioned --data $DATA --preset default \
@@ -45,14 +50,22 @@ if [[ $STAGE == all || $STAGE == train ]]; then
       --lr-schedule cosine --eval-every 1000 --out runs/perception $([[ -f runs/perception/last.pt ]] && echo --resume)
     cp runs/perception/best.pt checkpoints/perception_first_look.pt
   fi
-  if [[ ! -f checkpoints/perception.pt ]]; then
+  if [[ ! -f checkpoints/perception_refine.pt ]]; then
     finished runs/perception_refine || timed train_perception_refine $OHIL train conditioned --data $DATA \
       --preset default --controller checkpoints/oracle_state_dart.pt --validation-data $VAL_DATA \
       --init checkpoints/perception_first_look.pt --refine 6 --refine-points 2 --controller-mode estimates \
       --controller-start 0 \
       --steps 1600 --lr-schedule cosine --eval-every 400 --out runs/perception_refine \
       $([[ -f runs/perception_refine/last.pt ]] && echo --resume)
-    cp runs/perception_refine/best.pt checkpoints/perception.pt
+    cp runs/perception_refine/best.pt checkpoints/perception_refine.pt
+  fi
+  if [[ ! -f checkpoints/perception.pt ]]; then
+    finished runs/perception_goal || timed train_perception_goal $OHIL train conditioned --data $DATA \
+      --preset default --validation-data $VAL_DATA --init checkpoints/perception_refine.pt --refine 6 \
+      --refine-points 2 --controller-mode frozen --goal-frames still --push-share 0.5 --hold goal \
+      --steps "$GOAL_STEPS" --lr-schedule cosine --eval-every 500 --out runs/perception_goal \
+      $([[ -f runs/perception_goal/last.pt ]] && echo --resume)
+    cp runs/perception_goal/best.pt checkpoints/perception.pt
   fi
 fi
 
@@ -65,6 +78,7 @@ evaluate() {  # evaluate NAME SUITE SPLIT SEED
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
   # Validation first (the development stream, seed 1); the test rows once, at seeds 0 and 2.
   timed evaluate_validation evaluate perception_validation pick-place validation 1
+  timed evaluate_push_validation evaluate perception_push_validation push validation 1
   for seed in 0 2; do
     suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
     timed "evaluate_pick_place_seed$seed" evaluate "perception$suffix" pick-place test $seed
@@ -74,8 +88,9 @@ fi
 
 if [[ $STAGE == all || $STAGE == table ]]; then
   $PY scripts/perception_table.py results/primitives_perception_validation.json results/primitives_perception.json \
-    results/primitives_perception_seed2.json results/primitives_perception_push.json \
-    results/primitives_perception_push_seed2.json --out results/perception_table.json > /dev/null
+    results/primitives_perception_seed2.json results/primitives_perception_push_validation.json \
+    results/primitives_perception_push.json results/primitives_perception_push_seed2.json \
+    --out results/perception_table.json > /dev/null
   tables=()
   for name in oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned \
     perception perception_seed2 perception_push perception_push_seed2; do

@@ -162,6 +162,7 @@ def evaluate_task(ctx: dict, i: int, seed: int, trials: int, video_dir, videos: 
             record = {
                 "task": i,
                 "trial": k,
+                "receptacle": primitive.receptacle,
                 "success": bool(info["success"]),
                 "failure": watch.failure(robot_env, primitive, info["success"]),
                 "steps": len(frames) - 1,
