@@ -21,6 +21,8 @@ TABLES = {
     "primitives_table.md": "The competence ladder: primitive success per rung",
     "perception_table.md": "What the perception sees: errors per coordinate",
     "perception_pilots.md": "The perception's pilots (validation textures)",
+    "goal_pilots.md": "The push goal, held from the first frame: pilots by bin and container (validation textures)",
+    "superseded_perception_refine.md": "Stage 2 of the perception (perception_refine.pt): its rows, replaced by stage 3",
     "offset_curve.md": "How precise must perception be? The controller against a constant offset",
     "control_step.md": "The control step",
     "descriptor_tolerance.md": "How precise must a one-shot context be? The body against noise on the descriptor",
