@@ -384,3 +384,17 @@ def test_push_share_sets_each_batchs_share_of_push_frames(tiny):
     assert (batch["privileged"][:, 7] > 0.5).sum() == 10
     with pytest.raises(UserError, match="push_share"):
         PerceptionOptions(push_share=1.0)
+
+
+def test_an_init_that_does_not_fit_is_refused_with_the_flag_to_change(tiny, tmp_path):
+    from ohil.checkpoints import CheckpointError
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    cfg = BCConfig(steps=2, batch_size=8, shift=0)
+    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(filters=8)),
+          LoopConfig(steps=2, eval_every=2), tmp_path / "narrow")  # fmt: skip
+    with pytest.raises(CheckpointError, match="--filters"):
+        PerceptionTrainable(
+            PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(filters=16, init=str(tmp_path / "narrow"))
+        )

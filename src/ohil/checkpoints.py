@@ -52,12 +52,31 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
     return ckpt
 
 
-def load_weights(model: nn.Module, ckpt: dict) -> None:
-    """Load a checkpoint's weights, with a clear error if they do not fit this model."""
+def load_weights(model: nn.Module, ckpt: dict, new_ok: bool = False) -> list[str]:
+    """Load a checkpoint's weights, with a clear error if they do not fit this model.
+
+    With ``new_ok`` the model may have weights the checkpoint lacks (a part added on top of
+    an earlier run); they keep their initial values and their names are returned. A weight
+    of the checkpoint that the model lacks, or one of another shape, is an error either way.
+    """
+    theirs = ckpt["model"]
+    if new_ok:
+        own = model.state_dict()
+        misfit = sorted(set(theirs) - set(own)) + sorted(
+            k for k in set(theirs) & set(own) if theirs[k].shape != own[k].shape
+        )
+        if misfit:
+            raise CheckpointError(
+                f"{ckpt.get('path', 'checkpoint')}: its weights do not fit this {ckpt['kind']} "
+                f"({', '.join(misfit[:3])})"
+            )
+        model.load_state_dict(theirs, strict=False)
+        return sorted(set(own) - set(theirs))
     try:
-        model.load_state_dict(ckpt["model"])
+        model.load_state_dict(theirs)
     except RuntimeError as err:
         raise CheckpointError(
             f"{ckpt.get('path', 'checkpoint')}: its weights do not fit this version's {ckpt['kind']} "
             f"({str(err).splitlines()[0]}); retrain it with this version of ohil"
         ) from err
+    return []

@@ -305,19 +305,13 @@ class PerceptionTrainable:
 def _load_init(model: torch.nn.Module, ckpt: dict) -> list[str]:
     """Start ``model`` from ``ckpt``'s weights. Parts this model adds (a second look on a run
     without one) start fresh and are returned by name; any weight that does not fit is an error."""
-    from ohil.checkpoints import CheckpointError
+    from ohil.checkpoints import CheckpointError, load_weights
 
-    own = model.state_dict()
-    theirs = ckpt["model"]
-    unknown = sorted(set(theirs) - set(own))
-    misfit = sorted(k for k in set(theirs) & set(own) if theirs[k].shape != own[k].shape)
-    if unknown or misfit:
-        raise CheckpointError(
-            f"--init {ckpt.get('path', 'checkpoint')}: its weights do not fit this perception "
-            f"({', '.join((unknown + misfit)[:3])}); start it with the same --filters, or train from nothing"
-        )
-    model.load_state_dict(theirs, strict=False)
-    return sorted({k.split(".")[1] for k in set(own) - set(theirs)})
+    try:
+        new = load_weights(model, ckpt, new_ok=True)
+    except CheckpointError as err:
+        raise CheckpointError(f"--init: {err}; start it with the same --filters, or train from nothing") from err
+    return sorted({k.split(".")[1] for k in new})
 
 
 def _load_controller(path: str | None):
