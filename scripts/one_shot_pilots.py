@@ -39,6 +39,15 @@ def _changed(options: dict, bc: dict) -> str:
     return ", ".join(out)
 
 
+def _body(source: dict | None) -> str:
+    """Which body the pilot ran on: the file and its training step (stage 2 of the perception
+    stopped at 1,600, stage 3 at 1,500; both were `checkpoints/perception.pt` in their day)."""
+    if not source:
+        return ""
+    stage = {1600: "stage 2", 1500: "stage 3"}.get(source.get("step"))
+    return f", body {Path(source['path']).name} step {source.get('step')}" + (f" ({stage})" if stage else "")
+
+
 def main() -> None:
     from ohil.config import atomic_write_text, save_json
     from ohil.provenance import provenance
@@ -56,7 +65,7 @@ def main() -> None:
         last = summary["last"]
         row = {
             "pilot": run.name,
-            "changed": _changed(config["options"], config["bc"]),
+            "changed": _changed(config["options"], config["bc"]) + _body(config.get("body_source")),
             "steps": summary["steps"],
             "seconds": round(summary["seconds"]),
             "val_descriptor_mse": round(last["val_descriptor_mse"], 4),
