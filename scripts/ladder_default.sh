@@ -26,6 +26,8 @@ if [[ ${1:-} == --out ]]; then TIMES=$2; fi
 SCRIPT=scripts/ladder_default.sh
 # shellcheck source=scripts/timed.sh
 source scripts/timed.sh
+# shellcheck source=scripts/primitives_table.sh
+source scripts/primitives_table.sh
 
 finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }
 
@@ -68,9 +70,5 @@ if [[ $STAGE == all || $STAGE == conditioned ]]; then
 fi
 
 if [[ $STAGE == all || $STAGE == table ]]; then
-  tables=()
-  for name in oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned conditioned_push daml_context daml_context_push; do
-    [[ -f results/primitives_$name.json ]] && tables+=(results/primitives_$name.json)
-  done
-  $OHIL evaluate table "${tables[@]}" --out results/primitives_table.md > /dev/null
+  primitives_table
 fi

@@ -19,6 +19,8 @@ TIMES=${TIMES:-results/perception_times.json}
 SCRIPT=scripts/perception_default.sh
 # shellcheck source=scripts/timed.sh
 source scripts/timed.sh
+# shellcheck source=scripts/primitives_table.sh
+source scripts/primitives_table.sh
 
 if [[ $STAGE == all || $STAGE == data ]]; then
   [[ -f $DATA ]] || timed data_dart $OHIL generate primitives --preset default --split train --perturb 0.3 \
@@ -91,11 +93,6 @@ if [[ $STAGE == all || $STAGE == table ]]; then
     results/primitives_perception_seed2.json results/primitives_perception_push_validation.json \
     results/primitives_perception_push.json results/primitives_perception_push_seed2.json \
     --out results/perception_table.json > /dev/null
-  tables=()
-  for name in oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned \
-    perception perception_seed2 perception_push perception_push_seed2; do
-    [[ -f results/primitives_$name.json ]] && tables+=(results/primitives_$name.json)
-  done
-  $OHIL evaluate table "${tables[@]}" --out results/primitives_table.md > /dev/null
+  primitives_table
   $PY scripts/docs_results.py
 fi

@@ -398,3 +398,15 @@ def test_an_init_that_does_not_fit_is_refused_with_the_flag_to_change(tiny, tmp_
         PerceptionTrainable(
             PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(filters=16, init=str(tmp_path / "narrow"))
         )
+
+
+def test_a_frozen_controller_comes_from_controller_or_from_the_init_run():
+    from ohil.errors import UserError
+    from ohil.train.perception import PerceptionOptions
+
+    assert PerceptionOptions(init="runs/x").controller_mode == "frozen"
+    assert PerceptionOptions().controller_mode == "privileged"
+    with pytest.raises(UserError, match="--init"):
+        PerceptionOptions(controller_mode="frozen")
+    with pytest.raises(UserError, match="goal-frames"):
+        PerceptionOptions(goal_frames="late")

@@ -1,0 +1,14 @@
+# Sourced by the *_default.sh scripts: `primitives_table` writes results/primitives_table.md
+# from every primitives row that exists, in one order, so that each script's table stage gives
+# the same table (the ladder's rungs, then perceive-then-act's rows). Needs $OHIL.
+PRIMITIVE_ROWS=(
+  oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned conditioned_push
+  daml_context daml_context_push perception perception_seed2 perception_push perception_push_seed2
+)
+primitives_table() {
+  local tables=() name
+  for name in "${PRIMITIVE_ROWS[@]}"; do
+    [[ -f results/primitives_$name.json ]] && tables+=("results/primitives_$name.json")
+  done
+  $OHIL evaluate table "${tables[@]}" --out results/primitives_table.md > /dev/null
+}
