@@ -37,6 +37,17 @@ def test_resume_continues_the_same_run(tmp_path):
     ]
 
 
+def test_a_run_and_its_checkpoints_record_the_command_and_revision_that_made_them(tmp_path):
+    import json
+
+    from ohil.provenance import git_rev
+
+    train(Toy(), LoopConfig(steps=2, eval_every=2, seed=3), tmp_path / "run")
+    recorded = json.loads((tmp_path / "run" / "config.json").read_text())["provenance"]
+    assert recorded["git_rev"] == git_rev() and recorded["seed"] == 3 and recorded["command"]
+    assert load_checkpoint(tmp_path / "run" / "best.pt")["config"]["provenance"] == recorded
+
+
 def test_existing_run_needs_resume(tmp_path):
     train(Toy(), LoopConfig(steps=2, eval_every=2), tmp_path)
     with pytest.raises(CheckpointError, match="--resume"):

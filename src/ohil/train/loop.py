@@ -36,6 +36,7 @@ from ohil.config import atomic_write_text, save_json, to_dict
 from ohil.errors import UserError
 from ohil.faults import kill_point
 from ohil.progress import tqdm
+from ohil.provenance import provenance
 
 
 class TrainingDiverged(RuntimeError):
@@ -189,7 +190,9 @@ def train(
     main = rank == 0
     model = task.model
     optimizer = torch.optim.Adam(model.parameters(), lr=loop.lr)
-    config = {"kind": task.kind, "loop": to_dict(loop), "task": task.config()}
+    # Which command and code made the run (its latest start, on a resume): beside its settings,
+    # so that a checkpoint copied out of the run still says where it came from.
+    config = {"kind": task.kind, "loop": to_dict(loop), "task": task.config(), "provenance": provenance(loop.seed)}
     start_step, best, history, first_loss, seconds_before = 0, math.inf, [], None, 0.0
     last = out / "last.pt"
     if last.exists() and not resume:
