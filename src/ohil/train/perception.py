@@ -266,7 +266,7 @@ class PerceptionTrainable:
         images, states, desc, privileged, actions = tensors(batch)
         jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
         out = model.perception(images, states, desc, jitter)
-        goal_mask = torch.as_tensor(batch["still"]) if self.options.goal_frames == "still" else None
+        goal_mask = self._goal_mask(batch)
         loss, parts = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask)
         if self.options.controller_mode != "frozen":
             bc = model.controller.loss(states, privileged, actions)
@@ -278,6 +278,10 @@ class PerceptionTrainable:
                 loss = loss + bc_est
         return loss, parts
 
+    def _goal_mask(self, batch: dict) -> torch.Tensor | None:
+        """The frames whose push goal is trained and validated (None: every frame's)."""
+        return torch.as_tensor(batch["still"]) if self.options.goal_frames == "still" else None
+
     @torch.no_grad()
     def validate(self, model) -> dict[str, float]:
         sums = {"val_loss": 0.0, "val_bc_on_estimates": 0.0}
@@ -286,7 +290,7 @@ class PerceptionTrainable:
             batch = self.val_frames.take(chunk)
             images, states, desc, privileged, actions = tensors(batch)
             out = model.perception(images, states, desc)
-            goal_mask = torch.as_tensor(batch["still"]) if self.options.goal_frames == "still" else None
+            goal_mask = self._goal_mask(batch)
             loss, _ = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask)
             est = out["estimate"]
             sums["val_loss"] += float(loss) * len(chunk)
