@@ -8,7 +8,7 @@ a pick & place evaluation of the same policy may follow as ``LABEL=PUSH_JSON,PIC
 gives what the policy held (``hold``) and how it was trained (its run's ``goal_frames``,
 ``push_share``, steps and init), the push success on the bin and on the containers apart, the
 goal's per-episode |bias| (median, 90th percentile) on each, and the pick & place success. The
-goal of a container push (14 cm beside where it stood) is a bare spot on the table; the bin's
+goal of a container push (10 cm beside where it stood) is a bare spot on the table; the bin's
 is a marker that the pushed bin ends up covering: the two fail for different reasons.
 """
 

@@ -3,6 +3,8 @@ the told rung's contract (it reads the descriptor and nothing else)."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -410,3 +412,68 @@ def test_a_frozen_controller_comes_from_controller_or_from_the_init_run():
         PerceptionOptions(controller_mode="frozen")
     with pytest.raises(UserError, match="goal-frames"):
         PerceptionOptions(goal_frames="late")
+
+
+def test_a_displaced_goal_is_the_receptacle_plus_an_offset_and_a_marker_the_goal_maps():
+    """With `displaced_goal`, a container push's goal is the receptacle's estimate plus the
+    learned offset, a marker's (the bin's) is the goal map's as before, and a pick's goal is
+    never moved (the gate needs the context's push flag); the kind head learns from labels."""
+    from ohil.errors import UserError
+
+    torch.manual_seed(0)
+    cam = camera_model("far").to_dict()
+    plain = Perception(PerceptionConfig(camera=cam))
+    net = Perception(PerceptionConfig(camera=cam, displaced_goal=True))
+    assert not set(plain.state_dict()) - set(net.state_dict())
+    net.load_state_dict(plain.state_dict(), strict=False)  # what --init does: the new head starts fresh
+    with torch.no_grad():
+        net.goal_offset.copy_(torch.tensor([-1.0, 0.25]))  # decimetres
+    images, states = torch.rand(4, 3, 64, 64), torch.rand(4, 4)
+    desc = torch.rand(4, 17)
+    desc[:, 16] = torch.tensor([1.0, 1.0, 0.0, 0.0])  # two pushes, two picks
+    displaced = torch.tensor([True, False, True, False])
+    with torch.no_grad():
+        ref = plain(images, states, desc)["estimate"]
+        est = net(images, states, desc, displaced=displaced)["estimate"]
+    torch.testing.assert_close(est[:, :5], ref[:, :5])
+    torch.testing.assert_close(est[0, 5:7], ref[0, 3:5] + torch.tensor([-0.1, 0.025]))
+    torch.testing.assert_close(est[1:, 5:7], ref[1:, 5:7])  # a marker, and picks (even one labelled displaced)
+
+    privileged = torch.zeros(4, 8)
+    privileged[:, 7] = desc[:, 16]
+    with pytest.raises(UserError, match="displaced"):
+        net.loss_of(net(images, states, desc), desc, privileged)
+    kind = [p for n, p in net.named_parameters() if n.startswith("goal_kind")]
+    opt = torch.optim.Adam(kind, lr=1e-2)
+    for _ in range(50):
+        loss, parts = net.loss_of(net(images, states, desc), desc, privileged, displaced=displaced)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert parts["goal_kind_ce"] < 0.1
+    with torch.no_grad():
+        logit = net(images, states, desc)["goal_kind_logit"]
+    assert logit[0] > 0 > logit[1]
+
+
+def test_frames_mark_the_container_pushes_whose_goal_is_a_displacement(tiny, tmp_path):
+    from ohil.data import store
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    cfg = BCConfig(steps=2, batch_size=8, shift=0)
+    task = PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(displaced_goal=True))
+    a = task.train_frames.arrays
+    ds = PrimitiveDataset(tiny)
+    names = ds.demo_names("train", "robot")
+    for j, name in enumerate(names):
+        p = store.task_from_json(ds.file["data"][name].attrs["task"]).primitives[0]
+        assert a["displaced"][a["demo"] == j].tolist() == [p.kind == "push" and p.receptacle != "bin"] * int(
+            (a["demo"] == j).sum()
+        )
+    from ohil.train.loop import LoopConfig, train
+
+    train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.perception.config.displaced_goal
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert all(0 <= r["val_goal_kind_error"] <= 1 for r in rows)

@@ -529,6 +529,13 @@ def train_conditioned(
             "(a push's), receptacle (a pick's), or none."
         ),
     ] = "none",
+    displaced_goal: Annotated[
+        bool,
+        typer.Option(
+            help="perception: a container push's goal as the receptacle's estimate plus a learned offset, chosen "
+            "by a goal-kind head (the bin's goal, a marker, stays the goal map's)."
+        ),
+    ] = False,
     conv_strides: Annotated[
         Optional[str], typer.Option(help="end-to-end: conv strides, one per layer, e.g. 2,2,1,1 (default: 2,2,1,1).")
     ] = None,
@@ -559,7 +566,7 @@ def train_conditioned(
                 None if controller is None else str(controller), controller_mode, controller_start,
                 None if validation_data is None else str(validation_data), heatmap_weight, filters, window,
                 None if init is None else str(init), colour_augment, refine, refine_points, goal_frames,
-                push_share, tuple(h for h in hold.split(",") if h and h != "none"),
+                push_share, tuple(h for h in hold.split(",") if h and h != "none"), displaced_goal,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

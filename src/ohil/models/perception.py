@@ -91,6 +91,12 @@ class PerceptionConfig:
     refine_points: int = 3
     """How many of the heat maps, in :data:`HEATMAPS` order, get the second look: 3 (all), or 2
     (the object and the receptacle; the goal, a bare spot on the table, keeps its first look)."""
+    displaced_goal: bool = False
+    """A push's goal is of one of two kinds: a *marker* the goal heat map finds (the bin's), or a
+    *displacement* of the receptacle (a container's: a bare spot beside where it stood). With
+    this on, a goal-kind head (an MLP on the detached features, trained by cross-entropy on which
+    kind the demo's task has) chooses between the goal map's estimate and the receptacle's
+    estimate plus a learned offset; off: the goal map's estimate always."""
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
@@ -209,6 +215,9 @@ class Perception(nn.Module):
         )
         nn.init.zeros_(self.mlp[-1].weight)
         nn.init.zeros_(self.mlp[-1].bias)  # starts as the camera's geometry alone
+        if c.displaced_goal:
+            self.goal_kind = nn.Sequential(nn.Linear(width, 64), nn.ReLU(), nn.Linear(64, 1))
+            self.goal_offset = nn.Parameter(torch.zeros(2))  # in decimetres, from the receptacle
         cam = c.camera
         self.register_buffer("cam_pos", torch.tensor(cam["pos"], dtype=torch.float32), persistent=False)
         self.register_buffer("cam_rot", torch.tensor(cam["rot"], dtype=torch.float32), persistent=False)
@@ -274,13 +283,20 @@ class Perception(nn.Module):
         return logits, centres - c.refine + local
 
     def forward(
-        self, images: torch.Tensor, states: torch.Tensor, context: torch.Tensor, jitter: torch.Tensor | None = None
+        self,
+        images: torch.Tensor,
+        states: torch.Tensor,
+        context: torch.Tensor,
+        jitter: torch.Tensor | None = None,
+        displaced: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
         (N, 8): object xyz, receptacle xy, goal xy and the push flag. With a second look, also
         its ``crop_logits`` (N, K, s, s), ``crop_centres`` and refined ``crop_uv`` (N, K, 2) of
         the first K = ``refine_points`` maps; ``jitter`` (N, 3, 2), in pixels, moves the crop
-        centres (training)."""
+        centres (training). With ``displaced_goal``, also ``goal_kind_logit`` (N,) (> 0: the
+        goal is a displacement of the receptacle); ``displaced`` (N,) bool, the true kind
+        (training), chooses the goal in its place."""
         c = self.config
         n, _, h, w = images.shape
         if (h, w) != c.image_size:
@@ -315,6 +331,13 @@ class Perception(nn.Module):
         features = torch.cat([keypoints, point.flatten(1) / max(c.image_size), geometric * DM, states], -1)
         positions = geometric + self.mlp(features) / DM
         push = context[:, c.push_index : c.push_index + 1] if c.push_index is not None else torch.zeros(n, 1)
+        if c.displaced_goal:
+            logit = self.goal_kind(features.detach()).squeeze(-1)
+            out["goal_kind_logit"] = logit
+            gate = torch.sigmoid(logit) if displaced is None else displaced.to(logit.dtype)
+            gate = (gate * push[:, 0])[:, None]  # a pick's goal is its receptacle, as the map gives it
+            moved = positions[:, 3:5] + self.goal_offset / DM
+            positions = torch.cat([positions[:, :5], gate * moved + (1 - gate) * positions[:, 5:7]], -1)
         # The privileged layout holds no object on a push (zeros): a controller trained on it
         # must see the same, not whatever the object map found.
         positions = torch.cat([positions[:, :3] * (1 - push), positions[:, 3:]], -1)
@@ -322,11 +345,20 @@ class Perception(nn.Module):
         return out
 
     def loss(
-        self, images, states, context, privileged, heatmap_weight: float = 1.0, jitter: torch.Tensor | None = None
+        self,
+        images,
+        states,
+        context,
+        privileged,
+        heatmap_weight: float = 1.0,
+        jitter: torch.Tensor | None = None,
+        displaced: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """Heat-map cross-entropy (object maps on picks only; goal maps on pushes only, where
-        the goal differs from the receptacle) plus the position MSE in decimetres."""
-        return self.loss_of(self(images, states, context, jitter), context, privileged, heatmap_weight)
+        the goal differs from the receptacle) plus the position MSE in decimetres (and, with
+        ``displaced_goal``, the goal-kind cross-entropy on push frames against ``displaced``)."""
+        out = self(images, states, context, jitter, displaced)
+        return self.loss_of(out, context, privileged, heatmap_weight, displaced=displaced)
 
     def loss_of(
         self,
@@ -335,10 +367,12 @@ class Perception(nn.Module):
         privileged,
         heatmap_weight: float = 1.0,
         goal_mask: torch.Tensor | None = None,
+        displaced: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """:meth:`loss` of a forward pass's output ``out`` (so that a caller can reuse it).
         ``goal_mask`` (N,) bool: the frames whose goal is trained (its heat map and its
-        position); None: every frame's."""
+        position); None: every frame's. ``displaced`` (N,) bool: whose goal is a displacement
+        of the receptacle (needed with ``displaced_goal``)."""
         c = self.config
         if context.dim() == 1:
             context = context.expand(len(privileged), -1)
@@ -366,7 +400,16 @@ class Perception(nn.Module):
         coord_mask = torch.cat([mask[:, :1].expand(-1, 3), torch.ones(len(mask), 2), goal_coords.expand(-1, 2)], 1)
         err = ((out["estimate"][:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM) ** 2
         mse = (err * coord_mask).sum() / coord_mask.sum()
-        return heatmap_weight * ce + mse, {
+        total = heatmap_weight * ce + mse
+        if c.displaced_goal:
+            if displaced is None:
+                raise UserError("a perception with displaced_goal trains its goal-kind head on `displaced` labels")
+            logit = out["goal_kind_logit"]
+            kind = F.binary_cross_entropy_with_logits(logit, displaced.to(logit.dtype), reduction="none")
+            kind = (kind * push).sum() / push.sum().clamp_min(1)
+            total = total + kind
+            parts["goal_kind_ce"] = float(kind.detach())
+        return total, {
             "heatmap_ce": float(ce.detach()),
             "position_mse_dm": float(mse.detach()),
             **parts,

@@ -277,8 +277,8 @@ class TabletopEnv(gym.Env):
 
         ``[object xyz, receptacle xy, goal xy, is_push]``: the pick's target object (zeros for
         a push), the receptacle it goes into (or the one to push), and where that receptacle
-        must end (itself for a pick; the bin's marker, or 14 cm to the left of a container's
-        start, for a push). What the oracle-state rung of the ladder reads; never an input
+        must end (itself for a pick; the bin's marker, or 10 cm to the left of a container's
+        start (its success shift), for a push). What the oracle-state rung of the ladder reads; never an input
         of the visual policies.
         """
         task = self.task
@@ -287,10 +287,10 @@ class TabletopEnv(gym.Env):
         rec = self.receptacle_xy(p.receptacle)
         if p.kind == "pick-place":
             obj, goal, push = self.object_pos(p.obj), rec, 0.0
-        elif p.receptacle == "bin":
-            obj, goal, push = np.zeros(3), self.bin_target(), 1.0
-        else:
+        elif p.displaced_goal:
             obj, goal, push = np.zeros(3), self._start[p.receptacle] - [tasks.CONTAINER_SUCCESS_SHIFT, 0.0], 1.0
+        else:
+            obj, goal, push = np.zeros(3), self.bin_target(), 1.0
         return np.r_[obj, rec, goal, push].astype(np.float32)
 
     def object_geom(self, i: int) -> int:

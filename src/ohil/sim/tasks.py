@@ -69,6 +69,12 @@ class Primitive:
         if (self.kind == "pick-place") != (self.obj is not None):
             raise UserError("a pick-place primitive names an object; a push names none")
 
+    @property
+    def displaced_goal(self) -> bool:
+        """Whether the goal is a bare spot beside where the receptacle stood (a container push)
+        rather than a marker the scene shows (the bin's) or the receptacle itself (a pick)."""
+        return self.kind == "push" and self.receptacle != "bin"
+
 
 @dataclass(frozen=True)
 class TaskSpec:

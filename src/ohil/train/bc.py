@@ -42,8 +42,9 @@ class Frames:
     """Every frame of some splits' robot demos, in memory: state, action, privileged state,
     the demo's subtask and task descriptor, whether the frame comes before the demo's first
     grasp (its first gripper close), whether the receptacle still stands where it stood in
-    the demo's first frame (within :data:`STILL_M`; always on a pick), the demo's index and
-    (if asked) the image."""
+    the demo's first frame (within :data:`STILL_M`; always on a pick), whether its goal is a
+    displacement of the receptacle (:attr:`ohil.sim.tasks.Primitive.displaced_goal`), the demo's
+    index and (if asked) the image."""
 
     def __init__(
         self, dataset: PrimitiveDataset, splits: str | tuple[str, ...], images: bool, no_privileged: str | None = None
@@ -53,7 +54,9 @@ class Frames:
         names = [n for s in splits for n in dataset.demo_names(s, "robot")]
         if not names:
             raise DataError(f"{dataset.path}: no robot demonstrations in the {'/'.join(splits)} split")
-        keys = ("state", "action", "privileged", "image", "subtask", "descriptor", "pre_grasp", "still", "demo")
+        keys = (
+            "state", "action", "privileged", "image", "subtask", "descriptor", "pre_grasp", "still", "displaced", "demo"
+        )  # fmt: skip
         parts = {k: [] for k in keys}
         for j, name in enumerate(tqdm(names, desc=f"load {dataset.path.name}", unit="demo", leave=False)):
             g = dataset.file["data"][name]
@@ -73,8 +76,9 @@ class Frames:
             parts["privileged"].append(privileged)
             parts["still"].append(np.linalg.norm(privileged[:, 3:5] - privileged[:1, 3:5], axis=1) < STILL_M)
             parts["subtask"].append(np.full(t, dataset.demos[name].subtask))
-            d = task_descriptor(store.task_from_json(g.attrs["task"]))
-            parts["descriptor"].append(np.repeat(d[None], t, 0))
+            task = store.task_from_json(g.attrs["task"])
+            parts["descriptor"].append(np.repeat(task_descriptor(task)[None], t, 0))
+            parts["displaced"].append(np.full(t, task.primitives[0].displaced_goal))
             parts["pre_grasp"].append(np.arange(t) < first)
             parts["demo"].append(np.full(t, j))
             if images:

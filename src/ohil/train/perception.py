@@ -78,13 +78,16 @@ class PerceptionOptions:
     goal_frames: str = "all"
     """Which push frames train the goal: ``all``, or ``still``: only those where the pushed
     receptacle has not moved yet (what a body that holds the goal from the episode's first
-    frame reads; a container's goal, 14 cm beside where it stood, cannot be seen once it moves)."""
+    frame reads; a container's goal, 10 cm beside where it stood, cannot be seen once it moves)."""
     push_share: float = 0.0
     """Share of each batch drawn from push frames (the rest from picks); 0: frames drawn
     uniformly (the default data holds about 7 pick frames to each push frame)."""
     hold: tuple[str, ...] = ()
     """What the trained body holds for the episode (:data:`~ohil.learners.perception.HOLDABLE`);
     recorded in its config, overridable at evaluation."""
+    displaced_goal: bool = False
+    """A container push's goal as the receptacle's estimate plus a learned offset, chosen by a
+    goal-kind head (:attr:`~ohil.models.perception.PerceptionConfig.displaced_goal`)."""
 
     def __post_init__(self) -> None:
         from ohil.learners.perception import check_hold
@@ -214,6 +217,7 @@ class PerceptionTrainable:
             camera=camera.to_dict(),
             refine=options.refine,
             refine_points=options.refine_points,
+            displaced_goal=options.displaced_goal,
         )
         self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg, options.hold))
         if oracle is not None:
@@ -265,9 +269,12 @@ class PerceptionTrainable:
     def loss(self, model, batch):
         images, states, desc, privileged, actions = tensors(batch)
         jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
-        out = model.perception(images, states, desc, jitter)
+        displaced = torch.as_tensor(batch["displaced"])
+        out = model.perception(images, states, desc, jitter, displaced)  # the true goal kind chooses the goal
         goal_mask = self._goal_mask(batch)
-        loss, parts = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask)
+        loss, parts = model.perception.loss_of(
+            out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced
+        )
         if self.options.controller_mode != "frozen":
             bc = model.controller.loss(states, privileged, actions)
             parts["bc_privileged"] = float(bc.detach())
@@ -285,13 +292,20 @@ class PerceptionTrainable:
     @torch.no_grad()
     def validate(self, model) -> dict[str, float]:
         sums = {"val_loss": 0.0, "val_bc_on_estimates": 0.0}
+        kind_wrong, pushes = 0, 0
         errs = {"object": [], "receptacle": [], "goal": [], "goal_still": []}
         for chunk in np.array_split(self.val_idx, max(1, len(self.val_idx) // 256)):
             batch = self.val_frames.take(chunk)
             images, states, desc, privileged, actions = tensors(batch)
-            out = model.perception(images, states, desc)
-            goal_mask = self._goal_mask(batch)
-            loss, _ = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask)
+            out = model.perception(images, states, desc)  # the goal kind as the head predicts it
+            goal_mask, displaced = self._goal_mask(batch), torch.as_tensor(batch["displaced"])
+            loss, _ = model.perception.loss_of(
+                out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced
+            )
+            if "goal_kind_logit" in out:
+                push = privileged[:, 7] > 0.5
+                kind_wrong += int(((out["goal_kind_logit"] > 0) != displaced)[push].sum())
+                pushes += int(push.sum())
             est = out["estimate"]
             sums["val_loss"] += float(loss) * len(chunk)
             sums["val_bc_on_estimates"] += float(model.controller.loss(states, est, actions)) * len(chunk)
@@ -299,6 +313,8 @@ class PerceptionTrainable:
             for k, v in coordinate_errors(est, privileged, pre, still).items():
                 errs[k].append(v)
         out = {k: v / len(self.val_idx) for k, v in sums.items()}
+        if pushes:
+            out["val_goal_kind_error"] = kind_wrong / pushes
         for what, names in (("object", "xyz"), ("receptacle", "xy"), ("goal", "xy"), ("goal_still", "xy")):
             e = np.concatenate(errs[what])
             for d, name in enumerate(names):
