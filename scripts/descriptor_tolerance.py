@@ -15,8 +15,6 @@ when told. Writes the JSON (with its command, revision and seed) and a Markdown 
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -31,10 +29,10 @@ GROUPS = {
 
 
 def main() -> None:
-    from ohil.config import BCConfig, atomic_write_text, save_json
+    from ohil.config import BCConfig
     from ohil.data.dataset import PrimitiveDataset
     from ohil.models.images import images_to_tensor
-    from ohil.provenance import provenance
+    from ohil.provenance import script_provenance, write_result
     from ohil.train.encoder import EncoderOptions, EncoderTrainable
     from ohil.train.perception import coordinate_errors
 
@@ -48,7 +46,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    origin = provenance(a.seed, "default", ".venv/bin/python " + shlex.join(sys.argv))
+    origin = script_provenance(a.seed)
     task = EncoderTrainable(
         PrimitiveDataset(a.data),
         BCConfig(steps=1, batch_size=16, shift=0),
@@ -93,7 +91,6 @@ def main() -> None:
         "frames_per_pair": f,
         "rows": rows,
     }
-    save_json(a.out, result)
     lines = ["| context | sd | perception loss | target x / y / z median (cm) | receptacle x / y (cm) |"]
     lines.append("| --- | --- | --- | --- | --- |")
     for r in rows:
@@ -102,9 +99,7 @@ def main() -> None:
             f"| {r['context']} | {'' if r['sd'] is None else r['sd']:} | {r['perception_loss']:.3f} "
             f"| {' / '.join(f'{x:.2f}' for x in obj)} | {' / '.join(f'{x:.2f}' for x in rec)} |"
         )
-    table = "\n".join(lines) + f"\n\nWritten by `{origin['command']}` (revision {origin['git_rev']}).\n"
-    atomic_write_text(a.out.with_suffix(".md"), table)
-    print(table)
+    print(write_result(a.out, result, "\n".join(lines)))
 
 
 if __name__ == "__main__":

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
 import sys
 from pathlib import Path
 
@@ -108,8 +107,7 @@ def markdown(rows: list[dict]) -> str:
 
 
 def main() -> None:
-    from ohil.config import atomic_write_text, save_json
-    from ohil.provenance import provenance
+    from ohil.provenance import script_provenance, write_result
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
@@ -122,14 +120,11 @@ def main() -> None:
             sys.exit(f"{spec!r}: write LABEL=PUSH_JSON[,PICK_JSON]")
         loaded = [json.loads(Path(p).read_text()) for p in paths.split(",")]
         rows.append(row(label, loaded[0], loaded[1] if len(loaded) > 1 else None))
-    origin = provenance(1, "default", ".venv/bin/python " + shlex.join(["scripts/goal_pilots.py", *sys.argv[1:]]))
-    save_json(a.out, {**origin, "rows": rows})
     note = (
-        "\nValidation textures, seed 1, 20 subtasks x 3 (robot-demo row; the push rows' subtasks are the same in "
-        f"every pilot). Written by `{origin['command']}` (revision {origin['git_rev']}).\n"
+        "Validation textures, seed 1, 20 subtasks x 3 (robot-demo row; the push rows' subtasks are the same in "
+        "every pilot)."
     )
-    atomic_write_text(a.out.with_suffix(".md"), markdown(rows) + note)
-    print(markdown(rows))
+    print(write_result(a.out, {**script_provenance(1), "rows": rows}, markdown(rows), note))
 
 
 if __name__ == "__main__":

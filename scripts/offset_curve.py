@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
-import shlex
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -65,10 +63,9 @@ def _trial(args) -> bool:
 
 
 def main() -> None:
-    from ohil.config import atomic_write_text, save_json
     from ohil.evaluate.rollout import wilson
     from ohil.progress import tqdm
-    from ohil.provenance import provenance
+    from ohil.provenance import script_provenance, write_result
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policy", required=True)
@@ -83,7 +80,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
     sds = [float(s) for s in a.sd_cm.split(",")]
-    origin = provenance(a.seed, "default", ".venv/bin/python " + shlex.join(sys.argv))
+    origin = script_provenance(a.seed)
     jobs = [
         (a.seed, round(sd * 10), i, k, a.fresh, a.suite) for sd in sds for i in range(a.tasks) for k in range(a.trials)
     ]
@@ -107,16 +104,13 @@ def main() -> None:
         "offset": "fresh every step" if a.fresh else "constant per trial",
         "rows": rows,
     }
-    save_json(a.out, result)
     lines = [f"| offset sd (cm, {result['offset']}) | success |", "| --- | --- |"]
     for r in rows:
         lo, hi = r["wilson_95"]
         lines.append(
             f"| {r['sd_cm']:g} | {r['success_rate']:.1%} [{lo:.1%}, {hi:.1%}] ({r['successes']}/{r['trials']}) |"
         )
-    table = "\n".join(lines) + f"\n\nWritten by `{origin['command']}` (revision {origin['git_rev']}).\n"
-    atomic_write_text(a.out.with_suffix(".md"), table)
-    print(table)
+    print(write_result(a.out, result, "\n".join(lines)))
 
 
 if __name__ == "__main__":

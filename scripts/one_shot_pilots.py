@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 from pathlib import Path
 
 SOURCES = ("demonstrator", "robot", "none")
@@ -49,8 +47,7 @@ def _body(source: dict | None) -> str:
 
 
 def main() -> None:
-    from ohil.config import atomic_write_text, save_json
-    from ohil.provenance import provenance
+    from ohil.provenance import script_provenance, write_result
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, default=Path("runs"))
@@ -89,8 +86,7 @@ def main() -> None:
                 },
             }
         rows.append(row)
-    origin = provenance(1, "default", ".venv/bin/python " + shlex.join(sys.argv))
-    save_json(a.out, {**origin, "split": "validation", "rows": rows})
+    result = {**script_provenance(1), "split": "validation", "rows": rows}
     lines = [
         "| pilot | set | steps (s) | descriptor MSE | perception loss | target x/y/z median cm | receptacle x/y "
         "| pick & place: video / robot / none | push: video / robot / none | pick & place failures (robot demo) |",
@@ -112,9 +108,7 @@ def main() -> None:
             f"| {r['val_perception_loss']:.2f} | {'/'.join(f'{v:.2f}' for v in r['val_target_median_cm'])} "
             f"| {'/'.join(f'{v:.2f}' for v in r['val_receptacle_median_cm'])} | {cells[0]} | {cells[1]} | {fails} |"
         )
-    table = "\n".join(lines) + f"\n\nWritten by `{origin['command']}` (revision {origin['git_rev']}).\n"
-    atomic_write_text(a.out.with_suffix(".md"), table)
-    print(table)
+    print(write_result(a.out, result, "\n".join(lines)))
 
 
 if __name__ == "__main__":

@@ -15,14 +15,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 from pathlib import Path
 
 
 def main() -> None:
-    from ohil.config import atomic_write_text, save_json
-    from ohil.provenance import provenance
+    from ohil.provenance import script_provenance, write_result
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, default=Path("runs"))
@@ -76,8 +73,7 @@ def main() -> None:
                 evaluation_git_rev=ev.get("git_rev"),
             )
         rows.append(row)
-    origin = provenance(1, "default", ".venv/bin/python " + shlex.join(sys.argv))
-    save_json(a.out, {**origin, "split": "validation", "rows": rows})
+    result = {**script_provenance(1), "split": "validation", "rows": rows}
     lines = [
         "| pilot | changed | steps (s) | val frames: target x/y/z median cm | receptacle x/y | closed loop "
         "(validation, tasks x trials) | target per-episode bias x/y/z median (p90) cm | receptacle bias x/y |",
@@ -97,9 +93,7 @@ def main() -> None:
         lines.append(
             f"| {r['pilot']} | {r['changed']} | {r['steps']} ({r['seconds']}) | {t} | {rec} | {cl} | {bias} | {rbias} |"
         )
-    table = "\n".join(lines) + f"\n\nWritten by `{origin['command']}` (revision {origin['git_rev']}).\n"
-    atomic_write_text(a.out.with_suffix(".md"), table)
-    print(table)
+    print(write_result(a.out, result, "\n".join(lines)))
 
 
 def _bias(median: list[float], p90: list[float]) -> str:

@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -48,8 +46,7 @@ def summarise(eps: list[dict]) -> dict:
 
 
 def main() -> None:
-    from ohil.config import atomic_write_text, save_json
-    from ohil.provenance import provenance
+    from ohil.provenance import script_provenance, write_result
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", nargs="+", type=Path, help="`ohil evaluate primitives` JSONs of a perception learner")
@@ -68,8 +65,6 @@ def main() -> None:
     for suite, eps in pooled.items():
         rows.append({"file": "pooled test rows", "suite": suite, "split": "test", "seed": "pooled",
                      "summary": summarise(eps)})  # fmt: skip
-    origin = provenance(None, "default", ".venv/bin/python " + shlex.join(sys.argv))
-    save_json(a.out, {**origin, "rows": rows})
     head = "| suite | split | seed | part | episodes |"
     cols = []
     for c in "xyz":
@@ -90,13 +85,11 @@ def main() -> None:
                 + " | ".join(cells)
                 + " |"
             )
-    table = "\n".join(lines) + (
-        "\n\nErrors in cm, from the closed-loop episodes (target: frames before the first gripper close; "
-        "receptacle: the frames after it, or every frame of a push; goal: pushes). "
-        f"Written by `{origin['command']}` (revision {origin['git_rev']}).\n"
+    note = (
+        "Errors in cm, from the closed-loop episodes (target: frames before the first gripper close; "
+        "receptacle: the frames after it, or every frame of a push; goal: pushes)."
     )
-    atomic_write_text(a.out.with_suffix(".md"), table)
-    print(table)
+    print(write_result(a.out, {**script_provenance(None), "rows": rows}, "\n".join(lines), note))
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -24,9 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
-    from ohil.config import atomic_write_text, save_json
     from ohil.evaluate.primitives import markdown_table
-    from ohil.provenance import provenance
+    from ohil.provenance import script_provenance, write_result
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rev", required=True, help="the commit that holds the evaluations")
@@ -41,9 +39,7 @@ def main() -> None:
             sys.exit(f"{path} at {a.rev}: {shown.stderr.strip()}")
         loaded.append(json.loads(shown.stdout))
     table = markdown_table(loaded, labels=[f"{a.label} ({r['git_rev'][:7]})" for r in loaded])
-    origin = provenance(
-        None, "default", ".venv/bin/python " + shlex.join(["scripts/superseded_rows.py", *sys.argv[1:]])
-    )
+    origin = script_provenance(None)
     rows = [
         {"path": p, "read_at": a.rev, "command": r["command"], "evaluation_git_rev": r["git_rev"],
          "seed": r["seed"], "suite": r["suite"], "split": r["split"], "robot": r["rows"]["robot"]}
@@ -51,10 +47,7 @@ def main() -> None:
     ]  # fmt: skip
     for row in rows:
         row["robot"] = {k: v for k, v in row["robot"].items() if k != "per_trial"}
-    save_json(a.out, {**origin, "label": a.label, "evaluations": rows})
-    note = f"\nRead back by `{origin['command']}` (revision {origin['git_rev']}).\n"
-    atomic_write_text(a.out.with_suffix(".md"), table + note)
-    print(table)
+    print(write_result(a.out, {**origin, "label": a.label, "evaluations": rows}, table, verb="Read back"))
 
 
 if __name__ == "__main__":

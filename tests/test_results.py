@@ -85,3 +85,21 @@ def test_the_check_catches_a_foreign_out_and_an_absolute_path(tmp_path):
     for rev, words in ((head + "-dirty", "uncommitted"), ("0123456789abcdef", "not a commit")):
         good.write_text(json.dumps({"command": "ohil bench experts --out results/z.json", "git_rev": rev, "seed": 0}))
         assert any(words in p for p in check_result(good, tmp_path)), rev
+
+
+def test_a_script_result_is_saved_with_its_table_signed_by_its_command(tmp_path, monkeypatch):
+    """`write_result` writes the JSON and, beside it, the markdown table with the note and the
+    line naming the command and revision (what every results script ends with)."""
+    import sys
+
+    from ohil.provenance import script_provenance, write_result
+
+    monkeypatch.setattr(sys, "argv", ["/somewhere/scripts/made_up.py", "--out", str(tmp_path / "r.json")])
+    origin = script_provenance(3)
+    assert origin["command"] == f".venv/bin/python scripts/made_up.py --out {tmp_path / 'r.json'}"
+    assert origin["seed"] == 3 and origin["preset"] == "default"
+    text = write_result(tmp_path / "r.json", {**origin, "rows": [1, 2]}, "| a |\n| --- |\n", "Two rows.")
+    assert json.loads((tmp_path / "r.json").read_text())["rows"] == [1, 2]
+    assert (tmp_path / "r.md").read_text() == text
+    assert text.startswith("| a |\n| --- |\n\nTwo rows. Written by `.venv/bin/python scripts/made_up.py")
+    assert text.endswith(f"(revision {origin['git_rev']}).\n")

@@ -43,3 +43,24 @@ def provenance(seed: int | None, preset: str | None = None, command: str | None 
         out["preset"] = preset
     out["created"] = datetime.now(UTC).isoformat(timespec="seconds")
     return out
+
+
+def script_provenance(seed: int | None, preset: str | None = "default") -> dict:
+    """:func:`provenance` for a project script, named as it is run from the repository root
+    (``.venv/bin/python scripts/NAME.py ...``)."""
+    argv = [f"scripts/{Path(sys.argv[0]).name}", *sys.argv[1:]]
+    return provenance(seed, preset, ".venv/bin/python " + shlex.join(argv))
+
+
+def write_result(out: str | Path, result: dict, table: str, note: str = "", verb: str = "Written") -> str:
+    """Save a result of ``results/``: ``result`` (which carries its :func:`provenance`) as JSON at
+    ``out``, and ``table`` as markdown beside it (``out`` with ``.md``), followed by ``note`` and a
+    line that names the command and the revision that wrote it. Both writes are atomic.
+    Returns the markdown."""
+    from ohil.config import atomic_write_text, save_json
+
+    save_json(out, result)
+    sign = f"{verb} by `{result['command']}` (revision {result['git_rev']})."
+    text = table.rstrip("\n") + "\n\n" + (note.strip() + " " if note.strip() else "") + sign + "\n"
+    atomic_write_text(Path(out).with_suffix(".md"), text)
+    return text

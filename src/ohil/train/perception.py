@@ -272,9 +272,7 @@ class PerceptionTrainable:
         displaced = torch.as_tensor(batch["displaced"])
         out = model.perception(images, states, desc, jitter, displaced)  # the true goal kind chooses the goal
         goal_mask = self._goal_mask(batch)
-        loss, parts = model.perception.loss_of(
-            out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced
-        )
+        loss, parts = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced)
         if self.options.controller_mode != "frozen":
             bc = model.controller.loss(states, privileged, actions)
             parts["bc_privileged"] = float(bc.detach())
@@ -299,9 +297,7 @@ class PerceptionTrainable:
             images, states, desc, privileged, actions = tensors(batch)
             out = model.perception(images, states, desc)  # the goal kind as the head predicts it
             goal_mask, displaced = self._goal_mask(batch), torch.as_tensor(batch["displaced"])
-            loss, _ = model.perception.loss_of(
-                out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced
-            )
+            loss, _ = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced)
             if "goal_kind_logit" in out:
                 push = privileged[:, 7] > 0.5
                 kind_wrong += int(((out["goal_kind_logit"] > 0) != displaced)[push].sum())
