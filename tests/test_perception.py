@@ -427,7 +427,7 @@ def test_a_displaced_goal_is_the_receptacle_plus_an_offset_and_a_marker_the_goal
     assert not set(plain.state_dict()) - set(net.state_dict())
     net.load_state_dict(plain.state_dict(), strict=False)  # what --init does: the new head starts fresh
     with torch.no_grad():
-        net.goal_offset.copy_(torch.tensor([-1.0, 0.25]))  # decimetres
+        net.goal_offset.copy_(torch.tensor([-0.1, 0.025]))  # metres
     images, states = torch.rand(4, 3, 64, 64), torch.rand(4, 4)
     desc = torch.rand(4, 17)
     desc[:, 16] = torch.tensor([1.0, 1.0, 0.0, 0.0])  # two pushes, two picks

@@ -94,7 +94,7 @@ class PerceptionConfig:
     displaced_goal: bool = False
     """A push's goal is of one of two kinds: a *marker* the goal heat map finds (the bin's), or a
     *displacement* of the receptacle (a container's: a bare spot beside where it stood). With
-    this on, a goal-kind head (an MLP on the detached features, trained by cross-entropy on which
+    this on, a goal-kind head (an MLP on the detached features and the trunk's pooled maps, trained by cross-entropy on which
     kind the demo's task has) chooses between the goal map's estimate and the receptacle's
     estimate plus a learned offset; off: the goal map's estimate always."""
 
@@ -216,8 +216,10 @@ class Perception(nn.Module):
         nn.init.zeros_(self.mlp[-1].weight)
         nn.init.zeros_(self.mlp[-1].bias)  # starts as the camera's geometry alone
         if c.displaced_goal:
-            self.goal_kind = nn.Sequential(nn.Linear(width, 64), nn.ReLU(), nn.Linear(64, 1))
-            self.goal_offset = nn.Parameter(torch.zeros(2))  # in decimetres, from the receptacle
+            # Which kind is a property of the scene (a bin and its marker, or two containers):
+            # the head reads the trunk's maps pooled over the image beside the keypoint features.
+            self.goal_kind = nn.Sequential(nn.Linear(width + 2 * c.filters, 64), nn.ReLU(), nn.Linear(64, 1))
+            self.goal_offset = nn.Parameter(torch.zeros(2))  # metres from the receptacle (an Adam step ~ 1 mm)
         cam = c.camera
         self.register_buffer("cam_pos", torch.tensor(cam["pos"], dtype=torch.float32), persistent=False)
         self.register_buffer("cam_rot", torch.tensor(cam["rot"], dtype=torch.float32), persistent=False)
@@ -332,11 +334,12 @@ class Perception(nn.Module):
         positions = geometric + self.mlp(features) / DM
         push = context[:, c.push_index : c.push_index + 1] if c.push_index is not None else torch.zeros(n, 1)
         if c.displaced_goal:
-            logit = self.goal_kind(features.detach()).squeeze(-1)
+            pooled = torch.cat([features, x.mean((2, 3)), x.amax((2, 3))], -1).detach()
+            logit = self.goal_kind(pooled).squeeze(-1)
             out["goal_kind_logit"] = logit
             gate = torch.sigmoid(logit) if displaced is None else displaced.to(logit.dtype)
             gate = (gate * push[:, 0])[:, None]  # a pick's goal is its receptacle, as the map gives it
-            moved = positions[:, 3:5] + self.goal_offset / DM
+            moved = positions[:, 3:5] + self.goal_offset
             positions = torch.cat([positions[:, :5], gate * moved + (1 - gate) * positions[:, 5:7]], -1)
         # The privileged layout holds no object on a push (zeros): a controller trained on it
         # must see the same, not whatever the object map found.
