@@ -94,9 +94,10 @@ class PerceptionConfig:
     displaced_goal: bool = False
     """A push's goal is of one of two kinds: a *marker* the goal heat map finds (the bin's), or a
     *displacement* of the receptacle (a container's: a bare spot beside where it stood). With
-    this on, a goal-kind head (an MLP on the detached features and the trunk's pooled maps, trained by cross-entropy on which
-    kind the demo's task has) chooses between the goal map's estimate and the receptacle's
-    estimate plus a learned offset; off: the goal map's estimate always."""
+    this on, a goal-kind head (an MLP on the detached features and the trunk's pooled maps,
+    trained by cross-entropy on which kind the demo's task has) chooses between the goal map's
+    estimate and the receptacle's estimate plus a learned offset; off: the goal map's estimate
+    always."""
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
