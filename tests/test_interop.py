@@ -420,3 +420,75 @@ def test_import_takes_an_explicit_primitive_kind_per_task_string(tmp_path):
     assert r.returncode == 2 and "matches no task" in r.stderr and "task number 0" in r.stderr, r.stderr
     r = _ohil("import", "lerobot", root, "--out", tmp_path / "y.h5", "--primitive", "task number 0=grasp", ok=False)
     assert r.returncode == 2 and "pick-place" in r.stderr, r.stderr
+
+
+class _TheirArm:
+    """A stand-in for a user's own Gymnasium env: a 7-D arm whose camera shows a colour that
+    follows the commanded actions; it records every action it is given."""
+
+    def __init__(self, size=(32, 32), state_dim=5, action_dim=7, limit=200):
+        import gymnasium as gym
+
+        self.observation_space = gym.spaces.Dict(
+            {
+                "image": gym.spaces.Box(0, 255, (*size, 3), np.uint8),
+                "state": gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32),
+            }
+        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
+        self.size, self.state_dim, self.limit, self.actions = size, state_dim, limit, []
+
+    def _obs(self):
+        level = 40 + 10 * (len(self.actions) % 12)
+        return {"image": np.full((*self.size, 3), level, np.uint8), "state": np.zeros(self.state_dim, np.float32)}
+
+    def reset(self, seed=None, options=None):
+        self.actions = []
+        return self._obs(), {}
+
+    def step(self, action):
+        assert self.action_space.contains(np.clip(np.asarray(action, np.float32), -1, 1))
+        self.actions.append(np.asarray(action))
+        return self._obs(), 0.0, False, len(self.actions) >= self.limit, {"success": False}
+
+
+def test_a_users_own_robot_from_import_to_a_composed_run(tmp_path):
+    """The path of docs/own-data.md for a user with their own robot: import their LeRobot
+    set, train a phase predictor and DAML on it, then compose from one long demonstration
+    (two of their episodes back to back) on their own Gymnasium env through `Composer`."""
+    from ohil.compose import Composer
+    from ohil.errors import UserError
+
+    root = tmp_path / "their_robot"
+    lengths, _, _ = write_independent_v3(root)
+    data = tmp_path / "theirs.h5"
+    _ohil("import", "lerobot", root, "--out", data, "--image-size", "32", "--valid-fraction", "0")
+    common = ("--data", data, "--preset", "tiny", "--steps", 3, "--threads", 1)
+    _ohil("train", "phase", "--embodiment", "robot", "--out", tmp_path / "phase", *common)
+    _ohil("train", "daml", "--demo-embodiment", "robot", "--inner-loss", "bc", "--out", tmp_path / "daml", *common)
+
+    with h5py.File(data) as f:
+        first, second = (f["data"][n] for n in sorted(f["data"])[:2])
+        demo = {
+            k: np.concatenate([g[path][()] for g in (first, second)])
+            for k, path in (("image", "obs/image"), ("state", "obs/state"), ("action", "actions"))
+        }
+    composer = Composer.load(tmp_path / "daml", robot_phase=tmp_path / "phase")
+    env = _TheirArm()
+    obs, _ = env.reset()
+    result = composer.run(env, obs, demo, "robot", eps=0.05, budget_multiple=2.0)
+
+    t = len(demo["image"])
+    assert result.segments and result.segments[0][0] == 0 and result.segments[-1][1] == t
+    assert all(s < e for s, e in result.segments)
+    budget = composer.budget("robot", 2.0)
+    assert len(env.actions) == result.switch_steps[-1] <= sum(budget(e - s) for s, e in result.segments)
+    assert all(a.shape == (7,) and np.isfinite(a).all() for a in env.actions)
+    assert len(result.robot_phases) == len(result.switch_steps) and not result.success
+
+    with pytest.raises(UserError, match="demonstrator"):
+        composer.run(env, env.reset()[0], demo, "demonstrator")
+    with pytest.raises(UserError, match="state and action"):
+        composer.adapter({"image": demo["image"]})
+    with pytest.raises(UserError, match="--embodiment demonstrator"):
+        Composer.load(tmp_path / "daml", robot_phase=tmp_path / "phase", demonstrator_phase=tmp_path / "phase")

@@ -173,3 +173,110 @@ def sliding_window(
         if truncated:
             break
     return _finish(out, obs, info, record)
+
+
+class Composer:
+    """A trained learner and the phase predictors it composes with: what runs Algorithm 1 on a
+    robot, ours or a user's.
+
+    ``phases`` maps an embodiment (``robot``, ``demonstrator``) to its phase predictor (see
+    :func:`ohil.models.phase.load_phase_predictor`: its ``eps``, ``embodiment`` and
+    ``mean_train_length`` come from its checkpoint). :meth:`run` composes on any env whose
+    ``step(action)`` returns Gymnasium's 5-tuple with observation dicts holding ``image``
+    (H, W, 3) uint8 and ``state``, as the learner was trained on.
+    """
+
+    def __init__(self, learner, phases: dict):
+        if "robot" not in phases:
+            raise UserError("a composer needs the robot's phase predictor (it decides when to switch)")
+        self.learner, self.phases = learner, dict(phases)
+
+    @classmethod
+    def load(cls, policy, robot_phase, demonstrator_phase=None) -> Composer:
+        """From checkpoints or run folders: a learner (``ohil train daml`` and the like), the
+        robot's phase predictor and, to compose from demonstrator videos, the demonstrator's."""
+        from ohil.learners import load_learner
+        from ohil.models.phase import load_phase_predictor
+
+        learner, _ = load_learner(policy)
+        phases = {"robot": load_phase_predictor(robot_phase)}
+        if demonstrator_phase is not None:
+            phases["demonstrator"] = load_phase_predictor(demonstrator_phase)
+        for embodiment, p in phases.items():
+            if p.embodiment != embodiment:
+                raise UserError(
+                    f"{p.checkpoint_path}: a phase predictor of the {p.embodiment}'s videos, passed as the "
+                    f"{embodiment}'s; train one with `ohil train phase --embodiment {embodiment}`"
+                )
+        return cls(learner, phases)
+
+    def _phase(self, embodiment: str):
+        if embodiment not in self.phases:
+            raise UserError(
+                f"no phase predictor for {embodiment} demonstrations; load one (demonstrator_phase=...) or pass "
+                f"a demo by one of {sorted(self.phases)}"
+            )
+        return self.phases[embodiment]
+
+    def budget(self, demo_embodiment: str, multiple: float = 3.0) -> BudgetRule:
+        """The budget rule for a demo by ``demo_embodiment``: its speed ratio is the robot's mean
+        training primitive length over that embodiment's (both from the phase checkpoints)."""
+        ratio = self.phases["robot"].mean_train_length / self._phase(demo_embodiment).mean_train_length
+        return BudgetRule(multiple, ratio)
+
+    def adapter(self, demo: dict, cache: dict | None = None, key: tuple = ()) -> Adapter:
+        """``adapt(start, end)`` -> a policy for ``demo``'s frames [start, end).
+
+        ``demo``: ``image`` (T, H, W, 3) uint8 and, for a learner that adapts on actions (a robot
+        demo), ``state`` and ``action``. Adapted parameters are kept in ``cache`` (under ``key``
+        and the range) so that trials on one demo adapt once; each policy starts with a fresh
+        episode memory."""
+        from ohil.evaluate.rollout import demo_from_arrays, policy_action
+        from ohil.learners import begin_episode
+
+        learner = self.learner
+        if learner.needs_actions and not {"state", "action"} <= set(demo):
+            raise UserError("this policy adapts with BC on actions: give a robot demo with state and action")
+        cache = {} if cache is None else cache
+
+        def adapt(start: int, end: int) -> Policy:
+            k = (*key, start, end)
+            if k not in cache:
+                arrays = [demo["image"][start:end]]
+                if learner.needs_actions:
+                    arrays += [demo["state"][start:end], demo["action"][start:end]]
+                cache[k] = learner.adapt_to(demo_from_arrays(*arrays))
+            params = begin_episode(learner, cache[k])  # a fresh memory for this policy's run
+            return lambda obs: policy_action(learner, params, obs)
+
+        return adapt
+
+    def run(
+        self,
+        env,
+        obs: dict,
+        demo: dict,
+        demo_embodiment: str = "robot",
+        eps: float | None = None,
+        budget_multiple: float = 3.0,
+        record: bool = True,
+    ) -> Composition:
+        """Algorithm 1 on ``env`` from ``obs``, imitating ``demo`` (see :meth:`adapter`) by
+        ``demo_embodiment``. ``eps`` thresholds both phase predictors; None: each one's own
+        (calibrated, else the paper's)."""
+        import torch
+
+        demo_phase, robot_phase = self._phase(demo_embodiment), self.phases["robot"]
+        with torch.no_grad():
+            return compose(
+                env,
+                obs,
+                demo["image"],
+                demo_phase,
+                robot_phase,
+                self.adapter(demo),
+                demo_phase.eps if eps is None else eps,
+                self.budget(demo_embodiment, budget_multiple),
+                record,
+                robot_phase.eps if eps is None else eps,
+            )

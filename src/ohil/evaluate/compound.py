@@ -25,11 +25,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ohil.compose import BudgetRule, compose, sliding_window
+from ohil.compose import BudgetRule, Composer, compose, sliding_window
 from ohil.data import store
 from ohil.errors import UserError
-from ohil.evaluate.rollout import StageWatch, demo_from_arrays, matching_env_options, policy_action, wilson
-from ohil.learners import begin_episode
+from ohil.evaluate.rollout import StageWatch, matching_env_options, wilson
 from ohil.progress import tqdm
 from ohil.seeds import derive_seed
 
@@ -105,6 +104,7 @@ class _Context:
             "demonstrator": load_phase_predictor(models.demonstrator_phase),
             "robot": load_phase_predictor(models.robot_phase),
         }
+        self.composers = {k: Composer(learner, self.phases) for k, learner in self.learners.items()}
         self.data = data
         with store.open_store(data, kind="compound") as f:
             first = next(iter(f["data"].values()))
@@ -119,10 +119,7 @@ class _Context:
         self.adapted: dict[tuple, object] = {}
 
     def budget(self, demo_embodiment: str, multiple: float) -> BudgetRule:
-        """The budget rule for a demo by ``demo_embodiment``: its speed ratio is the robot's mean
-        training primitive length over that embodiment's (both from the phase checkpoints)."""
-        ratio = self.phases["robot"].mean_train_length / self.phases[demo_embodiment].mean_train_length
-        return BudgetRule(multiple, ratio)
+        return self.composers["daml"].budget(demo_embodiment, multiple)
 
     def entry(self, name: str, demo_embodiment: str):
         """What the robot is given for a task: its specification (objects to place) and the
@@ -145,21 +142,9 @@ class _Context:
 
     def adapter(self, learner_key: str, name: str, demo_embodiment: str, demo: dict):
         """adapt(start, end) -> policy for demo frames [start, end), cached across trials."""
-        learner = self.learners[learner_key]
-        if learner.needs_actions and demo_embodiment != "robot":
+        if self.learners[learner_key].needs_actions and demo_embodiment != "robot":
             raise UserError("this policy adapts with BC on actions: evaluate it from --demo robot")
-
-        def adapt(start: int, end: int):
-            key = (learner_key, name, demo_embodiment, start, end)
-            if key not in self.adapted:
-                arrays = [demo["image"][start:end]]
-                if learner.needs_actions:
-                    arrays += [demo["state"][start:end], demo["action"][start:end]]
-                self.adapted[key] = learner.adapt_to(demo_from_arrays(*arrays))
-            params = begin_episode(learner, self.adapted[key])  # a fresh memory for this policy's run
-            return lambda obs: policy_action(learner, params, obs)
-
-        return adapt
+        return self.composers[learner_key].adapter(demo, self.adapted, (learner_key, name, demo_embodiment))
 
 
 _CTX: _Context | None = None
