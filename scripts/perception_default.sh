@@ -42,8 +42,10 @@ finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.
 # results/perception_pilots.md) -> checkpoints/perception_refine.pt.
 # Stage 3, from it: the push goal, held for the episode from its first frame (--hold goal) and
 # trained on the push frames before the receptacle moves (--goal-frames still), half of each
-# batch push frames (--push-share 0.5), the controller kept as stage 2 left it; GOAL_STEPS
-# steps (chosen by the pilots of results/goal_pilots.md) -> checkpoints/perception.pt.
+# batch push frames (--push-share 0.5), the controller kept as stage 2 left it; a container's
+# goal is the receptacle's estimate plus a learned offset, chosen by a goal-kind head
+# (--displaced-goal); GOAL_STEPS steps (chosen by the pilots of results/goal_pilots.md)
+# -> checkpoints/perception.pt.
 GOAL_STEPS=${GOAL_STEPS:-2000}
 if [[ $STAGE == all || $STAGE == train ]]; then
   if [[ ! -f checkpoints/perception_first_look.pt ]]; then
@@ -64,7 +66,7 @@ if [[ $STAGE == all || $STAGE == train ]]; then
   if [[ ! -f checkpoints/perception.pt ]]; then
     finished runs/perception_goal || timed train_perception_goal $OHIL train conditioned --data $DATA \
       --preset default --validation-data $VAL_DATA --init checkpoints/perception_refine.pt --refine 6 \
-      --refine-points 2 --controller-mode frozen --goal-frames still --push-share 0.5 --hold goal \
+      --refine-points 2 --controller-mode frozen --goal-frames still --push-share 0.5 --hold goal --displaced-goal \
       --steps "$GOAL_STEPS" --lr-schedule cosine --eval-every 500 --out runs/perception_goal \
       $([[ -f runs/perception_goal/last.pt ]] && echo --resume)
     cp runs/perception_goal/best.pt checkpoints/perception.pt
