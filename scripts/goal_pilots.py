@@ -6,7 +6,9 @@
 Each argument is ``LABEL=EVALUATION`` (an ``ohil evaluate primitives --split validation`` JSON);
 a pick & place evaluation of the same policy may follow as ``LABEL=PUSH_JSON,PICK_JSON``. A row
 gives what the policy held (``hold``) and how it was trained (its run's ``goal_frames``,
-``push_share``, steps and init), the push success on the bin and on the containers apart, the
+``push_share``, whether a container's goal is the receptacle plus an offset
+(``displaced_goal``), steps and init; a committed checkpoint is read as it stood at the
+evaluation's revision), the push success on the bin and on the containers apart, the
 goal's per-episode |bias| (median, 90th percentile) on each, and the pick & place success. The
 goal of a container push (10 cm beside where it stood) is a bare spot on the table; the bin's
 is a marker that the pushed bin ends up covering: the two fail for different reasons.
@@ -16,10 +18,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def receptacles(ev: dict) -> list[str]:
@@ -38,15 +44,25 @@ def receptacles(ev: dict) -> list[str]:
     return [of(t["task"]) for t in trials]
 
 
-def training(checkpoint: str) -> dict:
-    """How the evaluated policy was trained: the options its checkpoint records."""
+def training(checkpoint: str, rev: str) -> dict:
+    """How the evaluated policy was trained: the options its checkpoint records. A committed
+    checkpoint is read as it stood at the evaluation's revision ``rev`` (a later stage may have
+    replaced the file since)."""
     from ohil.checkpoints import load_checkpoint
 
-    task = load_checkpoint(checkpoint)["config"]["task"]
+    shown = subprocess.run(["git", "show", f"{rev}:{checkpoint}"], capture_output=True, cwd=ROOT)
+    if shown.returncode == 0:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / Path(checkpoint).name
+            path.write_bytes(shown.stdout)
+            task = load_checkpoint(path)["config"]["task"]
+    else:  # not committed (a pilot's run folder): as it is now
+        task = load_checkpoint(checkpoint)["config"]["task"]
     opts = task.get("options", {})
     return {
         "goal_frames": opts.get("goal_frames", "all"),
         "push_share": opts.get("push_share", 0.0),
+        "displaced_goal": opts.get("displaced_goal", False),
         "steps": task.get("bc", {}).get("steps"),
         "init": opts.get("init"),
     }
@@ -62,7 +78,7 @@ def row(label: str, push: dict, pick: dict | None) -> dict:
         "pilot": label,
         "checkpoint": push["checkpoint"],
         "hold": push.get("hold", []),
-        "training": training(push["checkpoint"]),
+        "training": training(push["checkpoint"], push["git_rev"]),
         "evaluation": {"command": push["command"], "git_rev": push["git_rev"], "seed": push["seed"]},
         "push": {"successes": push["rows"]["robot"]["successes"], "trials": len(trials)},
     }
@@ -83,9 +99,9 @@ def row(label: str, push: dict, pick: dict | None) -> dict:
 
 def markdown(rows: list[dict]) -> str:
     lines = [
-        "| pilot | hold | goal frames | push share | steps | push | bin | container | goal \\|bias\\| bin "
-        "(median / p90, x y) | goal \\|bias\\| container | pick & place |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| pilot | hold | goal frames | push share | container goal | steps | push | bin | container | goal \\|bias\\| "
+        "bin (median / p90, x y) | goal \\|bias\\| container | pick & place |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         t = r["training"]
@@ -100,7 +116,8 @@ def markdown(rows: list[dict]) -> str:
         pick = frac(r["pick_place"]) if "pick_place" in r else "-"
         lines.append(
             f"| {r['pilot']} | {', '.join(r['hold']) or 'nothing'} | {t.get('goal_frames', 'all')} | "
-            f"{t.get('push_share', 0.0):g} | {t.get('steps') or '-'} | {frac(r['push'])} | {frac(r['bin'])} | "
+            f"{t.get('push_share', 0.0):g} | {'receptacle + offset' if t.get('displaced_goal') else 'goal map'} | "
+            f"{t.get('steps') or '-'} | {frac(r['push'])} | {frac(r['bin'])} | "
             f"{frac(r['container'])} | {bias(r['bin'])} | {bias(r['container'])} | {pick} |"
         )
     return "\n".join(lines) + "\n"
