@@ -877,10 +877,10 @@ def evaluate_compound_cmd(
     ] = 3.0,
     window: Annotated[int, typer.Option(help="Sliding-window length, unless --validation chooses it.")] = 20,
     validation: Annotated[
-        Optional[Path], typer.Option(help="Validation compound store (training textures): choose the window on it.")
+        Optional[Path], typer.Option(help="Validation compound store (validation textures): choose the window on it.")
     ] = None,
-    windows: Annotated[str, typer.Option(help="Window lengths to try on --validation.")] = "10,20,30,40",
-    validation_tasks: Annotated[int, typer.Option(min=1, help="Validation tasks per window length.")] = 5,
+    windows: Annotated[str, typer.Option(help="Window lengths to try on --validation.")] = "10,20,30,45,60",
+    validation_tasks: Annotated[int, typer.Option(min=1, help="Validation tasks per window length.")] = 10,
     workers: Annotated[int, typer.Option(help="Trials in parallel processes.")] = 1,
     preset: Annotated[str, typer.Option(help="Preset the models were trained at (recorded).")] = "default",
     seed: Annotated[int, typer.Option(min=0, help="Seed of the trial placements.")] = 0,

@@ -34,7 +34,9 @@ from ohil.seeds import derive_seed
 
 METHODS = ("composition", "sliding-window", "lstm")
 TRIAL_STREAM = 11
-WINDOWS = (10, 20, 30, 40)
+WINDOWS = (10, 20, 30, 45, 60)
+"""The sliding window's lengths (demo frames) tried on validation tasks: the fixed grid every
+report states."""
 
 
 @dataclass(frozen=True)
