@@ -53,6 +53,8 @@ def test_bad_methods_are_named(tiny_compound):
         evaluate_compound(tiny_compound, ["oracle"], models, 1, 1, Settings())
     with pytest.raises(ValueError, match="--lstm-policy"):
         evaluate_compound(tiny_compound, ["lstm"], models, 1, 1, Settings())
+    with pytest.raises(ValueError, match="--told-policy"):
+        evaluate_compound(tiny_compound, ["told"], models, 1, 1, Settings())
 
 
 def test_primitive_table_marks_rows_a_policy_cannot_have():
@@ -135,3 +137,32 @@ def test_open_loop_error_is_the_mse_to_the_demo():
 
     torch.testing.assert_close(open_loop_error(Shifted(), None, demo), offset**2)
     assert open_loop_error(Shifted(), None, demo, frames=2).shape == (4,)
+
+
+def test_the_told_composition_tells_each_segment_its_primitives_descriptor_in_order():
+    """The told upper bound hands the k-th adapted segment the task's k-th primitive's
+    descriptor (the last one's beyond), and nothing else of the spec."""
+    from ohil import sim
+    from ohil.evaluate.compound import _Context
+    from ohil.learners.conditioned import task_descriptor
+
+    spec = sim.ENVS["order-fulfillment-2"](np.random.default_rng(0), "test")
+    told = []
+
+    class Told:
+        reads = frozenset({"task"})
+
+        def adapt_to(self, demo, task):
+            assert demo is None
+            told.append(task)
+            return {"k": len(told)}
+
+    ctx = object.__new__(_Context)  # no models to load: only the adapter is under test
+    ctx.learners = {"told": Told()}
+    adapt = ctx.told_adapter(spec)
+    for start in range(len(spec.primitives) + 1):
+        adapt(start, start + 1)
+    want = [task_descriptor(spec, k) for k in range(len(spec.primitives))] + [
+        task_descriptor(spec, len(spec.primitives) - 1)
+    ]
+    assert len(told) == len(want) and all(np.array_equal(a, b) for a, b in zip(told, want, strict=True))

@@ -219,7 +219,8 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
     assert list((tmp_path / "ec" / "segmentation").glob("*.png"))
     table = (tmp_path / "ec" / "table.md").read_text()
     assert "LSTM meta-learner" in table and "order-fulfillment-1 (demonstrator demo)" in table
-    # Trials do not depend on the worker count.
+    # Trials do not depend on the worker count; the told upper bound runs beside them.
+    _ohil("train", "conditioned", "--data", tiny, "--preset", "tiny", "--steps", 2, "--out", tmp_path / "told")
     _ohil(
         "evaluate",
         "compound",
@@ -231,8 +232,10 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
         tmp_path / "pd",
         "--robot-phase",
         tmp_path / "pr",
+        "--told-policy",
+        tmp_path / "told",
         "--methods",
-        "composition",
+        "composition,told",
         "--workers",
         1,
         "--out",
@@ -244,6 +247,8 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
         "--preset",
         "tiny",
     )
+    told = json.loads((tmp_path / "ec1" / "results.json").read_text())["methods"]["told"]
+    assert told["trials"] == 2 and told["per_trial"][0]["segments"]
     serial = json.loads((tmp_path / "ec1" / "results.json").read_text())["methods"]["composition"]["per_trial"]
     for a, b in zip(serial, result["methods"]["composition"]["per_trial"], strict=True):
         assert (a["success"], a["steps"], a["segments"]) == (b["success"], b["steps"], b["segments"])

@@ -862,9 +862,16 @@ def evaluate_compound_cmd(
     robot_phase: Annotated[Path, typer.Option(help="Robot phase-predictor run.")],
     out: Annotated[Path, typer.Option(help="Output folder (results.json, table.md, videos, plots).")],
     methods: Annotated[
-        str, typer.Option(help="Comma-separated: composition, sliding-window, lstm.")
+        str,
+        typer.Option(
+            help="Comma-separated: composition, sliding-window, lstm, told (the composition told each primitive's "
+            "task: an upper bound)."
+        ),
     ] = "composition,sliding-window",
     lstm_policy: Annotated[Optional[Path], typer.Option(help="LSTM baseline run (for --methods lstm).")] = None,
+    told_policy: Annotated[
+        Optional[Path], typer.Option(help="A told learner, `ohil train conditioned` (for --methods told).")
+    ] = None,
     demo_embodiment: DemoEmbodimentOption = "demonstrator",
     tasks: Annotated[int, typer.Option(min=1, help="Tasks (one demonstration each).")] = 10,
     trials: Annotated[int, typer.Option(min=1, help="Trials per task from new placements.")] = 3,
@@ -903,8 +910,9 @@ def evaluate_compound_cmd(
     grid = parse_int_list(windows, "--windows")
     origin = provenance(seed, preset)
     models = ModelPaths(
-        str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None
-    )
+        str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None,
+        str(told_policy) if told_policy else None,
+    )  # fmt: skip
     settings = Settings(demo_embodiment, eps, window, seed, budget_multiple)
     with _user_errors():
         result = run_evaluation(

@@ -28,11 +28,12 @@ import torch
 from ohil.compose import BudgetRule, Composer, compose, sliding_window
 from ohil.data import store
 from ohil.errors import UserError
-from ohil.evaluate.rollout import StageWatch, matching_env_options, wilson
+from ohil.evaluate.rollout import StageWatch, matching_env_options, policy_action, wilson
+from ohil.learners import begin_episode
 from ohil.progress import tqdm
 from ohil.seeds import derive_seed
 
-METHODS = ("composition", "sliding-window", "lstm")
+METHODS = ("composition", "sliding-window", "lstm", "told")
 TRIAL_STREAM = 11
 WINDOWS = (10, 20, 30, 45, 60)
 """The sliding window's lengths (demo frames) tried on validation tasks: the fixed grid every
@@ -47,6 +48,9 @@ class ModelPaths:
     demonstrator_phase: str
     robot_phase: str
     lstm: str | None = None
+    told: str | None = None
+    """A told learner (``ohil train conditioned``, reads the task): the ``told`` method's, an
+    upper bound that is handed each primitive's task descriptor in order instead of adapting."""
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,13 @@ class _Context:
         loaded = {"daml": load_learner(models.policy)}
         if models.lstm:
             loaded["lstm"] = load_learner(models.lstm)
+        if models.told:
+            loaded["told"] = load_learner(models.told)
+            if "task" not in loaded["told"][0].reads:
+                raise UserError(
+                    f"--told-policy {models.told}: a {loaded['told'][0].kind!r} learner, which is not told the task; "
+                    "pass an `ohil train conditioned` run"
+                )
         self.learners = {k: learner for k, (learner, _) in loaded.items()}
         self.phases = {
             "demonstrator": load_phase_predictor(models.demonstrator_phase),
@@ -148,6 +159,23 @@ class _Context:
             raise UserError("this policy adapts with BC on actions: evaluate it from --demo robot")
         return self.composers[learner_key].adapter(demo, self.adapted, (learner_key, name, demo_embodiment))
 
+    def told_adapter(self, spec):
+        """adapt(start, end) -> the told learner's policy for the next segment: the k-th call
+        (composition adapts once per segment, in order) is told the descriptor of the task's
+        k-th primitive (its last one for any segment beyond). The evaluator hands it
+        :func:`~ohil.learners.conditioned.task_descriptor` only, as on the ladder's told rung."""
+        from ohil.learners.conditioned import task_descriptor
+
+        learner = self.learners["told"]
+        calls = iter(range(1 << 30))
+
+        def adapt(start: int, end: int):
+            k = min(next(calls), len(spec.primitives) - 1)
+            params = begin_episode(learner, learner.adapt_to(None, task_descriptor(spec, k)))
+            return lambda obs: policy_action(learner, params, obs)
+
+        return adapt
+
 
 _CTX: _Context | None = None
 
@@ -172,7 +200,10 @@ def run_trial(ctx: _Context, name: str, ti: int, method: str, k: int, s: Setting
             adapt = ctx.adapter("daml", name, s.demo_embodiment, demo)
             result = sliding_window(watched, obs, len(demo["image"]), s.window, adapt, budget=budget)
         else:
-            adapt = ctx.adapter("daml" if method == "composition" else "lstm", name, s.demo_embodiment, demo)
+            if method == "told":
+                adapt = ctx.told_adapter(spec)
+            else:
+                adapt = ctx.adapter("daml" if method == "composition" else "lstm", name, s.demo_embodiment, demo)
             demo_phase, robot_phase = ctx.phases[s.demo_embodiment], ctx.phases["robot"]
             demo_eps = demo_phase.eps if s.eps is None else s.eps
             robot_eps = robot_phase.eps if s.eps is None else s.eps
@@ -278,6 +309,8 @@ def evaluate_compound(
         raise UserError(f"unknown method(s) {unknown}; choose from {list(METHODS)}")
     if "lstm" in methods and not models.lstm:
         raise UserError("--methods lstm needs --lstm-policy (a run of `ohil train lstm`)")
+    if "told" in methods and not models.told:
+        raise UserError("--methods told needs --told-policy (a run of `ohil train conditioned`)")
     with store.open_store(data, kind="compound") as f:
         names = _first_tasks(data, sorted(f["data"]), tasks, "--tasks")
         suite = str(f["data"][names[0]].attrs["suite"])
@@ -386,7 +419,12 @@ def run_evaluation(
 
 
 # ------------------------------------------------------------------ tables
-METHOD_LABELS = {"composition": "Ours (composition)", "sliding-window": "Sliding window", "lstm": "LSTM meta-learner"}
+METHOD_LABELS = {
+    "composition": "Ours (composition)",
+    "sliding-window": "Sliding window",
+    "lstm": "LSTM meta-learner",
+    "told": "Composition, told each primitive's task (upper bound, not one-shot)",
+}
 
 
 def _cell(row: dict) -> str:
