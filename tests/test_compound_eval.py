@@ -55,6 +55,8 @@ def test_bad_methods_are_named(tiny_compound):
         evaluate_compound(tiny_compound, ["lstm"], models, 1, 1, Settings())
     with pytest.raises(ValueError, match="--told-policy"):
         evaluate_compound(tiny_compound, ["told"], models, 1, 1, Settings())
+    with pytest.raises(ValueError, match="need --policy"):
+        evaluate_compound(tiny_compound, ["composition"], ModelPaths(None, "none", "none"), 1, 1, Settings())
 
 
 def test_primitive_table_marks_rows_a_policy_cannot_have():

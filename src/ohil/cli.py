@@ -857,10 +857,13 @@ def evaluate_adaptation_cmd(
 @evaluate_app.command("compound")
 def evaluate_compound_cmd(
     data: Annotated[Path, typer.Option(help="Held-out compound store of one suite.")],
-    policy: Annotated[Path, typer.Option(help="DAML run folder or checkpoint.")],
     demonstrator_phase: Annotated[Path, typer.Option(help="Demonstrator phase-predictor run.")],
     robot_phase: Annotated[Path, typer.Option(help="Robot phase-predictor run.")],
     out: Annotated[Path, typer.Option(help="Output folder (results.json, table.md, videos, plots).")],
+    policy: Annotated[
+        Optional[Path],
+        typer.Option(help="The one-shot learner's run or checkpoint (DAML or another): composition, sliding-window."),
+    ] = None,
     methods: Annotated[
         str,
         typer.Option(
@@ -910,7 +913,8 @@ def evaluate_compound_cmd(
     grid = parse_int_list(windows, "--windows")
     origin = provenance(seed, preset)
     models = ModelPaths(
-        str(policy), str(demonstrator_phase), str(robot_phase), str(lstm_policy) if lstm_policy else None,
+        str(policy) if policy else None, str(demonstrator_phase), str(robot_phase),
+        str(lstm_policy) if lstm_policy else None,
         str(told_policy) if told_policy else None,
     )  # fmt: skip
     settings = Settings(demo_embodiment, eps, window, seed, budget_multiple)

@@ -44,7 +44,8 @@ report states."""
 class ModelPaths:
     """Paths of the trained models a compound evaluation uses."""
 
-    policy: str
+    policy: str | None
+    """The one-shot learner (DAML or another) of ``composition`` and ``sliding-window``."""
     demonstrator_phase: str
     robot_phase: str
     lstm: str | None = None
@@ -102,7 +103,7 @@ class _Context:
         from ohil.models.phase import load_phase_predictor
 
         torch.set_num_threads(threads)
-        loaded = {"daml": load_learner(models.policy)}
+        loaded = {"daml": load_learner(models.policy)} if models.policy else {}
         if models.lstm:
             loaded["lstm"] = load_learner(models.lstm)
         if models.told:
@@ -132,7 +133,7 @@ class _Context:
         self.adapted: dict[tuple, object] = {}
 
     def budget(self, demo_embodiment: str, multiple: float) -> BudgetRule:
-        return self.composers["daml"].budget(demo_embodiment, multiple)
+        return next(iter(self.composers.values())).budget(demo_embodiment, multiple)  # the phases' rule
 
     def entry(self, name: str, demo_embodiment: str):
         """What the robot is given for a task: its specification (objects to place) and the
@@ -309,6 +310,8 @@ def evaluate_compound(
         raise UserError(f"unknown method(s) {unknown}; choose from {list(METHODS)}")
     if "lstm" in methods and not models.lstm:
         raise UserError("--methods lstm needs --lstm-policy (a run of `ohil train lstm`)")
+    if {"composition", "sliding-window"} & set(methods) and not models.policy:
+        raise UserError("--methods composition and sliding-window need --policy (a one-shot learner's run)")
     if "told" in methods and not models.told:
         raise UserError("--methods told needs --told-policy (a run of `ohil train conditioned`)")
     with store.open_store(data, kind="compound") as f:
