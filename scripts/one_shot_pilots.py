@@ -38,11 +38,14 @@ def _changed(options: dict, bc: dict) -> str:
 
 
 def _body(source: dict | None) -> str:
-    """Which body the pilot ran on: the file and its training step (stage 2 of the perception
-    stopped at 1,600, stage 3 at 1,500; both were `checkpoints/perception.pt` in their day)."""
+    """Which body the pilot ran on: the file, its training step and, where its checkpoint records
+    it, the revision that trained it. Bodies from before checkpoints recorded their revision are
+    named by step: stage 2 of the perception stopped at 1,600, the first stage 3 (the goal map
+    for every push) at 1,500; both were `checkpoints/perception.pt` in their day."""
     if not source:
         return ""
-    stage = {1600: "stage 2", 1500: "stage 3"}.get(source.get("step"))
+    made = source.get("git_rev")
+    stage = f"trained at {made[:7]}" if made else {1600: "stage 2", 1500: "stage 3"}.get(source.get("step"))
     return f", body {Path(source['path']).name} step {source.get('step')}" + (f" ({stage})" if stage else "")
 
 

@@ -100,8 +100,10 @@ def encoder_run(tiny, tmp_path_factory):
 def test_adapting_reads_the_demos_frames_and_nothing_else(encoder_run):
     """Garbage in a demo's states and actions leaves the context unchanged; a task is refused."""
     _, root = encoder_run
-    learner, _ = load_learner(root / "encoder")
+    learner, ckpt = load_learner(root / "encoder")
     assert learner.kind == "demo-encoder" and learner.reads == frozenset() and not learner.needs_actions
+    body = ckpt["config"]["task"]["body_source"]  # which training made the body it was fitted to
+    assert body["git_rev"] == load_learner(root / "body")[1]["config"]["provenance"]["git_rev"]
     images = torch.rand(12, 3, 32, 32)
     clean = learner.adapt_to(Demo(images))["context"]
     poisoned = learner.adapt_to(Demo(images, torch.full((12, 4), 1e6), torch.full((12, 4), float("nan"))))["context"]

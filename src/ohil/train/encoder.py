@@ -246,7 +246,8 @@ class EncoderTrainable:
             raise UserError(
                 f"--body {options.body}: a {body.kind!r} checkpoint; pass an `ohil train conditioned` (perception) one"
             )
-        self.body_source = {"path": str(ckpt["path"]), "step": ckpt["step"]}
+        made = ckpt["config"].get("provenance") or {}  # which training made the body (later checkpoints record it)
+        self.body_source = {"path": str(ckpt["path"]), "step": ckpt["step"], "git_rev": made.get("git_rev")}
         if tuple(dataset.image_shape) != tuple(body.image_size):
             raise DataError(
                 f"{dataset.path}: images are {dataset.image_shape} but the body was trained on {body.image_size}"
