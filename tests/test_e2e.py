@@ -208,7 +208,7 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
         "tiny",
     )
     result = json.loads((tmp_path / "ec" / "results.json").read_text())
-    assert {"command", "git_rev", "seed", "preset"} <= set(result)
+    assert {"command", "git_rev", "seed", "preset"} <= set(result) and result["split"] == "test"
     assert set(result["methods"]) == {"composition", "sliding-window", "lstm"}
     assert result["window_choice"]["chosen"] in (10, 30) and result["window"] == result["window_choice"]["chosen"]
     for m in ("composition", "lstm"):

@@ -317,6 +317,7 @@ def evaluate_compound(
     with store.open_store(data, kind="compound") as f:
         names = _first_tasks(data, sorted(f["data"]), tasks, "--tasks")
         suite = str(f["data"][names[0]].attrs["suite"])
+        split = str(store.root_attr(f, "texture_split"))
     items = []
     for m in methods:
         for ti, name in enumerate(names):
@@ -342,6 +343,8 @@ def evaluate_compound(
                 )
     return {
         "suite": suite,
+        "data": str(data),
+        "split": split,
         "demo_embodiment": settings.demo_embodiment,
         "tasks": len(names),
         "trials_per_task": trials,
