@@ -7,8 +7,8 @@ Each argument is ``LABEL=EVALUATION`` (an ``ohil evaluate primitives --split val
 a pick & place evaluation of the same policy may follow as ``LABEL=PUSH_JSON,PICK_JSON``. A row
 gives what the policy held (``hold``) and how it was trained (its run's ``goal_frames``,
 ``push_share``, whether a container's goal is the receptacle plus an offset
-(``displaced_goal``), steps and init; a committed checkpoint is read as it stood at the
-evaluation's revision), the push success on the bin and on the containers apart, the
+(``displaced_goal``), steps and init, read from the checkpoint that the evaluation ran:
+:func:`evaluated_checkpoint`), the push success on the bin and on the containers apart, the
 goal's per-episode |bias| (median, 90th percentile) on each, and the pick & place success. The
 goal of a container push (10 cm beside where it stood) is a bare spot on the table; the bin's
 is a marker that the pushed bin ends up covering: the two fail for different reasons.
@@ -44,20 +44,38 @@ def receptacles(ev: dict) -> list[str]:
     return [of(t["task"]) for t in trials]
 
 
-def training(checkpoint: str, rev: str) -> dict:
-    """How the evaluated policy was trained: the options its checkpoint records. A committed
-    checkpoint is read as it stood at the evaluation's revision ``rev`` (a later stage may have
-    replaced the file since)."""
+def evaluated_checkpoint(ev: dict) -> dict:
+    """The checkpoint an evaluation ran: the file as it is now or as it stood at the evaluation's
+    revision (a later stage may have replaced it). The one whose SHA-256 the evaluation recorded;
+    for evaluations from before that was recorded, the newest candidate of the evaluated step
+    that was made before the evaluation."""
     from ohil.checkpoints import load_checkpoint
 
-    shown = subprocess.run(["git", "show", f"{rev}:{checkpoint}"], capture_output=True, cwd=ROOT)
+    path = ev["checkpoint"]
+    candidates = [load_checkpoint(path)] if Path(path).exists() else []
+    shown = subprocess.run(["git", "show", f"{ev['git_rev']}:{path}"], capture_output=True, cwd=ROOT)
     if shown.returncode == 0:
         with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / Path(checkpoint).name
-            path.write_bytes(shown.stdout)
-            task = load_checkpoint(path)["config"]["task"]
-    else:  # not committed (a pilot's run folder): as it is now
-        task = load_checkpoint(checkpoint)["config"]["task"]
+            at_rev = Path(tmp) / Path(path).name
+            at_rev.write_bytes(shown.stdout)
+            candidates.append(load_checkpoint(at_rev))
+    if "checkpoint_sha256" in ev:
+        found = [c for c in candidates if c["sha256"] == ev["checkpoint_sha256"]]
+    else:
+
+        def made(c):
+            return (c["config"].get("provenance") or {}).get("created", "")
+
+        found = [c for c in candidates if c["step"] == ev.get("training_step") and made(c) <= ev["created"]]
+        found.sort(key=made, reverse=True)
+    if not found:
+        sys.exit(f"{path}: the checkpoint that {ev['command']!r} evaluated is neither the file now nor at its revision")
+    return found[0]
+
+
+def training(ev: dict) -> dict:
+    """How the evaluated policy was trained: the options its checkpoint records."""
+    task = evaluated_checkpoint(ev)["config"]["task"]
     opts = task.get("options", {})
     return {
         "goal_frames": opts.get("goal_frames", "all"),
@@ -78,7 +96,7 @@ def row(label: str, push: dict, pick: dict | None) -> dict:
         "pilot": label,
         "checkpoint": push["checkpoint"],
         "hold": push.get("hold", []),
-        "training": training(push["checkpoint"], push["git_rev"]),
+        "training": training(push),
         "evaluation": {"command": push["command"], "git_rev": push["git_rev"], "seed": push["seed"]},
         "push": {"successes": push["rows"]["robot"]["successes"], "trials": len(trials)},
     }

@@ -3,6 +3,7 @@ the told rung's contract (it reads the descriptor and nothing else)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -271,6 +272,8 @@ def test_a_second_look_is_evaluated_and_drawn(tiny, tmp_path):
     result = evaluate_primitives(tmp_path / "run", "pick-place", 1, 1, videos=1, video_dir=tmp_path / "videos")
     assert result["rows"]["robot"]["perception"]["receptacle"]["episodes"] == 1
     assert (tmp_path / "videos" / "pick-place_task00_robot_perception.gif").stat().st_size > 0
+    # Which file was evaluated, should a later stage replace it under the same name.
+    assert result["checkpoint_sha256"] == hashlib.sha256((tmp_path / "run" / "best.pt").read_bytes()).hexdigest()
 
 
 def test_every_bc_command_runs_the_schedule_it_is_given(tiny, tmp_path):

@@ -6,6 +6,7 @@ without importing training code.
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 
@@ -49,6 +50,7 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
     if kind is not None and ckpt["kind"] != kind:
         raise CheckpointError(f"{path}: a {ckpt['kind']!r} checkpoint, but a {kind!r} one is needed")
     ckpt["path"] = str(path)
+    ckpt["sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()  # which file it was, should it be replaced
     return ckpt
 
 

@@ -330,6 +330,7 @@ def evaluate_primitives(
         "tasks": tasks,
         "trials_per_task": trials,
         "checkpoint": learner.checkpoint_path,
+        "checkpoint_sha256": ckpt["sha256"],
         "learner": learner.kind,
         "reads": sorted(learner.reads),
         **({"hold": list(learner.hold)} if hasattr(learner, "hold") else {}),
