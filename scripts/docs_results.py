@@ -22,6 +22,9 @@ TABLES = {
     "perception_table.md": "What the perception sees: errors per coordinate",
     "perception_pilots.md": "The perception's pilots (validation textures)",
     "goal_pilots.md": "The push goal, held from the first frame: pilots by bin and container (validation textures)",
+    "told_compound.md": "Compound tasks, told each primitive's task: composition's upper bound (not one-shot)",
+    "superseded_perception_goal_map.md": "The first stage 3 (the goal map for every push): its rows, replaced by the "
+    "displaced goal",
     "superseded_perception_refine.md": "Stage 2 of the perception (perception_refine.pt): its rows, replaced by stage 3",
     "offset_curve.md": "How precise must perception be? The controller against a constant offset",
     "control_step.md": "The control step",
