@@ -16,6 +16,7 @@ results do not depend on the worker count (each trial's placement comes from its
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -168,7 +169,7 @@ class _Context:
         from ohil.learners.conditioned import task_descriptor
 
         learner = self.learners["told"]
-        calls = iter(range(1 << 30))
+        calls = itertools.count()
 
         def adapt(start: int, end: int):
             k = min(next(calls), len(spec.primitives) - 1)
