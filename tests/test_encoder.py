@@ -83,15 +83,16 @@ def test_the_look_loss_is_least_where_the_map_looks_at_the_labelled_point():
 
 @pytest.fixture(scope="module")
 def encoder_run(tiny, tmp_path_factory):
-    """A perception body and a demo encoder on it, two steps each, on the tiny data."""
+    """A perception body (with the displaced goal, as the default body has) and a demo encoder on
+    it, two steps each, on the tiny data."""
     from ohil.train.encoder import EncoderOptions, EncoderTrainable
     from ohil.train.loop import LoopConfig, train
     from ohil.train.perception import PerceptionOptions, PerceptionTrainable
 
     root = tmp_path_factory.mktemp("encoder")
     cfg = BCConfig(steps=2, batch_size=4, shift=0)
-    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions()), LoopConfig(steps=2, eval_every=2),
-          root / "body")  # fmt: skip
+    body = PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(displaced_goal=True))
+    train(body, LoopConfig(steps=2, eval_every=2), root / "body")
     task = EncoderTrainable(PrimitiveDataset(tiny), cfg, 0, EncoderOptions(body=str(root / "body"), frames=4))
     train(task, LoopConfig(steps=2, eval_every=2), root / "encoder")
     return task, root

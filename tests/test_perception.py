@@ -82,6 +82,8 @@ def test_told_learners_take_the_descriptor_not_the_spec(tiny, tmp_path):
     from ohil.train.perception import PerceptionOptions, PerceptionTrainable
 
     task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0, PerceptionOptions())
+    _, parts = task.loss(task.model, task.sample_batch(0))
+    assert "goal_kind_ce" in parts  # the trainer always hands the head its labels
     train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
     learner, _ = load_learner(tmp_path / "run")
     assert learner.kind == "perception" and learner.reads == {"task"}
@@ -105,6 +107,8 @@ def test_poisoned_privileged_state_and_spec_leave_the_actions_alone(tiny, tmp_pa
     from ohil.train.perception import PerceptionOptions, PerceptionTrainable
 
     task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0, PerceptionOptions())
+    _, parts = task.loss(task.model, task.sample_batch(0))
+    assert "goal_kind_ce" in parts  # the trainer always hands the head its labels
     train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
     seen: list[np.ndarray] = []
     explain = PerceiveActPolicy.explain
@@ -318,6 +322,8 @@ def test_holding_is_per_episode_and_set_by_the_evaluation(tiny, tmp_path):
     from ohil.train.perception import PerceptionOptions, PerceptionTrainable
 
     task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0, PerceptionOptions())
+    _, parts = task.loss(task.model, task.sample_batch(0))
+    assert "goal_kind_ce" in parts  # the trainer always hands the head its labels
     train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
     learner, _ = load_learner(tmp_path / "run")
     assert learner.hold == ()
@@ -421,7 +427,6 @@ def test_a_displaced_goal_is_the_receptacle_plus_an_offset_and_a_marker_the_goal
     """With `displaced_goal`, a container push's goal is the receptacle's estimate plus the
     learned offset, a marker's (the bin's) is the goal map's as before, and a pick's goal is
     never moved (the gate needs the context's push flag); the kind head learns from labels."""
-    from ohil.errors import UserError
 
     torch.manual_seed(0)
     cam = camera_model("far").to_dict()
@@ -444,8 +449,8 @@ def test_a_displaced_goal_is_the_receptacle_plus_an_offset_and_a_marker_the_goal
 
     privileged = torch.zeros(4, 8)
     privileged[:, 7] = desc[:, 16]
-    with pytest.raises(UserError, match="displaced"):
-        net.loss_of(net(images, states, desc), desc, privileged)
+    _, unlabelled = net.loss_of(net(images, states, desc), desc, privileged)  # a frozen body, scored
+    assert "goal_kind_ce" not in unlabelled
     kind = [p for n, p in net.named_parameters() if n.startswith("goal_kind")]
     opt = torch.optim.Adam(kind, lr=1e-2)
     for _ in range(50):
@@ -475,6 +480,8 @@ def test_frames_mark_the_container_pushes_whose_goal_is_a_displacement(tiny, tmp
         )
     from ohil.train.loop import LoopConfig, train
 
+    _, parts = task.loss(task.model, task.sample_batch(0))
+    assert "goal_kind_ce" in parts  # the trainer always hands the head its labels
     train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
     learner, _ = load_learner(tmp_path / "run")
     assert learner.perception.config.displaced_goal

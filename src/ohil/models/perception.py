@@ -376,7 +376,9 @@ class Perception(nn.Module):
         """:meth:`loss` of a forward pass's output ``out`` (so that a caller can reuse it).
         ``goal_mask`` (N,) bool: the frames whose goal is trained (its heat map and its
         position); None: every frame's. ``displaced`` (N,) bool: whose goal is a displacement
-        of the receptacle (needed with ``displaced_goal``)."""
+        of the receptacle; with ``displaced_goal`` it trains the goal-kind head (the trainer
+        always passes it; without it, as when a frozen body scores a context, the head's
+        cross-entropy is left out)."""
         c = self.config
         if context.dim() == 1:
             context = context.expand(len(privileged), -1)
@@ -405,9 +407,7 @@ class Perception(nn.Module):
         err = ((out["estimate"][:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM) ** 2
         mse = (err * coord_mask).sum() / coord_mask.sum()
         total = heatmap_weight * ce + mse
-        if c.displaced_goal:
-            if displaced is None:
-                raise UserError("a perception with displaced_goal trains its goal-kind head on `displaced` labels")
+        if c.displaced_goal and displaced is not None:  # a frozen body is scored without its head's labels
             logit = out["goal_kind_logit"]
             kind = F.binary_cross_entropy_with_logits(logit, displaced.to(logit.dtype), reduction="none")
             kind = (kind * push).sum() / push.sum().clamp_min(1)
