@@ -168,3 +168,49 @@ def test_the_told_composition_tells_each_segment_its_primitives_descriptor_in_or
         task_descriptor(spec, len(spec.primitives) - 1)
     ]
     assert len(told) == len(want) and all(np.array_equal(a, b) for a, b in zip(told, want, strict=True))
+
+
+def test_an_object_still_falling_into_the_bin_is_not_another_object_lifted():
+    """In a compound task the previous primitive is done while its object still falls into
+    the bin (about 5 cm up); the next primitive's bookkeeping must not call that "lifted",
+    or every later failure reads "wrong object". An object that rises is still caught."""
+    from ohil import sim
+    from ohil.evaluate.rollout import StageWatch
+    from ohil.experts import run_expert
+
+    env = sim.make("order-fulfillment-2", embodiment="robot", image_size=(32, 32))
+    episode = run_expert(env, seed=0)
+    env.reset(seed=0)
+    watches = [StageWatch() for _ in env.task.primitives]
+    handed_over_mid_air = False
+    for action in episode.actions:
+        info = env.step(action)[-1]
+        k = min(info["primitive_index"], len(watches) - 1)
+        p = env.task.primitives[k]
+        if k == 1 and not watches[1]._rest:
+            obj = env.task.objects[0]
+            handed_over_mid_air = env.object_pos(0)[2] > obj.half_size[2] + 0.03
+        watches[k].update(env, p)
+    assert handed_over_mid_air  # the case this guards against happens with the expert itself
+    assert not any(w.others_lifted for w in watches)
+    env.close()
+
+    class Lifting:  # another object rising 4 cm from where it rests
+        def __init__(self):
+            self.t = 0
+            self.task = type("T", (), {"objects": [type("O", (), {"half_size": (0.02, 0.02, 0.02)})()] * 2})()
+
+        def robot_state(self):
+            return np.array([0.5, 0.5, 0.3, 0.0])
+
+        def object_pos(self, i):
+            return np.array([0.0, 0.6, 0.02 + (0.04 * min(self.t, 5) / 5 if i == 1 else 0.0)])
+
+        def receptacle_xy(self, name):
+            return np.array([0.3, 0.6])
+
+    fake, watch = Lifting(), StageWatch()
+    prim = type("P", (), {"kind": "pick-place", "obj": 0, "receptacle": "bin"})()
+    for fake.t in range(6):
+        watch.update(fake, prim)
+    assert watch.others_lifted

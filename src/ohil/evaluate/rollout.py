@@ -60,6 +60,8 @@ class StageWatch:
     others_lifted: bool = False
     moved: float = 0.0
     _start: dict = field(default_factory=dict)
+    _rest: dict = field(default_factory=dict)
+    """Each other object's lowest height since this primitive began."""
 
     def update(self, env, primitive) -> None:
         if primitive.kind == "push":
@@ -79,8 +81,16 @@ class StageWatch:
             r = env.receptacle_xy(primitive.receptacle)
             if np.all(np.abs(obj[:2] - r) < 0.07):
                 self.above_receptacle = True
-        for i, o in enumerate(env.task.objects):
-            if i != primitive.obj and env.object_pos(i)[2] > o.half_size[2] + 0.03:
+        # Another object lifted: 3 cm above where it was when this primitive began (the
+        # previous primitive's object may still be falling into the receptacle then, 5 cm up:
+        # measured from its resting height it would count as lifted, and every later failure
+        # would read "wrong object").
+        for i in range(len(env.task.objects)):
+            if i == primitive.obj:
+                continue
+            z = float(env.object_pos(i)[2])
+            self._rest[i] = min(self._rest.get(i, z), z)  # where it came to rest, if it was still falling
+            if z > self._rest[i] + 0.03:
                 self.others_lifted = True
 
     def failure(self, env, primitive, done: bool) -> str | None:
