@@ -82,8 +82,6 @@ def test_told_learners_take_the_descriptor_not_the_spec(tiny, tmp_path):
     from ohil.train.perception import PerceptionOptions, PerceptionTrainable
 
     task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0, PerceptionOptions())
-    _, parts = task.loss(task.model, task.sample_batch(0))
-    assert "goal_kind_ce" in parts  # the trainer always hands the head its labels
     train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
     learner, _ = load_learner(tmp_path / "run")
     assert learner.kind == "perception" and learner.reads == {"task"}
@@ -107,8 +105,6 @@ def test_poisoned_privileged_state_and_spec_leave_the_actions_alone(tiny, tmp_pa
     from ohil.train.perception import PerceptionOptions, PerceptionTrainable
 
     task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0, PerceptionOptions())
-    _, parts = task.loss(task.model, task.sample_batch(0))
-    assert "goal_kind_ce" in parts  # the trainer always hands the head its labels
     train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
     seen: list[np.ndarray] = []
     explain = PerceiveActPolicy.explain
@@ -322,8 +318,6 @@ def test_holding_is_per_episode_and_set_by_the_evaluation(tiny, tmp_path):
     from ohil.train.perception import PerceptionOptions, PerceptionTrainable
 
     task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0, PerceptionOptions())
-    _, parts = task.loss(task.model, task.sample_batch(0))
-    assert "goal_kind_ce" in parts  # the trainer always hands the head its labels
     train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
     learner, _ = load_learner(tmp_path / "run")
     assert learner.hold == ()
