@@ -7,6 +7,7 @@ without importing training code.
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 from pathlib import Path
 
@@ -41,8 +42,9 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
         path = next((p for p in (path / "best.pt", path / "last.pt") if p.exists()), path / "best.pt")
     if not path.exists():
         raise CheckpointError(f"{path}: no checkpoint; train one first (e.g. `ohil train phase --out RUN_DIR`)")
+    data = path.read_bytes()  # once: for the weights and for the file's hash
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        ckpt = torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
     except Exception as err:  # noqa: BLE001 - torch raises many kinds on a bad file
         raise CheckpointError(f"{path}: not a readable checkpoint ({err}); it may be truncated") from err
     if not isinstance(ckpt, dict) or "kind" not in ckpt or "model" not in ckpt:
@@ -50,7 +52,7 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
     if kind is not None and ckpt["kind"] != kind:
         raise CheckpointError(f"{path}: a {ckpt['kind']!r} checkpoint, but a {kind!r} one is needed")
     ckpt["path"] = str(path)
-    ckpt["sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()  # which file it was, should it be replaced
+    ckpt["sha256"] = hashlib.sha256(data).hexdigest()  # which file it was, should it be replaced
     return ckpt
 
 

@@ -55,6 +55,12 @@ class BudgetRule:
                 f"budget multiple and speed ratio must be positive, got {self.multiple}, {self.speed_ratio}"
             )
 
+    @classmethod
+    def of_phases(cls, robot_phase, demo_phase, multiple: float = 3.0) -> BudgetRule:
+        """The rule for a demo cut by ``demo_phase``: its speed ratio is the robot's mean training
+        primitive length over the demo embodiment's (both recorded in the phase checkpoints)."""
+        return cls(multiple, robot_phase.mean_train_length / demo_phase.mean_train_length)
+
     def __call__(self, length: int) -> int:
         return max(1, math.ceil(self.multiple * self.speed_ratio * length - 1e-9))  # 3 * 0.8 * 10 is 24.000...04
 
@@ -219,10 +225,8 @@ class Composer:
         return self.phases[embodiment]
 
     def budget(self, demo_embodiment: str, multiple: float = 3.0) -> BudgetRule:
-        """The budget rule for a demo by ``demo_embodiment``: its speed ratio is the robot's mean
-        training primitive length over that embodiment's (both from the phase checkpoints)."""
-        ratio = self.phases["robot"].mean_train_length / self._phase(demo_embodiment).mean_train_length
-        return BudgetRule(multiple, ratio)
+        """The budget rule for a demo by ``demo_embodiment`` (:meth:`BudgetRule.of_phases`)."""
+        return BudgetRule.of_phases(self.phases["robot"], self._phase(demo_embodiment), multiple)
 
     def adapter(self, demo: dict, cache: dict | None = None, key: tuple = ()) -> Adapter:
         """``adapt(start, end)`` -> a policy for ``demo``'s frames [start, end).

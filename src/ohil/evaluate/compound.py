@@ -134,7 +134,7 @@ class _Context:
         self.adapted: dict[tuple, object] = {}
 
     def budget(self, demo_embodiment: str, multiple: float) -> BudgetRule:
-        return next(iter(self.composers.values())).budget(demo_embodiment, multiple)  # the phases' rule
+        return BudgetRule.of_phases(self.phases["robot"], self.phases[demo_embodiment], multiple)
 
     def entry(self, name: str, demo_embodiment: str):
         """What the robot is given for a task: its specification (objects to place) and the
