@@ -146,6 +146,37 @@ def test_the_body_stays_frozen_and_the_encoder_fits_a_batch(encoder_run):
         torch.testing.assert_close(v, body_before[k], rtol=0, atol=0)
 
 
+def test_with_a_body_lr_scale_the_perception_learns_beside_the_encoder_and_the_controller_does_not(
+    encoder_run, tiny, tmp_path
+):
+    """``--body-lr-scale``: the loop gives the body's perception its own parameter group at that
+    share of the rate; the perception's weights move, the controller's stay, and the run
+    records the scale. Without a perception loss there is nothing to train the body by."""
+    from ohil.train.encoder import EncoderOptions, EncoderTrainable
+    from ohil.train.loop import LoopConfig, train
+
+    _, root = encoder_run
+    cfg = BCConfig(steps=3, batch_size=4, shift=0)
+    options = EncoderOptions(body=str(root / "body"), frames=4, body_lr_scale=0.5)
+    task = EncoderTrainable(PrimitiveDataset(tiny), cfg, 0, options)
+    groups = task.param_groups()
+    assert [g["lr_scale"] for g in groups] == [1.0, 0.5]
+    assert {id(p) for p in groups[1]["params"]} == {id(p) for p in task.model.body.perception.parameters()}
+    assert not {id(p) for p in groups[0]["params"]} & {id(p) for p in task.model.body.parameters()}
+    before = {k: v.clone() for k, v in task.model.body.state_dict().items()}
+    train(task, LoopConfig(steps=3, eval_every=3, lr=1e-3), tmp_path / "tuned")
+    after = task.model.body.state_dict()
+    moved = [k for k in before if not torch.equal(before[k], after[k])]
+    assert any(k.startswith("perception.") for k in moved)
+    assert not [k for k in moved if k.startswith("controller.")]
+    learner, ckpt = load_learner(tmp_path / "tuned")  # the tuned body travels in the learner's checkpoint
+    assert ckpt["config"]["task"]["options"]["body_lr_scale"] == 0.5
+    for k, v in learner.body.state_dict().items():
+        torch.testing.assert_close(v, after[k], rtol=0, atol=0)
+    with pytest.raises(UserError, match="--body-lr-scale"):
+        EncoderOptions(body_lr_scale=0.5, perception_weight=0.0)
+
+
 def test_a_body_of_the_wrong_kind_is_refused_by_name(tiny, tmp_path):
     from ohil.train.bc import OracleTrainable
     from ohil.train.encoder import EncoderOptions, EncoderTrainable

@@ -652,6 +652,14 @@ def train_encoder(
             "paper's method on this body)."
         ),
     ] = "encoder",
+    body_lr_scale: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="The body's perception learns too, at this share of the learning rate (0: the body stays "
+            "frozen; the controller always does).",
+        ),
+    ] = 0.0,
     inner_steps: Annotated[int, typer.Option(min=1, help="daml: inner gradient steps.")] = 1,
     first_order: Annotated[bool, typer.Option(help="daml: drop the inner step's second derivatives.")] = False,
     resume: ResumeOption = False,
@@ -659,7 +667,7 @@ def train_encoder(
     seed: SeedOption = 0,
     threads: ThreadsOption = 2,
 ) -> None:
-    """One shot on perceive-then-act: from one demonstration, the frozen body's context (an encoder, or DAML)."""
+    """One shot on perceive-then-act: from one demonstration, the body's context (an encoder, or DAML)."""
     from ohil.train.encoder import EncoderOptions, train_encoder_run
 
     overrides["steps"] = steps
@@ -669,6 +677,7 @@ def train_encoder(
             None if validation_data is None else str(validation_data), pool, learner, inner_steps, first_order,
             colour_maps=colour_maps, look_weight=look_weight, perception_weight=perception_weight,
             init=None if init is None else str(init), permute_colours=permute_colours,
+            body_lr_scale=body_lr_scale,
         )  # fmt: skip
     _train(
         lambda: train_encoder_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -80,6 +80,11 @@ class EncoderOptions:
     """encoder: weight of the cross-entropy that teaches the first frame's first two colour
     maps to look at the target and the receptacle (:func:`~ohil.models.demo_encoder.look_loss`;
     needs ``colour_maps >= 2``)."""
+    body_lr_scale: float = 0.0
+    """The body's perception learns too, at this share of the learning rate (0: the body stays
+    frozen). The context then need not be the descriptor the body was told: the body learns to
+    find what the encoder reads from a demo (its colours as rendered, not the texture's own
+    statistics). The controller stays frozen either way."""
 
     def __post_init__(self) -> None:
         if self.embodiment not in EMBODIMENT_CHOICES:
@@ -101,6 +106,11 @@ class EncoderOptions:
             )
         if self.colour_maps and self.learner == "daml":
             raise UserError("--colour-maps belongs to the encoder learner; DAML has no encoder")
+        if self.body_lr_scale < 0 or (self.body_lr_scale > 0 and self.perception_weight == 0):
+            raise UserError(
+                "--body-lr-scale must be >= 0, and trains the body through its perception loss: it needs "
+                "--perception-weight above 0"
+            )
         if self.frames < 1 or self.demo_frames < 2 or self.descriptor_weight < 0:
             raise UserError("--frames must be >= 1, --demo-frames >= 2 and --descriptor-weight >= 0")
 
@@ -288,6 +298,8 @@ class EncoderTrainable:
             self.init_source = self._load_init(options.init)
         self.model.body.load_state_dict(body.state_dict())
         self.model.body.requires_grad_(False)
+        if options.body_lr_scale > 0:  # the perception adapts to the encoder's contexts; the controller does not
+            self.model.body.perception.requires_grad_(True)
         self.model.mean_context.copy_(descriptors)
         self.val_batch = self.val_pairs.pairs(
             np.random.default_rng([seed, 1]), VAL_PAIRS, options.embodiment, options.frames
@@ -307,6 +319,17 @@ class EncoderTrainable:
                 f"--init {path}: {err}; start with the same --colour-maps, --pool and --demo-frames"
             ) from err
         return {"path": str(ckpt["path"]), "step": ckpt["step"]}
+
+    def param_groups(self) -> list[dict]:
+        """The learner's own weights at the schedule's rate; the body's perception (when it
+        learns) at ``body_lr_scale`` of it."""
+        body = {id(p) for p in self.model.body.parameters()}
+        own = [p for p in self.model.parameters() if id(p) not in body and p.requires_grad]
+        groups = [{"params": own, "lr_scale": 1.0}]
+        if self.options.body_lr_scale > 0:
+            perception = [p for p in self.model.body.perception.parameters() if p.requires_grad]
+            groups.append({"params": perception, "lr_scale": self.options.body_lr_scale})
+        return groups
 
     def config(self) -> dict:
         return {

@@ -189,7 +189,10 @@ def train(
     rank, world = _dist_info()
     main = rank == 0
     model = task.model
-    optimizer = torch.optim.Adam(model.parameters(), lr=loop.lr)
+    # A task may give parameter groups, each with an ``lr_scale`` on the schedule's rate
+    # (e.g. a body fine-tuned more gently than the head that learns from nothing).
+    groups = task.param_groups() if hasattr(task, "param_groups") else model.parameters()
+    optimizer = torch.optim.Adam(groups, lr=loop.lr)
     # Which command and code made the run (its latest start, on a resume): beside its settings,
     # so that a checkpoint copied out of the run still says where it came from.
     config = {"kind": task.kind, "loop": to_dict(loop), "task": task.config(), "provenance": provenance(loop.seed)}
@@ -296,7 +299,7 @@ def train(
                 f"Lower the learning rate (or check the data).{left}"
             )
         for group in optimizer.param_groups:
-            group["lr"] = loop.lr_at(step)
+            group["lr"] = loop.lr_at(step) * group.get("lr_scale", 1.0)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = nn.utils.clip_grad_norm_(model.parameters(), loop.grad_clip if loop.grad_clip > 0 else math.inf)
