@@ -302,7 +302,7 @@ def test_the_look_and_descriptor_alone_train_the_encoder_without_the_body(encode
         EncoderOptions(learner="daml", perception_weight=0.0)
 
 
-def test_init_starts_the_encoder_from_an_earlier_run_and_refuses_one_that_does_not_fit(encoder_run, tiny):
+def test_init_starts_the_encoder_from_an_earlier_run_and_refuses_one_that_does_not_fit(encoder_run, tiny, tmp_path):
     from ohil.train.encoder import EncoderOptions, EncoderTrainable
 
     _, root = encoder_run
@@ -323,6 +323,24 @@ def test_init_starts_the_encoder_from_an_earlier_run_and_refuses_one_that_does_n
         EncoderTrainable(
             PrimitiveDataset(tiny), cfg, 0, EncoderOptions(body=str(root / "body"), init=str(root / "body"))
         )
+    # A run made on another body (here: one whose perception had a head fewer, and one more
+    # weight) starts the encoder all the same: --init reads the learner's own weights, the
+    # body comes from --body.
+    ckpt = torch.load(root / "encoder" / "best.pt", weights_only=False)
+    body_keys = [k for k in ckpt["model"] if k.startswith("body.perception.goal_kind")]
+    assert body_keys
+    for k in body_keys:
+        del ckpt["model"][k]
+    ckpt["model"]["body.perception.an_old_head"] = torch.zeros(3)
+    torch.save(ckpt, tmp_path / "other_body.pt")
+    task = EncoderTrainable(
+        PrimitiveDataset(tiny), cfg, 0, EncoderOptions(body=str(root / "body"), frames=2, init=str(tmp_path / "other_body.pt"))
+    )
+    for k, v in earlier.encoder.state_dict().items():
+        torch.testing.assert_close(task.model.encoder.state_dict()[k], v, rtol=0, atol=0)
+    body = load_learner(root / "body")[0]
+    for k, v in body.state_dict().items():
+        torch.testing.assert_close(task.model.body.state_dict()[k], v, rtol=0, atol=0)
 
 
 def test_permuting_colours_moves_the_frames_channels_and_the_descriptors_colours_alike():

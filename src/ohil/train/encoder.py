@@ -306,14 +306,24 @@ class EncoderTrainable:
         )
 
     def _load_init(self, path: str) -> dict:
-        """Start every weight from an earlier run of this learner (``--init``)."""
-        from ohil.checkpoints import CheckpointError, load_weights
+        """Start the learner's own weights (the encoder's, or DAML's context and step sizes)
+        from an earlier run of this learner (``--init``). Its body is not read: the body comes
+        from ``--body``, so a run made on an earlier body (or one with fewer heads) still starts
+        this one."""
+        from ohil.checkpoints import CheckpointError, load_checkpoint, load_weights
 
-        learner, ckpt = _learner_at("--init", path)
-        if learner.kind != self.model.kind:
-            raise UserError(f"--init {path}: a {learner.kind!r} run; this trains a {self.model.kind!r}")
         try:
-            load_weights(self.model, ckpt)
+            ckpt = load_checkpoint(path)
+        except Exception as err:  # a missing or corrupt file: say which option passed it
+            raise UserError(f"--init {path}: {err}") from err
+        if ckpt["kind"] != self.model.kind:
+            raise UserError(f"--init {path}: a {ckpt['kind']!r} run; this trains a {self.model.kind!r}")
+        own = {k: v for k, v in ckpt["model"].items() if not k.startswith("body.")}
+        try:
+            missing = load_weights(self.model, {**ckpt, "model": own}, new_ok=True)
+            missing = [k for k in missing if not k.startswith("body.")]
+            if missing:
+                raise CheckpointError(f"{ckpt['path']}: it lacks {', '.join(missing[:3])}")
         except CheckpointError as err:
             raise UserError(
                 f"--init {path}: {err}; start with the same --colour-maps, --pool and --demo-frames"
