@@ -334,7 +334,10 @@ def test_init_starts_the_encoder_from_an_earlier_run_and_refuses_one_that_does_n
     ckpt["model"]["body.perception.an_old_head"] = torch.zeros(3)
     torch.save(ckpt, tmp_path / "other_body.pt")
     task = EncoderTrainable(
-        PrimitiveDataset(tiny), cfg, 0, EncoderOptions(body=str(root / "body"), frames=2, init=str(tmp_path / "other_body.pt"))
+        PrimitiveDataset(tiny),
+        cfg,
+        0,
+        EncoderOptions(body=str(root / "body"), frames=2, init=str(tmp_path / "other_body.pt")),
     )
     for k, v in earlier.encoder.state_dict().items():
         torch.testing.assert_close(task.model.encoder.state_dict()[k], v, rtol=0, atol=0)
