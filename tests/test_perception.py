@@ -128,6 +128,43 @@ def test_poisoned_privileged_state_and_spec_leave_the_actions_alone(tiny, tmp_pa
     np.testing.assert_array_equal(run(), clean)
 
 
+@pytest.mark.parametrize("held", [True, False])
+def test_a_primitive_success_must_hold_for_the_settle_steps(tiny, tmp_path, monkeypatch, held):
+    """An object left on a rim counts as inside for a step and then falls out: the trial
+    goes on for the settle steps after the first success and counts only if it still holds
+    (with 0 settle steps, the first success ends it, as before)."""
+    from ohil.evaluate import primitives as P
+    from ohil.sim.env import TabletopEnv
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    task = PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=1, batch_size=8, shift=0), 0, PerceptionOptions())
+    train(task, LoopConfig(steps=1, eval_every=1), tmp_path / "run")
+    step, begin = TabletopEnv.step, P.begin_episode
+    count = {"n": None}  # steps of the rollout (None: the experts' demos, left alone)
+
+    def flicker(self, action, **kw):  # done at step 3 (and after it only if ``held``)
+        obs, reward, terminated, truncated, info = step(self, action, **kw)
+        if count["n"] is None:
+            return obs, reward, terminated, truncated, info
+        count["n"] += 1
+        return obs, reward, terminated, truncated, {**info, "success": count["n"] == 3 or (held and count["n"] > 3)}
+
+    def rollout_begins(learner, params):
+        count["n"] = 0
+        return begin(learner, params)
+
+    monkeypatch.setattr(TabletopEnv, "step", flicker)
+    monkeypatch.setattr(P, "begin_episode", rollout_begins)
+    P._worker_init(tmp_path / "run", "pick-place", "validation", 1)
+    for settle in (0, 5):
+        count["n"] = None
+        trial = P.evaluate_task(P._WORKER, 0, 0, 1, None, 0, settle=settle)["results"]["robot"][0]
+        assert trial["done_at"] == 3 and trial["steps"] == 3 + settle
+        assert trial["success"] == (held or settle == 0)
+        assert trial["lost_after_done"] == (not held and settle > 0)
+
+
 def test_the_descriptor_reads_only_the_target_and_receptacle_appearance(sim):
     """Garbage in every other field of the spec (the distractors, the other receptacles'
     textures, what is pre-placed, where the gripper starts, the name) leaves it unchanged."""

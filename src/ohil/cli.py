@@ -791,6 +791,14 @@ def evaluate_primitives_cmd(
             "goal (a push's), receptacle (a pick's), or none; default: the checkpoint's own."
         ),
     ] = None,
+    settle_steps: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="Steps a success must hold: the policy acts on after the primitive first counts as done, and "
+            "the trial succeeds only if it still is (an object left on a rim falls out).",
+        ),
+    ] = 25,
 ) -> None:
     """One-shot primitive success: adapted from a demonstrator video, a robot demo, or not at all."""
 
@@ -816,6 +824,7 @@ def evaluate_primitives_cmd(
             split=split,
             workers=workers,
             hold=None if hold is None else [h for h in hold.split(",") if h and h != "none"],
+            settle=settle_steps,
         )
     save_json(out, {**origin, **result})
     for row in result["rows"].values():

@@ -89,13 +89,23 @@ def _worker_init(policy_run, suite: str, split: str, threads: int, envs: bool = 
     _WORKER.update(learner=learner, ckpt=ckpt, options=options, envs=made, suite=suite, split=split)
 
 
+SETTLE_STEPS = 25
+"""Steps a success must hold (0.5 s of simulated time): after the first step at which the
+primitive counts as done, the policy keeps acting this long and the trial succeeds only if
+it is still done then. An object released on a receptacle's rim counts as inside for a step
+and then falls out; a compound task, which runs on after each primitive, would lose it."""
+
+
 def _task_job(args) -> dict:
-    i, seed, trials, video_dir, videos = args
-    return evaluate_task(_WORKER, i, seed, trials, video_dir, videos)
+    i, seed, trials, video_dir, videos, settle = args
+    return evaluate_task(_WORKER, i, seed, trials, video_dir, videos, settle)
 
 
-def evaluate_task(ctx: dict, i: int, seed: int, trials: int, video_dir, videos: int) -> dict:
-    """Every row's trials of held-out subtask ``i``: ``{"results": row -> trials, "references": demos}``."""
+def evaluate_task(
+    ctx: dict, i: int, seed: int, trials: int, video_dir, videos: int, settle: int = SETTLE_STEPS
+) -> dict:
+    """Every row's trials of held-out subtask ``i``: ``{"results": row -> trials, "references": demos}``.
+    A success must hold for ``settle`` steps (:data:`SETTLE_STEPS`)."""
     from ohil import sim
     from ohil.experts import run_expert
     from ohil.learners.conditioned import task_descriptor
@@ -146,7 +156,8 @@ def evaluate_task(ctx: dict, i: int, seed: int, trials: int, video_dir, videos: 
             episode = begin_episode(learner, params[row])  # a fresh memory for each rollout
             primitive = spec.primitives[0]
             watch, frames, seen = StageWatch(), [obs["image"]], []
-            for _ in range(budget):
+            done_at, step = None, 0  # the first step the primitive counted as done
+            while step < budget or (done_at is not None and step < done_at + settle):
                 with torch.no_grad():
                     if explains:  # what the perception saw, scored against the truth (never acted on)
                         out = learner.explain(episode, *observation_tensors(obs))
@@ -157,7 +168,10 @@ def evaluate_task(ctx: dict, i: int, seed: int, trials: int, video_dir, videos: 
                 obs, _, _, truncated, info = robot_env.step(action)
                 watch.update(robot_env, primitive)
                 frames.append(obs["image"])
-                if info["success"] or truncated:
+                step += 1
+                if done_at is None and info["success"]:
+                    done_at = step
+                if truncated or (done_at is not None and step >= done_at + settle):
                     break
             record = {
                 "task": i,
@@ -166,6 +180,8 @@ def evaluate_task(ctx: dict, i: int, seed: int, trials: int, video_dir, videos: 
                 "success": bool(info["success"]),
                 "failure": watch.failure(robot_env, primitive, info["success"]),
                 "steps": len(frames) - 1,
+                "done_at": done_at,
+                "lost_after_done": bool(done_at is not None and not info["success"]),
                 "open_loop_mse": [round(float(v), 6) for v in open_loop],
             }
             if seen:
@@ -268,14 +284,18 @@ def evaluate_primitives(
     split: str = "test",
     workers: int = 1,
     hold: list[str] | None = None,
+    settle: int = SETTLE_STEPS,
 ) -> dict:
     """Every row's success over ``tasks`` held-out subtasks x ``trials`` placements; with
     ``workers > 1`` the subtasks are spread over processes (one torch thread each). ``hold``
-    overrides what a perception body holds for the episode (None: the checkpoint's own)."""
+    overrides what a perception body holds for the episode (None: the checkpoint's own). A
+    success must hold for ``settle`` steps after the primitive first counts as done."""
+    if settle < 0:
+        raise UserError(f"--settle-steps must be >= 0, got {settle}")
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    jobs = [(i, seed, trials, video_dir, videos) for i in range(tasks)]
+    jobs = [(i, seed, trials, video_dir, videos, settle) for i in range(tasks)]
     outs: list[dict] = []
     bar = tqdm(total=tasks, desc=f"evaluate {suite}", unit="task")
     if workers <= 1:
@@ -303,6 +323,7 @@ def evaluate_primitives(
             rows[row] = {"adapted_from": row, "not_applicable": plan[row]}
             continue
         n, s = len(trials_), sum(t["success"] for t in trials_)
+        lost = sum(t["lost_after_done"] for t in trials_)
         breakdown = {}
         for t in trials_:
             if t["failure"]:
@@ -314,6 +335,7 @@ def evaluate_primitives(
             "success_rate": s / n if n else None,
             "wilson_95": wilson(s, n),
             "failures": breakdown,
+            "lost_after_done": lost,
             "open_loop_mse_per_action_dim": np.mean([t["open_loop_mse"] for t in trials_], 0).round(6).tolist()
             if trials_
             else None,
@@ -329,6 +351,7 @@ def evaluate_primitives(
         "split": split,
         "tasks": tasks,
         "trials_per_task": trials,
+        "settle_steps": settle,
         "checkpoint": learner.checkpoint_path,
         "checkpoint_sha256": ckpt["sha256"],
         "learner": learner.kind,
