@@ -39,6 +39,22 @@ def test_compose_segments_adapts_once_each_and_switches_on_phase():
     assert len(out.frames) == 7
 
 
+def test_compose_merges_a_short_tail_as_the_demo_predictors_calibration_says():
+    """The demo's predictor crosses 1 - eps at frame 6 of 8: a 2-frame tail. With the
+    calibrated ``min_tail`` 4 (what the segmentation table scores) it joins the segment
+    before, so the robot runs one primitive, not two; an explicit ``min_tail`` wins."""
+    env, obs = StubEnv(), {"image": np.zeros((4, 4, 3), np.uint8)}
+    demo = [np.zeros((4, 4, 3), np.uint8)] * 8
+    calibrated = CountingPhase(6)
+    calibrated.min_tail = 4
+    adapt = lambda s, e: lambda o: np.zeros(4)  # noqa: E731
+    assert compose(env, obs, demo, calibrated, CountingPhase(4), adapt, budget=50).segments == [(0, 8)]
+    assert compose(env, obs, demo, CountingPhase(6), CountingPhase(4), adapt, budget=50).segments == [(0, 6), (6, 8)]
+    assert compose(env, obs, demo, calibrated, CountingPhase(4), adapt, budget=50, min_tail=1).segments == [
+        (0, 6), (6, 8)
+    ]  # fmt: skip
+
+
 def test_budget_stops_a_stuck_policy():
     env, obs = StubEnv(), {"image": np.zeros((4, 4, 3), np.uint8)}
     out = compose(

@@ -115,16 +115,20 @@ def compose(
     budget: BudgetRule | int = BudgetRule(),
     record: bool = True,
     robot_eps: float | None = None,
+    min_tail: int | None = None,
 ) -> Composition:
     """Run Algorithm 1 from ``obs`` (the env's current observation) to the end of the demo.
 
     ``budget``: a :class:`BudgetRule` (steps from each predicted segment's length) or a
     fixed number of steps per segment. ``eps`` thresholds the demo's phases,
-    ``robot_eps`` (default: ``eps``) the robot's. The composer never looks at the env's
-    success; only the returned record does.
+    ``robot_eps`` (default: ``eps``) the robot's. ``min_tail``: a last segment shorter than
+    this joins the one before (None: the demo predictor's calibrated ``min_tail``, as the
+    segmentation table uses it, else 1). The composer never looks at the env's success;
+    only the returned record does.
     """
     robot_eps = eps if robot_eps is None else robot_eps
-    seg = segment(demo_phase, demo_frames, eps)
+    min_tail = int(getattr(demo_phase, "min_tail", 1)) if min_tail is None else min_tail
+    seg = segment(demo_phase, demo_frames, eps, min_tail=min_tail)
     policies = [adapt(s, e) for s, e in seg.segments]  # adapt once per segment, cached
     budgets = [budget(e - s) if callable(budget) else int(budget) for s, e in seg.segments]
     out = Composition(seg.segments, seg.phases)

@@ -225,6 +225,9 @@ def run_trial(ctx: _Context, name: str, ti: int, method: str, k: int, s: Setting
         "failure": failure_stage(env, watched, result, n),
         "segments": result.segments if method != "sliding-window" else None,
         "demo_eps": demo_eps if method != "sliding-window" else None,
+        "demo_min_tail": int(getattr(ctx.phases[s.demo_embodiment], "min_tail", 1))
+        if method != "sliding-window"
+        else None,
         "robot_eps": robot_eps if method != "sliding-window" else None,
         "true_segments": true_segments,
         "demo_phases": [round(float(p), 4) for p in result.demo_phases] if method != "sliding-window" else None,
