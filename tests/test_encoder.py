@@ -207,6 +207,61 @@ def _small_daml():
     return DAMLBodyPolicy(DAMLBodyConfig(body, demo_frames=3, alpha=0.5))
 
 
+def _small_encoder(refine_steps: int):
+    from ohil.learners.encoder import DemoEncoderPolicy, EncoderLearnerConfig
+    from ohil.learners.oracle import OracleConfig
+    from ohil.learners.perception import PerceiveActConfig
+    from ohil.models.perception import PerceptionConfig
+    from ohil.sim.camera import camera_model
+
+    perception = PerceptionConfig(
+        image_size=(16, 16), filters=4, conv_layers=2, hidden=8, camera=camera_model("far").to_dict()
+    )
+    body = PerceiveActConfig(perception, OracleConfig(state_dim=4, privileged_dim=8, action_dim=4, hidden=16))
+    encoder = DemoEncoderConfig(image_size=(16, 16), filters=4, hidden=8, colour_maps=2)
+    torch.manual_seed(0)
+    config = EncoderLearnerConfig(body, encoder, refine_steps=refine_steps, refine_lr=0.05, refine_anchor=0.0)
+    return DemoEncoderPolicy(config)
+
+
+@pytest.mark.parametrize("push", [False, True])
+def test_the_refinement_moves_the_context_toward_what_the_encoder_looked_at(push):
+    """Adapting refines the encoded context so that the body's heat maps on the demo's first
+    frame peak nearer the encoder's looks (their cross-entropy falls); only the object's and
+    the receptacle's entries move (on a push, the receptacle's alone), the body's weights get
+    no gradient, and garbage in the demo's states and actions changes nothing."""
+    from ohil.models.perception import heatmap_cross_entropy, heatmap_targets
+
+    model = _small_encoder(refine_steps=15)
+    with torch.no_grad():  # make the encoded push flag what the case needs
+        model.encoder.head[-1].bias[16] = 10.0 if push else -10.0
+        model.encoder.colour_linear.bias[16] = 0.0
+    images = torch.rand(6, 3, 16, 16, generator=torch.Generator().manual_seed(2))
+    frames = model.demo_frames(images)
+    encoded, logits = model.encoder.encode(frames)
+    encoded, look = encoded[0].detach(), logits[0, 0].detach()
+    refined = model.adapt_to(Demo(images))["context"]
+    poisoned = model.adapt_to(Demo(images, torch.full((6, 4), 1e6), torch.full((6, 4), float("nan"))))["context"]
+    torch.testing.assert_close(refined, poisoned, rtol=0, atol=0)
+    moved = (refined - encoded).abs() > 0
+    assert moved[10:16].any() and not moved[16]
+    assert moved[0:10].any() != push
+    assert all(p.grad is None for p in model.body.parameters())
+    points = [1] if push else [0, 1]
+    prob = torch.softmax(look[:2].flatten(1), -1).reshape(2, 16, 16)
+    v, u = torch.meshgrid(torch.arange(16) + 0.5, torch.arange(16) + 0.5, indexing="ij")
+    uv = torch.stack([(prob * u).sum((1, 2)), (prob * v).sum((1, 2))], -1)[points][None]
+
+    def ce(context):
+        with torch.no_grad():
+            maps = model.body.perception.heatmap_logits(frames[0, :1], context[None])[:, points]
+        return float(heatmap_cross_entropy(maps, heatmap_targets(uv, (16, 16), maps.shape[-2:], 1.0)).sum())
+
+    assert ce(refined) < ce(encoded)
+    model.config.refine_steps = 0  # no refinement: the encoder's own context
+    torch.testing.assert_close(model.adapt_to(Demo(images))["context"], encoded)
+
+
 def test_damls_meta_gradient_through_the_inner_step_matches_finite_differences():
     """The outer loss's derivative in the learned step sizes and in L_psi (which only the
     inner step's gradient carries: second order) against central differences, in float64."""

@@ -652,6 +652,14 @@ def train_encoder(
             "paper's method on this body)."
         ),
     ] = "encoder",
+    refine_steps: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="encoder: gradient steps that refine the context on the demo's first frame when it adapts, so "
+            "that the body's heat maps peak where the encoder looked (0: none).",
+        ),
+    ] = 20,
     body_lr_scale: Annotated[
         float,
         typer.Option(
@@ -677,7 +685,7 @@ def train_encoder(
             None if validation_data is None else str(validation_data), pool, learner, inner_steps, first_order,
             colour_maps=colour_maps, look_weight=look_weight, perception_weight=perception_weight,
             init=None if init is None else str(init), permute_colours=permute_colours,
-            body_lr_scale=body_lr_scale,
+            body_lr_scale=body_lr_scale, refine_steps=refine_steps,
         )  # fmt: skip
     _train(
         lambda: train_encoder_run(data, out, preset, overrides, options, resume, max_minutes, seed),

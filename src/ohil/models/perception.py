@@ -246,6 +246,22 @@ class Perception(nn.Module):
         t = (z - self.cam_pos[2]) / ray[..., 2]
         return self.cam_pos + t[..., None] * ray
 
+    def trunk(self, images: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) images and (N, D) contexts -> the trunk's (N, filters, h, w) maps (the
+        image, the context as constant channels and two coordinate channels, through the convs)."""
+        n, _, h, w = images.shape
+        ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
+        xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
+        x = torch.cat([images, context[:, :, None, None].expand(-1, -1, h, w), xs, ys], 1)
+        for conv, norm in zip(self.convs, self.norms, strict=True):
+            x = F.relu(norm(conv(x)))
+        return x
+
+    def heatmap_logits(self, images: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """(N, 3, h, w) the first look's heat-map logits alone (they read the image and the
+        context, never the robot state)."""
+        return self.heads(self.trunk(images, context))
+
     def plane_heights(self, context: torch.Tensor) -> torch.Tensor:
         """(N, 3) heights of the object, receptacle and goal planes."""
         c = self.config
@@ -306,11 +322,7 @@ class Perception(nn.Module):
             raise UserError(f"images are {h}x{w} but this perception was built for {c.image_size[0]}x{c.image_size[1]}")
         if context.dim() == 1:
             context = context.expand(n, -1)
-        ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
-        xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
-        x = torch.cat([images, context[:, :, None, None].expand(-1, -1, h, w), xs, ys], 1)
-        for conv, norm in zip(self.convs, self.norms, strict=True):
-            x = F.relu(norm(conv(x)))
+        x = self.trunk(images, context)
         logits = self.heads(x)
         if c.window:
             uv = local_soft_argmax_pixels(logits, c.image_size, c.window)

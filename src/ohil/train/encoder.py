@@ -80,6 +80,10 @@ class EncoderOptions:
     """encoder: weight of the cross-entropy that teaches the first frame's first two colour
     maps to look at the target and the receptacle (:func:`~ohil.models.demo_encoder.look_loss`;
     needs ``colour_maps >= 2``)."""
+    refine_steps: int = 20
+    """encoder: gradient steps that refine the encoded context on the demo's first frame
+    when it adapts (:meth:`~ohil.learners.encoder.DemoEncoderPolicy.refine`; 0: none). Not
+    used in training."""
     body_lr_scale: float = 0.0
     """The body's perception learns too, at this share of the learning rate (0: the body stays
     frozen). The context then need not be the descriptor the body was told: the body learns to
@@ -291,7 +295,9 @@ class EncoderTrainable:
             with torch.no_grad():
                 self.model.context0.copy_(descriptors)  # start from the mean training descriptor
         else:
-            self.model = DemoEncoderPolicy(EncoderLearnerConfig(body.config, encoder))
+            self.model = DemoEncoderPolicy(
+                EncoderLearnerConfig(body.config, encoder, refine_steps=options.refine_steps)
+            )
         self.kind = self.model.kind
         self.init_source = None
         if options.init is not None:
