@@ -5,7 +5,9 @@
 Reads each pilot's run folder (``RUNS/pilot_one_shot_*``, from ``ohil train encoder``: its
 config and its last validation metrics on the validation pairs) and its closed-loop
 evaluations (``RUNS/<pilot>_pick-place_val.json`` and ``_push_val.json``: ``ohil evaluate
-primitives --split validation --seed 1 --tasks 10 --trials 2``), and writes one row per pilot:
+primitives --split validation --seed 1 --tasks 10 --trials 2``), and writes one row per pilot
+and way of adapting: evaluations named ``<pilot>_<suite>_val_refineN.json`` ran the same
+weights adapting with N refinement steps, and make a row of their own:
 what it set, its steps and time, the context's error against the descriptor, the perception's
 loss and median errors with the encoded context, and the success of every adaptation source
 with its failure stages. Rows already in ``--out`` whose run folders are gone (an earlier
@@ -49,6 +51,16 @@ def _body(source: dict | None) -> str:
     return f", body {Path(source['path']).name} step {source.get('step')}" + (f" ({stage})" if stage else "")
 
 
+def _variants(run: Path) -> list[str]:
+    """The ways a pilot's weights were evaluated: ``""`` (as trained) and each ``_refineN``."""
+    found = {
+        p.name[len(f"{run.name}_{suite}_val") : -len(".json")]
+        for suite in ("pick-place", "push")
+        for p in run.parent.glob(f"{run.name}_{suite}_val*.json")
+    }
+    return sorted(found | {""})
+
+
 def main() -> None:
     from ohil.provenance import script_provenance, write_result
 
@@ -58,14 +70,15 @@ def main() -> None:
     a = ap.parse_args()
     runs = sorted(p for p in a.runs.glob("pilot_one_shot_*") if p.is_dir() and (p / "summary.json").exists())
     old = json.loads(a.out.read_text())["rows"] if a.out.exists() else []
-    rows = [r for r in old if r["pilot"] not in {p.name for p in runs}]
-    for run in runs:
+    rows = [r for r in old if r["pilot"] not in {p.name + v for p in runs for v in _variants(p)}]
+    for run, variant in [(r, v) for r in runs for v in _variants(r)]:
         config = json.loads((run / "config.json").read_text())["task"]
         summary = json.loads((run / "summary.json").read_text())
         last = summary["last"]
+        refine = f", adapted with {variant[len('_refine'):]} refinement steps" if variant else ""
         row = {
-            "pilot": run.name,
-            "changed": _changed(config["options"], config["bc"]) + _body(config.get("body_source")),
+            "pilot": run.name + variant,
+            "changed": _changed(config["options"], config["bc"]) + _body(config.get("body_source")) + refine,
             "steps": summary["steps"],
             "seconds": round(summary["seconds"]),
             "val_descriptor_mse": round(last["val_descriptor_mse"], 4),
@@ -75,7 +88,7 @@ def main() -> None:
             "closed_loop": {},
         }
         for suite in ("pick-place", "push"):
-            path = run.with_name(f"{run.name}_{suite}_val.json")
+            path = run.with_name(f"{run.name}_{suite}_val{variant}.json")
             if not path.exists():
                 continue
             ev = json.loads(path.read_text())

@@ -355,6 +355,7 @@ def evaluate_primitives(
         "checkpoint": learner.checkpoint_path,
         "checkpoint_sha256": ckpt["sha256"],
         "learner": learner.kind,
+        **({"refine_steps": learner.config.refine_steps} if hasattr(learner.config, "refine_steps") else {}),
         "reads": sorted(learner.reads),
         **({"hold": list(learner.hold)} if hasattr(learner, "hold") else {}),
         "env_config": options,
