@@ -28,12 +28,13 @@ SCRIPT=scripts/one_shot_default.sh
 # shellcheck source=scripts/timed.sh
 source scripts/timed.sh
 # The encoders (attention, and the LSTM baseline) train in two stages: pre-training on the
-# descriptor and the look alone (--perception-weight 0, fast), then the meta-objective through
-# the frozen body from it (--init). DAML trains in one.
+# descriptor and the look alone (--perception-weight 0, fast; RGB-permuted demos for 6x the
+# colours), then the meta-objective through the frozen body from it (--init). DAML trains in
+# one. The encoders adapt with 20 refinement steps (--refine-steps, the default).
 ENCODER="--learner encoder --colour-maps 4 --look-weight 1"
 declare -A PRE=(
-  [encoder]="$ENCODER --pool attention --perception-weight 0"
-  [lstm]="$ENCODER --pool lstm --perception-weight 0"
+  [encoder]="$ENCODER --pool attention --perception-weight 0 --permute-colours"
+  [lstm]="$ENCODER --pool lstm --perception-weight 0 --permute-colours"
 )
 declare -A FLAGS=(
   [encoder]="$ENCODER --pool attention --lr 3e-4"
@@ -82,6 +83,8 @@ for learner in $LEARNERS; do
   if [[ $STAGE == all || $STAGE == evaluate ]]; then
     timed "evaluate_${learner}_validation" evaluate "checkpoints/one_shot_$learner.pt" "one_shot_${learner}_validation" \
       pick-place validation 1
+    timed "evaluate_${learner}_push_validation" evaluate "checkpoints/one_shot_$learner.pt" \
+      "one_shot_${learner}_push_validation" push validation 1
     for seed in $SEEDS; do
       suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
       timed "evaluate_${learner}_pick_place_seed$seed" evaluate "checkpoints/one_shot_$learner.pt" \
