@@ -34,6 +34,8 @@ def _changed(options: dict, bc: dict) -> str:
         out.append("RGB permuted")
     out.append(f"descriptor weight {options.get('descriptor_weight', 1.0):g}")
     out.append(f"lr {bc['lr']:g} {bc.get('lr_schedule', 'constant')}")
+    if options.get("body_lr_scale"):
+        out.append(f"the body's perception learns too (lr x {options['body_lr_scale']:g})")
     if options.get("init"):
         out.append(f"from {Path(options['init']).name}")
     return ", ".join(out)
