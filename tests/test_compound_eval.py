@@ -70,7 +70,7 @@ def test_primitive_table_marks_rows_a_policy_cannot_have():
     }
     line = primitive_table([result]).splitlines()[2]
     # Results written before the open-loop error was recorded show "-" for it.
-    assert line.startswith("| x.pt | daml | ? | ?, ? | 100 | n/a | 5.0% [1.7%, 13.7%] (3/60) |")
+    assert line.startswith("| x.pt | daml | ? | ?, ?, first success | 100 | n/a | 5.0% [1.7%, 13.7%] (3/60) |")
     assert line.endswith("| reach 57 | - / - |")
     result.update(learner="oracle-state", reads=["privileged_state"], suite="push")
     assert primitive_table([result]).splitlines()[2].startswith("| x.pt | oracle-state (privileged_state) | push |")

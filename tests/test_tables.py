@@ -29,3 +29,20 @@ def test_a_replaced_checkpoint_of_the_same_name_is_not_pooled_with_the_new_one(t
     assert "6/20" in table and "16/20" in table  # each checkpoint's two seeds pooled
     assert "22/40" not in table  # never the four together
     assert table.count("| **p.pt** |") == 2  # one pooled row per checkpoint
+
+
+def test_rows_scored_by_another_success_rule_are_named_and_not_pooled(tmp_path):
+    """A row made before successes had to hold (no ``settle_steps``) says "first success";
+    one made after says how long they held; the two never pool."""
+    paths = []
+    for seed, settle in ((0, None), (2, 25)):
+        e = _evaluation(seed, 100, 5)
+        if settle:
+            e["settle_steps"] = settle
+        p = tmp_path / f"r{seed}.json"
+        p.write_text(json.dumps(e))
+        paths.append(p)
+    _, loaded = load_evaluations(paths)
+    table = markdown_table(loaded)
+    assert "| test, 0, first success |" in table and "| test, 2, held 25 steps |" in table
+    assert "pooled" not in table

@@ -428,7 +428,7 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
         return {"trials": n, "successes": s, "success_rate": s / n, "wilson_95": wilson(s, n), "failures": failures}
 
     lines = [
-        "| policy | learner (reads) | suite | split, seed | step | adapted from demonstrator video "
+        "| policy | learner (reads) | suite | split, seed, success rule | step | adapted from demonstrator video "
         "| adapted from robot demo | no adaptation | failures (adapted from robot demo) "
         "| open-loop MSE per action dim, robot demo / none |",
         "|" + " --- |" * 10,
@@ -437,8 +437,11 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
     # count) is another checkpoint.
     groups: dict[tuple, list[int]] = {}
     for i, r in enumerate(results):
-        key = (r["checkpoint"], r.get("training_step"), r.get("suite"), r.get("split"))
+        key = (r["checkpoint"], r.get("training_step"), r.get("suite"), r.get("split"), r.get("settle_steps", 0))
         groups.setdefault(key, []).append(i)
+
+    def rule(r) -> str:  # when a trial counted as a success (rows before the settle rule: at once)
+        return f"held {r['settle_steps']} steps" if r.get("settle_steps") else "first success"
 
     def line(label, r, rows, where):
         fails = ", ".join(
@@ -455,7 +458,7 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
         for i in members:
             r = results[i]
             label = labels[i] if labels else Path(r["checkpoint"]).name
-            lines.append(line(label, r, r["rows"], f"{r.get('split', '?')}, {r.get('seed', '?')}"))
+            lines.append(line(label, r, r["rows"], f"{r.get('split', '?')}, {r.get('seed', '?')}, {rule(r)}"))
         if len(members) > 1:
             r = results[members[0]]
             label = labels[members[0]] if labels else Path(r["checkpoint"]).name
@@ -463,5 +466,5 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
             for k in ROWS:
                 rows[k].setdefault("open_loop_mse_per_action_dim", None)
             seeds = ", ".join(str(results[i].get("seed", "?")) for i in members)
-            lines.append(line(f"**{label}**", r, rows, f"{r.get('split', '?')}, **pooled (seeds {seeds})**"))
+            lines.append(line(f"**{label}**", r, rows, f"{r.get('split', '?')}, **pooled (seeds {seeds})**, {rule(r)}"))
     return "\n".join(lines) + "\n"
