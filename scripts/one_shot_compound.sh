@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# The paper's Tables 1 and 2 analogues with the one-shot learner: composition (the calibrated
+# phase predictors, the budget rule) and the sliding window, both with the demo encoder
+# checkpoints/one_shot_encoder.pt, on every cell (order-fulfillment-1/2/3 from a robot demo;
+# those and the serving suites from a demonstrator video), 20 test tasks x 3 trials at seeds 0
+# and 2, each seed with its own test tasks (the stores of scripts/told_compound.sh). The
+# sliding window's length is chosen per cell on 10 validation tasks from the fixed grid
+# 10, 20, 30, 45, 60 demo frames (`--validation`), before any test trial runs.
+#
+#   bash scripts/one_shot_compound.sh                 # data, then every cell (each skips what is done)
+#   STAGE=table bash scripts/one_shot_compound.sh     # data | evaluate | table
+#   SEEDS=0 SUITES_ROBOT=order-fulfillment-1 SUITES_VIDEO= bash scripts/one_shot_compound.sh   # one cell
+#
+# Each stage's wall time goes to results/one_shot_compound_times.json.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OHIL=${OHIL:-.venv/bin/ohil}
+PY=${PY:-.venv/bin/python}
+STAGE=${STAGE:-all}
+SEEDS=${SEEDS:-0 2}
+POLICY=${POLICY:-checkpoints/one_shot_encoder.pt}
+OUT=results/compound_one_shot
+TIMES=${TIMES:-results/one_shot_compound_times.json}
+SCRIPT=scripts/one_shot_compound.sh
+# shellcheck source=scripts/timed.sh
+source scripts/timed.sh
+SUITES_ROBOT=${SUITES_ROBOT-order-fulfillment-1 order-fulfillment-2 order-fulfillment-3}
+SUITES_VIDEO=${SUITES_VIDEO-order-fulfillment-1 order-fulfillment-2 order-fulfillment-3 serving-same serving-different}
+
+store() {  # store SUITE SEED: the test tasks of that seed (seed 0 is the segmentation table's)
+  if [[ $2 == 0 ]]; then echo "data/$1_test.h5"; else echo "data/$1_test_seed$2.h5"; fi
+}
+
+if [[ $STAGE == all || $STAGE == data ]]; then
+  for s in $SUITES_ROBOT $SUITES_VIDEO; do  # validation tasks (validation textures) choose the window
+    [[ -f data/${s}_val.h5 ]] || timed "data_${s}_val" $OHIL generate compound --suite "$s" --split validation \
+      --preset default --workers 2 --out "data/${s}_val.h5"
+    for seed in $SEEDS; do
+      [[ -f $(store "$s" "$seed") ]] || timed "data_${s}_seed$seed" $OHIL generate compound --suite "$s" \
+        --split test --preset default --seed "$seed" --workers 2 --out "$(store "$s" "$seed")"
+    done
+  done
+fi
+
+cell() {  # cell SUITE EMBODIMENT SEED
+  local out=$OUT/$1_$2_seed$3
+  [[ -f $out/results.json ]] || timed "one_shot_$1_$2_seed$3" $OHIL evaluate compound --data "$(store "$1" "$3")" \
+    --policy "$POLICY" --demonstrator-phase checkpoints/phase_demonstrator.pt --robot-phase checkpoints/phase_robot.pt \
+    --methods composition,sliding-window --validation "data/$1_val.h5" --demo-embodiment "$2" --tasks 20 \
+    --trials 3 --workers 2 --seed "$3" --preset default --out "$out"
+}
+
+if [[ $STAGE == all || $STAGE == evaluate ]]; then
+  for seed in $SEEDS; do
+    for s in $SUITES_ROBOT; do cell "$s" robot "$seed"; done
+    for s in $SUITES_VIDEO; do cell "$s" demonstrator "$seed"; done
+  done
+fi
+
+if [[ $STAGE == all || $STAGE == table ]]; then
+  $PY scripts/compound_table.py --out results/one_shot_compound.json "$OUT"/*/results.json > /dev/null
+fi
