@@ -94,3 +94,9 @@ for learner in $LEARNERS; do
     done
   fi
 done
+
+if [[ $STAGE == all || $STAGE == table ]]; then
+  # shellcheck source=scripts/primitives_table.sh
+  source scripts/primitives_table.sh
+  primitives_table
+fi

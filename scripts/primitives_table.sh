@@ -4,6 +4,8 @@
 PRIMITIVE_ROWS=(
   oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned conditioned_push
   daml_context daml_context_push perception perception_seed2 perception_push perception_push_seed2
+  one_shot_encoder_validation one_shot_encoder_push_validation one_shot_encoder one_shot_encoder_seed2
+  one_shot_encoder_push one_shot_encoder_push_seed2
 )
 primitives_table() {
   local tables=() name
