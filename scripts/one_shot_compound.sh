@@ -27,19 +27,16 @@ source scripts/timed.sh
 SUITES_ROBOT=${SUITES_ROBOT-order-fulfillment-1 order-fulfillment-2 order-fulfillment-3}
 SUITES_VIDEO=${SUITES_VIDEO-order-fulfillment-1 order-fulfillment-2 order-fulfillment-3 serving-same serving-different}
 
-store() {  # store SUITE SEED: the test tasks of that seed (seed 0 is the segmentation table's)
-  if [[ $2 == 0 ]]; then echo "data/$1_test.h5"; else echo "data/$1_test_seed$2.h5"; fi
-}
+# shellcheck source=scripts/compound_stores.sh
+source scripts/compound_stores.sh
 
 if [[ $STAGE == all || $STAGE == data ]]; then
   for s in $SUITES_ROBOT $SUITES_VIDEO; do  # validation tasks (validation textures) choose the window
     [[ -f data/${s}_val.h5 ]] || timed "data_${s}_val" $OHIL generate compound --suite "$s" --split validation \
       --preset default --workers 2 --out "data/${s}_val.h5"
-    for seed in $SEEDS; do
-      [[ -f $(store "$s" "$seed") ]] || timed "data_${s}_seed$seed" $OHIL generate compound --suite "$s" \
-        --split test --preset default --seed "$seed" --workers 2 --out "$(store "$s" "$seed")"
-    done
   done
+  # shellcheck disable=SC2086
+  make_test_stores "$SEEDS" $SUITES_ROBOT $SUITES_VIDEO
 fi
 
 cell() {  # cell SUITE EMBODIMENT SEED
@@ -51,10 +48,7 @@ cell() {  # cell SUITE EMBODIMENT SEED
 }
 
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
-  for seed in $SEEDS; do
-    for s in $SUITES_ROBOT; do cell "$s" robot "$seed"; done
-    for s in $SUITES_VIDEO; do cell "$s" demonstrator "$seed"; done
-  done
+  every_cell "$SEEDS" "$SUITES_ROBOT" "$SUITES_VIDEO"
 fi
 
 if [[ $STAGE == all || $STAGE == table ]]; then

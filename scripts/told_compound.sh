@@ -25,17 +25,12 @@ source scripts/timed.sh
 ROBOT_SUITES="order-fulfillment-1 order-fulfillment-2 order-fulfillment-3"
 VIDEO_SUITES="order-fulfillment-1 order-fulfillment-2 order-fulfillment-3 serving-same serving-different"
 
-store() {  # store SUITE SEED: the test tasks of that seed (seed 0 is the segmentation table's)
-  if [[ $2 == 0 ]]; then echo "data/$1_test.h5"; else echo "data/$1_test_seed$2.h5"; fi
-}
+# shellcheck source=scripts/compound_stores.sh
+source scripts/compound_stores.sh
 
 if [[ $STAGE == all || $STAGE == data ]]; then
-  for seed in $SEEDS; do
-    for s in $VIDEO_SUITES; do
-      [[ -f $(store "$s" "$seed") ]] || timed "data_${s}_seed$seed" $OHIL generate compound --suite "$s" \
-        --split test --preset default --seed "$seed" --workers 2 --out "$(store "$s" "$seed")"
-    done
-  done
+  # shellcheck disable=SC2086
+  make_test_stores "$SEEDS" $VIDEO_SUITES
 fi
 
 cell() {  # cell SUITE EMBODIMENT SEED
@@ -47,10 +42,7 @@ cell() {  # cell SUITE EMBODIMENT SEED
 }
 
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
-  for seed in $SEEDS; do
-    for s in $ROBOT_SUITES; do cell "$s" robot "$seed"; done
-    for s in $VIDEO_SUITES; do cell "$s" demonstrator "$seed"; done
-  done
+  every_cell "$SEEDS" "$ROBOT_SUITES" "$VIDEO_SUITES"
 fi
 
 if [[ $STAGE == all || $STAGE == table ]]; then
