@@ -10,6 +10,10 @@
 #   bash scripts/one_shot_compound.sh                 # data, then every cell (each skips what is done)
 #   STAGE=table bash scripts/one_shot_compound.sh     # data | evaluate | table
 #   SEEDS=0 SUITES_ROBOT=order-fulfillment-1 SUITES_VIDEO= bash scripts/one_shot_compound.sh   # one cell
+#   METHODS=composition bash scripts/one_shot_compound.sh   # composition | sliding-window | both (default)
+#
+# Each method of a cell is its own evaluation (composition in results/compound_one_shot/,
+# the sliding window in results/compound_sliding_window/), so one can run without the other.
 #
 # Each stage's wall time goes to results/one_shot_compound_times.json.
 set -euo pipefail
@@ -19,7 +23,9 @@ PY=${PY:-.venv/bin/python}
 STAGE=${STAGE:-all}
 SEEDS=${SEEDS:-0 2}
 POLICY=${POLICY:-checkpoints/one_shot_encoder.pt}
+METHODS=${METHODS:-composition sliding-window}
 OUT=results/compound_one_shot
+OUT_SW=results/compound_sliding_window
 TIMES=${TIMES:-results/one_shot_compound_times.json}
 SCRIPT=scripts/one_shot_compound.sh
 # shellcheck source=scripts/timed.sh
@@ -32,19 +38,27 @@ source scripts/compound_stores.sh
 
 if [[ $STAGE == all || $STAGE == data ]]; then
   for s in $SUITES_ROBOT $SUITES_VIDEO; do  # validation tasks (validation textures) choose the window
-    [[ -f data/${s}_val.h5 ]] || timed "data_${s}_val" $OHIL generate compound --suite "$s" --split validation \
-      --preset default --workers 2 --out "data/${s}_val.h5"
+    [[ " $METHODS " == *" sliding-window "* && ! -f data/${s}_val.h5 ]] && timed "data_${s}_val" $OHIL generate compound --suite "$s" --split validation \
+      --preset default --count 10 --workers 2 --out "data/${s}_val.h5"
   done
   # shellcheck disable=SC2086
   make_test_stores "$SEEDS" $SUITES_ROBOT $SUITES_VIDEO
 fi
 
 cell() {  # cell SUITE EMBODIMENT SEED
-  local out=$OUT/$1_$2_seed$3
-  [[ -f $out/results.json ]] || timed "one_shot_$1_$2_seed$3" $OHIL evaluate compound --data "$(store "$1" "$3")" \
-    --policy "$POLICY" --demonstrator-phase checkpoints/phase_demonstrator.pt --robot-phase checkpoints/phase_robot.pt \
-    --methods composition,sliding-window --validation "data/$1_val.h5" --demo-embodiment "$2" --tasks 20 \
-    --trials 3 --workers 2 --seed "$3" --preset default --out "$out"
+  local out common=(--data "$(store "$1" "$3")" --policy "$POLICY" --demonstrator-phase checkpoints/phase_demonstrator.pt
+    --robot-phase checkpoints/phase_robot.pt --demo-embodiment "$2" --tasks 20 --trials 3 --workers 2 --seed "$3"
+    --preset default)
+  if [[ " $METHODS " == *" composition "* ]]; then
+    out=$OUT/$1_$2_seed$3
+    [[ -f $out/results.json ]] || timed "one_shot_$1_$2_seed$3" $OHIL evaluate compound "${common[@]}" \
+      --methods composition --out "$out"
+  fi
+  if [[ " $METHODS " == *" sliding-window "* ]]; then
+    out=$OUT_SW/$1_$2_seed$3
+    [[ -f $out/results.json ]] || timed "sliding_window_$1_$2_seed$3" $OHIL evaluate compound "${common[@]}" \
+      --methods sliding-window --validation "data/$1_val.h5" --validation-tasks 10 --out "$out"
+  fi
 }
 
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
@@ -52,5 +66,6 @@ if [[ $STAGE == all || $STAGE == evaluate ]]; then
 fi
 
 if [[ $STAGE == all || $STAGE == table ]]; then
-  $PY scripts/compound_table.py --out results/one_shot_compound.json "$OUT"/*/results.json > /dev/null
+  $PY scripts/compound_table.py --out results/one_shot_compound.json "$OUT"/*/results.json \
+    $(ls "$OUT_SW"/*/results.json 2>/dev/null) > /dev/null
 fi
