@@ -12,9 +12,12 @@ import subprocess
 import sys
 
 
-def _ohil(*args, log: bool = False):
-    """Run the CLI as a user would (stderr not a terminal); its stdout, or with ``log`` all it printed."""
+def _ohil(*args, log: bool = False, check: bool = True):
+    """Run the CLI as a user would (stderr not a terminal); its stdout, or with ``log`` all it
+    printed; with ``check=False`` the completed process, whatever its exit status."""
     r = subprocess.run([sys.executable, "-m", "ohil.cli", *map(str, args)], capture_output=True, text=True)
+    if not check:
+        return r
     assert r.returncode == 0, r.stderr[-3000:]
     return r.stdout + r.stderr if log else r.stdout
 
@@ -263,9 +266,9 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
     assert "Ours (composition)" in out and (tmp_path / "t.md").exists()
 
 
-def test_quickstart_on_tiny_writes_a_report_and_reuses_its_work(tmp_path):
+def test_quickstart_retrain_on_tiny_writes_a_report_and_reuses_its_work(tmp_path):
     out = tmp_path / "qs"
-    log = _ohil("quickstart", "--preset", "tiny", "--out", out, log=True)
+    log = _ohil("quickstart", "--preset", "tiny", "--retrain", "--out", out, log=True)
     # A log, not a terminal: whole progress lines with count, rate and time left, not a carriage-return flood.
     assert len(log.encode()) < 200_000 and "\r" not in log
     assert re.search(r"^\S.*: \d+/\d+ \(\d+%\) [\d.]+(e[-+]\d+)? \w+/s, (\d\d:\d\d left|done in)", log, re.M), log[
@@ -293,9 +296,35 @@ def test_quickstart_on_tiny_writes_a_report_and_reuses_its_work(tmp_path):
     calibrated = json.loads((out / "runs" / "phase_robot" / "calibration.json").read_text())["eps"]
     assert json.loads((out / "segments" / "robot" / "segments.json").read_text())["eps"] == calibrated
     stamp = (out / "runs" / "daml" / "best.pt").stat().st_mtime_ns
-    again = _ohil("quickstart", "--preset", "tiny", "--out", out)
+    again = _ohil("quickstart", "--preset", "tiny", "--retrain", "--out", out)
     assert again.count("done already") == 10
     assert (out / "runs" / "daml" / "best.pt").stat().st_mtime_ns == stamp
+    assert "trained every model from nothing" in (out / "report.html").read_text()
+    # The other path into the same folder is refused: its stages would reuse this run's outputs.
+    r = _ohil("quickstart", "--preset", "tiny", "--out", out, check=False)
+    assert r.returncode != 0 and "another --out" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_quickstart_from_the_shipped_checkpoints_on_tiny(tmp_path):
+    """The default path: the committed checkpoints on fresh held-out tasks, composition beside
+    the sliding window, and the picture of what the learner took from a demo."""
+    out = tmp_path / "qs"
+    _ohil("quickstart", "--preset", "tiny", "--out", out)
+    results = json.loads((out / "compound" / "results.json").read_text())
+    assert set(results["methods"]) == {"composition", "sliding-window"}
+    assert results["window_choice"]["chosen"] == 20 and results["split"] == "test"
+    assert results["models"]["policy"].endswith("one_shot_encoder.pt")
+    assert list((out / "understood" / "videos").glob("*_understood.png"))
+    page = (out / "report.html").read_text()
+    assert "shipped in <code>checkpoints/</code>" in page and "_understood.png" in page and "phase.png" in page
+    assert "ohil train" not in page  # nothing was trained
+    assert json.loads((out / "pipeline.json").read_text())["stages"]
+
+
+def test_quickstart_names_missing_checkpoints_and_writes_nothing(tmp_path):
+    r = _ohil("quickstart", "--checkpoints", tmp_path / "empty", "--out", tmp_path / "qs", check=False)
+    assert r.returncode != 0 and "one_shot_encoder.pt" in r.stderr and "--retrain" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "qs").exists()
 
 
 def test_ladder_rungs_through_the_cli(tiny, tmp_path):

@@ -98,24 +98,39 @@ def envs() -> None:
 @app.command()
 def quickstart(
     out: Annotated[Path, typer.Option(help="Output folder (data, runs, report.html).")] = Path("out/quickstart"),
-    preset: Annotated[str, typer.Option(help="quickstart (about 15 minutes on 2 cores) or tiny (a smoke run).")] = (
+    preset: Annotated[str, typer.Option(help="quickstart (the report's counts) or tiny (a smoke run).")] = (
         "quickstart"
     ),
+    retrain: Annotated[
+        bool,
+        typer.Option(
+            "--retrain",
+            help="Train every model from nothing at the preset instead of evaluating the shipped checkpoints.",
+        ),
+    ] = False,
+    checkpoints: Annotated[
+        Optional[Path], typer.Option(help="Folder of the shipped checkpoints; default: the repository's.")
+    ] = None,
     workers: Annotated[int, typer.Option(help="Processes for data generation and trials.")] = 2,
     seed: Annotated[int, typer.Option(min=0, help="Seed of data, training and trials.")] = 0,
 ) -> None:
-    """The whole method on a small preset: data, phase predictors, DAML, composition, HTML report.
+    """The method on fresh held-out tasks: data, segmentation, composition vs the sliding window, HTML report.
 
-    A rerun skips every stage that is complete and resumes one that was interrupted.
+    By default it evaluates the small checkpoints shipped in checkpoints/ (about 15 minutes on 2
+    cores); --retrain trains them from nothing at the preset instead. A rerun skips every stage
+    that is complete and resumes one that was interrupted.
     """
-    from ohil.pipeline import PipelineConfig, run
+    from ohil.pipeline import PipelineConfig, run, stages
 
     with _user_errors():
-        cfg = PipelineConfig.for_preset(preset, workers=workers, seed=seed)
-    try:
-        run(out, cfg, echo=typer.echo)
-    except RuntimeError as err:
-        _fail(str(err))
+        cfg = PipelineConfig.for_preset(
+            preset, workers=workers, seed=seed, retrain=retrain, checkpoints=str(checkpoints) if checkpoints else None
+        )
+        stages(out, cfg)  # missing checkpoints are refused here, before anything is written
+        try:
+            run(out, cfg, echo=typer.echo)
+        except RuntimeError as err:
+            _fail(str(err))
 
 
 @bench_app.command("experts")

@@ -1,6 +1,12 @@
 """The whole method end to end on one preset: ``ohil quickstart``.
 
-Each stage is one of the ``ohil`` commands a user would type, run in a child process
+Two paths. By default the quickstart evaluates the small checkpoints shipped in
+``checkpoints/`` (the demo encoder on the perceive-then-act body, the two calibrated phase
+predictors: each trained on training-split data only at the ``default`` preset, by the
+command and revision ``checkpoints/README.md`` names) on freshly generated held-out tasks.
+``--retrain`` trains everything from nothing at the preset instead (primitive data, phase
+predictors, a 5-minute DAML), which 20 minutes on 2 cores cannot make succeed; its report
+says so. Each stage is one of the ``ohil`` commands a user would type, run in a child process
 with its own progress bar, so the report can list the exact commands that made it.
 A stage whose output is already complete is skipped, so a rerun (or a rerun after the
 job was killed) reuses what is done: generation merges only once every part exists,
@@ -50,23 +56,118 @@ class PipelineConfig:
     """None: the preset's step counts decide (the phase predictor needs its body finished)."""
     daml_minutes: float | None = 5.0
     window: int = 20
+    retrain: bool = False
+    """Train from nothing at the preset; else evaluate the shipped checkpoints (``checkpoints``)."""
+    checkpoints: str | None = None
+    """The shipped checkpoints' folder; None: the repository's ``checkpoints/``."""
+    windows: str = "10,20,30,45,60"
+    """The sliding window's lengths tried on the validation tasks (the pretrained path)."""
+    understood_tasks: int = 2
+    """Held-out pick & place subtasks whose picture of what the learner took from its demo the
+    report shows (the pretrained path)."""
     extra: dict = field(default_factory=dict)
 
     @classmethod
-    def for_preset(cls, preset: str, workers: int = 2, seed: int = 0) -> PipelineConfig:
+    def for_preset(
+        cls, preset: str, workers: int = 2, seed: int = 0, retrain: bool = False, checkpoints: str | None = None
+    ) -> PipelineConfig:
         """The quickstart's sizes for ``preset``: ``tiny`` one task and trial per stage (a smoke
-        run, no time budget); any other preset the report's counts and a 5-minute DAML budget."""
+        run, no time budget, one window length); any other preset the report's counts: 10
+        held-out tasks x 2 trials from the shipped checkpoints, or, with ``retrain``, 3 x 2
+        and a 5-minute DAML budget."""
         from ohil.config import get_preset
 
         get_preset(preset)  # an unknown name is refused here, before anything is written
+        common = dict(workers=workers, seed=seed, retrain=retrain, checkpoints=checkpoints)
         if preset == "tiny":
-            return cls(preset, test_tasks=1, validation_tasks=1, segmentation_tasks=1, trials=1, workers=workers,
-                       seed=seed, daml_minutes=None)  # fmt: skip
-        return cls(preset, workers=workers, seed=seed)
+            return cls(preset, test_tasks=1, validation_tasks=1, segmentation_tasks=1, trials=1, daml_minutes=None,
+                       windows="20", understood_tasks=1, **common)  # fmt: skip
+        if retrain:
+            return cls(preset, **common)
+        return cls(preset, test_tasks=10, validation_tasks=5, segmentation_tasks=10, **common)
+
+
+SHIPPED = {
+    "policy": "one_shot_encoder.pt",
+    "robot_phase": "phase_robot.pt",
+    "demonstrator_phase": "phase_demonstrator.pt",
+}
+"""The shipped checkpoints the pretrained quickstart evaluates (``checkpoints/README.md``)."""
+
+
+def shipped_checkpoints(folder: str | Path | None = None) -> dict[str, Path]:
+    """The shipped checkpoints' paths; a clear error when one is missing."""
+    from ohil.errors import UserError
+
+    root = Path(folder) if folder is not None else Path(__file__).resolve().parents[2] / "checkpoints"
+    paths = {k: root / name for k, name in SHIPPED.items()}
+    missing = [str(p) for p in paths.values() if not p.is_file()]
+    if missing:
+        raise UserError(
+            f"the quickstart's shipped checkpoints are missing ({', '.join(missing)}); run it from a clone of the "
+            "repository, pass --checkpoints FOLDER, or train everything from nothing with --retrain"
+        )
+    return paths
 
 
 # fmt: off
 def stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
+    return retrain_stages(out, cfg) if cfg.retrain else pretrained_stages(out, cfg)
+
+
+def pretrained_stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
+    """Fresh held-out tasks, the shipped checkpoints: segment, compose, slide, and the picture of
+    what the learner took from a demo. Data is generated at the ``quickstart`` preset (the
+    ``default`` preset's 64x64 camera, which the checkpoints were trained on) whatever the
+    preset's counts."""
+    ck = shipped_checkpoints(cfg.checkpoints)
+    d = out / "data"
+    common = ["--seed", str(cfg.seed)]
+    test, val = d / f"{cfg.suite}_test.h5", d / f"{cfg.suite}_val.h5"
+    tasks = max(cfg.test_tasks, cfg.segmentation_tasks)
+    phases = ["--demonstrator-phase", str(ck["demonstrator_phase"]), "--robot-phase", str(ck["robot_phase"])]
+    workers = ["--workers", str(cfg.workers)]
+
+    def generate(split: str, count: int, path: Path) -> list[str]:
+        return ["generate", "compound", "--suite", cfg.suite, "--split", split, "--count", str(count),
+                "--preset", "quickstart", *workers, "--out", str(path), *common]
+
+    def segment_stage(who: str) -> PipelineStage:
+        seg = out / "segments" / who
+        args = ["segment", str(test), "--phase", str(ck[f"{who}_phase"]), "--demo", f"task_000000/{who}",
+                "--out", str(seg)]
+        return PipelineStage(f"segment the first {who} demonstration (at its calibrated eps)", args, seg / "segments.json")
+
+    evaluate = ["evaluate", "compound", "--data", str(test), "--policy", str(ck["policy"]), *phases,
+                "--methods", "composition,sliding-window", "--demo-embodiment", "robot", "--tasks",
+                str(cfg.test_tasks), "--trials", str(cfg.trials), "--validation", str(val), "--windows", cfg.windows,
+                "--validation-tasks", str(cfg.validation_tasks), *workers, "--preset", "default",
+                "--out", str(out / "compound"), *common]
+    seg_eval = ["evaluate", "segmentation", *phases, "--data", str(test), "--validation", str(val),
+                "--preset", "default", "--out", str(out / "segmentation.json")]
+    understood = out / "understood"
+    picture = ["evaluate", "primitives", "--policy", str(ck["policy"]), "--suite", "pick-place", "--split", "test",
+               "--tasks", str(cfg.understood_tasks), "--trials", "1", "--videos", str(understood / "videos"),
+               "--video-tasks", str(cfg.understood_tasks), "--preset", "default", "--out",
+               str(understood / "primitives.json"), *workers, *common]
+    return [
+        PipelineStage(f"generate {cfg.suite} validation demonstrations (validation textures)",
+                      generate("validation", cfg.validation_tasks, val), val),
+        PipelineStage(f"generate {cfg.suite} test demonstrations (held-out textures)",
+                      generate("test", tasks, test), test),
+        segment_stage("demonstrator"),
+        segment_stage("robot"),
+        PipelineStage(f"score the segmentation of every held-out {cfg.suite} demonstration", seg_eval,
+                      out / "segmentation.json"),
+        PipelineStage("compose: one robot demonstration per task, new placements (Algorithm 1 vs the sliding "
+                      "window, its length chosen on the validation tasks)", evaluate, out / "compound" / "results.json"),
+        PipelineStage("what the learner took from a demo: held-out pick & place, the adapted heat maps",
+                      picture, understood / "primitives.json"),
+    ]
+
+
+def retrain_stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
+    """Everything from nothing at ``cfg.preset``: primitive data, phase predictors, DAML."""
     d, r, p = out / "data", out / "runs", cfg.preset
     common = ["--seed", str(cfg.seed)]
     train = d / "primitives_train.h5"
@@ -130,6 +231,16 @@ def run(out: str | Path, cfg: PipelineConfig | None = None, echo=print) -> dict:
     cfg = cfg or PipelineConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if (out / "config.json").exists():  # a rerun resumes its own path only: never mix two runs' stages
+        old = json.loads((out / "config.json").read_text())
+        mine = {"retrain": cfg.retrain, "preset": cfg.preset}
+        theirs = {"retrain": old.get("retrain", True), "preset": old.get("preset")}
+        if mine != theirs:
+            from ohil.errors import UserError
+
+            raise UserError(
+                f"{out} holds a quickstart run with {theirs}, not {mine}; pass another --out (or delete {out})"
+            )
     save_json(out / "config.json", cfg)
     log = json.loads((out / "pipeline.json").read_text()) if (out / "pipeline.json").exists() else {"stages": {}}
     todo = stages(out, cfg)
@@ -195,10 +306,41 @@ def write_report(out: Path, cfg: PipelineConfig, todo: list[PipelineStage], log:
         )
     gifs = sorted((out / "compound" / "videos").glob("*.gif"))
     gif_blocks = [f"<figure>{_img(g, out, 192)}<figcaption>{html.escape(g.stem)}</figcaption></figure>" for g in gifs]
+    pictures = sorted((out / "understood" / "videos").glob("*_understood.png"))
+    understood = "".join(
+        f"<figure>{_img(p, out, 720)}<figcaption>{html.escape(p.stem)}</figcaption></figure>" for p in pictures
+    )
     commands = "\n".join(
         f"<li><code>{html.escape(command_text(s))}</code> "
         f"({log['stages'].get(s.name, {}).get('seconds', 'reused')} s)</li>"
         for s in todo
+    )
+    choice = results.get("window_choice")
+    window = (
+        f"<p>The sliding window's length, {choice['chosen']} demo frames, was chosen on {choice['tasks']} validation "
+        f"tasks (validation textures) from the lengths {html.escape(', '.join(choice['scores']))}.</p>"
+        if choice
+        else ""
+    )
+    if cfg.retrain:
+        path_text = (
+            "This run trained every model from nothing at this preset (<code>--retrain</code>): minutes of CPU "
+            "training that show the pipeline working, not the method's numbers, which need the perceive-then-act "
+            "body and the demo encoder (see the README)."
+        )
+    else:
+        path_text = (
+            "This run evaluated the small checkpoints shipped in <code>checkpoints/</code> (the demo encoder on the "
+            "perceive-then-act body and the two calibrated phase predictors, trained on training-split data at the "
+            "<code>default</code> preset; <code>checkpoints/README.md</code> names the command and revision of each) "
+            "on freshly generated held-out tasks. <code>ohil quickstart --retrain</code> trains from nothing instead."
+        )
+    understood_block = (
+        f"<h2>What the learner took from a demonstration</h2><p>Held-out pick &amp; place subtasks: the demo frames "
+        f"the encoder reads, then the heat maps that the adapted perception gives on the rollout's first frame "
+        f"(crosses: its estimates; circles: the truth, for scoring only).</p>{understood}"
+        if pictures
+        else ""
     )
     page = f"""<!doctype html>
 <html><head><meta charset="utf-8"><title>ohil quickstart</title>
@@ -208,8 +350,7 @@ td,th{{border:1px solid #bbb;padding:4px 8px}} figure{{display:inline-block;marg
 <h1>ohil quickstart: {html.escape(cfg.suite)}, preset <code>{html.escape(cfg.preset)}</code></h1>
 <p>One robot demonstration per held-out task (held-out textures), {results["trials_per_task"]} trials per task
 from new placements of the same objects; revision <code>{html.escape(str(results.get("git_rev")))}</code>,
-seed {results.get("seed")}. The quickstart trains for minutes on a CPU: it shows the pipeline working, not the
-method's best numbers (see the README for the <code>default</code> preset's results).</p>
+seed {results.get("seed")}. {path_text}</p>
 <h2>Success</h2>
 <table><tr><th>method</th><th>successes</th><th>rate</th><th>95% Wilson</th><th>failure stages</th>
 <th>switches: phase / budget</th></tr>
@@ -221,8 +362,10 @@ those), each method's parameters chosen on the validation demonstrations:</p>
 {"".join(seg_rows)}</table>
 <h3>The first task's demonstrations</h3>
 {"".join(seg_blocks)}
+{window}
 <h2>Rollouts</h2>
 {"".join(gif_blocks) or "<p>no rollout videos</p>"}
+{understood_block}
 <h2>Commands</h2>
 <ol>{commands}</ol>
 </body></html>
