@@ -57,9 +57,14 @@ def main() -> None:
     for (suite, embodiment, method), runs in sorted(cells.items()):
         s = sum(row["successes"] for _, _, row in runs)
         n = sum(row["trials"] for _, _, row in runs)
-        failures = Counter()
+        failures, by_primitive = Counter(), {}
         for _, _, row in runs:
             failures.update(row["failures"])
+            for t in row.get("per_trial", []):  # the primitive that failed: the one after those done
+                if t["failure"] and t["failure"] not in ("segmentation", "switch"):
+                    parts = len(t["true_segments"])
+                    k = int(round(t["progress"] * parts)) + 1  # n + 1: all counted done, one undone by the end
+                    by_primitive.setdefault(t["failure"], Counter())[str(k) if k <= parts else "end"] += 1
         lo, hi = wilson(s, n)
         target, paper = TARGETS.get((suite, embodiment)), PAPER.get(suite)
         rows.append(
@@ -73,6 +78,10 @@ def main() -> None:
                 "success_rate": s / n,
                 "wilson_95": [lo, hi],
                 "failures": dict(failures.most_common()),
+                "failures_by_primitive": {
+                    stage: dict(sorted(c.items(), key=lambda kv: (kv[0] == "end", kv[0])))
+                    for stage, c in by_primitive.items()
+                },
                 "target": target,
                 "paper": paper,
                 "evaluations": [
@@ -91,7 +100,16 @@ def main() -> None:
     for r in rows:
         lo, hi = r["wilson_95"]
         seeds = ", ".join(f"seed {k}: {v[0]}/{v[1]}" for k, v in r["seeds"].items())
-        fails = ", ".join(f"{k} {v}" for k, v in r["failures"].items()) or "none"
+
+        def where(stage, r=r):
+            c = r["failures_by_primitive"].get(stage)
+            return (
+                f" ({', '.join(f'p{k} {v}' if k != 'end' else f'undone at the end {v}' for k, v in c.items())})"
+                if c
+                else ""
+            )
+
+        fails = ", ".join(f"{k} {v}{where(k)}" for k, v in r["failures"].items()) or "none"
         lines.append(
             f"| {r['suite']} | {r['demo_embodiment']} | {METHOD_LABELS.get(r['method'], r['method'])} | {seeds} | "
             f"{r['success_rate']:.1%} [{lo:.1%}, {hi:.1%}] ({r['successes']}/{r['trials']}) | "
@@ -99,7 +117,9 @@ def main() -> None:
         )
     note = (
         "Test tasks, 20 x 3 trials per seed. Target: the one-shot method's target for the cell; paper: the "
-        "paper's composition for the suite; (cleared) where the pooled interval's lower bound lies above it."
+        "paper's composition for the suite; (cleared) where the pooled interval's lower bound lies above it. "
+        "Failures: the stage, and in brackets the primitive it struck (p1 the first; undone at the end: every "
+        "primitive had counted as done, and one was no longer done when the episode ended)."
     )
     print(write_result(a.out, {**script_provenance(None), "rows": rows}, "\n".join(lines), note))
 
