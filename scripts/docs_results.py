@@ -22,6 +22,7 @@ TABLES = {
     "perception_table.md": "What the perception sees: errors per coordinate",
     "perception_pilots.md": "The perception's pilots (validation textures)",
     "goal_pilots.md": "The push goal, held from the first frame: pilots by bin and container (validation textures)",
+    "one_shot_compound.md": "The paper's Tables 1 and 2 on our benchmark: one-shot composition and the sliding window",
     "told_compound.md": "Compound tasks, told each primitive's task: composition's upper bound (not one-shot)",
     "superseded_perception_goal_map.md": "The first stage 3 (the goal map for every push): its rows, replaced by the "
     "displaced goal",
@@ -30,6 +31,7 @@ TABLES = {
     "control_step.md": "The control step",
     "descriptor_tolerance.md": "How precise must a one-shot context be? The body against noise on the descriptor",
     "one_shot_pilots.md": "The one-shot learners' pilots (validation textures)",
+    "pipeline.md": "From nothing to the tables: the recorded stage times",
 }
 
 
