@@ -72,9 +72,9 @@ class PipelineConfig:
         cls, preset: str, workers: int = 2, seed: int = 0, retrain: bool = False, checkpoints: str | None = None
     ) -> PipelineConfig:
         """The quickstart's sizes for ``preset``: ``tiny`` one task and trial per stage (a smoke
-        run, no time budget, one window length); any other preset the report's counts: 10
-        held-out tasks x 2 trials from the shipped checkpoints, or, with ``retrain``, 3 x 2
-        and a 5-minute DAML budget."""
+        run, no time budget, one window length); any other preset the report's counts: 20
+        held-out tasks x 2 trials from the shipped checkpoints (5 validation tasks choose the
+        sliding window), or, with ``retrain``, 3 x 2 and a 5-minute DAML budget."""
         from ohil.config import get_preset
 
         get_preset(preset)  # an unknown name is refused here, before anything is written
@@ -84,7 +84,7 @@ class PipelineConfig:
                        windows="20", understood_tasks=1, **common)  # fmt: skip
         if retrain:
             return cls(preset, **common)
-        return cls(preset, test_tasks=10, validation_tasks=5, segmentation_tasks=10, **common)
+        return cls(preset, test_tasks=20, validation_tasks=5, segmentation_tasks=20, **common)
 
 
 SHIPPED = {
