@@ -10,6 +10,7 @@ import math
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 
 def _ohil(*args, log: bool = False, check: bool = True):
@@ -313,7 +314,11 @@ def test_quickstart_from_the_shipped_checkpoints_on_tiny(tmp_path):
     results = json.loads((out / "compound" / "results.json").read_text())
     assert set(results["methods"]) == {"composition", "sliding-window"}
     assert results["window_choice"]["chosen"] == 20 and results["split"] == "test"
-    assert results["models"]["policy"].endswith("one_shot_encoder.pt")
+    assert results["models"]["policy"].endswith("checkpoints/one_shot_encoder.pt")
+    if Path.cwd().resolve() == Path(__file__).resolve().parents[1]:  # run from the repository, as CI does
+        assert results["models"]["policy"] == "checkpoints/one_shot_encoder.pt"  # no machine's absolute path
+    config = json.loads((out / "config.json").read_text())
+    assert config["git_rev"] and config["command"].startswith("ohil quickstart") and config["retrain"] is False
     assert list((out / "understood" / "videos").glob("*_understood.png"))
     page = (out / "report.html").read_text()
     assert "shipped in <code>checkpoints/</code>" in page and "_understood.png" in page and "phase.png" in page

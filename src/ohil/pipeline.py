@@ -15,6 +15,7 @@ training resumes from its last checkpoint, and evaluations are written atomicall
 
 from __future__ import annotations
 
+import dataclasses
 import html
 import json
 import shlex
@@ -100,6 +101,8 @@ def shipped_checkpoints(folder: str | Path | None = None) -> dict[str, Path]:
     from ohil.errors import UserError
 
     root = Path(folder) if folder is not None else Path(__file__).resolve().parents[2] / "checkpoints"
+    if root.resolve().is_relative_to(Path.cwd().resolve()):  # the stage commands (and their results) name
+        root = root.resolve().relative_to(Path.cwd().resolve())  # them from the working folder, not this machine
     paths = {k: root / name for k, name in SHIPPED.items()}
     missing = [str(p) for p in paths.values() if not p.is_file()]
     if missing:
@@ -241,7 +244,9 @@ def run(out: str | Path, cfg: PipelineConfig | None = None, echo=print) -> dict:
             raise UserError(
                 f"{out} holds a quickstart run with {theirs}, not {mine}; pass another --out (or delete {out})"
             )
-    save_json(out / "config.json", cfg)
+    from ohil.provenance import provenance
+
+    save_json(out / "config.json", {**provenance(cfg.seed, cfg.preset), **dataclasses.asdict(cfg)})
     log = json.loads((out / "pipeline.json").read_text()) if (out / "pipeline.json").exists() else {"stages": {}}
     todo = stages(out, cfg)
     start = time.monotonic()
@@ -263,8 +268,6 @@ def run(out: str | Path, cfg: PipelineConfig | None = None, echo=print) -> dict:
         log["stages"][stage.name] = {"command": text, "seconds": round(time.monotonic() - t0, 1)}
         atomic_write_text(out / "pipeline.json", json.dumps(log, indent=2) + "\n")
     log["wall_seconds_this_run"] = round(time.monotonic() - start, 1)
-    from ohil.provenance import provenance
-
     log.update(provenance(cfg.seed, cfg.preset))
     atomic_write_text(out / "pipeline.json", json.dumps(log, indent=2) + "\n")
     report = write_report(out, cfg, todo, log)
