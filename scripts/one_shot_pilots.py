@@ -77,7 +77,7 @@ def main() -> None:
         config = json.loads((run / "config.json").read_text())["task"]
         summary = json.loads((run / "summary.json").read_text())
         last = summary["last"]
-        refine = f", adapted with {variant[len('_refine'):]} refinement steps" if variant else ""
+        refine = f", adapted with {variant[len('_refine') :]} refinement steps" if variant else ""
         row = {
             "pilot": run.name + variant,
             "changed": _changed(config["options"], config["bc"]) + _body(config.get("body_source")) + refine,
