@@ -120,13 +120,12 @@ def quickstart(
     cores); --retrain trains them from nothing at the preset instead. A rerun skips every stage
     that is complete and resumes one that was interrupted.
     """
-    from ohil.pipeline import PipelineConfig, run, stages
+    from ohil.pipeline import PipelineConfig, run
 
     with _user_errors():
         cfg = PipelineConfig.for_preset(
             preset, workers=workers, seed=seed, retrain=retrain, checkpoints=str(checkpoints) if checkpoints else None
         )
-        stages(out, cfg)  # missing checkpoints are refused here, before anything is written
         try:
             run(out, cfg, echo=typer.echo)
         except RuntimeError as err:

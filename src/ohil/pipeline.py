@@ -114,6 +114,13 @@ def shipped_checkpoints(folder: str | Path | None = None) -> dict[str, Path]:
 
 
 # fmt: off
+def segment_stage(out: Path, test: Path, who: str, phase: Path) -> PipelineStage:
+    """Segment the first task's demo by ``who`` with the phase predictor ``phase``."""
+    seg = out / "segments" / who
+    args = ["segment", str(test), "--phase", str(phase), "--demo", f"task_000000/{who}", "--out", str(seg)]
+    return PipelineStage(f"segment the first {who} demonstration (at its calibrated eps)", args, seg / "segments.json")
+
+
 def stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
     return retrain_stages(out, cfg) if cfg.retrain else pretrained_stages(out, cfg)
 
@@ -135,12 +142,6 @@ def pretrained_stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
         return ["generate", "compound", "--suite", cfg.suite, "--split", split, "--count", str(count),
                 "--preset", "quickstart", *workers, "--out", str(path), *common]
 
-    def segment_stage(who: str) -> PipelineStage:
-        seg = out / "segments" / who
-        args = ["segment", str(test), "--phase", str(ck[f"{who}_phase"]), "--demo", f"task_000000/{who}",
-                "--out", str(seg)]
-        return PipelineStage(f"segment the first {who} demonstration (at its calibrated eps)", args, seg / "segments.json")
-
     evaluate = ["evaluate", "compound", "--data", str(test), "--policy", str(ck["policy"]), *phases,
                 "--methods", "composition,sliding-window", "--demo-embodiment", "robot", "--tasks",
                 str(cfg.test_tasks), "--trials", str(cfg.trials), "--validation", str(val), "--windows", cfg.windows,
@@ -158,8 +159,7 @@ def pretrained_stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
                       generate("validation", cfg.validation_tasks, val), val),
         PipelineStage(f"generate {cfg.suite} test demonstrations (held-out textures)",
                       generate("test", tasks, test), test),
-        segment_stage("demonstrator"),
-        segment_stage("robot"),
+        *(segment_stage(out, test, who, ck[f"{who}_phase"]) for who in ("demonstrator", "robot")),
         PipelineStage(f"score the segmentation of every held-out {cfg.suite} demonstration", seg_eval,
                       out / "segmentation.json"),
         PipelineStage("compose: one robot demonstration per task, new placements (Algorithm 1 vs the sliding "
@@ -185,12 +185,6 @@ def retrain_stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
         return PipelineStage(f"train the {who} phase predictor, choose its eps on validation videos",
                      [*args, *threads, *common], run / "calibration.json", cfg.phase_minutes)
 
-    def segment_stage(who: str) -> PipelineStage:
-        seg = out / "segments" / who
-        args = ["segment", str(test), "--phase", str(r / f"phase_{who}"), "--demo", f"task_000000/{who}",
-                "--out", str(seg)]
-        return PipelineStage(f"segment the first {who} demonstration (at its calibrated eps)", args, seg / "segments.json")
-
     generate = ["generate", "primitives", "--preset", p, "--split", "train", "--out", str(train)]
     # The learned loss's alpha 0.05 is too large a step on BC gradients (see the README): 0.01.
     daml = ["train", "daml", "--data", str(train), "--demo-embodiment", "robot", "--inner-loss", "bc", "--first-order",
@@ -214,8 +208,7 @@ def retrain_stages(out: Path, cfg: PipelineConfig) -> list[PipelineStage]:
         PipelineStage("meta-train DAML (adapting from robot demos, as the paper's simulated Table 1)",
               [*daml, *threads, *common], r / "daml" / "summary.json", cfg.daml_minutes),
         PipelineStage(f"generate {cfg.suite} test demonstrations (held-out textures)", [*compound, *common], test),
-        segment_stage("demonstrator"),
-        segment_stage("robot"),
+        *(segment_stage(out, test, who, r / f"phase_{who}") for who in ("demonstrator", "robot")),
         PipelineStage(f"score the segmentation of every held-out {cfg.suite} demonstration", seg_eval,
               out / "segmentation.json"),
         PipelineStage("compose: one robot demonstration per task, new placements (Algorithm 1 vs sliding window)",
@@ -233,6 +226,7 @@ def run(out: str | Path, cfg: PipelineConfig | None = None, echo=print) -> dict:
     """Run every stage not yet done; write ``out/report.html`` and ``out/pipeline.json``."""
     cfg = cfg or PipelineConfig()
     out = Path(out)
+    todo = stages(out, cfg)  # before anything is written: missing shipped checkpoints are refused here
     out.mkdir(parents=True, exist_ok=True)
     if (out / "config.json").exists():  # a rerun resumes its own path only: never mix two runs' stages
         old = json.loads((out / "config.json").read_text())
@@ -248,7 +242,6 @@ def run(out: str | Path, cfg: PipelineConfig | None = None, echo=print) -> dict:
 
     save_json(out / "config.json", {**provenance(cfg.seed, cfg.preset), **dataclasses.asdict(cfg)})
     log = json.loads((out / "pipeline.json").read_text()) if (out / "pipeline.json").exists() else {"stages": {}}
-    todo = stages(out, cfg)
     start = time.monotonic()
     for i, stage in enumerate(todo, 1):
         text = command_text(stage)
