@@ -23,6 +23,25 @@ def _ohil(*args, log: bool = False, check: bool = True):
     return r.stdout + r.stderr if log else r.stdout
 
 
+def _check_showcase(result: dict, videos: Path) -> None:
+    """Each method has a GIF of its first success and of its first failure (where it has one),
+    replayed to the same outcome as its recorded trial; nothing else is in ``videos``."""
+    shown = result["showcase"]
+    assert {(e["method"], e["kind"]) for e in shown} == {
+        (m, k) for m in result["methods"] for k in ("success", "failure")
+    }
+    for e in shown:
+        trials = result["methods"][e["method"]]["per_trial"]
+        first = next((t for t in trials if t["success"] is (e["kind"] == "success")), None)
+        if first is None:
+            assert e["gif"] is None and not e["replays"]
+        else:
+            assert e["replays"][0] == {"task": first["task"], "trial": first["trial"], "matched": True}
+            assert (e["task"], e["trial"], e["failure"]) == (first["task"], first["trial"], first["failure"])
+            assert (videos / e["gif"]).stat().st_size > 0
+    assert sorted(p.name for p in videos.glob("*.gif")) == sorted(e["gif"] for e in shown if e["gif"])
+
+
 def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
     _ohil(
         "train",
@@ -219,7 +238,15 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
         trial = result["methods"][m]["per_trial"][0]
         assert trial["segments"] and len(trial["switch_steps"]) == len(trial["segments"])
         assert result["methods"][m]["trials"] == 2
-    assert len(list((tmp_path / "ec" / "videos").glob("*.gif"))) == 3
+    _check_showcase(result, tmp_path / "ec" / "videos")
+    # The same GIFs for an evaluation already made: its trials replayed, each matching its record.
+    for gif in (tmp_path / "ec" / "videos").glob("*.gif"):
+        gif.unlink()
+    _ohil("evaluate", "compound-gifs", tmp_path / "ec")
+    replayed = json.loads((tmp_path / "ec" / "videos" / "showcase.json").read_text())
+    assert {"command", "git_rev", "seed", "preset"} <= set(replayed) and replayed["seed"] == result["seed"]
+    assert replayed["showcase"] == result["showcase"]
+    _check_showcase(result, tmp_path / "ec" / "videos")
     assert list((tmp_path / "ec" / "segmentation").glob("*.png"))
     table = (tmp_path / "ec" / "table.md").read_text()
     assert "LSTM meta-learner" in table and "order-fulfillment-1 (demonstrator demo)" in table

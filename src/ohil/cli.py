@@ -985,6 +985,33 @@ def evaluate_compound_cmd(
     typer.echo(f"wrote {out / 'results.json'} and {out / 'table.md'}")
 
 
+@evaluate_app.command("compound-gifs")
+def evaluate_compound_gifs_cmd(
+    results_dir: Annotated[Path, typer.Argument(help="The --out folder of an `ohil evaluate compound` run.")],
+) -> None:
+    """GIFs of each method's first success and first failure in an existing compound evaluation:
+    those trials are replayed (each must reproduce its record) into its videos/ folder."""
+    from ohil.config import save_json
+    from ohil.evaluate.compound import replay_showcase
+    from ohil.provenance import provenance
+
+    with _user_errors():
+        shown, evaluation = replay_showcase(results_dir)
+    record = {
+        **provenance(evaluation.get("seed"), evaluation.get("preset")),
+        "results": str(results_dir / "results.json"),
+        "evaluation_git_rev": evaluation.get("git_rev"),
+        "showcase": shown,
+    }
+    save_json(results_dir / "videos" / "showcase.json", record)
+    for e in shown:
+        tried = ", ".join(
+            f"{r['task']} trial {r['trial']} {'matched' if r['matched'] else 'differed'}" for r in e["replays"]
+        )
+        typer.echo(f"{e['method']} {e['kind']}: {e['gif'] or 'none'} ({tried or 'no such trial'})")
+    typer.echo(f"wrote {results_dir / 'videos' / 'showcase.json'}")
+
+
 @evaluate_app.command("table")
 def evaluate_table_cmd(
     results: Annotated[

@@ -301,11 +301,13 @@ def evaluate_compound(
     trials: int,
     settings: Settings,
     out_dir: Path | None = None,
-    videos: int = 2,
+    videos: bool = True,
     workers: int = 1,
     threads: int = 2,
 ) -> dict:
-    """Every method on the first ``tasks`` tasks of ``data``, ``trials`` placements each."""
+    """Every method on the first ``tasks`` tasks of ``data``, ``trials`` placements each; with
+    ``out_dir`` and ``videos``, a GIF of each method's first success and first failure
+    (:func:`record_showcase`)."""
     from ohil.evaluate.segmentation import plot_segmentation
     from ohil.segment import Segmentation
 
@@ -326,15 +328,17 @@ def evaluate_compound(
     for m in methods:
         for ti, name in enumerate(names):
             for k in range(trials):
-                video = None
-                if out_dir is not None and ti < videos and k == 0:
-                    video = str(Path(out_dir) / "videos" / f"{suite}_{settings.demo_embodiment}_{m}_{name}.gif")
-                items.append((len(items), name, ti, m, k, settings, video))
+                items.append((len(items), name, ti, m, k, settings, None))
     records = _run_all(data, models, items, workers, f"evaluate {suite}", threads)
     rows = {}
     for m in methods:
         recs = [r for r, item in zip(records, items, strict=True) if item[3] == m]
         rows[m] = {**summarise(recs), "per_trial": recs}
+    showcase = None
+    if out_dir is not None and videos:
+        showcase = record_showcase(
+            data, models, settings, names, rows, Path(out_dir) / "videos", replay_threads(workers, threads)
+        )
     if out_dir is not None and "composition" in methods:
         seg_dir = Path(out_dir) / "segmentation"
         seg_dir.mkdir(parents=True, exist_ok=True)
@@ -354,8 +358,102 @@ def evaluate_compound(
         "trials_per_task": trials,
         **asdict(settings),
         "models": asdict(models),
+        "workers": workers,
+        "threads": replay_threads(workers, threads),
         "methods": rows,
+        "showcase": showcase,
     }
+
+
+# ------------------------------------------------------------------ a success and a failure, on video
+SHOWCASE_TRIES = 3
+"""Candidates tried per kind (success, failure) when a replay does not reproduce its record."""
+
+
+def replay_threads(workers: int, threads: int) -> int:
+    """The torch threads each trial of an evaluation ran with (workers run one thread each)."""
+    return 1 if workers > 1 else threads
+
+
+def _same_outcome(a: dict, b: dict) -> bool:
+    return all(a[key] == b[key] for key in ("success", "failure", "progress", "steps"))
+
+
+def record_showcase(
+    data: Path, models: ModelPaths, settings: Settings, tasks: list[str], rows: dict, video_dir: Path, threads: int
+) -> list[dict]:
+    """Per method, a GIF of its first successful trial and of its first failed one.
+
+    ``tasks`` are the evaluated task names in order (a trial's seed is its task's index). The
+    chosen trials run once more, recording frames, with the threads they first ran with;
+    each placement comes from its own seed, so a replay reproduces its record (success,
+    failure stage, progress and steps are compared). A replay that does not is not kept and
+    the next candidate of its kind is tried (up to :data:`SHOWCASE_TRIES`). Returns what was
+    written, one entry per method and kind (``gif`` None where no trial of that kind exists).
+    """
+    _init(models, str(data), threads)
+    index = {name: ti for ti, name in enumerate(tasks)}
+    shown = []
+    for m, row in rows.items():
+        for kind, wanted in (("success", True), ("failure", False)):
+            candidates = [t for t in row["per_trial"] if t["success"] is wanted][:SHOWCASE_TRIES]
+            entry = {
+                "method": m,
+                "kind": kind,
+                "gif": None,
+                "task": None,
+                "trial": None,
+                "failure": None,
+                "replays": [],
+            }
+            for t in candidates:
+                path = (
+                    video_dir / f"{_CTX.suite}_{settings.demo_embodiment}_{m}_{kind}_{t['task']}_trial{t['trial']}.gif"
+                )
+                again = run_trial(_CTX, t["task"], index[t["task"]], m, t["trial"], settings, str(path))
+                matched = _same_outcome(t, again)
+                entry["replays"].append({"task": t["task"], "trial": t["trial"], "matched": matched})
+                if matched:
+                    entry.update(gif=path.name, task=t["task"], trial=t["trial"], failure=t["failure"])
+                    break
+                path.unlink(missing_ok=True)
+            shown.append(entry)
+    return shown
+
+
+def replay_showcase(results_dir: Path) -> tuple[list[dict], dict]:
+    """``ohil evaluate compound-gifs``: the success and failure GIFs of an existing evaluation
+    (its ``results.json``), replayed with the models, data and settings it records; writes
+    ``videos/showcase.json`` (with this run's provenance) beside them. Returns what was
+    written and the evaluation's record."""
+    results_path = Path(results_dir) / "results.json"
+    try:
+        result = json.loads(results_path.read_text())
+        models = ModelPaths(**result["models"])
+        settings = Settings(**{f.name: result[f.name] for f in dataclasses.fields(Settings)})
+        rows, data = result["methods"], Path(result["data"])
+        threads = result["threads"] if "threads" in result else _threads_of(result["command"])
+    except FileNotFoundError:
+        raise UserError(f"{results_path} does not exist; pass the --out folder of `ohil evaluate compound`") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise UserError(f"{results_path} is not the results.json of `ohil evaluate compound` ({err})") from None
+    if not data.exists():
+        raise UserError(
+            f"{results_path} was made from {data}, which is missing here; run from the folder the evaluation ran "
+            "in, or regenerate that store with the `ohil generate compound` command that made it"
+        )
+    tasks = list(dict.fromkeys(t["task"] for row in rows.values() for t in row["per_trial"]))
+    return record_showcase(data, models, settings, tasks, rows, Path(results_dir) / "videos", threads), result
+
+
+def _threads_of(command: str) -> int:
+    """The threads per trial of an evaluation that predates recording them, from its command."""
+    words = command.split()
+
+    def option(name: str, default: int) -> int:
+        return int(words[words.index(name) + 1]) if name in words[:-1] else default
+
+    return replay_threads(option("--workers", 1), option("--threads", 2))
 
 
 def choose_window(
@@ -421,7 +519,7 @@ def run_evaluation(
     if validation is not None and "sliding-window" in methods:
         window_choice = choose_window(validation, models, settings, windows, validation_tasks, 1, workers, threads)
         settings = dataclasses.replace(settings, window=window_choice["chosen"])
-    result = evaluate_compound(data, methods, models, tasks, trials, settings, out_dir, 2, workers, threads)
+    result = evaluate_compound(data, methods, models, tasks, trials, settings, out_dir, True, workers, threads)
     result = {**origin, **result, "window_choice": window_choice}
     save_json(Path(out_dir) / "results.json", result)
     atomic_write_text(Path(out_dir) / "table.md", markdown_table([result]))
