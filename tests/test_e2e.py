@@ -242,8 +242,8 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
     # The same GIFs for an evaluation already made: its trials replayed, each matching its record.
     for gif in (tmp_path / "ec" / "videos").glob("*.gif"):
         gif.unlink()
-    _ohil("evaluate", "compound-gifs", tmp_path / "ec")
-    replayed = json.loads((tmp_path / "ec" / "videos" / "showcase.json").read_text())
+    _ohil("evaluate", "compound-gifs", "--out", tmp_path / "ec")
+    replayed = json.loads((tmp_path / "ec" / "showcase.json").read_text())
     assert {"command", "git_rev", "seed", "preset"} <= set(replayed) and replayed["seed"] == result["seed"]
     assert replayed["showcase"] == result["showcase"]
     _check_showcase(result, tmp_path / "ec" / "videos")

@@ -987,29 +987,35 @@ def evaluate_compound_cmd(
 
 @evaluate_app.command("compound-gifs")
 def evaluate_compound_gifs_cmd(
-    results_dir: Annotated[Path, typer.Argument(help="The --out folder of an `ohil evaluate compound` run.")],
+    out: Annotated[
+        Path,
+        typer.Option(
+            help="The --out folder of an `ohil evaluate compound` run: the GIFs go in its videos/, "
+            "showcase.json beside its results.json."
+        ),
+    ],
 ) -> None:
     """GIFs of each method's first success and first failure in an existing compound evaluation:
-    those trials are replayed (each must reproduce its record) into its videos/ folder."""
+    those trials are replayed (each must reproduce its record)."""
     from ohil.config import save_json
     from ohil.evaluate.compound import replay_showcase
     from ohil.provenance import provenance
 
     with _user_errors():
-        shown, evaluation = replay_showcase(results_dir)
+        shown, evaluation = replay_showcase(out)
     record = {
         **provenance(evaluation.get("seed"), evaluation.get("preset")),
-        "results": str(results_dir / "results.json"),
+        "results": str(out / "results.json"),
         "evaluation_git_rev": evaluation.get("git_rev"),
         "showcase": shown,
     }
-    save_json(results_dir / "videos" / "showcase.json", record)
+    save_json(out / "showcase.json", record)
     for e in shown:
         tried = ", ".join(
             f"{r['task']} trial {r['trial']} {'matched' if r['matched'] else 'differed'}" for r in e["replays"]
         )
         typer.echo(f"{e['method']} {e['kind']}: {e['gif'] or 'none'} ({tried or 'no such trial'})")
-    typer.echo(f"wrote {results_dir / 'videos' / 'showcase.json'}")
+    typer.echo(f"wrote {out / 'showcase.json'}")
 
 
 @evaluate_app.command("table")

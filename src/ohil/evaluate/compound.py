@@ -423,9 +423,8 @@ def record_showcase(
 
 def replay_showcase(results_dir: Path) -> tuple[list[dict], dict]:
     """``ohil evaluate compound-gifs``: the success and failure GIFs of an existing evaluation
-    (its ``results.json``), replayed with the models, data and settings it records; writes
-    ``videos/showcase.json`` (with this run's provenance) beside them. Returns what was
-    written and the evaluation's record."""
+    (its ``results.json``), replayed with the models, data and settings it records. Returns
+    what was written and the evaluation's record (the CLI saves ``showcase.json`` beside it)."""
     results_path = Path(results_dir) / "results.json"
     try:
         result = json.loads(results_path.read_text())
