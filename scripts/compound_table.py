@@ -4,7 +4,7 @@
         results/compound_told/*/results.json
 
 Each argument is a compound evaluation's ``results.json``. A row is one (suite, demo
-embodiment, method) cell: each seed's successes, the pooled success with its 95% Wilson
+embodiment, method, learner checkpoint) cell: each seed's successes, the pooled success with its 95% Wilson
 interval, the pooled failure stages, and beside them the issue's target for the cell and the
 paper's number for the suite (its Tables 1 and 2: the simulated composition with one and two
 objects, the PR2's serving tasks), each marked where the interval's lower bound clears it.
@@ -52,9 +52,15 @@ def main() -> None:
         if r.get("split") != "test":
             sys.exit(f"{path}: a {r.get('split')!r} evaluation; the table pools test evaluations only")
         for method, row in r["methods"].items():
-            cells.setdefault((r["suite"], r["demo_embodiment"], method), []).append((path, r, row))
+            models = r["models"]
+            learner = Path(
+                {"lstm": models.get("lstm"), "told": models.get("told")}.get(method) or models["policy"]
+            ).name
+            cells.setdefault((r["suite"], r["demo_embodiment"], method, learner), []).append((path, r, row))
     rows = []
-    for (suite, embodiment, method), runs in sorted(cells.items()):
+    for (suite, embodiment, method, learner), runs in sorted(
+        cells.items(), key=lambda kv: (kv[0][:3], kv[0][3] != "one_shot_encoder.pt", kv[0][3])
+    ):
         s = sum(row["successes"] for _, _, row in runs)
         n = sum(row["trials"] for _, _, row in runs)
         failures, by_primitive = Counter(), {}
@@ -72,6 +78,7 @@ def main() -> None:
                 "suite": suite,
                 "demo_embodiment": embodiment,
                 "method": method,
+                "learner": learner,
                 "seeds": {str(r["seed"]): [row["successes"], row["trials"]] for _, r, row in runs},
                 "successes": s,
                 "trials": n,
@@ -94,8 +101,8 @@ def main() -> None:
         return "-" if value is None else f"{value:.0%}" + (" (cleared)" if lo > value else "")
 
     lines = [
-        "| suite | demo | method | per seed | pooled [95% Wilson] | target | paper | failures |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| suite | demo | method | learner | per seed | pooled [95% Wilson] | target | paper | failures |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         lo, hi = r["wilson_95"]
@@ -111,7 +118,7 @@ def main() -> None:
 
         fails = ", ".join(f"{k} {v}{where(k)}" for k, v in r["failures"].items()) or "none"
         lines.append(
-            f"| {r['suite']} | {r['demo_embodiment']} | {METHOD_LABELS.get(r['method'], r['method'])} | {seeds} | "
+            f"| {r['suite']} | {r['demo_embodiment']} | {METHOD_LABELS.get(r['method'], r['method'])} | `{r['learner']}` | {seeds} | "
             f"{r['success_rate']:.1%} [{lo:.1%}, {hi:.1%}] ({r['successes']}/{r['trials']}) | "
             f"{mark(r['target'], lo)} | {mark(r['paper'], lo)} | {fails} |"
         )

@@ -11,9 +11,12 @@
 #   STAGE=table bash scripts/one_shot_compound.sh     # data | evaluate | table
 #   SEEDS=0 SUITES_ROBOT=order-fulfillment-1 SUITES_VIDEO= bash scripts/one_shot_compound.sh   # one cell
 #   METHODS=composition bash scripts/one_shot_compound.sh   # composition | sliding-window | both (default)
+#   METHODS="daml lstm" bash scripts/one_shot_compound.sh   # the paper's pairing and its LSTM baseline
 #
 # Each method of a cell is its own evaluation (composition in results/compound_one_shot/,
-# the sliding window in results/compound_sliding_window/), so one can run without the other.
+# the sliding window in results/compound_sliding_window/, composition with DAML,
+# checkpoints/one_shot_daml.pt, in results/compound_daml/, the LSTM learner,
+# checkpoints/one_shot_lstm.pt, in results/compound_lstm/), so one can run without the others.
 #
 # Each stage's wall time goes to results/one_shot_compound_times.json.
 set -euo pipefail
@@ -26,6 +29,10 @@ POLICY=${POLICY:-checkpoints/one_shot_encoder.pt}
 METHODS=${METHODS:-composition sliding-window}
 OUT=results/compound_one_shot
 OUT_SW=results/compound_sliding_window
+OUT_DAML=results/compound_daml
+OUT_LSTM=results/compound_lstm
+DAML_POLICY=${DAML_POLICY:-checkpoints/one_shot_daml.pt}
+LSTM_POLICY=${LSTM_POLICY:-checkpoints/one_shot_lstm.pt}
 TIMES=${TIMES:-results/one_shot_compound_times.json}
 SCRIPT=scripts/one_shot_compound.sh
 # shellcheck source=scripts/timed.sh
@@ -46,9 +53,20 @@ if [[ $STAGE == all || $STAGE == data ]]; then
 fi
 
 cell() {  # cell SUITE EMBODIMENT SEED
-  local out common=(--data "$(store "$1" "$3")" --policy "$POLICY" --demonstrator-phase checkpoints/phase_demonstrator.pt
+  local out common=(--data "$(store "$1" "$3")" --demonstrator-phase checkpoints/phase_demonstrator.pt
     --robot-phase checkpoints/phase_robot.pt --demo-embodiment "$2" --tasks 20 --trials 3 --workers 2 --seed "$3"
     --preset default)
+  if [[ " $METHODS " == *" daml "* ]]; then
+    out=$OUT_DAML/$1_$2_seed$3
+    [[ -f $out/results.json ]] || timed "daml_$1_$2_seed$3" $OHIL evaluate compound "${common[@]}" \
+      --policy "$DAML_POLICY" --methods composition --out "$out"
+  fi
+  if [[ " $METHODS " == *" lstm "* ]]; then
+    out=$OUT_LSTM/$1_$2_seed$3
+    [[ -f $out/results.json ]] || timed "lstm_$1_$2_seed$3" $OHIL evaluate compound "${common[@]}" \
+      --lstm-policy "$LSTM_POLICY" --methods lstm --out "$out"
+  fi
+  common+=(--policy "$POLICY")
   if [[ " $METHODS " == *" composition "* ]]; then
     out=$OUT/$1_$2_seed$3
     [[ -f $out/results.json ]] || timed "one_shot_$1_$2_seed$3" $OHIL evaluate compound "${common[@]}" \
@@ -66,6 +84,7 @@ if [[ $STAGE == all || $STAGE == evaluate ]]; then
 fi
 
 if [[ $STAGE == all || $STAGE == table ]]; then
+  # shellcheck disable=SC2046
   $PY scripts/compound_table.py --out results/one_shot_compound.json "$OUT"/*/results.json \
-    $(ls "$OUT_SW"/*/results.json 2>/dev/null) > /dev/null
+    $(ls "$OUT_SW"/*/results.json "$OUT_DAML"/*/results.json "$OUT_LSTM"/*/results.json 2>/dev/null) > /dev/null
 fi
