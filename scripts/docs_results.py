@@ -31,6 +31,8 @@ TABLES = {
     "control_step.md": "The control step",
     "descriptor_tolerance.md": "How precise must a one-shot context be? The body against noise on the descriptor",
     "one_shot_pilots.md": "The one-shot learners' pilots (validation textures)",
+    "daml_inner_step.md": "Where DAML's inner step takes the context (validation demos)",
+    "wrong_object_scenes.md": "The first pick's wrong object in compound scenes: what the scenes share",
     "pipeline.md": "From nothing to the tables: the recorded stage times",
 }
 

@@ -6,6 +6,10 @@ PRIMITIVE_ROWS=(
   daml_context daml_context_push perception perception_seed2 perception_push perception_push_seed2
   one_shot_encoder_validation one_shot_encoder_push_validation one_shot_encoder one_shot_encoder_seed2
   one_shot_encoder_push one_shot_encoder_push_seed2
+  one_shot_daml_validation one_shot_daml_push_validation one_shot_daml one_shot_daml_seed2
+  one_shot_daml_push one_shot_daml_push_seed2
+  one_shot_lstm_validation one_shot_lstm_push_validation one_shot_lstm one_shot_lstm_seed2
+  one_shot_lstm_push one_shot_lstm_push_seed2
 )
 primitives_table() {
   local tables=() name
