@@ -278,7 +278,9 @@ def test_tiny_pipeline(tiny, tiny_compound, tmp_path):
         "--preset",
         "tiny",
     )
-    told = json.loads((tmp_path / "ec1" / "results.json").read_text())["methods"]["told"]
+    serial_result = json.loads((tmp_path / "ec1" / "results.json").read_text())
+    _check_showcase(serial_result, tmp_path / "ec1" / "videos")  # replayed on the context the serial run loaded
+    told = serial_result["methods"]["told"]
     assert told["trials"] == 2 and told["per_trial"][0]["segments"]
     serial = json.loads((tmp_path / "ec1" / "results.json").read_text())["methods"]["composition"]["per_trial"]
     for a, b in zip(serial, result["methods"]["composition"]["per_trial"], strict=True):
