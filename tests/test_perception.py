@@ -518,3 +518,64 @@ def test_frames_mark_the_container_pushes_whose_goal_is_a_displacement(tiny, tmp
     assert learner.perception.config.displaced_goal
     rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert all(0 <= r["val_goal_kind_error"] <= 1 for r in rows)
+
+
+def test_the_tracking_prior_keeps_the_crop_on_the_point_it_followed():
+    """Two equal peaks: without a prior the crop goes to the first found; with the last
+    frame's point near the other one, the prior moves the crop there; a peak much stronger
+    than the prior's penalty still wins (the map is not overruled when it is sure)."""
+    from ohil.models.perception import local_soft_argmax_pixels, track_prior
+
+    logits = torch.full((1, 1, 16, 16), -10.0)
+    logits[0, 0, 4, 3] = logits[0, 0, 4, 12] = 5.0  # two alike objects, 9 map pixels apart
+    size = (32, 32)
+    near_right = torch.tensor([[[24.0, 9.0]]])  # image pixels, close to the right peak (u 25, v 9)
+    plain = local_soft_argmax_pixels(logits, size, 2)[0, 0]
+    tracked = local_soft_argmax_pixels(track_prior(logits, size, near_right, 4.0), size, 2)[0, 0]
+    assert plain[0] < 10 and tracked[0] > 20
+    torch.testing.assert_close(tracked, torch.tensor([25.0, 9.0]), atol=0.3, rtol=0)
+    logits[0, 0, 4, 3] = 40.0  # the map is sure of the left one
+    sure = local_soft_argmax_pixels(track_prior(logits, size, near_right, 4.0), size, 2)[0, 0]
+    assert sure[0] < 10
+
+
+def test_tracking_follows_points_within_an_episode_and_is_set_by_the_evaluation(tiny, tmp_path):
+    """With `track_sd` a rollout remembers where its second look found the points and the next
+    frame's crops start from there; a fresh episode starts with no track, batched calls
+    without a memory never track, `--track` reaches the learner and the result records it,
+    and a body without a second look refuses it."""
+    from ohil import sim
+    from ohil.errors import UserError
+    from ohil.evaluate import primitives as P
+    from ohil.learners import begin_episode
+    from ohil.learners.perception import MEMORY
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    cfg = BCConfig(steps=2, batch_size=8, shift=0)
+    task = PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(refine=6, refine_points=2))
+    train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "run")
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.track_sd == 0.0
+    params = learner.adapt_to(None, task_descriptor(sim.ENVS["pick-place"](np.random.default_rng(0), "validation")))
+    images, states = torch.rand(2, 3, 32, 32), torch.rand(2, 4)
+    untracked = learner.explain(begin_episode(learner, params), images[:1], states[:1])
+    learner.track_sd = 3.0
+    episode = begin_episode(learner, params)
+    first = learner.explain(episode, images[:1], states[:1])
+    torch.testing.assert_close(first["crop_centres"], untracked["crop_centres"])  # nothing to follow yet
+    torch.testing.assert_close(episode[MEMORY]["track"], first["crop_uv"])
+    learner.explain(episode, images[1:], states[1:])
+    seen = learner.perception(images[1:], states[1:], params["context"], track=first["crop_uv"], track_sd=3.0)
+    torch.testing.assert_close(episode[MEMORY]["track"], seen["crop_uv"])
+    assert MEMORY not in params and "track" not in begin_episode(learner, params)[MEMORY]
+    batched = learner.explain(params, images, states)  # no memory: each frame on its own
+    torch.testing.assert_close(batched["crop_centres"][:1], untracked["crop_centres"])
+    result = P.evaluate_primitives(tmp_path / "run", "pick-place", 1, 1, videos=0, split="validation", track=2.0)
+    assert result["track_sd"] == 2.0
+    with pytest.raises(UserError, match="second look"):
+        load_learner(tmp_path / "run")[0].track_sd = -1.0
+    first_look = PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions())
+    train(first_look, LoopConfig(steps=2, eval_every=2), tmp_path / "first")
+    with pytest.raises(UserError, match="second look"):
+        load_learner(tmp_path / "first")[0].track_sd = 3.0

@@ -813,6 +813,15 @@ def evaluate_primitives_cmd(
             "goal (a push's), receptacle (a pick's), or none; default: the checkpoint's own."
         ),
     ] = None,
+    track: Annotated[
+        Optional[float],
+        typer.Option(
+            min=0.0,
+            help="A perception body follows its target and receptacle from frame to frame: each second look "
+            "centred by a Gaussian prior of this many image pixels around the last frame's point (0: off); "
+            "default: the checkpoint's own.",
+        ),
+    ] = None,
     settle_steps: Annotated[
         int,
         typer.Option(
@@ -846,6 +855,7 @@ def evaluate_primitives_cmd(
             split=split,
             workers=workers,
             hold=None if hold is None else [h for h in hold.split(",") if h and h != "none"],
+            track=track,
             settle=settle_steps,
         )
     save_json(out, {**origin, **result})

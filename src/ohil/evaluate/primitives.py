@@ -72,9 +72,12 @@ def one_shot_demo(env, seed: int, spec):
 _WORKER: dict = {}
 
 
-def _worker_init(policy_run, suite: str, split: str, threads: int, envs: bool = True, hold=None) -> None:
+def _worker_init(
+    policy_run, suite: str, split: str, threads: int, envs: bool = True, hold=None, track: float | None = None
+) -> None:
     """Load the learner and (with ``envs``) make the envs, once per process; ``hold``
-    (a list of names, or None for the checkpoint's own) sets what a body holds per episode."""
+    (a list of names, or None for the checkpoint's own) sets what a body holds per episode,
+    ``track`` (image pixels, or None for the checkpoint's own) how it follows its points."""
     from ohil import sim
     from ohil.learners import load_learner
 
@@ -84,6 +87,10 @@ def _worker_init(policy_run, suite: str, split: str, threads: int, envs: bool = 
         if not hasattr(learner, "hold"):
             raise UserError(f"--hold applies to the perception body's learners; {learner.kind!r} holds nothing")
         learner.hold = hold
+    if track is not None:
+        if not hasattr(learner, "track_sd"):
+            raise UserError(f"--track applies to the perception body's learners; {learner.kind!r} tracks nothing")
+        learner.track_sd = track
     options = env_options(ckpt, split)
     made = {e: sim.make(suite, embodiment=e, **options) for e in ("robot", "demonstrator")} if envs else {}
     _WORKER.update(learner=learner, ckpt=ckpt, options=options, envs=made, suite=suite, split=split)
@@ -284,11 +291,13 @@ def evaluate_primitives(
     split: str = "test",
     workers: int = 1,
     hold: list[str] | None = None,
+    track: float | None = None,
     settle: int = SETTLE_STEPS,
 ) -> dict:
     """Every row's success over ``tasks`` held-out subtasks x ``trials`` placements; with
     ``workers > 1`` the subtasks are spread over processes (one torch thread each). ``hold``
-    overrides what a perception body holds for the episode (None: the checkpoint's own). A
+    overrides what a perception body holds for the episode and ``track`` how it follows its
+    points (None: the checkpoint's own). A
     success must hold for ``settle`` steps after the primitive first counts as done."""
     if settle < 0:
         raise UserError(f"--settle-steps must be >= 0, got {settle}")
@@ -299,19 +308,19 @@ def evaluate_primitives(
     outs: list[dict] = []
     bar = tqdm(total=tasks, desc=f"evaluate {suite}", unit="task")
     if workers <= 1:
-        _worker_init(policy_run, suite, split, torch.get_num_threads(), hold=hold)
+        _worker_init(policy_run, suite, split, torch.get_num_threads(), hold=hold, track=track)
         for job in jobs:
             outs.append(_task_job(job))
             bar.update()
     else:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=_worker_init, initargs=(policy_run, suite, split, 1, True, hold)
+            workers, mp_context=ctx, initializer=_worker_init, initargs=(policy_run, suite, split, 1, True, hold, track)
         ) as pool:
             for out in pool.map(_task_job, jobs):  # in task order
                 outs.append(out)
                 bar.update()
-        _worker_init(policy_run, suite, split, 1, envs=False, hold=hold)  # the learner, for the summary
+        _worker_init(policy_run, suite, split, 1, envs=False, hold=hold, track=track)  # the learner, for the summary
     bar.close()
     learner, ckpt, options = _WORKER["learner"], _WORKER["ckpt"], _WORKER["options"]
     plan = row_plan(learner)
@@ -358,6 +367,7 @@ def evaluate_primitives(
         **({"refine_steps": learner.config.refine_steps} if hasattr(learner.config, "refine_steps") else {}),
         "reads": sorted(learner.reads),
         **({"hold": list(learner.hold)} if hasattr(learner, "hold") else {}),
+        **({"track_sd": learner.track_sd} if hasattr(learner, "track_sd") else {}),
         "env_config": options,
         "training_step": ckpt["step"],
         "chance_level_pick_place": "about 1 / number of objects (3-5 here)",

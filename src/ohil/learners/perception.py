@@ -58,6 +58,11 @@ class PerceiveActConfig:
     points that do not move in a primitive, read while nothing covers them. Only a rollout
     holds (its parameters come from :func:`ohil.learners.begin_episode`); training and
     batched calls without an episode memory estimate every frame."""
+    track_sd: float = 0.0
+    """Follow the second look's points from frame to frame: each crop is centred on the peak
+    of its first heat map times a Gaussian prior of this many image pixels around where the
+    point was found a frame ago (:func:`~ohil.models.perception.track_prior`); 0: every
+    frame on its own. Like ``hold``, only a rollout with an episode memory tracks."""
 
     def __post_init__(self) -> None:
         if isinstance(self.perception, dict):
@@ -67,6 +72,11 @@ class PerceiveActConfig:
         if self.perception.context_dim != DESCRIPTOR_DIM:
             raise UserError(f"the conditioned rung's context is the {DESCRIPTOR_DIM}-d descriptor")
         self.hold = check_hold(self.hold)
+        self.track_sd = float(self.track_sd)
+        if self.track_sd < 0:
+            raise UserError(f"track_sd must be >= 0 (0: no tracking), got {self.track_sd}")
+        if self.track_sd and not self.perception.refine:
+            raise UserError("tracking follows the second look's crops: it needs a perception with --refine")
 
 
 def hold_estimate(estimate: torch.Tensor, memory: dict, hold: tuple[str, ...]) -> torch.Tensor:
@@ -116,6 +126,18 @@ class PerceiveActPolicy(nn.Module):
         self.config.hold = check_hold(value)
 
     @property
+    def track_sd(self) -> float:
+        """The tracking prior's width in image pixels (settable: ``ohil evaluate primitives --track``)."""
+        return self.config.track_sd
+
+    @track_sd.setter
+    def track_sd(self, value: float) -> None:
+        value = float(value)
+        if value < 0 or (value and not self.config.perception.refine):
+            raise UserError(f"--track {value:g}: needs a value >= 0 and a perception with a second look (--refine)")
+        self.config.track_sd = value
+
+    @property
     def image_size(self) -> tuple[int, int]:
         return self.config.perception.image_size
 
@@ -140,12 +162,19 @@ class PerceiveActPolicy(nn.Module):
         """
         context = params["context"]
         perception = {k[len("perception.") :]: v for k, v in params.items() if k.startswith("perception.")}
+        memory = params.get(MEMORY)
+        track = memory.get("track") if memory is not None and self.track_sd else None
+        if track is not None and len(track) != len(image):
+            track = track[:1].expand(len(image), -1, -1)
+        kwargs = {"track": track, "track_sd": self.track_sd}
         if perception:
-            out = functional_call(self.perception, perception, (image, state, context))
+            out = functional_call(self.perception, perception, (image, state, context), kwargs)
         else:
-            out = self.perception(image, state, context)
-        if MEMORY in params:
-            out["estimate"] = hold_estimate(out["estimate"], params[MEMORY], self.hold)
+            out = self.perception(image, state, context, **kwargs)
+        if memory is not None and self.track_sd:
+            memory["track"] = out["crop_uv"][-1:].detach().clone()
+        if memory is not None:
+            out["estimate"] = hold_estimate(out["estimate"], memory, self.hold)
         out["action"] = self.controller(state, out["estimate"]).clamp(-1.0, 1.0)
         return out
 
@@ -193,6 +222,14 @@ class OneShotOnBody(nn.Module):
     @hold.setter
     def hold(self, value) -> None:
         self.body.hold = value
+
+    @property
+    def track_sd(self) -> float:
+        return self.body.track_sd
+
+    @track_sd.setter
+    def track_sd(self, value: float) -> None:
+        self.body.track_sd = value
 
     def begin(self, params: Params) -> Params:
         return self.body.begin(params)

@@ -148,6 +148,19 @@ def local_soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int], window
     return soft_argmax_pixels(masked, size)
 
 
+def track_prior(logits: torch.Tensor, size: tuple[int, int], previous: torch.Tensor, sd: float) -> torch.Tensor:
+    """``logits`` (N, C, h, w) plus the log of a Gaussian prior (``sd`` image pixels) around
+    ``previous`` (N, C, 2) image positions: a peak near where the point was a frame ago wins
+    over an alike one elsewhere unless the map prefers the other by more than the prior's
+    penalty (0.5 (d / sd)^2 at distance d)."""
+    n, c, h, w = logits.shape
+    us = (torch.arange(w, dtype=logits.dtype) + 0.5) * (size[1] / w)
+    vs = (torch.arange(h, dtype=logits.dtype) + 0.5) * (size[0] / h)
+    du = (us.view(1, 1, 1, w) - previous[..., 0, None, None]) / sd
+    dv = (vs.view(1, 1, h, 1) - previous[..., 1, None, None]) / sd
+    return logits - 0.5 * (du**2 + dv**2)
+
+
 def heatmap_targets(uv: torch.Tensor, size: tuple[int, int], map_size: tuple[int, int], sigma: float) -> torch.Tensor:
     """(N, C, 2) image positions -> (N, C, h, w) normalised Gaussians on the heat-map grid."""
     h, w = map_size
@@ -308,6 +321,8 @@ class Perception(nn.Module):
         context: torch.Tensor,
         jitter: torch.Tensor | None = None,
         displaced: torch.Tensor | None = None,
+        track: torch.Tensor | None = None,
+        track_sd: float = 0.0,
     ) -> dict[str, torch.Tensor]:
         """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
         (N, 8): object xyz, receptacle xy, goal xy and the push flag. With a second look, also
@@ -315,7 +330,11 @@ class Perception(nn.Module):
         the first K = ``refine_points`` maps; ``jitter`` (N, 3, 2), in pixels, moves the crop
         centres (training). With ``displaced_goal``, also ``goal_kind_logit`` (N,) (> 0: the
         goal is a displacement of the receptacle); ``displaced`` (N,) bool, the true kind
-        (training), chooses the goal in its place."""
+        (training), chooses the goal in its place. ``track`` (N, K, 2): where the second look
+        found its points a frame ago (image pixels); the crops are then centred on the peak
+        of each first map times a Gaussian prior of ``track_sd`` pixels around them
+        (:func:`track_prior`), so that an alike object elsewhere does not take the crop from
+        the one being followed (a rollout's memory; see :mod:`ohil.learners.perception`)."""
         c = self.config
         n, _, h, w = images.shape
         if (h, w) != c.image_size:
@@ -334,7 +353,10 @@ class Perception(nn.Module):
             # Centred on each map's peak (a map split between two objects has its mean between
             # them), not differentiated through: the first look learns from its own loss.
             k = c.refine_points
-            centres = local_soft_argmax_pixels(logits[:, :k].detach(), c.image_size, 2)
+            first = logits[:, :k].detach()
+            if track is not None and track_sd > 0:
+                first = track_prior(first, c.image_size, track, track_sd)
+            centres = local_soft_argmax_pixels(first, c.image_size, 2)
             if jitter is not None:
                 centres = centres + jitter[:, :k]
             out["crop_centres"] = centres
