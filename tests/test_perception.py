@@ -579,3 +579,27 @@ def test_tracking_follows_points_within_an_episode_and_is_set_by_the_evaluation(
     train(first_look, LoopConfig(steps=2, eval_every=2), tmp_path / "first")
     with pytest.raises(UserError, match="second look"):
         load_learner(tmp_path / "first")[0].track_sd = 3.0
+
+
+def test_a_large_image_with_a_small_trunk_reads_the_first_look_at_the_trunks_size():
+    """With ``trunk_size`` the first look sees the image area-resized (the same maps as a
+    perception built for the small image, fed that resize), the heat maps and positions stay in
+    the large image's pixels, and the second look crops the large image itself: a point found
+    in a sharp 128x128 frame is read there, not in its blur."""
+    from torch.nn import functional as F
+
+    cam = camera_model("far").to_dict()
+    big = Perception(PerceptionConfig(image_size=(64, 64), trunk_size=(32, 32), camera=cam, refine=6, refine_scale=1))
+    small = Perception(PerceptionConfig(image_size=(32, 32), camera=cam, refine=3, refine_scale=2))
+    small.load_state_dict(big.state_dict())  # the same weights: the crop side is 12 in both
+    images, states, context = torch.rand(2, 3, 64, 64), torch.rand(2, 4), torch.rand(2, 17)
+    out = big(images, states, context)
+    ref = small(F.interpolate(images, size=(32, 32), mode="area"), states, context)
+    torch.testing.assert_close(out["logits"], ref["logits"])
+    torch.testing.assert_close(out["uv"], 2 * ref["uv"])  # the same map, read in 64-pixel units
+    assert big.config.map_size == (16, 16) and big.config.crop_size == 12
+    point = torch.tensor([[[20.0, 30.0], [40.0, 10.0]]]).expand(2, -1, -1)
+    world = big.back_project(point, torch.zeros(2, 2))
+    torch.testing.assert_close(big.project(world), point, atol=1e-3, rtol=0)
+    with pytest.raises(Exception, match="larger than the image"):
+        PerceptionConfig(image_size=(32, 32), trunk_size=(64, 64), camera=cam)

@@ -214,6 +214,15 @@ def generate_primitives(
             "actions stay the expert's corrections. 0: none.",
         ),
     ] = 0.0,
+    image_size: Annotated[
+        Optional[int],
+        typer.Option(
+            min=16,
+            max=640,
+            help="Square frames of this many pixels in place of the preset's (the same episodes, seed for "
+            "seed: only the render differs).",
+        ),
+    ] = None,
 ) -> None:
     """Primitive demonstrations: K by the robot and K by the demonstrator per subtask."""
     from ohil.config import get_preset, to_dict
@@ -223,6 +232,8 @@ def generate_primitives(
         _fail(f"--split must be train, validation or test, got {split!r}")
     with _user_errors():
         p = get_preset(preset)
+        if image_size is not None:
+            p.env.image_size = (image_size, image_size)
         job = Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split, perturb)
         _run_generation(primitive_units(p, split, seed), job, out, preset, seed, workers, shard, num_shards)
 
@@ -525,6 +536,17 @@ def train_conditioned(
             help="perception: heat maps with a second look, in order object, receptacle, goal (2: not the goal).",
         ),
     ] = 3,
+    refine_scale: Annotated[
+        int, typer.Option(min=1, help="perception: crop pixels per image pixel in the second look.")
+    ] = 2,
+    trunk_size: Annotated[
+        Optional[int],
+        typer.Option(
+            min=16,
+            help="perception: the first look reads the images area-resized to this square size (default: the "
+            "data's own); with larger frames the second look crops real pixels.",
+        ),
+    ] = None,
     goal_frames: Annotated[
         str,
         typer.Option(
@@ -581,6 +603,7 @@ def train_conditioned(
                 None if validation_data is None else str(validation_data), heatmap_weight, filters, window,
                 None if init is None else str(init), colour_augment, refine, refine_points, goal_frames,
                 push_share, tuple(h for h in hold.split(",") if h and h != "none"), displaced_goal,
+                refine_scale=refine_scale, trunk_size=trunk_size,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -52,6 +52,11 @@ class PerceptionConfig:
 
     image_size: tuple[int, int] = (64, 64)
     """Input (height, width)."""
+    trunk_size: tuple[int, int] | None = None
+    """Size the first look reads the image at (area-resized from ``image_size``); None: the
+    image's own. A large image with a small trunk keeps the first look's cost and gives the
+    second look, which crops the full image, real pixels where a small image has only
+    interpolated ones."""
     state_dim: int = 4
     """Robot-state size (end-effector xyz first)."""
     context_dim: int = 17
@@ -101,6 +106,9 @@ class PerceptionConfig:
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
+        self.trunk_size = self.image_size if self.trunk_size is None else tuple(int(s) for s in self.trunk_size)
+        if any(t > i for t, i in zip(self.trunk_size, self.image_size, strict=True)):
+            raise UserError(f"trunk_size {self.trunk_size} is larger than the image {self.image_size}")
         if min(self.filters, self.conv_layers, self.hidden, self.state_dim, self.context_dim) < 1:
             raise UserError("perception sizes must be positive")
         if self.conv_layers < 2:
@@ -116,7 +124,7 @@ class PerceptionConfig:
 
     @property
     def map_size(self) -> tuple[int, int]:
-        return ((self.image_size[0] + 1) // 2, (self.image_size[1] + 1) // 2)
+        return ((self.trunk_size[0] + 1) // 2, (self.trunk_size[1] + 1) // 2)
 
     @property
     def crop_size(self) -> int:
@@ -261,7 +269,10 @@ class Perception(nn.Module):
 
     def trunk(self, images: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) images and (N, D) contexts -> the trunk's (N, filters, h, w) maps (the
-        image, the context as constant channels and two coordinate channels, through the convs)."""
+        image, the context as constant channels and two coordinate channels, through the convs),
+        the images first area-resized to :attr:`PerceptionConfig.trunk_size`."""
+        if tuple(images.shape[-2:]) != self.config.trunk_size:
+            images = F.interpolate(images, size=self.config.trunk_size, mode="area")
         n, _, h, w = images.shape
         ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
         xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)

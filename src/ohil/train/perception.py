@@ -75,6 +75,11 @@ class PerceptionOptions:
     (:class:`~ohil.models.perception.PerceptionConfig`); 0: no second look."""
     refine_points: int = 3
     """How many heat maps get the second look: 3 (all) or 2 (not the goal)."""
+    refine_scale: int = 2
+    """Crop pixels per image pixel in the second look (1 with images larger than the trunk's)."""
+    trunk_size: int | None = None
+    """Square size the first look reads the images at (area-resized); None: the data's own.
+    With data rendered larger than this, the second look crops real pixels."""
     goal_frames: str = "all"
     """Which push frames train the goal: ``all``, or ``still``: only those where the pushed
     receptacle has not moved yet (what a body that holds the goal from the episode's first
@@ -112,6 +117,8 @@ class PerceptionOptions:
             raise UserError("heatmap_weight must be non-negative and filters positive")
         if self.refine < 0:
             raise UserError(f"refine must be >= 0 (0: no second look), got {self.refine}")
+        if self.refine_scale < 1 or (self.trunk_size is not None and self.trunk_size < 16):
+            raise UserError("refine_scale must be >= 1 and trunk_size >= 16")
 
 
 NO_PRIVILEGED = (
@@ -217,6 +224,10 @@ class PerceptionTrainable:
             camera=camera.to_dict(),
             refine=options.refine,
             refine_points=options.refine_points,
+            refine_scale=options.refine_scale,
+            # jitter the crops by one trunk pixel, whatever the image's size
+            refine_jitter=dataset.image_shape[0] / (options.trunk_size or dataset.image_shape[0]),
+            trunk_size=None if options.trunk_size is None else (options.trunk_size, options.trunk_size),
             displaced_goal=options.displaced_goal,
         )
         self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg, options.hold))
