@@ -321,3 +321,29 @@ def test_a_perturbed_run_is_recorded_and_refused_as_another_configuration(tmp_pa
             assert same == (a.attrs["embodiment"] == "demonstrator"), name
     with pytest.raises(DataError, match="another configuration"):
         gen.generate(units, jobs[0.0], tmp_path / "0.2.h5", {"seed": 0})
+
+
+def test_a_larger_render_keeps_the_episodes_seed_for_seed(tiny, tmp_path):
+    """`--image-size` renders the same demos larger: every state, action and privileged
+    position equals the preset's store's, only the frames differ in size (the recorded env
+    config says which); the frames agree with the small ones once area-resized."""
+    import torch
+    from torch.nn import functional as F
+
+    out = tmp_path / "big.h5"
+    cmd = [sys.executable, "-m", "ohil.cli", "generate", "primitives", "--preset", "tiny", "--image-size", "64"]
+    r = subprocess.run([*cmd, "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    small, big = PrimitiveDataset(tiny), PrimitiveDataset(out)
+    assert big.image_shape == (64, 64) and big.attrs["env_config"]["image_size"] == [64, 64]
+    names = small.demo_names("train", "robot")
+    assert names == big.demo_names("train", "robot")
+    a, b = small.read(names[0]), big.read(names[0])
+    for key in ("state", "action"):
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    np.testing.assert_array_equal(
+        small.file["data"][names[0]]["obs"]["privileged"][()], big.file["data"][names[0]]["obs"]["privileged"][()]
+    )
+    shrunk = F.interpolate(torch.as_tensor(b["image"]).permute(0, 3, 1, 2).float(), size=(32, 32), mode="area")
+    diff = (shrunk - torch.as_tensor(a["image"]).permute(0, 3, 1, 2).float()).abs().mean()
+    assert diff < 12, f"the large frames are not the same scene (mean |difference| {diff:.1f} of 255)"
