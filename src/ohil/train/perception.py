@@ -75,11 +75,6 @@ class PerceptionOptions:
     (:class:`~ohil.models.perception.PerceptionConfig`); 0: no second look."""
     refine_points: int = 3
     """How many heat maps get the second look: 3 (all) or 2 (not the goal)."""
-    refine_scale: int = 2
-    """Crop pixels per image pixel in the second look (1 with images larger than the trunk's)."""
-    trunk_size: int | None = None
-    """Square size the first look reads the images at (area-resized); None: the data's own.
-    With data rendered larger than this, the second look crops real pixels."""
     goal_frames: str = "all"
     """Which push frames train the goal: ``all``, or ``still``: only those where the pushed
     receptacle has not moved yet (what a body that holds the goal from the episode's first
@@ -93,6 +88,11 @@ class PerceptionOptions:
     displaced_goal: bool = False
     """A container push's goal as the receptacle's estimate plus a learned offset, chosen by a
     goal-kind head (:attr:`~ohil.models.perception.PerceptionConfig.displaced_goal`)."""
+    refine_scale: int = 2
+    """Crop pixels per image pixel in the second look (1 with images larger than the trunk's)."""
+    trunk_size: int | None = None
+    """Square size the first look reads the images at (area-resized); None: the data's own.
+    With data rendered larger than this, the second look crops real pixels."""
 
     def __post_init__(self) -> None:
         from ohil.learners.perception import check_hold
