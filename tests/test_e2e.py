@@ -409,3 +409,25 @@ def test_ladder_rungs_through_the_cli(tiny, tmp_path):
     assert "perception" in result["rows"]["demonstrator"]
     for row in ("robot", "demonstrator"):  # what it took from each demo, beside the adapted heat map
         assert (tmp_path / "videos" / f"pick-place_task00_{row}_understood.png").stat().st_size > 0
+
+
+def test_a_second_look_at_a_larger_render_trains_and_evaluates_from_the_cli(tmp_path):
+    """The high-resolution recipe end to end on tiny: frames rendered at twice the preset's
+    size, a first look at the preset's size (`--trunk-size`) and a second look cropping the
+    large frames (`--refine-scale 1`); the checkpoint records both and its evaluation renders
+    at the data's size."""
+    data = tmp_path / "big.h5"
+    _ohil("generate", "primitives", "--preset", "tiny", "--image-size", 64, "--out", data)
+    _ohil(
+        "train", "conditioned", "--data", data, "--preset", "tiny", "--steps", 2, "--refine", 6, "--refine-scale", 1,
+        "--trunk-size", 32, "--refine-points", 2, "--out", tmp_path / "run",
+    )  # fmt: skip
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    perception = config["task"]["model"]["perception"]
+    assert perception["image_size"] == [64, 64] and perception["trunk_size"] == [32, 32]
+    assert perception["refine_scale"] == 1 and perception["refine_jitter"] == 2.0
+    out = tmp_path / "e.json"
+    _ohil("evaluate", "primitives", "--policy", tmp_path / "run", "--suite", "pick-place", "--tasks", 1, "--trials", 1,
+          "--split", "validation", "--track", 4, "--out", out)  # fmt: skip
+    result = json.loads(out.read_text())
+    assert result["env_config"]["image_size"] == [64, 64] and result["track_sd"] == 4.0
