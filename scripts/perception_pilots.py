@@ -4,7 +4,9 @@
 
 Reads each pilot's run folder (``RUNS/pilot_perc_X``: its config and last validation metrics)
 and its closed-loop evaluation (``RUNS/pilot_perc_X_val.json``: ``ohil evaluate primitives
---split validation --seed 1 --tasks 10 --trials 2``), and writes one row per pilot with what
+--split validation --seed 1``, 10 x 2 for the first pilots, 20 x 3 later); a pilot that changed
+only how a checkpoint is evaluated (``--track``) is an evaluation alone
+(``RUNS/pilot_perc_X_val.json`` with no run folder). It writes one row per pilot with what
 it changed, its steps, the validation-frame median errors, the closed-loop success and the
 per-episode target and receptacle bias. Each row keeps the revision its evaluation recorded
 (the pilots ran while the code was being written); rows already in ``--out`` whose run folders
@@ -27,8 +29,15 @@ def main() -> None:
     a = ap.parse_args()
     # Pilots whose run folders are gone (an earlier session's) keep their rows from --out.
     found = {run.name for run in a.runs.glob("pilot_perc_?")}
+    alone = {p.name[: -len("_val.json")] for p in a.runs.glob("pilot_perc_?_val.json")} - found
     old = json.loads(a.out.read_text())["rows"] if a.out.exists() else []
-    rows = [r for r in old if r["pilot"] not in found]
+    rows = [r for r in old if r["pilot"] not in found | alone]
+    for name in sorted(alone):
+        ev = json.loads((a.runs / f"{name}_val.json").read_text())
+        changed = [f"evaluated {Path(ev['checkpoint']).name} as it is"]
+        if ev.get("track_sd"):
+            changed.append(f"tracking (--track {ev['track_sd']:g})")
+        rows.append({"pilot": name, "changed": ", ".join(changed), **_closed_loop(ev)})
     for run in sorted(a.runs.glob("pilot_perc_?")):
         config = json.loads((run / "config.json").read_text())
         summary = json.loads((run / "summary.json").read_text())
@@ -46,6 +55,11 @@ def main() -> None:
             changed.append(
                 f"controller trained on {opts['controller_mode']} from {opts.get('controller_start', 0.5):g}"
             )
+        if opts.get("trunk_size"):
+            size = config["task"]["model"]["perception"]["image_size"][0]
+            changed.append(f"{size}x{size} frames, first look at {opts['trunk_size']}, second look on the frames")
+        if Path(config["task"]["data"]).name != "default_train_dart.h5":
+            changed.append(f"data {Path(config['task']['data']).name}")
         if opts.get("init"):
             changed.append(f"started from {Path(opts['init']).name}")
         last = summary["last"]
@@ -58,20 +72,7 @@ def main() -> None:
             "val_frames_receptacle_median_cm": [round(last[f"val_receptacle_{c}_median_cm"], 2) for c in "xy"],
         }
         if ev is not None:
-            robot = ev["rows"]["robot"]
-            p = robot["perception"]["object"]
-            rec = robot["perception"]["receptacle"]
-            row.update(
-                closed_loop_successes=robot["successes"],
-                closed_loop_trials=robot["trials"],
-                closed_loop_tasks_x_trials=[ev["tasks"], ev["trials_per_task"]],
-                receptacle_bias_median_cm=[rec[c]["bias_median_cm"] for c in "xy"],
-                receptacle_bias_p90_cm=[rec[c]["bias_p90_cm"] for c in "xy"],
-                closed_loop_failures=robot["failures"],
-                target_bias_median_cm=[p[c]["bias_median_cm"] for c in "xyz"],
-                target_bias_p90_cm=[p[c]["bias_p90_cm"] for c in "xyz"],
-                evaluation_git_rev=ev.get("git_rev"),
-            )
+            row.update(_closed_loop(ev))
         rows.append(row)
     result = {**script_provenance(1), "split": "validation", "rows": rows}
     lines = [
@@ -80,8 +81,11 @@ def main() -> None:
         "|" + " --- |" * 8,
     ]
     for r in rows:
-        t = "/".join(f"{v:.2f}" for v in r["val_frames_target_median_cm"])
-        rec = "/".join(f"{v:.2f}" for v in r["val_frames_receptacle_median_cm"])
+        t, rec, steps = "-", "-", "-"
+        if "val_frames_target_median_cm" in r:
+            t = "/".join(f"{v:.2f}" for v in r["val_frames_target_median_cm"])
+            rec = "/".join(f"{v:.2f}" for v in r["val_frames_receptacle_median_cm"])
+            steps = f"{r['steps']} ({r['seconds']})"
         cl, bias, rbias = "-", "-", "-"
         if "closed_loop_trials" in r:
             n, k = r.get("closed_loop_tasks_x_trials", (10, 2))  # the first pilots were scored on 10 x 2
@@ -90,10 +94,25 @@ def main() -> None:
             bias = _bias(r["target_bias_median_cm"], r["target_bias_p90_cm"])
         if "receptacle_bias_median_cm" in r:
             rbias = _bias(r["receptacle_bias_median_cm"], r["receptacle_bias_p90_cm"])
-        lines.append(
-            f"| {r['pilot']} | {r['changed']} | {r['steps']} ({r['seconds']}) | {t} | {rec} | {cl} | {bias} | {rbias} |"
-        )
+        lines.append(f"| {r['pilot']} | {r['changed']} | {steps} | {t} | {rec} | {cl} | {bias} | {rbias} |")
     print(write_result(a.out, result, "\n".join(lines)))
+
+
+def _closed_loop(ev: dict) -> dict:
+    """A closed-loop evaluation's robot-demo row, as the table's columns read it."""
+    robot = ev["rows"]["robot"]
+    p, rec = robot["perception"]["object"], robot["perception"]["receptacle"]
+    return {
+        "closed_loop_successes": robot["successes"],
+        "closed_loop_trials": robot["trials"],
+        "closed_loop_tasks_x_trials": [ev["tasks"], ev["trials_per_task"]],
+        "receptacle_bias_median_cm": [rec[c]["bias_median_cm"] for c in "xy"],
+        "receptacle_bias_p90_cm": [rec[c]["bias_p90_cm"] for c in "xy"],
+        "closed_loop_failures": robot["failures"],
+        "target_bias_median_cm": [p[c]["bias_median_cm"] for c in "xyz"],
+        "target_bias_p90_cm": [p[c]["bias_p90_cm"] for c in "xyz"],
+        "evaluation_git_rev": ev.get("git_rev"),
+    }
 
 
 def _bias(median: list[float], p90: list[float]) -> str:
