@@ -603,3 +603,39 @@ def test_a_large_image_with_a_small_trunk_reads_the_first_look_at_the_trunks_siz
     torch.testing.assert_close(big.project(world), point, atol=1e-3, rtol=0)
     with pytest.raises(Exception, match="larger than the image"):
         PerceptionConfig(image_size=(32, 32), trunk_size=(64, 64), camera=cam)
+
+
+def test_a_controller_learns_to_bear_the_perceptions_own_errors_out_of_fold(tiny, tmp_path):
+    """`--controller-mode errors`: the --init perception estimates the frames of another
+    store once; each training frame's controller input is its truth plus one of those demos'
+    errors at the same point of the episode, of the same kind (a push's from a push). The
+    perception stays as it was, only the controller learns, and best.pt is chosen on the
+    controller's BC on the perception's estimates."""
+    from ohil.errors import UserError
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable, relative_time
+
+    np.testing.assert_allclose(relative_time(np.array([0, 0, 0, 1, 1, 2])), [0, 0.5, 1, 0, 1, 0])
+    cfg = BCConfig(steps=3, batch_size=16, shift=0)
+    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions()), LoopConfig(steps=2), tmp_path / "a")
+    with pytest.raises(UserError, match="--error-data"):
+        PerceptionOptions(controller_mode="errors", init=str(tmp_path / "a"))
+    options = PerceptionOptions(controller_mode="errors", init=str(tmp_path / "a"), error_data=str(tiny))
+    task = PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, options)
+    bank = task.error_bank
+    assert bank.push.any() and not bank.push.all() and len(bank.errors) == len(bank.push)
+    batch = task.sample_batch(0)
+    push = batch["privileged"][:, 7] > 0.5
+    err = batch["input_error"]
+    assert err.shape == (16, 8) and np.all(err[:, 7] == 0) and np.all(err[push, :3] == 0)
+    assert np.abs(err[~push, :3]).sum() > 0  # a pick's target estimate is off somewhere
+    before = {k: v.clone() for k, v in task.model.state_dict().items()}
+    train(task, LoopConfig(steps=3, eval_every=3, lr=1e-2), tmp_path / "b")
+    after = torch.load(tmp_path / "b" / "last.pt", weights_only=False)["model"]
+    assert all(torch.equal(before[k], after[k]) for k in before if k.startswith("perception."))
+    assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("controller."))
+    config = json.loads((tmp_path / "b" / "config.json").read_text())["task"]
+    assert config["error_bank"]["demos"] == len(bank.errors)
+    metrics = [json.loads(line) for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    last = [m for m in metrics if "val_loss" in m][-1]
+    assert last["val_loss"] == last["val_bc_on_estimates"] and "val_perception_loss" in last

@@ -495,8 +495,9 @@ def train_conditioned(
         Optional[str],
         typer.Option(
             help="perception: frozen (the loaded controller as it is; the default with --controller), privileged "
-            "(BC on true positions; the default without) or estimates (BC on true positions and, from "
-            "--controller-start on, on the perception's estimates)."
+            "(BC on true positions; the default without), estimates (BC on true positions and, from "
+            "--controller-start on, on the perception's estimates) or errors (the --init perception frozen; BC on "
+            "true positions and on true positions plus its errors on --error-data's frames)."
         ),
     ] = None,
     controller_start: Annotated[
@@ -545,6 +546,13 @@ def train_conditioned(
             min=16,
             help="perception: the first look reads the images area-resized to this square size (default: the "
             "data's own); with larger frames the second look crops real pixels.",
+        ),
+    ] = None,
+    error_data: Annotated[
+        Optional[Path],
+        typer.Option(
+            help="perception, --controller-mode errors: a store on the validation textures whose frames the --init "
+            "perception estimates; its errors, demo by demo, are added to the controller's true inputs."
         ),
     ] = None,
     goal_frames: Annotated[
@@ -604,6 +612,7 @@ def train_conditioned(
                 None if init is None else str(init), colour_augment, refine, refine_points, goal_frames,
                 push_share, tuple(h for h in hold.split(",") if h and h != "none"), displaced_goal,
                 refine_scale=refine_scale, trunk_size=trunk_size,
+                error_data=None if error_data is None else str(error_data),
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

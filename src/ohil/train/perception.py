@@ -37,7 +37,7 @@ from ohil.models.perception import PerceptionConfig
 from ohil.train.bc import Frames
 
 VAL_FRAMES = 2048
-CONTROLLER_MODES = ("frozen", "privileged", "estimates")
+CONTROLLER_MODES = ("frozen", "privileged", "estimates", "errors")
 GOAL_FRAMES = ("all", "still")
 
 
@@ -49,9 +49,11 @@ class PerceptionOptions:
     """An ``ohil train oracle`` checkpoint (or run folder) to start the controller from; None:
     train it from nothing on the true positions."""
     controller_mode: str | None = None
-    """``frozen`` (the loaded controller as it is), ``privileged`` (BC on the true positions)
-    or ``estimates`` (BC on the true positions and on the perception's estimates); None:
-    frozen with a ``controller``, else privileged."""
+    """``frozen`` (the loaded controller as it is), ``privileged`` (BC on the true positions),
+    ``estimates`` (BC on the true positions and on the perception's estimates) or ``errors``
+    (the perception frozen; BC on the true positions and on the true positions plus the
+    perception's own errors on the frames of ``error_data``, out of fold); None: frozen with a
+    ``controller``, else privileged."""
     controller_start: float = 0.5
     """Share of the run after which ``estimates`` mode trains on the estimates too."""
     validation_data: str | None = None
@@ -93,6 +95,11 @@ class PerceptionOptions:
     trunk_size: int | None = None
     """Square size the first look reads the images at (area-resized); None: the data's own.
     With data rendered larger than this, the second look crops real pixels."""
+    error_data: str | None = None
+    """``errors`` mode: a store on textures the perception never trained on (the validation
+    textures): the ``--init`` perception estimates its frames once, and each training frame's
+    controller input is its true positions plus the error of one of those demos at the same
+    point of its episode (a bias that lasts the episode, as the perception's does)."""
 
     def __post_init__(self) -> None:
         from ohil.learners.perception import check_hold
@@ -101,6 +108,11 @@ class PerceptionOptions:
             self.controller_mode = "frozen" if self.controller is not None or self.init is not None else "privileged"
         if self.controller_mode not in CONTROLLER_MODES:
             raise UserError(f"unknown controller mode {self.controller_mode!r}; choose from {CONTROLLER_MODES}")
+        if self.controller_mode == "errors" and (self.error_data is None or self.init is None):
+            raise UserError(
+                "--controller-mode errors needs --error-data (a store on the validation textures) and --init (the "
+                "perception whose errors the controller learns to bear)"
+            )
         if self.controller_mode == "frozen" and self.controller is None and self.init is None:
             raise UserError(
                 "a frozen controller needs --controller (an `ohil train oracle` checkpoint) or --init (a run whose "
@@ -242,6 +254,11 @@ class PerceptionTrainable:
             self.init_source = {"path": str(ckpt["path"]), "step": ckpt["step"], "new_parameters": new}
         if options.controller_mode == "frozen":
             self.model.controller.requires_grad_(False)
+        self.error_bank = None
+        if options.controller_mode == "errors":
+            self.model.perception.requires_grad_(False)
+            self.error_bank = ErrorBank.of(self.model.perception, PrimitiveDataset(options.error_data))
+            self.relative_time = relative_time(self.train_frames.arrays["demo"])
 
     def config(self) -> dict:
         return {
@@ -251,6 +268,7 @@ class PerceptionTrainable:
             "options": to_dict(self.options),
             "controller_source": self.controller_source,
             "init_source": self.init_source,
+            "error_bank": None if self.error_bank is None else self.error_bank.summary(),
             "model": to_dict(self.model.config),
             "validation_split": self.validation_split,
             "seed": self.seed,
@@ -269,6 +287,9 @@ class PerceptionTrainable:
         batch["on_estimates"] = np.full(self.cfg.batch_size, late)  # per row, so that DDP can shard it
         if self.options.colour_augment:
             batch["image"], batch["descriptor"] = colour_augment(batch["image"], batch["descriptor"], rng)
+        if self.error_bank is not None:
+            push = batch["privileged"][:, 7] > 0.5
+            batch["input_error"] = self.error_bank.draw(push, self.relative_time[idx], rng)
         p = self.model.config.perception
         if p.refine and p.refine_jitter:
             batch["jitter"] = (rng.standard_normal((self.cfg.batch_size, 3, 2)) * p.refine_jitter).astype(np.float32)
@@ -278,6 +299,11 @@ class PerceptionTrainable:
     """Set by :func:`train_perception_run` (the run's length, for ``controller_start``)."""
 
     def loss(self, model, batch):
+        if "input_error" in batch:  # errors mode: the controller alone, on its inputs to be
+            states, privileged, actions = (torch.as_tensor(batch[k]) for k in ("state", "privileged", "action"))
+            bc = model.controller.loss(states, privileged, actions)
+            bc_err = model.controller.loss(states, privileged + torch.as_tensor(batch["input_error"]), actions)
+            return bc + bc_err, {"bc_privileged": float(bc.detach()), "bc_with_errors": float(bc_err.detach())}
         images, states, desc, privileged, actions = tensors(batch)
         jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
         displaced = torch.as_tensor(batch["displaced"])
@@ -320,6 +346,9 @@ class PerceptionTrainable:
             for k, v in coordinate_errors(est, privileged, pre, still).items():
                 errs[k].append(v)
         out = {k: v / len(self.val_idx) for k, v in sums.items()}
+        if self.error_bank is not None:  # the perception is frozen: choose the controller by its BC on estimates
+            out["val_perception_loss"] = out["val_loss"]
+            out["val_loss"] = out["val_bc_on_estimates"]
         if pushes:
             out["val_goal_kind_error"] = kind_wrong / pushes
         for what, names in (("object", "xyz"), ("receptacle", "xy"), ("goal", "xy"), ("goal_still", "xy")):
@@ -327,6 +356,68 @@ class PerceptionTrainable:
             for d, name in enumerate(names):
                 out[f"val_{what}_{name}_median_cm"] = float(np.median(e[:, d])) if len(e) else float("nan")
         return out
+
+
+def relative_time(demo: np.ndarray) -> np.ndarray:
+    """(N,) each frame's place in its demo, 0 at the first frame and 1 at the last (frames of a
+    demo are consecutive, as :class:`~ohil.train.bc.Frames` stores them)."""
+    starts = np.r_[0, np.nonzero(np.diff(demo))[0] + 1]
+    lengths = np.diff(np.r_[starts, len(demo)])
+    index = np.arange(len(demo)) - np.repeat(starts, lengths)
+    return (index / np.maximum(np.repeat(lengths, lengths) - 1, 1)).astype(np.float32)
+
+
+@dataclass
+class ErrorBank:
+    """A perception's errors (estimate minus truth, the privileged layout's 8 columns) on every
+    frame of a store's robot demos, demo by demo: what the controller's inputs look like in
+    the closed loop, on textures the perception never trained on."""
+
+    errors: list[np.ndarray]
+    """Per demo, (T, 8) float32 (the push flag column 0)."""
+    push: np.ndarray
+    """(D,) bool: whether each demo is a push."""
+    source: str
+
+    @classmethod
+    @torch.no_grad()
+    def of(cls, perception, dataset: PrimitiveDataset) -> ErrorBank:
+        frames = perception_frames(dataset, ("train", "valid"))
+        a = frames.arrays
+        est = []
+        for chunk in np.array_split(np.arange(len(frames)), max(1, len(frames) // 256)):
+            batch = frames.take(chunk)
+            images, states, desc, _, _ = tensors(batch)
+            est.append(perception(images, states, desc)["estimate"].numpy())
+        err = np.concatenate(est) - a["privileged"]
+        err[:, 7] = 0.0
+        demos = np.unique(a["demo"])
+        errors = [err[a["demo"] == d].astype(np.float32) for d in demos]
+        push = np.array([a["privileged"][a["demo"] == d][0, 7] > 0.5 for d in demos])
+        if not push.any() or push.all():
+            raise DataError(f"{dataset.path}: --error-data needs both push and pick & place demos")
+        return cls(errors, push, str(dataset.path))
+
+    def draw(self, push: np.ndarray, when: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """(N, 8) errors for N frames: each from a random demo of its kind, at the same
+        relative time ``when`` (N,) in [0, 1]."""
+        out = np.zeros((len(push), 8), np.float32)
+        kinds = {True: np.nonzero(self.push)[0], False: np.nonzero(~self.push)[0]}
+        for i, (p, t) in enumerate(zip(push, when, strict=True)):
+            e = self.errors[rng.choice(kinds[bool(p)])]
+            out[i] = e[int(round(t * (len(e) - 1)))]
+        return out
+
+    def summary(self) -> dict:
+        pick = np.abs(np.concatenate([e for e, p in zip(self.errors, self.push, strict=True) if not p])) * 100
+        push = np.abs(np.concatenate([e for e, p in zip(self.errors, self.push, strict=True) if p])) * 100
+        return {
+            "source": self.source,
+            "demos": len(self.errors),
+            "push_demos": int(self.push.sum()),
+            "pick_median_abs_cm": np.median(pick[:, :5], 0).round(3).tolist(),
+            "push_median_abs_cm": np.median(push[:, 3:7], 0).round(3).tolist(),
+        }
 
 
 def _load_init(model: torch.nn.Module, ckpt: dict) -> list[str]:
