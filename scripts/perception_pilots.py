@@ -51,7 +51,12 @@ def main() -> None:
             changed.append(f"local soft-argmax (window {opts['window']})")
         if opts.get("refine"):
             changed.append(f"second look (crop +-{opts['refine']} px)")
-        if opts.get("controller_mode") not in (None, "frozen"):
+        if opts.get("controller_mode") == "errors":
+            changed.append(
+                f"perception frozen, controller trained on the truth plus the perception's errors on "
+                f"{Path(opts['error_data']).name}"
+            )
+        elif opts.get("controller_mode") not in (None, "frozen"):
             changed.append(
                 f"controller trained on {opts['controller_mode']} from {opts.get('controller_start', 0.5):g}"
             )
@@ -73,12 +78,17 @@ def main() -> None:
         }
         if ev is not None:
             row.update(_closed_loop(ev))
+        push_path = run.with_name(run.name + "_push_val.json")
+        if push_path.exists():
+            push = json.loads(push_path.read_text())
+            row["push_closed_loop"] = [push["rows"]["robot"]["successes"], push["rows"]["robot"]["trials"]]
         rows.append(row)
     result = {**script_provenance(1), "split": "validation", "rows": rows}
     lines = [
         "| pilot | changed | steps (s) | val frames: target x/y/z median cm | receptacle x/y | closed loop "
-        "(validation, tasks x trials) | target per-episode bias x/y/z median (p90) cm | receptacle bias x/y |",
-        "|" + " --- |" * 8,
+        "(validation, tasks x trials) | target per-episode bias x/y/z median (p90) cm | receptacle bias x/y | "
+        "push, closed loop (validation) |",
+        "|" + " --- |" * 9,
     ]
     for r in rows:
         t, rec, steps = "-", "-", "-"
