@@ -3,7 +3,7 @@
 # its row of `ohil evaluate primitives`, with each stage's wall time in results/ladder_times.json.
 #
 #   bash scripts/ladder_default.sh                 # every stage (each skips what is done)
-#   STAGE=oracle bash scripts/ladder_default.sh    # data | oracle | oracle-dart | conditioned | table
+#   STAGE=oracle bash scripts/ladder_default.sh    # data | oracle | oracle-dart | conditioned | conditioned-dart | table
 #   bash scripts/ladder_default.sh --out results/ladder_times.json   # where the stage times go (default)
 #
 # Rows are reported once, at SEED (default 0, a seed no development run used: pilots ran at
@@ -64,9 +64,21 @@ if [[ $STAGE == all || $STAGE == oracle-dart ]]; then
 fi
 
 if [[ $STAGE == all || $STAGE == conditioned ]]; then
-  train conditioned $OHIL train conditioned --data $DATA --preset default
+  train conditioned $OHIL train conditioned --body end-to-end --data $DATA --preset default
   timed evaluate_conditioned_pick_place evaluate conditioned checkpoints/conditioned.pt pick-place
   timed evaluate_conditioned_push evaluate conditioned_push checkpoints/conditioned.pt push
+fi
+
+# The end-to-end network again, on the DART data (the issue that split the rung asked for its
+# row there): validation first (seed 1), then the test rows at seeds 0 and 2, under the settle rule.
+if [[ $STAGE == all || $STAGE == conditioned-dart ]]; then
+  train conditioned_dart $OHIL train conditioned --body end-to-end --data $DART_DATA --preset default --steps 10000
+  for row in "validation 1 _validation" "test 0 " "test 2 _seed2"; do
+    read -r split seed suffix <<< "$row"
+    timed "evaluate_conditioned_dart_${split}_$seed" $OHIL evaluate primitives --policy checkpoints/conditioned_dart.pt \
+      --suite pick-place --split "$split" --seed "$seed" --tasks 20 --trials 3 --workers 2 \
+      --out "results/primitives_conditioned_dart$suffix.json" --preset default
+  done
 fi
 
 if [[ $STAGE == all || $STAGE == table ]]; then

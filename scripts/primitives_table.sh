@@ -3,6 +3,7 @@
 # the same table (the ladder's rungs, then perceive-then-act's rows). Needs $OHIL.
 PRIMITIVE_ROWS=(
   oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned conditioned_push
+  conditioned_dart_validation conditioned_dart conditioned_dart_seed2
   daml_context daml_context_push perception perception_seed2 perception_push perception_push_seed2
   one_shot_encoder_validation one_shot_encoder_push_validation one_shot_encoder one_shot_encoder_seed2
   one_shot_encoder_push one_shot_encoder_push_seed2
