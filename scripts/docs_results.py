@@ -33,6 +33,9 @@ TABLES = {
     "one_shot_pilots.md": "The one-shot learners' pilots (validation textures)",
     "daml_inner_step.md": "Where DAML's inner step takes the context (validation demos)",
     "wrong_object_scenes.md": "The first pick's wrong object in compound scenes: what the scenes share",
+    "identity_probe_validation.md": "Does the perception find the target? First frames of fresh validation scenes",
+    "identity_probe_test.md": "Does the perception find the target? First frames of fresh test scenes (final checkpoint)",
+    "failures_by_family.md": "Failed pick & place trials by the target's texture family",
     "pipeline.md": "From nothing to the tables: the recorded stage times",
 }
 
