@@ -7,6 +7,10 @@ before the grasp (where a wrong estimate becomes a wrong grasp). Truth is used t
 
     .venv/bin/python scripts/reach_probe.py checkpoints/perception.pt data/validation_dart.h5 \
         data/test_dart.h5 --out results/reach_probe.json
+
+``data/test_dart.h5``: ``ohil generate primitives --preset quickstart --split test --perturb 0.3
+--out data/test_dart.h5`` (the validation store's counts on test textures). The validation
+store also chose the perception's ``best.pt``, so its row is slightly in the perception's favour.
 """
 
 from __future__ import annotations
