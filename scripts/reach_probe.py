@@ -28,17 +28,30 @@ from ohil.train.perception import perception_frames, tensors
 
 
 @torch.no_grad()
-def reach_errors(learner, store: Path) -> list[np.ndarray]:
-    """Per pick demo, (T_reach, 3) the target's signed error in cm on its frames before the grasp."""
+def reach_errors(learner, store: Path, track: float = 0.0) -> list[np.ndarray]:
+    """Per pick demo, (T_reach, 3) the target's signed error in cm on its frames before the
+    grasp; with ``track`` > 0 each demo's frames are read in order by one episode that follows
+    its points (``--track``), else all at once."""
+    from ohil.learners import begin_episode
+
     frames = perception_frames(PrimitiveDataset(store), ("train", "valid"))
     a = frames.arrays
     keep = np.nonzero((a["privileged"][:, 7] < 0.5) & a["pre_grasp"])[0]
-    est = []
-    for chunk in np.array_split(keep, max(1, len(keep) // 256)):
-        images, states, desc, _, _ = tensors(frames.take(chunk))
-        est.append(learner.perception(images, states, desc)["estimate"][:, :3].numpy())
-    err = (np.concatenate(est) - a["privileged"][keep, :3]) * 100
     demo = a["demo"][keep]
+    est = []
+    if track:
+        learner.track_sd = track
+        for d in np.unique(demo):
+            rows = keep[demo == d]
+            images, states, desc, _, _ = tensors(frames.take(rows))
+            episode = begin_episode(learner, learner.adapt_to(None, desc[0].numpy()))
+            est += [learner.explain(episode, images[i : i + 1], states[i : i + 1])["estimate"][:, :3].numpy()
+                    for i in range(len(rows))]  # fmt: skip
+    else:
+        for chunk in np.array_split(keep, max(1, len(keep) // 256)):
+            images, states, desc, _, _ = tensors(frames.take(chunk))
+            est.append(learner.perception(images, states, desc)["estimate"][:, :3].numpy())
+    err = (np.concatenate(est) - a["privileged"][keep, :3]) * 100
     return [err[demo == d] for d in np.unique(demo)]
 
 
@@ -63,6 +76,7 @@ def main() -> None:
     ap.add_argument("stores", nargs="+", type=Path, help="primitive stores (one per texture split)")
     ap.add_argument("--miss-cm", type=float, default=3.0)
     ap.add_argument("--last", type=int, default=5, help="frames before the grasp that count as near it")
+    ap.add_argument("--track", type=float, default=0.0, help="follow the points within each demo (image pixels)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
@@ -72,7 +86,7 @@ def main() -> None:
     for store in a.stores:
         ds = PrimitiveDataset(store)
         split = ds.attrs.get("texture_split", "?")
-        s = {"texture_split": split, **summary(reach_errors(learner, store), a.miss_cm, a.last)}
+        s = {"texture_split": split, **summary(reach_errors(learner, store, a.track), a.miss_cm, a.last)}
         rows[str(store)] = s
         bias = " / ".join(
             f"{m:.2f} ({p:.2f})" for m, p in zip(s["demo_bias_median_cm"], s["demo_bias_p90_cm"], strict=True)
@@ -82,14 +96,18 @@ def main() -> None:
             f"({100 * s['frames_missed'] / s['frames']:.1f}%) | {s['demos_with_a_miss']} | "
             f"{s['demos_missed_near_the_grasp']} | {bias} |"
         )  # fmt: skip
-    result = {**script_provenance(None, None), "policy": a.policy, "miss_cm": a.miss_cm, "last": a.last, "stores": rows}
+    result = {
+        **script_provenance(None, None), "policy": a.policy, "track_sd": a.track, "miss_cm": a.miss_cm,
+        "last": a.last, "stores": rows,
+    }  # fmt: skip
     head = (
         f"| store | textures | pick demos | reach frames more than {a.miss_cm:g} cm off | demos with such a frame | "
         f"of them in the last {a.last} frames before the grasp | per-demo target |bias| x/y/z median (p90) cm |\n"
         "| --- | --- | --- | --- | --- | --- | --- |\n"
     )
+    tracked = f", following its points (--track {a.track:g})" if a.track else ""
     note = (
-        f"`{a.policy}` on the frames before the first grasp of every robot pick & place demo (expert trajectories, "
+        f"`{a.policy}`{tracked} on the frames before the first grasp of every robot pick & place demo (expert trajectories, "
         "DART noise), its target estimate against the truth."
     )
     print(write_result(Path(a.out), result, head + "\n".join(lines) + "\n", note))
