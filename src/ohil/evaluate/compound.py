@@ -103,6 +103,7 @@ class _Context:
         from ohil.learners import load_learner
         from ohil.models.phase import load_phase_predictor
 
+        self.key = (models, data, threads)  # what it was loaded from
         torch.set_num_threads(threads)
         loaded = {"daml": load_learner(models.policy)} if models.policy else {}
         if models.lstm:
@@ -180,13 +181,11 @@ class _Context:
 
 
 _CTX: _Context | None = None
-_CTX_KEY: tuple | None = None
-"""What this process's ``_CTX`` was loaded from: (models, data, threads)."""
 
 
 def _init(models: ModelPaths, data: str, threads: int) -> None:
-    global _CTX, _CTX_KEY
-    _CTX, _CTX_KEY = _Context(models, data, threads), (models, data, threads)
+    global _CTX
+    _CTX = _Context(models, data, threads)
 
 
 def run_trial(ctx: _Context, name: str, ti: int, method: str, k: int, s: Settings, video: str | None) -> dict:
@@ -247,7 +246,7 @@ def _trial(args) -> tuple[int, dict]:
 
 
 def _run_all(data: Path, models: ModelPaths, items: list, workers: int, desc: str, threads: int) -> list[dict]:
-    global _CTX_KEY
+    global _CTX
     out: list[dict | None] = [None] * len(items)
     bar = tqdm(total=len(items), desc=desc, unit="trial")
     if workers <= 1:
@@ -257,7 +256,7 @@ def _run_all(data: Path, models: ModelPaths, items: list, workers: int, desc: st
             out[i] = rec
             bar.update()
     else:
-        _CTX_KEY = None  # the trials ran in the workers: this process holds no context of theirs
+        _CTX = None  # the trials ran in the workers: this process holds no context of theirs
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init, initargs=(models, str(data), 1)) as pool:
             for fut in as_completed([pool.submit(_trial, item) for item in items]):
@@ -395,7 +394,7 @@ def record_showcase(
     the next candidate of its kind is tried (up to :data:`SHOWCASE_TRIES`). Returns what was
     written, one entry per method and kind (``gif`` None where no trial of that kind exists).
     """
-    if (models, str(data), threads) != _CTX_KEY:  # a serial evaluation has just loaded this very context
+    if _CTX is None or _CTX.key != (models, str(data), threads):  # else a serial evaluation has just loaded it
         _init(models, str(data), threads)
     index = {name: ti for ti, name in enumerate(tasks)}
     shown = []
