@@ -21,7 +21,7 @@ from tqdm import tqdm
 from ohil import sim
 from ohil.evaluate.primitives import env_options, observation_tensors
 from ohil.learners import load_learner
-from ohil.learners.conditioned import _colour_stats, task_descriptor
+from ohil.learners.conditioned import colour_stats, task_descriptor
 from ohil.provenance import script_provenance, write_result
 from ohil.seeds import derive_seed
 from ohil.sim.visibility import object_views
@@ -47,7 +47,7 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
             est = learner.explain(params, image, state)["estimate"][0, :3].numpy()
         truth = env.privileged_state()[:3]
         target = spec.primitives[0].obj
-        colour = np.array([_colour_stats(o.texture) for o in spec.objects])
+        colour = np.array([colour_stats(o.texture) for o in spec.objects])
         others = [j for j in range(len(spec.objects)) if j != target]
         xy = env.placement.objects[:, :2]
         nearest = int(others[np.argmin(np.linalg.norm(xy[others] - est[:2], axis=1))]) if others else None

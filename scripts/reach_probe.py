@@ -24,7 +24,7 @@ import torch
 from ohil.data.dataset import PrimitiveDataset
 from ohil.learners import load_learner
 from ohil.provenance import script_provenance, write_result
-from ohil.train.perception import perception_frames, tensors
+from ohil.train.perception import frame_estimates, perception_frames, tensors
 
 
 @torch.no_grad()
@@ -48,9 +48,7 @@ def reach_errors(learner, store: Path, track: float = 0.0) -> list[np.ndarray]:
             est += [learner.explain(episode, images[i : i + 1], states[i : i + 1])["estimate"][:, :3].numpy()
                     for i in range(len(rows))]  # fmt: skip
     else:
-        for chunk in np.array_split(keep, max(1, len(keep) // 256)):
-            images, states, desc, _, _ = tensors(frames.take(chunk))
-            est.append(learner.perception(images, states, desc)["estimate"][:, :3].numpy())
+        est = [frame_estimates(learner.perception, frames, keep)[:, :3]]
     err = (np.concatenate(est) - a["privileged"][keep, :3]) * 100
     return [err[demo == d] for d in np.unique(demo)]
 

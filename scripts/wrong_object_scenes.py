@@ -23,7 +23,7 @@ from ohil import sim
 from ohil.config import atomic_write_text, save_json
 from ohil.data import store
 from ohil.evaluate.compound import TRIAL_STREAM
-from ohil.learners.conditioned import _colour_stats
+from ohil.learners.conditioned import colour_stats
 from ohil.provenance import script_provenance
 from ohil.seeds import derive_seed
 from ohil.sim.camera import camera_model
@@ -54,7 +54,7 @@ def first_pick_scenes(results_dir: Path) -> list[dict]:
             on_table = [i for i in range(len(spec.objects)) if i not in spec.preplaced and i != target]
             xy = env.placement.objects[:, :2]
             gaps = np.linalg.norm(xy[on_table] - xy[target], axis=1)
-            colour = np.array([_colour_stats(spec.objects[i].texture) for i in range(len(spec.objects))])
+            colour = np.array([colour_stats(spec.objects[i].texture) for i in range(len(spec.objects))])
             alike = np.linalg.norm(colour[on_table] - colour[target], axis=1)
             record = {
                 "cell": results_dir.name,

@@ -34,7 +34,7 @@ AUX_DIM = 5
 _RECEPTACLE_SLOT = {"bin": 0, "container0": 1, "container1": 2}
 
 
-def _colour_stats(texture_id: int) -> np.ndarray:
+def colour_stats(texture_id: int) -> np.ndarray:
     from ohil.sim.textures import texture
 
     img = texture(texture_id).reshape(-1, 3).astype(np.float64) / 255.0
@@ -52,8 +52,8 @@ def task_descriptor(task, k: int = 0) -> np.ndarray:
         obj = np.zeros(10)
     else:
         o = task.objects[p.obj]
-        obj = np.r_[_colour_stats(o.texture), float(o.shape == "cylinder"), np.asarray(o.half_size) * 10]
-    rec = _colour_stats(task.receptacle_textures[_RECEPTACLE_SLOT[p.receptacle]])
+        obj = np.r_[colour_stats(o.texture), float(o.shape == "cylinder"), np.asarray(o.half_size) * 10]
+    rec = colour_stats(task.receptacle_textures[_RECEPTACLE_SLOT[p.receptacle]])
     return np.r_[obj, rec, float(p.kind == "push")].astype(np.float32)
 
 

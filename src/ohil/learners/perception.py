@@ -72,11 +72,16 @@ class PerceiveActConfig:
         if self.perception.context_dim != DESCRIPTOR_DIM:
             raise UserError(f"the conditioned rung's context is the {DESCRIPTOR_DIM}-d descriptor")
         self.hold = check_hold(self.hold)
-        self.track_sd = float(self.track_sd)
-        if self.track_sd < 0:
-            raise UserError(f"track_sd must be >= 0 (0: no tracking), got {self.track_sd}")
-        if self.track_sd and not self.perception.refine:
-            raise UserError("tracking follows the second look's crops: it needs a perception with --refine")
+        self.track_sd = check_track(self.track_sd, self.perception)
+
+
+def check_track(sd, perception: PerceptionConfig) -> float:
+    """``sd`` as a tracking width (image pixels, 0: off); a one-line error if it is negative or
+    the perception has no second look to follow its points with."""
+    sd = float(sd)
+    if sd < 0 or (sd and not perception.refine):
+        raise UserError(f"--track {sd:g}: needs a value >= 0 and a perception with a second look (--refine)")
+    return sd
 
 
 def hold_estimate(estimate: torch.Tensor, memory: dict, hold: tuple[str, ...]) -> torch.Tensor:
@@ -132,10 +137,7 @@ class PerceiveActPolicy(nn.Module):
 
     @track_sd.setter
     def track_sd(self, value: float) -> None:
-        value = float(value)
-        if value < 0 or (value and not self.config.perception.refine):
-            raise UserError(f"--track {value:g}: needs a value >= 0 and a perception with a second look (--refine)")
-        self.config.track_sd = value
+        self.config.track_sd = check_track(value, self.config.perception)
 
     @property
     def image_size(self) -> tuple[int, int]:

@@ -132,13 +132,21 @@ class PerceptionConfig:
         return 2 * self.refine * self.refine_scale
 
 
+def map_pixel_centres(logits: torch.Tensor, size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The (w,) u and (h,) v of the centres of an (N, C, h, w) map's pixels, in pixels of an image
+    of ``size`` that the map covers whole (image pixel centres at half-integers)."""
+    h, w = logits.shape[-2:]
+    us = (torch.arange(w, dtype=logits.dtype) + 0.5) * (size[1] / w)
+    vs = (torch.arange(h, dtype=logits.dtype) + 0.5) * (size[0] / h)
+    return us, vs
+
+
 def soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """(N, C, h, w) logits -> (N, C, 2) expected (u, v) in pixels of an image of ``size``
     (pixel centres at half-integers), each map covering the whole image."""
     n, c, h, w = logits.shape
     probs = F.softmax(logits.flatten(2), -1).reshape(n, c, h, w)
-    us = (torch.arange(w, dtype=logits.dtype) + 0.5) * (size[1] / w)
-    vs = (torch.arange(h, dtype=logits.dtype) + 0.5) * (size[0] / h)
+    us, vs = map_pixel_centres(logits, size)
     return torch.stack([(probs.sum(2) * us).sum(-1), (probs.sum(3) * vs).sum(-1)], -1)
 
 
@@ -161,9 +169,8 @@ def track_prior(logits: torch.Tensor, size: tuple[int, int], previous: torch.Ten
     ``previous`` (N, C, 2) image positions: a peak near where the point was a frame ago wins
     over an alike one elsewhere unless the map prefers the other by more than the prior's
     penalty (0.5 (d / sd)^2 at distance d)."""
-    n, c, h, w = logits.shape
-    us = (torch.arange(w, dtype=logits.dtype) + 0.5) * (size[1] / w)
-    vs = (torch.arange(h, dtype=logits.dtype) + 0.5) * (size[0] / h)
+    h, w = logits.shape[-2:]
+    us, vs = map_pixel_centres(logits, size)
     du = (us.view(1, 1, 1, w) - previous[..., 0, None, None]) / sd
     dv = (vs.view(1, 1, h, 1) - previous[..., 1, None, None]) / sd
     return logits - 0.5 * (du**2 + dv**2)

@@ -358,6 +358,17 @@ class PerceptionTrainable:
         return out
 
 
+@torch.no_grad()
+def frame_estimates(perception, frames: Frames, idx: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """(len(idx), 8) the perception's estimates of those frames, each on its own (no episode
+    memory), in chunks of ``chunk`` frames."""
+    out = [np.zeros((0, 8), np.float32)]
+    for part in np.array_split(idx, max(1, len(idx) // chunk)):
+        images, states, desc, _, _ = tensors(frames.take(part))
+        out.append(perception(images, states, desc)["estimate"].numpy())
+    return np.concatenate(out)
+
+
 def relative_time(demo: np.ndarray) -> np.ndarray:
     """(N,) each frame's place in its demo, 0 at the first frame and 1 at the last (frames of a
     demo are consecutive, as :class:`~ohil.train.bc.Frames` stores them)."""
@@ -384,12 +395,7 @@ class ErrorBank:
     def of(cls, perception, dataset: PrimitiveDataset) -> ErrorBank:
         frames = perception_frames(dataset, ("train", "valid"))
         a = frames.arrays
-        est = []
-        for chunk in np.array_split(np.arange(len(frames)), max(1, len(frames) // 256)):
-            batch = frames.take(chunk)
-            images, states, desc, _, _ = tensors(batch)
-            est.append(perception(images, states, desc)["estimate"].numpy())
-        err = np.concatenate(est) - a["privileged"]
+        err = frame_estimates(perception, frames, np.arange(len(frames))) - a["privileged"]
         err[:, 7] = 0.0
         demos = np.unique(a["demo"])
         errors = [err[a["demo"] == d].astype(np.float32) for d in demos]
