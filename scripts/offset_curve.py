@@ -39,6 +39,7 @@ def _init(policy: str, suite: str, split: str) -> None:
 def _trial(args) -> bool:
     from ohil import sim
     from ohil.evaluate.primitives import EVAL_STREAM
+    from ohil.learners import begin_episode
     from ohil.seeds import derive_seed
 
     seed, sd_mm, i, k, fresh, suite = args
@@ -48,6 +49,7 @@ def _trial(args) -> bool:
     obs, info = env.reset(seed=derive_seed(task_seed, 2, k), options={"task": spec})
     rng = np.random.default_rng([seed, sd_mm, i, k])
     offset = rng.normal(size=5) * sd_mm / 1000
+    episode = begin_episode(learner, learner.adapt_to(None))  # a fresh memory (a clock controller's)
     for _ in range(450):
         if fresh:
             offset = rng.normal(size=5) * sd_mm / 1000
@@ -55,7 +57,7 @@ def _trial(args) -> bool:
         p[0:5] += offset
         if p[7] < 0.5:
             p[5:7] = p[3:5]  # a pick's goal is its receptacle
-        action = learner.act({}, None, torch.as_tensor(obs["state"])[None], torch.as_tensor(p)[None])[0].numpy()
+        action = learner.act(episode, None, torch.as_tensor(obs["state"])[None], torch.as_tensor(p)[None])[0].numpy()
         obs, _, _, truncated, info = env.step(action)
         if info["success"] or truncated:
             break

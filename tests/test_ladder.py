@@ -84,6 +84,71 @@ def test_oracle_state_bc_fits_the_robot_demos(tiny, tmp_path):
     assert ckpt["config"]["task"]["env_config"]["camera"] == "far"
 
 
+def test_grip_clock_counts_the_commands_that_kept_the_grip():
+    """The clock before each frame: 0 at the first, 1 just after the grip changed, then +1 a frame."""
+    from ohil.learners.oracle import grip_runs
+
+    grips = np.array([-1, -1, 1, 1, 1, -1, -1], np.float32)
+    actions = np.c_[np.zeros((len(grips), 3), np.float32), grips]
+    np.testing.assert_array_equal(grip_runs(actions), [0, 1, 2, 1, 2, 3, 1])
+    assert grip_runs(actions[:1]).tolist() == [0]
+
+
+def test_a_clock_controller_reads_its_own_commands_in_a_rollout_and_in_a_pass():
+    """A rollout (an episode memory, a frame per call) and an open-loop pass (the frames as one
+    episode) feed the controller the same clocks, and those are grip_runs of its own actions;
+    a fresh episode starts at 0; a call with neither clock nor memory is refused."""
+    from ohil.errors import UserError
+    from ohil.learners import begin_episode
+    from ohil.learners.oracle import OracleConfig, OracleStatePolicy, grip_runs
+
+    torch.manual_seed(0)
+    policy = OracleStatePolicy(OracleConfig(clock=8, hidden=16, layers=1))
+    with torch.no_grad():  # the grip follows the clock, so the commands change as it counts
+        policy.net[-1].weight.zero_()
+        policy.net[-1].weight[-1, -1] = -20.0
+        policy.net[-1].bias[-1] = 5.0
+    n = 12
+    states, privileged = torch.rand(n, 4), torch.rand(n, 8)
+    seen = []
+    forward = policy.forward
+    policy.forward = lambda s, p, c=None: (seen.append(None if c is None else c.flatten().tolist()), forward(s, p, c))[1]
+    episode = begin_episode(policy, policy.adapt_to(None))
+    stepped = torch.cat([policy.act(episode, None, states[t : t + 1], privileged[t : t + 1]) for t in range(n)])
+    clocks = [c[0] for c in seen]
+    assert clocks == grip_runs(stepped.numpy()).tolist() and len(set(np.sign(stepped[:, -1].tolist()))) == 2
+    seen.clear()
+    passed = policy.act(policy.adapt_to(None), None, states, privileged)
+    torch.testing.assert_close(passed, stepped)
+    assert [c[0] for c in seen] == clocks
+    fresh = begin_episode(policy, policy.adapt_to(None))
+    seen.clear()
+    policy.act(fresh, None, states[:1], privileged[:1])
+    assert seen == [[0.0]]
+    policy.forward = forward
+    with pytest.raises(UserError, match="grip clock"):
+        policy(states, privileged)
+    old = OracleStatePolicy(OracleConfig())  # no clock, as checkpoints before it: one batch, no clock read
+    assert old.act({}, None, states, privileged).shape == (n, 4)
+
+
+def test_oracle_state_with_a_clock_trains_on_the_demos_clocks(tiny, tmp_path):
+    """`--clock`: the batches carry each frame's clock (grip_runs of its demo) and the run's
+    checkpoint builds a clock controller."""
+    from ohil.learners.oracle import grip_runs
+    from ohil.train.bc import OracleTrainable
+
+    dataset = PrimitiveDataset(tiny)
+    task = OracleTrainable(dataset, BCConfig(steps=4, batch_size=16, eval_every=4, shift=0), 0, clock=10)
+    frames = task.train_frames.arrays
+    first = frames["demo"] == 0
+    np.testing.assert_array_equal(frames["grip_run"][first], grip_runs(frames["action"][first]))
+    assert frames["grip_run"].max() > 1
+    _fit(task, tmp_path, steps=4)
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.config.clock == 10
+
+
 def test_conditioned_rung_trains_and_reads_its_descriptor(tiny, tmp_path):
     from ohil.train.bc import ConditionedTrainable
 

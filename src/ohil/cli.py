@@ -461,13 +461,21 @@ def train_oracle(
     max_minutes: MinutesOption = None,
     seed: SeedOption = 0,
     threads: ThreadsOption = 2,
+    clock: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="Feed the controller its grip clock (the commands in a row that kept the grip as it is), capped "
+            "at this many steps: it tells the expert's grasp hold from the lift that follows (0: none).",
+        ),
+    ] = 0,
 ) -> None:
     """Ladder rung 1: behaviour cloning from privileged state (positions, which is the target)."""
     from ohil.train.bc import train_bc_run
 
     overrides["steps"] = steps
     _train(
-        lambda: train_bc_run("oracle", data, out, preset, overrides, None, resume, max_minutes, seed),
+        lambda: train_bc_run("oracle", data, out, preset, overrides, {"clock": clock}, resume, max_minutes, seed),
         steps, threads, out, _bc_report,
     )  # fmt: skip
 

@@ -52,6 +52,10 @@ class Learner(Protocol):
         """Actions (N, A) in [-1, 1] for images (N, 3, H, W) and states (N, S)."""
 
 
+MEMORY = "episode memory"
+"""The key of the per-episode memory in a rollout's parameters (see :func:`begin_episode`)."""
+
+
 def begin_episode(learner, params: Params | None) -> Params | None:
     """The parameters for one fresh episode (a rollout, or one primitive of a composition).
 

@@ -22,13 +22,10 @@ from torch import nn
 from torch.func import functional_call
 
 from ohil.errors import UserError
-from ohil.learners import Params, register
+from ohil.learners import MEMORY, Params, register
 from ohil.learners.conditioned import DESCRIPTOR_DIM, told_descriptor
 from ohil.learners.oracle import OracleConfig, OracleStatePolicy
 from ohil.models.perception import Perception, PerceptionConfig
-
-MEMORY = "episode memory"
-"""The key of the per-episode memory in a rollout's parameters (see :meth:`PerceiveActPolicy.begin`)."""
 
 HOLDABLE = {
     "goal": "a push's goal (the estimate's columns 5:7), which does not move and which the "
@@ -177,7 +174,7 @@ class PerceiveActPolicy(nn.Module):
             memory["track"] = out["crop_uv"][-1:].detach().clone()
         if memory is not None:
             out["estimate"] = hold_estimate(out["estimate"], memory, self.hold)
-        out["action"] = self.controller(state, out["estimate"]).clamp(-1.0, 1.0)
+        out["action"] = self.controller.control(state, out["estimate"], memory)
         return out
 
     def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:

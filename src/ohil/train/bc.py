@@ -25,7 +25,7 @@ from ohil.data.dataset import PrimitiveDataset
 from ohil.data.store import DataError
 from ohil.errors import UserError
 from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy, task_descriptor
-from ohil.learners.oracle import OracleConfig, OracleStatePolicy
+from ohil.learners.oracle import OracleConfig, OracleStatePolicy, grip_runs
 from ohil.models.images import images_to_tensor, random_shift
 from ohil.models.policy import PolicyConfig
 from ohil.progress import tqdm
@@ -44,7 +44,8 @@ class Frames:
     grasp (its first gripper close), whether the receptacle still stands where it stood in
     the demo's first frame (within :data:`STILL_M`; always on a pick), whether its goal is a
     displacement of the receptacle (:attr:`ohil.sim.tasks.Primitive.displaced_goal`), the demo's
-    index and (if asked) the image."""
+    index, the grip clock before the frame (:func:`~ohil.learners.oracle.grip_runs`) and (if
+    asked) the image."""
 
     def __init__(
         self, dataset: PrimitiveDataset, splits: str | tuple[str, ...], images: bool, no_privileged: str | None = None
@@ -55,7 +56,8 @@ class Frames:
         if not names:
             raise DataError(f"{dataset.path}: no robot demonstrations in the {'/'.join(splits)} split")
         keys = (
-            "state", "action", "privileged", "image", "subtask", "descriptor", "pre_grasp", "still", "displaced", "demo"
+            "state", "action", "privileged", "image", "subtask", "descriptor", "pre_grasp", "still", "displaced", "demo",
+            "grip_run",
         )  # fmt: skip
         parts = {k: [] for k in keys}
         for j, name in enumerate(tqdm(names, desc=f"load {dataset.path.name}", unit="demo", leave=False)):
@@ -72,6 +74,7 @@ class Frames:
             first = int(closes[0]) if len(closes) else t
             parts["state"].append(g["obs"]["state"][()])
             parts["action"].append(actions)
+            parts["grip_run"].append(grip_runs(actions))
             privileged = g["obs"]["privileged"][()]
             parts["privileged"].append(privileged)
             parts["still"].append(np.linalg.norm(privileged[:, 3:5] - privileged[:1, 3:5], axis=1) < STILL_M)
@@ -145,6 +148,10 @@ class OracleTrainable(_BCTrainable):
     kind = OracleStatePolicy.kind
     images = False
 
+    def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, clock: int = 0):
+        self.clock = clock
+        super().__init__(dataset, cfg, seed)
+
     def build_model(self) -> OracleStatePolicy:
         a = self.train_frames.arrays
         return OracleStatePolicy(
@@ -153,12 +160,13 @@ class OracleTrainable(_BCTrainable):
                 privileged_dim=a["privileged"].shape[1],
                 action_dim=a["action"].shape[1],
                 action_scale=self.action_scale,
+                clock=self.clock,
             )
         )
 
     @staticmethod
     def _tensors(batch):
-        return (torch.as_tensor(batch[k]) for k in ("state", "privileged", "action"))
+        return (torch.as_tensor(batch[k]) for k in ("state", "privileged", "action", "grip_run"))
 
     def loss(self, model, batch):
         return model.loss(*self._tensors(batch)), {}
@@ -250,8 +258,9 @@ def train_bc_run(
     seed: int = 0,
 ) -> dict:
     """``ohil train oracle`` / ``ohil train conditioned``: the preset's BC settings for
-    ``rung`` with ``overrides`` (None values keep the preset's), and the conditioned rung's
-    ``model_options`` (strides, entry, aux_weight). Returns the loop's summary."""
+    ``rung`` with ``overrides`` (None values keep the preset's), and the rung's
+    ``model_options`` (the oracle's clock; the conditioned rung's strides, entry, aux_weight).
+    Returns the loop's summary."""
     from ohil.config import get_preset, with_overrides
     from ohil.train.loop import LoopConfig, train
 
@@ -261,7 +270,7 @@ def train_bc_run(
     cfg = with_overrides(cfg, overrides)
     dataset = PrimitiveDataset(data)
     if rung == "oracle":
-        task = OracleTrainable(dataset, cfg, seed)
+        task = OracleTrainable(dataset, cfg, seed, **(model_options or {}))
     else:
         task = ConditionedTrainable(dataset, cfg, seed, **(model_options or {}))
     loop = LoopConfig.of(cfg, seed)

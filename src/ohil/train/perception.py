@@ -301,8 +301,9 @@ class PerceptionTrainable:
     def loss(self, model, batch):
         if "input_error" in batch:  # errors mode: the controller alone, on its inputs to be
             states, privileged, actions = (torch.as_tensor(batch[k]) for k in ("state", "privileged", "action"))
-            bc = model.controller.loss(states, privileged, actions)
-            bc_err = model.controller.loss(states, privileged + torch.as_tensor(batch["input_error"]), actions)
+            clock = torch.as_tensor(batch["grip_run"])
+            bc = model.controller.loss(states, privileged, actions, clock)
+            bc_err = model.controller.loss(states, privileged + torch.as_tensor(batch["input_error"]), actions, clock)
             return bc + bc_err, {"bc_privileged": float(bc.detach()), "bc_with_errors": float(bc_err.detach())}
         images, states, desc, privileged, actions = tensors(batch)
         jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
@@ -311,11 +312,12 @@ class PerceptionTrainable:
         goal_mask = self._goal_mask(batch)
         loss, parts = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced)
         if self.options.controller_mode != "frozen":
-            bc = model.controller.loss(states, privileged, actions)
+            clock = torch.as_tensor(batch["grip_run"])
+            bc = model.controller.loss(states, privileged, actions, clock)
             parts["bc_privileged"] = float(bc.detach())
             loss = loss + bc
             if batch["on_estimates"].all():  # the same pass's estimates, as constants
-                bc_est = model.controller.loss(states, out["estimate"].detach(), actions)
+                bc_est = model.controller.loss(states, out["estimate"].detach(), actions, clock)
                 parts["bc_estimates"] = float(bc_est.detach())
                 loss = loss + bc_est
         return loss, parts
@@ -341,7 +343,8 @@ class PerceptionTrainable:
                 pushes += int(push.sum())
             est = out["estimate"]
             sums["val_loss"] += float(loss) * len(chunk)
-            sums["val_bc_on_estimates"] += float(model.controller.loss(states, est, actions)) * len(chunk)
+            clock = torch.as_tensor(batch["grip_run"])
+            sums["val_bc_on_estimates"] += float(model.controller.loss(states, est, actions, clock)) * len(chunk)
             pre, still = torch.as_tensor(batch["pre_grasp"]), torch.as_tensor(batch["still"])
             for k, v in coordinate_errors(est, privileged, pre, still).items():
                 errs[k].append(v)
