@@ -442,6 +442,33 @@ def test_an_init_that_does_not_fit_is_refused_with_the_flag_to_change(tiny, tmp_
         )
 
 
+def test_init_and_controller_take_the_perception_from_one_and_the_controller_from_the_other(tiny, tmp_path):
+    """`--init RUN --controller ORACLE`: the perception's weights are RUN's, the controller's
+    (and its config: here a grip clock the run's controller lacks) are ORACLE's."""
+    from ohil.train.bc import OracleTrainable
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    cfg = BCConfig(steps=2, batch_size=8, shift=0)
+    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions()),
+          LoopConfig(steps=2, eval_every=2), tmp_path / "first")  # fmt: skip
+    oracle = OracleTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=16, eval_every=2), 0, clock=12)
+    train(oracle, LoopConfig(steps=2, eval_every=2), tmp_path / "clock")
+    task = PerceptionTrainable(
+        PrimitiveDataset(tiny), cfg, 1,
+        PerceptionOptions(init=str(tmp_path / "first"), controller=str(tmp_path / "clock")),
+    )  # fmt: skip
+    first, _ = load_learner(tmp_path / "first")
+    clock, _ = load_learner(tmp_path / "clock")
+    for k, v in first.perception.state_dict().items():
+        torch.testing.assert_close(task.model.perception.state_dict()[k], v)
+    for k, v in clock.state_dict().items():
+        torch.testing.assert_close(task.model.controller.state_dict()[k], v)
+    assert task.model.controller.config.clock == 12 and task.init_source["new_parameters"] == []
+    loss, _ = task.loss(task.model, task.sample_batch(0))
+    assert torch.isfinite(loss)
+
+
 def test_a_frozen_controller_comes_from_controller_or_from_the_init_run():
     from ohil.errors import UserError
     from ohil.train.perception import PerceptionOptions

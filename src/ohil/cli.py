@@ -524,7 +524,11 @@ def train_conditioned(
         typer.Option(min=0, help="perception: read each heat map within this many map pixels of its peak (0: all)."),
     ] = 0,
     init: Annotated[
-        Optional[Path], typer.Option(help="perception: a run of this command to start both networks from.")
+        Optional[Path],
+        typer.Option(
+            help="perception: a run of this command to start both networks from (with --controller: the perception "
+            "alone)."
+        ),
     ] = None,
     colour_augment: Annotated[
         bool, typer.Option(help="perception: permute colour channels and scale brightness, descriptor alike.")

@@ -67,7 +67,8 @@ class PerceptionOptions:
     """Half-width (heat-map pixels) of the local soft-argmax around each peak; 0: global."""
     init: str | None = None
     """A ``train conditioned`` (perception) run or checkpoint to start both networks from
-    (e.g. to fine-tune its controller on its own estimates); None: from scratch."""
+    (e.g. to fine-tune its controller on its own estimates); with ``controller`` too, the
+    perception alone comes from it and the controller from ``controller``; None: from scratch."""
     colour_augment: bool = False
     """Permute each training frame's colour channels and scale its brightness, and the
     descriptor's colour statistics with it (so that image and descriptor still agree): more
@@ -250,7 +251,9 @@ class PerceptionTrainable:
             from ohil.checkpoints import load_checkpoint
 
             ckpt = load_checkpoint(options.init, PerceiveActPolicy.kind)
-            new = _load_init(self.model, ckpt)
+            if oracle is not None:  # both: the perception from --init, the controller from --controller
+                ckpt = {**ckpt, "model": {k: v for k, v in ckpt["model"].items() if not k.startswith("controller.")}}
+            new = _load_init(self.model, ckpt, skip="controller." if oracle is not None else None)
             self.init_source = {"path": str(ckpt["path"]), "step": ckpt["step"], "new_parameters": new}
         if options.controller_mode == "frozen":
             self.model.controller.requires_grad_(False)
@@ -429,16 +432,17 @@ class ErrorBank:
         }
 
 
-def _load_init(model: torch.nn.Module, ckpt: dict) -> list[str]:
+def _load_init(model: torch.nn.Module, ckpt: dict, skip: str | None = None) -> list[str]:
     """Start ``model`` from ``ckpt``'s weights. Parts this model adds (a second look on a run
-    without one) start fresh and are returned by name; any weight that does not fit is an error."""
+    without one) start fresh and are returned by name, but for those under ``skip`` (loaded
+    from elsewhere); any weight that does not fit is an error."""
     from ohil.checkpoints import CheckpointError, load_weights
 
     try:
         new = load_weights(model, ckpt, new_ok=True)
     except CheckpointError as err:
         raise CheckpointError(f"--init: {err}; start it with the same --filters, or train from nothing") from err
-    return sorted({k.split(".")[1] for k in new})
+    return sorted({k.split(".")[1] for k in new if skip is None or not k.startswith(skip)})
 
 
 def _load_controller(path: str | None):
