@@ -112,7 +112,9 @@ def test_a_clock_controller_reads_its_own_commands_in_a_rollout_and_in_a_pass():
     states, privileged = torch.rand(n, 4), torch.rand(n, 8)
     seen = []
     forward = policy.forward
-    policy.forward = lambda s, p, c=None: (seen.append(None if c is None else c.flatten().tolist()), forward(s, p, c))[1]
+    policy.forward = lambda s, p, c=None: (seen.append(None if c is None else c.flatten().tolist()), forward(s, p, c))[
+        1
+    ]
     episode = begin_episode(policy, policy.adapt_to(None))
     stepped = torch.cat([policy.act(episode, None, states[t : t + 1], privileged[t : t + 1]) for t in range(n)])
     clocks = [c[0] for c in seen]

@@ -148,7 +148,9 @@ class OracleStatePolicy(nn.Module):
             return self(state, privileged).clamp(-1.0, 1.0)
         if memory is not None:
             if len(state) != 1:
-                raise UserError(f"a rollout acts on one frame at a time; got {len(state)} frames with an episode memory")
+                raise UserError(
+                    f"a rollout acts on one frame at a time; got {len(state)} frames with an episode memory"
+                )
             action = self(state, privileged, GripClock.read(memory)).clamp(-1.0, 1.0)
             GripClock.update(memory, action)
             return action
