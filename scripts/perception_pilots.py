@@ -65,8 +65,13 @@ def main() -> None:
             changed.append(f"{size}x{size} frames, first look at {opts['trunk_size']}, second look on the frames")
         if Path(config["task"]["data"]).name != "default_train_dart.h5":
             changed.append(f"data {Path(config['task']['data']).name}")
-        if opts.get("init"):
+        clock = config["task"]["model"]["controller"].get("clock", 0)
+        if opts.get("init") and opts.get("controller"):
+            changed.append(f"perception from {Path(opts['init']).name}, controller from {Path(opts['controller']).name}")
+        elif opts.get("init"):
             changed.append(f"started from {Path(opts['init']).name}")
+        if clock:
+            changed.append(f"controller reads its grip clock (cap {clock})")
         last = summary["last"]
         row = {
             "pilot": run.name,
@@ -96,7 +101,9 @@ def main() -> None:
             t = "/".join(f"{v:.2f}" for v in r["val_frames_target_median_cm"])
             rec = "/".join(f"{v:.2f}" for v in r["val_frames_receptacle_median_cm"])
             steps = f"{r['steps']} ({r['seconds']})"
-        cl, bias, rbias = "-", "-", "-"
+        cl, bias, rbias, push = "-", "-", "-", "-"
+        if "push_closed_loop" in r:
+            push = "/".join(str(v) for v in r["push_closed_loop"])
         if "closed_loop_trials" in r:
             n, k = r.get("closed_loop_tasks_x_trials", (10, 2))  # the first pilots were scored on 10 x 2
             cl = f"{r['closed_loop_successes']}/{r['closed_loop_trials']} ({n} x {k})"
@@ -104,7 +111,7 @@ def main() -> None:
             bias = _bias(r["target_bias_median_cm"], r["target_bias_p90_cm"])
         if "receptacle_bias_median_cm" in r:
             rbias = _bias(r["receptacle_bias_median_cm"], r["receptacle_bias_p90_cm"])
-        lines.append(f"| {r['pilot']} | {r['changed']} | {steps} | {t} | {rec} | {cl} | {bias} | {rbias} |")
+        lines.append(f"| {r['pilot']} | {r['changed']} | {steps} | {t} | {rec} | {cl} | {bias} | {rbias} | {push} |")
     print(write_result(a.out, result, "\n".join(lines)))
 
 

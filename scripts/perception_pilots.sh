@@ -9,6 +9,10 @@
 #   f: the same first look, STEPS more steps, cosine (the control: more training alone)
 #   g: the same first look with its controller trained by BC on the true positions and on
 #      the perception's own estimates from the first step (--controller-mode estimates)
+#   p: checkpoints/perception.pt's perception (stage 3's options) with the controller of
+#      `ohil train oracle --clock 12` (runs/oracle_clock: it reads its grip clock), trained on
+#      the true positions and the estimates (PUSH=1 STEPS=400 bash scripts/perception_pilots.sh p r)
+#   r: the same with the DART oracle's controller (no clock): the control
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
 # the first look's validation row (results/superseded_perception_first_look.md).
@@ -19,19 +23,28 @@ PY=${PY:-.venv/bin/python}
 STEPS=${STEPS:-400}
 DATA=data/default_train_dart.h5
 VAL_DATA=data/validation_dart.h5
+STAGE3="--refine 6 --refine-points 2 --displaced-goal --hold goal --goal-frames still --push-share 0.5"
 declare -A EXTRA=(
   [e]="--init checkpoints/perception_first_look.pt --refine 6"
   [f]="--init checkpoints/perception_first_look.pt"
   [g]="--init checkpoints/perception_first_look.pt --controller-mode estimates --controller-start 0"
+  [p]="--init checkpoints/perception.pt $STAGE3 --controller-mode estimates --controller-start 0"
+  [r]="--init checkpoints/perception.pt $STAGE3 --controller-mode estimates --controller-start 0"
 )
+# The controller each pilot starts from (with --init: in place of the run's own).
+declare -A CONTROLLER=([p]=runs/oracle_clock)
 pilot() {
   local run=runs/pilot_perc_$1
   # shellcheck disable=SC2086
-  $OHIL train conditioned --data $DATA --preset default --controller checkpoints/oracle_state_dart.pt \
+  $OHIL train conditioned --data $DATA --preset default --controller "${CONTROLLER[$1]:-checkpoints/oracle_state_dart.pt}" \
     --validation-data $VAL_DATA --steps "$STEPS" --lr-schedule cosine --eval-every "$STEPS" --out "$run" \
     --threads 1 ${EXTRA[$1]} $([[ -f $run/last.pt ]] && echo --resume) > "$run.log" 2>&1
   $OHIL evaluate primitives --policy "$run" --suite pick-place --split validation --seed 1 --tasks 20 --trials 3 \
     --workers 1 --threads 1 --out "${run}_val.json" --preset default >> "$run.log" 2>&1
+  if [[ -n ${PUSH:-} ]]; then
+    $OHIL evaluate primitives --policy "$run" --suite push --split validation --seed 1 --tasks 20 --trials 3 \
+      --workers 1 --threads 1 --out "${run}_push_val.json" --preset default >> "$run.log" 2>&1
+  fi
 }
 mkdir -p runs
 for p in "$@"; do pilot "$p" & done
