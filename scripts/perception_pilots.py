@@ -67,7 +67,9 @@ def main() -> None:
             changed.append(f"data {Path(config['task']['data']).name}")
         clock = config["task"]["model"]["controller"].get("clock", 0)
         if opts.get("init") and opts.get("controller"):
-            changed.append(f"perception from {Path(opts['init']).name}, controller from {Path(opts['controller']).name}")
+            changed.append(
+                f"perception from {Path(opts['init']).name}, controller from {Path(opts['controller']).name}"
+            )
         elif opts.get("init"):
             changed.append(f"started from {Path(opts['init']).name}")
         if clock:

@@ -387,6 +387,35 @@ def _oracle_run(tiny, tmp_path):
     return tmp_path / "oracle"
 
 
+def test_evaluate_swaps_in_an_oracle_controller_and_records_it(tiny, tmp_path):
+    """`ohil evaluate primitives --controller ORACLE`: the body acts with ORACLE's controller
+    (its actions are ORACLE's on the same estimates); a learner with no body is refused."""
+    from ohil.errors import UserError
+    from ohil.evaluate.primitives import swap_controller
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    cfg = BCConfig(steps=2, batch_size=8, shift=0)
+    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions()),
+          LoopConfig(steps=2, eval_every=2), tmp_path / "perc")  # fmt: skip
+    oracle_path = _oracle_run(tiny, tmp_path)
+    learner, _ = load_learner(tmp_path / "perc")
+    oracle, _ = load_learner(oracle_path)
+    images, states = torch.rand(3, 3, *learner.image_size), torch.rand(3, 4)
+    params = learner.adapt_to(None, torch.rand(17))
+    before = learner.explain(params, images, states)
+    source = swap_controller(learner, oracle_path)
+    after = learner.explain(params, images, states)
+    torch.testing.assert_close(after["estimate"], before["estimate"])
+    torch.testing.assert_close(after["action"], oracle.act({}, None, states, before["estimate"]))
+    assert not torch.allclose(after["action"], before["action"])
+    assert source["step"] == 2 and len(source["sha256"]) == 64
+    with pytest.raises(UserError, match="no controller"):
+        swap_controller(oracle, oracle_path)
+    with pytest.raises(UserError, match="train oracle"):
+        swap_controller(learner, tmp_path / "perc")
+
+
 def test_a_push_goal_trains_only_on_the_frames_before_the_receptacle_moves(tiny):
     """`Frames.still` marks a push demo's frames until its receptacle leaves where it stood
     (every pick frame is still); with `--goal-frames still` the goal's heat map and position

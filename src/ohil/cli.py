@@ -874,6 +874,13 @@ def evaluate_primitives_cmd(
             "the trial succeeds only if it still is (an object left on a rim falls out).",
         ),
     ] = 25,
+    controller: Annotated[
+        Optional[Path],
+        typer.Option(
+            help="An `ohil train oracle` run or checkpoint whose controller acts in place of a perception body's "
+            "own (recorded): one perception scored with several controllers, no training."
+        ),
+    ] = None,
 ) -> None:
     """One-shot primitive success: adapted from a demonstrator video, a robot demo, or not at all."""
 
@@ -901,6 +908,7 @@ def evaluate_primitives_cmd(
             hold=None if hold is None else [h for h in hold.split(",") if h and h != "none"],
             track=track,
             settle=settle_steps,
+            controller=controller,
         )
     save_json(out, {**origin, **result})
     for row in result["rows"].values():

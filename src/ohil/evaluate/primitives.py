@@ -72,17 +72,50 @@ def one_shot_demo(env, seed: int, spec):
 _WORKER: dict = {}
 
 
+def swap_controller(learner, path) -> dict:
+    """Put the controller of an ``ohil train oracle`` checkpoint in place of a perception
+    body's own (to score one perception with several controllers, no training); returns
+    where it came from. Refused for a learner without a body or a controller of other sizes."""
+    from ohil.learners import load_learner
+
+    body = getattr(learner, "body", learner)
+    if not hasattr(body, "controller") or not hasattr(body, "perception"):
+        raise UserError(f"--controller applies to the perception body's learners; {learner.kind!r} has no controller")
+    oracle, ckpt = load_learner(path)
+    if oracle.kind != "oracle-state":
+        raise UserError(f"--controller {path}: a {oracle.kind!r} checkpoint; pass an `ohil train oracle` one")
+    own = body.controller.config
+    sizes = ("state_dim", "privileged_dim", "action_dim")
+    if any(getattr(own, k) != getattr(oracle.config, k) for k in sizes):
+        raise UserError(
+            f"--controller {path}: its state / position / action sizes differ from the body's; pass an oracle "
+            "trained on the same kind of data"
+        )
+    body.controller = oracle
+    body.config.controller = oracle.config
+    return {"path": str(ckpt["path"]), "sha256": ckpt["sha256"], "step": ckpt["step"]}
+
+
 def _worker_init(
-    policy_run, suite: str, split: str, threads: int, envs: bool = True, hold=None, track: float | None = None
+    policy_run,
+    suite: str,
+    split: str,
+    threads: int,
+    envs: bool = True,
+    hold=None,
+    track: float | None = None,
+    controller=None,
 ) -> None:
     """Load the learner and (with ``envs``) make the envs, once per process; ``hold``
     (a list of names, or None for the checkpoint's own) sets what a body holds per episode,
-    ``track`` (image pixels, or None for the checkpoint's own) how it follows its points."""
+    ``track`` (image pixels, or None for the checkpoint's own) how it follows its points,
+    ``controller`` (an oracle checkpoint, or None) replaces a body's controller."""
     from ohil import sim
     from ohil.learners import load_learner
 
     torch.set_num_threads(threads)
     learner, ckpt = load_learner(policy_run)
+    swapped = swap_controller(learner, controller) if controller is not None else None
     if hold is not None:
         if not hasattr(learner, "hold"):
             raise UserError(f"--hold applies to the perception body's learners; {learner.kind!r} holds nothing")
@@ -93,7 +126,7 @@ def _worker_init(
         learner.track_sd = track
     options = env_options(ckpt, split)
     made = {e: sim.make(suite, embodiment=e, **options) for e in ("robot", "demonstrator")} if envs else {}
-    _WORKER.update(learner=learner, ckpt=ckpt, options=options, envs=made, suite=suite, split=split)
+    _WORKER.update(learner=learner, ckpt=ckpt, options=options, envs=made, suite=suite, split=split, controller=swapped)
 
 
 SETTLE_STEPS = 25
@@ -293,12 +326,14 @@ def evaluate_primitives(
     hold: list[str] | None = None,
     track: float | None = None,
     settle: int = SETTLE_STEPS,
+    controller=None,
 ) -> dict:
     """Every row's success over ``tasks`` held-out subtasks x ``trials`` placements; with
     ``workers > 1`` the subtasks are spread over processes (one torch thread each). ``hold``
     overrides what a perception body holds for the episode and ``track`` how it follows its
-    points (None: the checkpoint's own). A
-    success must hold for ``settle`` steps after the primitive first counts as done."""
+    points (None: the checkpoint's own); ``controller`` (an ``ohil train oracle`` checkpoint)
+    acts in place of the body's own controller. A success must hold for ``settle`` steps
+    after the primitive first counts as done."""
     if settle < 0:
         raise UserError(f"--settle-steps must be >= 0, got {settle}")
     import multiprocessing
@@ -308,19 +343,23 @@ def evaluate_primitives(
     outs: list[dict] = []
     bar = tqdm(total=tasks, desc=f"evaluate {suite}", unit="task")
     if workers <= 1:
-        _worker_init(policy_run, suite, split, torch.get_num_threads(), hold=hold, track=track)
+        _worker_init(policy_run, suite, split, torch.get_num_threads(), hold=hold, track=track, controller=controller)
         for job in jobs:
             outs.append(_task_job(job))
             bar.update()
     else:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=_worker_init, initargs=(policy_run, suite, split, 1, True, hold, track)
+            workers,
+            mp_context=ctx,
+            initializer=_worker_init,
+            initargs=(policy_run, suite, split, 1, True, hold, track, controller),
         ) as pool:
             for out in pool.map(_task_job, jobs):  # in task order
                 outs.append(out)
                 bar.update()
-        _worker_init(policy_run, suite, split, 1, envs=False, hold=hold, track=track)  # the learner, for the summary
+        # the learner, for the summary
+        _worker_init(policy_run, suite, split, 1, envs=False, hold=hold, track=track, controller=controller)
     bar.close()
     learner, ckpt, options = _WORKER["learner"], _WORKER["ckpt"], _WORKER["options"]
     plan = row_plan(learner)
@@ -368,6 +407,7 @@ def evaluate_primitives(
         "reads": sorted(learner.reads),
         **({"hold": list(learner.hold)} if hasattr(learner, "hold") else {}),
         **({"track_sd": learner.track_sd} if hasattr(learner, "track_sd") else {}),
+        **({"controller": _WORKER["controller"]} if _WORKER["controller"] is not None else {}),
         "env_config": options,
         "training_step": ckpt["step"],
         "chance_level_pick_place": "about 1 / number of objects (3-5 here)",
