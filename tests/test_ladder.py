@@ -111,10 +111,13 @@ def test_a_clock_controller_reads_its_own_commands_in_a_rollout_and_in_a_pass():
     n = 12
     states, privileged = torch.rand(n, 4), torch.rand(n, 8)
     seen = []
-    forward = policy.forward
-    policy.forward = lambda s, p, c=None: (seen.append(None if c is None else c.flatten().tolist()), forward(s, p, c))[
-        1
-    ]
+    predict = policy.predict
+
+    def recording(s, p, c=None):
+        seen.append(None if c is None else c.flatten().tolist())
+        return predict(s, p, c)
+
+    policy.predict = recording
     episode = begin_episode(policy, policy.adapt_to(None))
     stepped = torch.cat([policy.act(episode, None, states[t : t + 1], privileged[t : t + 1]) for t in range(n)])
     clocks = [c[0] for c in seen]
@@ -127,11 +130,74 @@ def test_a_clock_controller_reads_its_own_commands_in_a_rollout_and_in_a_pass():
     seen.clear()
     policy.act(fresh, None, states[:1], privileged[:1])
     assert seen == [[0.0]]
-    policy.forward = forward
+    del policy.predict
     with pytest.raises(UserError, match="grip clock"):
         policy(states, privileged)
     old = OracleStatePolicy(OracleConfig())  # no clock, as checkpoints before it: one batch, no clock read
     assert old.act({}, None, states, privileged).shape == (n, 4)
+
+
+def test_a_chunking_controller_acts_on_the_temporal_ensemble_of_its_chunks():
+    """Each step's action is the weighted mean (exp(-decay * i), i = 0 the oldest) of what the
+    last `chunk` predictions said for that step; a rollout and an open-loop pass agree; a fresh
+    episode starts with no chunks; one-action targets are refused."""
+    from ohil.errors import UserError
+    from ohil.learners import begin_episode
+    from ohil.learners.oracle import OracleConfig, OracleStatePolicy
+
+    k, decay, n = 3, 0.5, 6
+    policy = OracleStatePolicy(OracleConfig(chunk=k, chunk_decay=decay, hidden=8, layers=1))
+    calls = []
+
+    def predict(state, privileged, clock=None):  # frame t predicts 10 * t + j for step t + j
+        t = len(calls)
+        calls.append(t)
+        return (10.0 * t + torch.arange(k, dtype=torch.float32))[None, :, None].expand(1, k, 4) / 100
+
+    policy.predict = predict
+    episode = begin_episode(policy, policy.adapt_to(None))
+    states, privileged = torch.zeros(n, 4), torch.zeros(n, 8)
+    stepped = torch.cat([policy.act(episode, None, states[t : t + 1], privileged[t : t + 1]) for t in range(n)])
+    for t in range(n):
+        said = [(10.0 * s + (t - s)) / 100 for s in range(max(0, t - k + 1), t + 1)]  # oldest first
+        w = np.exp(-decay * np.arange(len(said)))
+        np.testing.assert_allclose(stepped[t, 0].item(), (w * said).sum() / w.sum(), rtol=1e-5)
+    calls.clear()
+    torch.testing.assert_close(policy.act(policy.adapt_to(None), None, states, privileged), stepped)
+    calls.clear()
+    fresh = begin_episode(policy, policy.adapt_to(None))
+    np.testing.assert_allclose(policy.act(fresh, None, states[:1], privileged[:1])[0, 0].item(), 0.0)
+    del policy.predict
+    with pytest.raises(UserError, match="chunks of 3"):
+        policy.loss(states, privileged, torch.zeros(n, 4))
+
+
+def test_frames_give_each_frame_its_demos_next_actions(tiny):
+    """`Frames.chunk`: a frame's targets are its own action and its demo's next ones, masked
+    (and the last action repeated) past the demo's end, never the next demo's."""
+    from ohil.train.bc import Frames
+
+    frames = Frames(PrimitiveDataset(tiny), "train", images=False)
+    frames.chunk = 4
+    a = frames.arrays
+    last = int(np.nonzero(a["demo"] == 0)[0][-1])
+    batch = frames.take(np.array([0, last - 1, last]))
+    np.testing.assert_array_equal(batch["action_chunk"][0], a["action"][0:4])
+    np.testing.assert_array_equal(batch["chunk_mask"][1], [True, True, False, False])
+    np.testing.assert_array_equal(batch["action_chunk"][1, 2:], a["action"][[last, last]])
+    assert batch["chunk_mask"][2].tolist() == [True, False, False, False]
+    frames.chunk = 1
+    assert "action_chunk" not in frames.take(np.array([0]))
+
+
+def test_a_chunking_oracle_trains_and_loads(tiny, tmp_path):
+    from ohil.train.bc import OracleTrainable
+
+    task = OracleTrainable(PrimitiveDataset(tiny), BCConfig(steps=4, batch_size=16, eval_every=4, shift=0), 0, chunk=5)
+    assert task.sample_batch(0)["action_chunk"].shape == (16, 5, 4)
+    _fit(task, tmp_path, steps=4)
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.config.chunk == 5 and learner.predict(torch.zeros(2, 4), torch.zeros(2, 8)).shape == (2, 5, 4)
 
 
 def test_oracle_state_with_a_clock_trains_on_the_demos_clocks(tiny, tmp_path):

@@ -469,13 +469,22 @@ def train_oracle(
             "at this many steps: it tells the expert's grasp hold from the lift that follows (0: none).",
         ),
     ] = 0,
+    chunk: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            help="Actions the controller predicts per frame (action chunking; a rollout acts on the temporal "
+            "ensemble of its recent chunks): it carries the robot through the expert's timed pauses (1: one).",
+        ),
+    ] = 1,
 ) -> None:
     """Ladder rung 1: behaviour cloning from privileged state (positions, which is the target)."""
     from ohil.train.bc import train_bc_run
 
     overrides["steps"] = steps
+    options = {"clock": clock, "chunk": chunk}
     _train(
-        lambda: train_bc_run("oracle", data, out, preset, overrides, {"clock": clock}, resume, max_minutes, seed),
+        lambda: train_bc_run("oracle", data, out, preset, overrides, options, resume, max_minutes, seed),
         steps, threads, out, _bc_report,
     )  # fmt: skip
 

@@ -23,6 +23,15 @@ from ohil.learners import MEMORY, Params, register
 PRIVILEGED_DIM = 8
 
 
+def controller_targets(batch: dict) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """A batch's BC targets for the controller: its (N, chunk, A) action chunks and their mask
+    when the frames were taken with a chunk (:attr:`ohil.train.bc.Frames.chunk`), else its (N, A)
+    actions and no mask."""
+    if "action_chunk" in batch:
+        return torch.as_tensor(batch["action_chunk"]), torch.as_tensor(batch["chunk_mask"])
+    return torch.as_tensor(batch["action"]), None
+
+
 def grip_runs(actions) -> np.ndarray:
     """(T,) the controller's grip clock before each frame of one episode, from its (T, A)
     actions: how many commands in a row, up to and including the previous frame's, kept the
@@ -83,10 +92,22 @@ class OracleConfig:
     grasp hold, where the fingers have closed and the plan still waits, from the first frame
     of the lift: it averages "wait" and "lift" there, and a target estimated a few mm low
     keeps it waiting. The clock is the robot's own command history, no privileged input."""
+    chunk: int = 1
+    """Actions predicted per frame: the frame's own and the next ``chunk - 1`` of its demo
+    (action chunking, as in ACT, Zhao et al. 2023). A rollout acts on the temporal ensemble: at
+    each step the weighted mean of what the last ``chunk`` predictions said for that step,
+    weight exp(-chunk_decay * i) with i = 0 the oldest. A prediction made when the expert's
+    timed pause began (the grasp hold, the lowering before the release) already holds the move
+    that follows it, so the robot is carried through the pause where a one-step controller
+    averages "wait" and "go". 1: one action, as checkpoints made before it."""
+    chunk_decay: float = 0.01
+    """The temporal ensemble's weight decay per step of age (ACT's m)."""
 
     def __post_init__(self) -> None:
         if min(self.state_dim, self.privileged_dim, self.action_dim, self.hidden, self.layers) < 1:
             raise UserError("oracle sizes must be positive")
+        if self.chunk < 1 or self.chunk_decay < 0:
+            raise UserError(f"the action chunk must be >= 1 and its decay >= 0, not {self.chunk}, {self.chunk_decay}")
         if self.clock < 0:
             raise UserError(f"the grip clock's cap must be >= 0 steps (0: no clock), not {self.clock}")
         if self.action_scale is not None:
@@ -108,14 +129,19 @@ class OracleStatePolicy(nn.Module):
         for _ in range(c.layers):
             layers += [nn.Linear(width, c.hidden), nn.ReLU()]
             width = c.hidden
-        layers.append(nn.Linear(width, c.action_dim))
+        layers.append(nn.Linear(width, c.action_dim * c.chunk))
         self.net = nn.Sequential(*layers)
         scale = torch.ones(c.action_dim) if c.action_scale is None else torch.tensor(c.action_scale)
         self.register_buffer("scale", scale.float(), persistent=False)
 
     def forward(self, state: torch.Tensor, privileged: torch.Tensor, clock: torch.Tensor | None = None) -> torch.Tensor:
-        """Actions (N, A) for states (N, S) and privileged states (N, P); with a clock
-        controller, ``clock`` (N,) is each frame's grip clock (:func:`grip_runs`), else unused."""
+        """Actions (N, A) for states (N, S) and privileged states (N, P): each frame's own (the
+        first of its chunk); with a clock controller, ``clock`` (N,) is each frame's grip clock
+        (:func:`grip_runs`), else unused."""
+        return self.predict(state, privileged, clock)[:, 0]
+
+    def predict(self, state: torch.Tensor, privileged: torch.Tensor, clock: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, chunk, A): each frame's action and the next ``chunk - 1`` (see :attr:`OracleConfig.chunk`)."""
         parts = [state, privileged]
         if self.config.relative:
             hand = state[..., :3]
@@ -132,30 +158,60 @@ class OracleStatePolicy(nn.Module):
                 )
             clock = torch.as_tensor(clock, dtype=state.dtype).reshape(*state.shape[:-1], 1)
             parts.append(clock.clamp(max=self.config.clock) / self.config.clock)
-        return self.net(torch.cat(parts, dim=-1))
+        out = self.net(torch.cat(parts, dim=-1))
+        return out.reshape(len(out), self.config.chunk, self.config.action_dim)
 
-    def loss(self, state, privileged, actions, clock=None) -> torch.Tensor:
-        """Behaviour cloning: the MSE, per dimension divided by the action scale."""
-        return (((self(state, privileged, clock) - actions) / self.scale) ** 2).mean()
+    def loss(self, state, privileged, actions, clock=None, mask=None) -> torch.Tensor:
+        """Behaviour cloning: the MSE, per dimension divided by the action scale. ``actions``
+        (N, A) for a one-action controller; (N, chunk, A) targets with their (N, chunk) ``mask``
+        (False past the demo's end) for a chunking one (:func:`controller_targets`)."""
+        if self.config.chunk == 1:
+            actions = actions.reshape(len(actions), 1, -1)
+        elif actions.dim() != 3 or actions.shape[1] != self.config.chunk:
+            raise UserError(
+                f"this controller predicts chunks of {self.config.chunk} actions: train it on (N, "
+                f"{self.config.chunk}, A) targets (Frames.chunk), not {tuple(actions.shape)}"
+            )
+        err = (((self.predict(state, privileged, clock) - actions) / self.scale) ** 2).mean(-1)
+        if mask is None or self.config.chunk == 1:
+            return err.mean()
+        mask = torch.as_tensor(mask, dtype=err.dtype)
+        return (err * mask).sum() / mask.sum().clamp(min=1.0)
 
     def control(self, state: torch.Tensor, privileged: torch.Tensor, memory: dict | None) -> torch.Tensor:
-        """Actions in [-1, 1] as a rollout takes them. With an episode memory the grip clock
-        is read from it and advanced by the action (one frame per call). Without one, a clock
-        controller takes the N frames as one episode in order, each clock from its own
-        earlier commands (an open-loop pass over a demo); a controller without a clock maps
-        the frames in one batch."""
-        if not self.config.clock:
+        """Actions in [-1, 1] as a rollout takes them. With an episode memory (one frame per
+        call) the grip clock is read from it and advanced by the action, and a chunking
+        controller acts on the temporal ensemble of its recent chunks. Without one, such a
+        controller takes the N frames as one episode in order (an open-loop pass over a demo);
+        a controller with neither maps the frames in one batch."""
+        if not self.config.clock and self.config.chunk == 1:
             return self(state, privileged).clamp(-1.0, 1.0)
         if memory is not None:
             if len(state) != 1:
                 raise UserError(
                     f"a rollout acts on one frame at a time; got {len(state)} frames with an episode memory"
                 )
-            action = self(state, privileged, GripClock.read(memory)).clamp(-1.0, 1.0)
+            clock = GripClock.read(memory) if self.config.clock else None
+            action = self._ensemble(self.predict(state, privileged, clock), memory).clamp(-1.0, 1.0)
             GripClock.update(memory, action)
             return action
         episode: dict = {}
         return torch.cat([self.control(state[t : t + 1], privileged[t : t + 1], episode) for t in range(len(state))])
+
+    CHUNKS = "action chunks"
+
+    def _ensemble(self, chunk: torch.Tensor, memory: dict) -> torch.Tensor:
+        """(1, A): this step's action from the chunk just predicted (1, chunk, A) and the
+        earlier ones kept in ``memory`` (the temporal ensemble of :attr:`OracleConfig.chunk`)."""
+        k = self.config.chunk
+        if k == 1:
+            return chunk[:, 0]
+        kept = [*memory.get(self.CHUNKS, []), chunk[0]][-k:]  # oldest first
+        memory[self.CHUNKS] = kept
+        ages = range(len(kept) - 1, -1, -1)
+        preds = torch.stack([c[age] for c, age in zip(kept, ages, strict=True)])  # each one's word for now
+        w = torch.exp(-self.config.chunk_decay * torch.arange(len(kept), dtype=preds.dtype))
+        return ((w[:, None] * preds).sum(0) / w.sum())[None]
 
     # -- the learner contract: nothing to adapt; the privileged state says what to do.
     def adapt_to(self, demo=None, task=None) -> Params:
@@ -165,7 +221,7 @@ class OracleStatePolicy(nn.Module):
         return None
 
     def begin(self, params: Params) -> Params:
-        """``params`` for a fresh episode, with an empty memory (the grip clock's)."""
+        """``params`` for a fresh episode, with an empty memory (the grip clock's, the chunks')."""
         return {**params, MEMORY: {}}
 
     @torch.no_grad()

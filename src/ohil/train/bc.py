@@ -25,7 +25,7 @@ from ohil.data.dataset import PrimitiveDataset
 from ohil.data.store import DataError
 from ohil.errors import UserError
 from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy, task_descriptor
-from ohil.learners.oracle import OracleConfig, OracleStatePolicy, grip_runs
+from ohil.learners.oracle import OracleConfig, OracleStatePolicy, controller_targets, grip_runs
 from ohil.models.images import images_to_tensor, random_shift
 from ohil.models.policy import PolicyConfig
 from ohil.progress import tqdm
@@ -87,12 +87,26 @@ class Frames:
             if images:
                 parts["image"].append(g["obs"]["image"][()])
         self.arrays = {k: np.concatenate(v) for k, v in parts.items() if v}
+        lengths = np.array([len(a) for a in parts["action"]])
+        self.demo_end = np.repeat(np.cumsum(lengths) - 1, lengths)
+        """Each frame's index of its demo's last frame."""
+
+    chunk: int = 1
+    """With more than 1, :meth:`take` adds each frame's ``action_chunk`` (N, chunk, A): its
+    action and its demo's next ``chunk - 1``, and their ``chunk_mask`` (False past the demo's
+    end, where the last action is repeated): the targets of a chunking controller."""
 
     def __len__(self) -> int:
         return len(self.arrays["action"])
 
     def take(self, idx: np.ndarray) -> dict[str, np.ndarray]:
-        return {k: v[idx] for k, v in self.arrays.items()}
+        batch = {k: v[idx] for k, v in self.arrays.items()}
+        if self.chunk > 1:
+            ahead = np.asarray(idx)[:, None] + np.arange(self.chunk)[None]
+            end = self.demo_end[idx][:, None]
+            batch["action_chunk"] = self.arrays["action"][np.minimum(ahead, end)]
+            batch["chunk_mask"] = ahead <= end
+        return batch
 
 
 def _validation_split(dataset: PrimitiveDataset, what: str) -> str:
@@ -148,9 +162,10 @@ class OracleTrainable(_BCTrainable):
     kind = OracleStatePolicy.kind
     images = False
 
-    def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, clock: int = 0):
-        self.clock = clock
+    def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, clock: int = 0, chunk: int = 1):
+        self.clock, self.chunk = clock, chunk
         super().__init__(dataset, cfg, seed)
+        self.train_frames.chunk = self.val_frames.chunk = chunk
 
     def build_model(self) -> OracleStatePolicy:
         a = self.train_frames.arrays
@@ -161,12 +176,15 @@ class OracleTrainable(_BCTrainable):
                 action_dim=a["action"].shape[1],
                 action_scale=self.action_scale,
                 clock=self.clock,
+                chunk=self.chunk,
             )
         )
 
     @staticmethod
     def _tensors(batch):
-        return (torch.as_tensor(batch[k]) for k in ("state", "privileged", "action", "grip_run"))
+        actions, mask = controller_targets(batch)
+        state, privileged, clock = (torch.as_tensor(batch[k]) for k in ("state", "privileged", "grip_run"))
+        return state, privileged, actions, clock, mask
 
     def loss(self, model, batch):
         return model.loss(*self._tensors(batch)), {}

@@ -30,7 +30,7 @@ from ohil.config import BCConfig, to_dict
 from ohil.data.dataset import PrimitiveDataset
 from ohil.data.store import DataError
 from ohil.errors import UserError
-from ohil.learners.oracle import OracleConfig
+from ohil.learners.oracle import OracleConfig, controller_targets
 from ohil.learners.perception import PerceiveActConfig, PerceiveActPolicy
 from ohil.models.images import images_to_tensor
 from ohil.models.perception import PerceptionConfig
@@ -255,6 +255,7 @@ class PerceptionTrainable:
                 ckpt = {**ckpt, "model": {k: v for k, v in ckpt["model"].items() if not k.startswith("controller.")}}
             new = _load_init(self.model, ckpt, skip="controller." if oracle is not None else None)
             self.init_source = {"path": str(ckpt["path"]), "step": ckpt["step"], "new_parameters": new}
+        self.train_frames.chunk = self.val_frames.chunk = self.model.controller.config.chunk
         if options.controller_mode == "frozen":
             self.model.controller.requires_grad_(False)
         self.error_bank = None
@@ -303,10 +304,11 @@ class PerceptionTrainable:
 
     def loss(self, model, batch):
         if "input_error" in batch:  # errors mode: the controller alone, on its inputs to be
-            states, privileged, actions = (torch.as_tensor(batch[k]) for k in ("state", "privileged", "action"))
-            clock = torch.as_tensor(batch["grip_run"])
-            bc = model.controller.loss(states, privileged, actions, clock)
-            bc_err = model.controller.loss(states, privileged + torch.as_tensor(batch["input_error"]), actions, clock)
+            states, privileged = (torch.as_tensor(batch[k]) for k in ("state", "privileged"))
+            (actions, mask), clock = controller_targets(batch), torch.as_tensor(batch["grip_run"])
+            bc = model.controller.loss(states, privileged, actions, clock, mask)
+            noisy = privileged + torch.as_tensor(batch["input_error"])
+            bc_err = model.controller.loss(states, noisy, actions, clock, mask)
             return bc + bc_err, {"bc_privileged": float(bc.detach()), "bc_with_errors": float(bc_err.detach())}
         images, states, desc, privileged, actions = tensors(batch)
         jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
@@ -315,12 +317,12 @@ class PerceptionTrainable:
         goal_mask = self._goal_mask(batch)
         loss, parts = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced)
         if self.options.controller_mode != "frozen":
-            clock = torch.as_tensor(batch["grip_run"])
-            bc = model.controller.loss(states, privileged, actions, clock)
+            (targets, mask), clock = controller_targets(batch), torch.as_tensor(batch["grip_run"])
+            bc = model.controller.loss(states, privileged, targets, clock, mask)
             parts["bc_privileged"] = float(bc.detach())
             loss = loss + bc
             if batch["on_estimates"].all():  # the same pass's estimates, as constants
-                bc_est = model.controller.loss(states, out["estimate"].detach(), actions, clock)
+                bc_est = model.controller.loss(states, out["estimate"].detach(), targets, clock, mask)
                 parts["bc_estimates"] = float(bc_est.detach())
                 loss = loss + bc_est
         return loss, parts
@@ -346,8 +348,9 @@ class PerceptionTrainable:
                 pushes += int(push.sum())
             est = out["estimate"]
             sums["val_loss"] += float(loss) * len(chunk)
-            clock = torch.as_tensor(batch["grip_run"])
-            sums["val_bc_on_estimates"] += float(model.controller.loss(states, est, actions, clock)) * len(chunk)
+            (targets, mask), clock = controller_targets(batch), torch.as_tensor(batch["grip_run"])
+            bc_est = model.controller.loss(states, est, targets, clock, mask)
+            sums["val_bc_on_estimates"] += float(bc_est) * len(chunk)
             pre, still = torch.as_tensor(batch["pre_grasp"]), torch.as_tensor(batch["still"])
             for k, v in coordinate_errors(est, privileged, pre, still).items():
                 errs[k].append(v)
