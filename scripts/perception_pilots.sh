@@ -13,6 +13,8 @@
 #      `ohil train oracle --clock 12` (runs/oracle_clock: it reads its grip clock), trained on
 #      the true positions and the estimates (PUSH=1 STEPS=400 bash scripts/perception_pilots.sh p r)
 #   r: the same with the DART oracle's controller (no clock): the control
+#   s: the same with the controller of `ohil train oracle --chunk 20` (runs/oracle_chunk20:
+#      it predicts 20 actions a frame and acts on their temporal ensemble)
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
 # the first look's validation row (results/superseded_perception_first_look.md).
@@ -30,9 +32,10 @@ declare -A EXTRA=(
   [g]="--init checkpoints/perception_first_look.pt --controller-mode estimates --controller-start 0"
   [p]="--init checkpoints/perception.pt $STAGE3 --controller-mode estimates --controller-start 0"
   [r]="--init checkpoints/perception.pt $STAGE3 --controller-mode estimates --controller-start 0"
+  [s]="--init checkpoints/perception.pt $STAGE3 --controller-mode estimates --controller-start 0"
 )
 # The controller each pilot starts from (with --init: in place of the run's own).
-declare -A CONTROLLER=([p]=runs/oracle_clock)
+declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20)
 pilot() {
   local run=runs/pilot_perc_$1
   # shellcheck disable=SC2086
