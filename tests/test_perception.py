@@ -392,6 +392,7 @@ def test_evaluate_swaps_in_an_oracle_controller_and_records_it(tiny, tmp_path):
     (its actions are ORACLE's on the same estimates); a learner with no body is refused."""
     from ohil.errors import UserError
     from ohil.evaluate.primitives import swap_controller
+    from ohil.train.bc import OracleTrainable
     from ohil.train.loop import LoopConfig, train
     from ohil.train.perception import PerceptionOptions, PerceptionTrainable
 
@@ -410,6 +411,15 @@ def test_evaluate_swaps_in_an_oracle_controller_and_records_it(tiny, tmp_path):
     torch.testing.assert_close(after["action"], oracle.act({}, None, states, before["estimate"]))
     assert not torch.allclose(after["action"], before["action"])
     assert source["step"] == 2 and len(source["sha256"]) == 64
+    second = tmp_path / "second"
+    train(OracleTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 1),
+          LoopConfig(steps=2, eval_every=2, seed=1), second)  # fmt: skip
+    other, _ = load_learner(second)
+    both = swap_controller(learner, f"{oracle_path},{second}")
+    with torch.no_grad():  # the mean of the members' actions, then clamped
+        mean = (oracle(states, before["estimate"]) + other(states, before["estimate"])) / 2
+    torch.testing.assert_close(learner.explain(params, images, states)["action"], mean.clamp(-1, 1))
+    assert [m["step"] for m in both["ensemble"]] == [2, 2]
     with pytest.raises(UserError, match="no controller"):
         swap_controller(oracle, oracle_path)
     with pytest.raises(UserError, match="train oracle"):

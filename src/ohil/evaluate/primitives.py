@@ -74,26 +74,33 @@ _WORKER: dict = {}
 
 def swap_controller(learner, path) -> dict:
     """Put the controller of an ``ohil train oracle`` checkpoint in place of a perception
-    body's own (to score one perception with several controllers, no training); returns
-    where it came from. Refused for a learner without a body or a controller of other sizes."""
+    body's own (to score one perception with several controllers, no training); ``path`` may
+    name several, comma-separated, which then act as one (:class:`ControllerEnsemble`, the
+    mean of their actions). Returns where it came from. Refused for a learner without a body
+    or a controller of other sizes."""
     from ohil.learners import load_learner
+    from ohil.learners.oracle import ControllerEnsemble
 
     body = getattr(learner, "body", learner)
     if not hasattr(body, "controller") or not hasattr(body, "perception"):
         raise UserError(f"--controller applies to the perception body's learners; {learner.kind!r} has no controller")
-    oracle, ckpt = load_learner(path)
-    if oracle.kind != "oracle-state":
-        raise UserError(f"--controller {path}: a {oracle.kind!r} checkpoint; pass an `ohil train oracle` one")
     own = body.controller.config
     sizes = ("state_dim", "privileged_dim", "action_dim")
-    if any(getattr(own, k) != getattr(oracle.config, k) for k in sizes):
-        raise UserError(
-            f"--controller {path}: its state / position / action sizes differ from the body's; pass an oracle "
-            "trained on the same kind of data"
-        )
-    body.controller = oracle
-    body.config.controller = oracle.config
-    return {"path": str(ckpt["path"]), "sha256": ckpt["sha256"], "step": ckpt["step"]}
+    members, sources = [], []
+    for one in str(path).split(","):
+        oracle, ckpt = load_learner(one)
+        if oracle.kind != "oracle-state":
+            raise UserError(f"--controller {one}: a {oracle.kind!r} checkpoint; pass an `ohil train oracle` one")
+        if any(getattr(own, k) != getattr(oracle.config, k) for k in sizes):
+            raise UserError(
+                f"--controller {one}: its state / position / action sizes differ from the body's; pass an oracle "
+                "trained on the same kind of data"
+            )
+        members.append(oracle)
+        sources.append({"path": str(ckpt["path"]), "sha256": ckpt["sha256"], "step": ckpt["step"]})
+    body.controller = members[0] if len(members) == 1 else ControllerEnsemble(members)
+    body.config.controller = members[0].config
+    return sources[0] if len(sources) == 1 else {"ensemble": sources}
 
 
 def _worker_init(

@@ -232,6 +232,27 @@ class OracleStatePolicy(nn.Module):
         return self.control(state, privileged, (params or {}).get(MEMORY))
 
 
+class ControllerEnsemble(nn.Module):
+    """Several one-action controllers trained alike (other seeds) acting as one: the mean of
+    their actions. What a controller does on a slightly wrong estimate varies much with its
+    training seed; the mean does not follow any one member's quirks."""
+
+    def __init__(self, members: list[OracleStatePolicy]):
+        super().__init__()
+        if not members:
+            raise UserError("an ensemble needs at least one controller")
+        if any(m.config.clock or m.config.chunk > 1 for m in members):
+            raise UserError("ensemble one-action controllers only (no grip clock, no action chunks)")
+        self.members = nn.ModuleList(members)
+        self.config = members[0].config
+
+    def forward(self, state: torch.Tensor, privileged: torch.Tensor, clock=None) -> torch.Tensor:
+        return torch.stack([m(state, privileged) for m in self.members]).mean(0)
+
+    def control(self, state: torch.Tensor, privileged: torch.Tensor, memory: dict | None) -> torch.Tensor:
+        return self(state, privileged).clamp(-1.0, 1.0)
+
+
 @register(OracleStatePolicy.kind)
 def build(task: dict) -> OracleStatePolicy:
     return OracleStatePolicy(OracleConfig(**task["model"]))
