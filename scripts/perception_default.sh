@@ -4,7 +4,7 @@
 # their rows of `ohil evaluate primitives`; each stage's wall time in results/perception_times.json.
 #
 #   bash scripts/perception_default.sh                 # every stage (each skips what is done)
-#   STAGE=data bash scripts/perception_default.sh      # data | train | evaluate | table
+#   STAGE=data bash scripts/perception_default.sh      # data | train | evaluate | table | ensemble
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -73,10 +73,23 @@ if [[ $STAGE == all || $STAGE == train ]]; then
   fi
 fi
 
-evaluate() {  # evaluate NAME SUITE SPLIT SEED
+# The controller ensemble (STAGE=ensemble): stage 3's perception, its controller replaced by the
+# mean of four DART oracles trained alike at seeds 0-3 (`ohil train oracle --seed S`, frozen,
+# acting on the estimates: chosen on validation by results/controller_pilots.md).
+ENSEMBLE=checkpoints/oracle_state_dart.pt,checkpoints/oracle_state_dart_s1.pt,checkpoints/oracle_state_dart_s2.pt
+ENSEMBLE=$ENSEMBLE,checkpoints/oracle_state_dart_s3.pt
+if [[ $STAGE == ensemble ]]; then
+  for s in 1 2 3; do
+    [[ -f checkpoints/oracle_state_dart_s$s.pt ]] || timed "train_oracle_dart_s$s" $OHIL train oracle \
+      --data $DATA --preset default --seed $s --out runs/oracle_dart_s$s
+    [[ -f checkpoints/oracle_state_dart_s$s.pt ]] || cp runs/oracle_dart_s$s/best.pt checkpoints/oracle_state_dart_s$s.pt
+  done
+fi
+
+evaluate() {  # evaluate NAME SUITE SPLIT SEED [--controller ...]
   $OHIL evaluate primitives --policy checkpoints/perception.pt --suite "$2" --split "$3" --seed "$4" --tasks 20 \
     --trials 3 --workers 2 --videos "results/primitive_videos/$1" --video-tasks 3 --out "results/primitives_$1.json" \
-    --preset default
+    --preset default "${@:5}"
 }
 
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
@@ -90,11 +103,31 @@ if [[ $STAGE == all || $STAGE == evaluate ]]; then
   done
 fi
 
+if [[ $STAGE == ensemble ]]; then
+  timed evaluate_ensemble_validation evaluate perception_ensemble_validation pick-place validation 1 \
+    --controller $ENSEMBLE
+  timed evaluate_ensemble_push_validation evaluate perception_ensemble_push_validation push validation 1 \
+    --controller $ENSEMBLE
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    timed "evaluate_ensemble_pick_place_seed$seed" evaluate "perception_ensemble$suffix" pick-place test $seed \
+      --controller $ENSEMBLE
+    timed "evaluate_ensemble_push_seed$seed" evaluate "perception_ensemble_push$suffix" push test $seed \
+      --controller $ENSEMBLE
+  done
+fi
+
 if [[ $STAGE == all || $STAGE == table ]]; then
   $PY scripts/perception_table.py results/primitives_perception_validation.json results/primitives_perception.json \
     results/primitives_perception_seed2.json results/primitives_perception_push_validation.json \
     results/primitives_perception_push.json results/primitives_perception_push_seed2.json \
     --out results/perception_table.json > /dev/null
+  if [[ -f results/primitives_perception_ensemble_push_seed2.json ]]; then
+    $PY scripts/perception_table.py results/primitives_perception_ensemble_validation.json \
+      results/primitives_perception_ensemble.json results/primitives_perception_ensemble_seed2.json \
+      results/primitives_perception_ensemble_push_validation.json results/primitives_perception_ensemble_push.json \
+      results/primitives_perception_ensemble_push_seed2.json --out results/perception_table_ensemble.json > /dev/null
+  fi
   primitives_table
   $PY scripts/docs_results.py
 fi
