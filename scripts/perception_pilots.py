@@ -74,6 +74,9 @@ def main() -> None:
             changed.append(f"started from {Path(opts['init']).name}")
         if clock:
             changed.append(f"controller reads its grip clock (cap {clock})")
+        chunk = config["task"]["model"]["controller"].get("chunk", 1)
+        if chunk > 1:
+            changed.append(f"controller predicts chunks of {chunk} actions")
         last = summary["last"]
         row = {
             "pilot": run.name,
