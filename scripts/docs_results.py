@@ -20,7 +20,9 @@ BEGIN, END = "<!-- results:begin (scripts/docs_results.py) -->", "<!-- results:e
 TABLES = {
     "primitives_table.md": "The competence ladder: primitive success per rung",
     "perception_table.md": "What the perception sees: errors per coordinate",
+    "perception_table_ensemble.md": "What the perception sees with the controller ensemble: errors per coordinate",
     "perception_pilots.md": "The perception's pilots (validation textures)",
+    "controller_pilots.md": "Controllers on the true positions and on the perception's estimates (validation textures)",
     "goal_pilots.md": "The push goal, held from the first frame: pilots by bin and container (validation textures)",
     "one_shot_compound.md": "The paper's Tables 1 and 2 on our benchmark: one-shot composition and the sliding window",
     "told_compound.md": "Compound tasks, told each primitive's task: composition's upper bound (not one-shot)",
