@@ -46,3 +46,21 @@ def test_rows_scored_by_another_success_rule_are_named_and_not_pooled(tmp_path):
     table = markdown_table(loaded)
     assert "| test, 0, first success |" in table and "| test, 2, held 25 steps |" in table
     assert "pooled" not in table
+
+
+def test_rows_with_another_controller_are_named_and_not_pooled_with_the_bodys_own(tmp_path):
+    """`--controller`: the row names what acted (one checkpoint, or an ensemble's members) and
+    pools with its own kind only."""
+    paths = []
+    swaps = (None, None, {"path": "checkpoints/o.pt"}, {"ensemble": [{"path": "a/x.pt"}, {"path": "b/y.pt"}]})
+    for i, swap in enumerate(swaps):
+        e = _evaluation(2 * (i % 2), 100, 5)
+        if swap:
+            e["controller"] = swap
+        p = tmp_path / f"r{i}.json"
+        p.write_text(json.dumps(e))
+        paths.append(p)
+    _, loaded = load_evaluations(paths)
+    table = markdown_table(loaded)
+    assert "| p.pt + o.pt |" in table and "| p.pt + the mean of x.pt, y.pt |" in table
+    assert table.count("pooled") == 1 and "| **p.pt** |" in table  # only the body's own two seeds pool

@@ -459,6 +459,16 @@ def plot_action_traces(expert: np.ndarray, traces: dict[str, np.ndarray], path: 
     tmp.replace(path)
 
 
+def controller_label(result: dict) -> str:
+    """What a row's ``--controller`` put in place of the body's own ('' for none)."""
+    c = result.get("controller")
+    if not c:
+        return ""
+    if "ensemble" in c:
+        return " + the mean of " + ", ".join(Path(m["path"]).name for m in c["ensemble"])
+    return " + " + Path(c["path"]).name
+
+
 def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
     """One row per evaluation: success [95% Wilson] of each adaptation source, and failure
     stages; where one checkpoint was evaluated on one suite and split at several seeds, a
@@ -494,7 +504,10 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
     # count) is another checkpoint.
     groups: dict[tuple, list[int]] = {}
     for i, r in enumerate(results):
-        key = (r["checkpoint"], r.get("training_step"), r.get("suite"), r.get("split"), r.get("settle_steps", 0))
+        key = (
+            r["checkpoint"], r.get("training_step"), r.get("suite"), r.get("split"), r.get("settle_steps", 0),
+            controller_label(r),
+        )  # fmt: skip
         groups.setdefault(key, []).append(i)
 
     def rule(r) -> str:  # when a trial counted as a success (rows before the settle rule: at once)
@@ -514,11 +527,11 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
     for members in groups.values():
         for i in members:
             r = results[i]
-            label = labels[i] if labels else Path(r["checkpoint"]).name
+            label = labels[i] if labels else Path(r["checkpoint"]).name + controller_label(r)
             lines.append(line(label, r, r["rows"], f"{r.get('split', '?')}, {r.get('seed', '?')}, {rule(r)}"))
         if len(members) > 1:
             r = results[members[0]]
-            label = labels[members[0]] if labels else Path(r["checkpoint"]).name
+            label = labels[members[0]] if labels else Path(r["checkpoint"]).name + controller_label(r)
             rows = {k: pooled([results[i]["rows"][k] for i in members]) for k in ROWS}
             for k in ROWS:
                 rows[k].setdefault("open_loop_mse_per_action_dim", None)
