@@ -5,6 +5,7 @@
 #
 #   bash scripts/perception_default.sh                 # every stage (each skips what is done)
 #   STAGE=data bash scripts/perception_default.sh      # data | train | evaluate | table | ensemble
+#                                                       # | ensemble-trained
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -91,6 +92,31 @@ evaluate() {  # evaluate NAME SUITE SPLIT SEED [--controller ...]
     --trials 3 --workers 2 --videos "results/primitive_videos/$1" --video-tasks 3 --out "results/primitives_$1.json" \
     --preset default "${@:5}"
 }
+
+# The ensemble of controllers trained on the estimates (STAGE=ensemble-trained): each of the four
+# DART oracles above trained 600 steps on the true positions and on stage 3's estimates, stage 3's
+# perception frozen (--freeze-perception), then the mean of the four acting on the estimates.
+TRAINED=""
+for s in 0 1 2 3; do
+  TRAINED=$TRAINED${TRAINED:+,}checkpoints/perception_controller_s$s.pt
+done
+if [[ $STAGE == ensemble-trained ]]; then
+  train_member() {  # train_member SEED ORACLE
+    local run=runs/perception_controller_s$1
+    finished $run || $OHIL train conditioned --data $DATA --preset default --validation-data $VAL_DATA \
+      --init checkpoints/perception.pt --controller "$2" --controller-mode estimates --controller-start 0 \
+      --freeze-perception --refine 6 --refine-points 2 --displaced-goal --hold goal --steps 600 \
+      --lr-schedule cosine --eval-every 200 --threads 1 --seed "$1" --out $run > $run.log 2>&1
+    cp $run/best.pt checkpoints/perception_controller_s$1.pt
+  }
+  mkdir -p runs
+  (train_member 0 checkpoints/oracle_state_dart.pt; train_member 2 checkpoints/oracle_state_dart_s2.pt) &
+  (train_member 1 checkpoints/oracle_state_dart_s1.pt; train_member 3 checkpoints/oracle_state_dart_s3.pt) &
+  wait
+  timed evaluate_trained_validation evaluate perception_trained_validation pick-place validation 1 \
+    --controller "$TRAINED"
+fi
+
 
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
   # Validation first (the development stream, seed 1); the test rows once, at seeds 0 and 2.

@@ -422,8 +422,8 @@ def test_evaluate_swaps_in_an_oracle_controller_and_records_it(tiny, tmp_path):
     assert [m["step"] for m in both["ensemble"]] == [2, 2]
     with pytest.raises(UserError, match="no controller"):
         swap_controller(oracle, oracle_path)
-    with pytest.raises(UserError, match="train oracle"):
-        swap_controller(learner, tmp_path / "perc")
+    swap_controller(learner, tmp_path / "perc")  # a perceive-then-act run lends its controller
+    torch.testing.assert_close(learner.explain(params, images, states)["action"], before["action"])
 
 
 def test_a_push_goal_trains_only_on_the_frames_before_the_receptacle_moves(tiny):
@@ -506,6 +506,32 @@ def test_init_and_controller_take_the_perception_from_one_and_the_controller_fro
     assert task.model.controller.config.clock == 12 and task.init_source["new_parameters"] == []
     loss, _ = task.loss(task.model, task.sample_batch(0))
     assert torch.isfinite(loss)
+
+
+def test_freeze_perception_trains_the_controller_alone(tiny, tmp_path):
+    """`--freeze-perception`: the --init perception's weights stay, the controller's move; it
+    needs --init and a controller mode that trains."""
+    from ohil.errors import UserError
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    cfg = BCConfig(steps=2, batch_size=8, shift=0)
+    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions()),
+          LoopConfig(steps=2, eval_every=2), tmp_path / "first")  # fmt: skip
+    opts = PerceptionOptions(
+        init=str(tmp_path / "first"), controller_mode="estimates", controller_start=0.0, freeze_perception=True
+    )
+    train(PerceptionTrainable(PrimitiveDataset(tiny), BCConfig(steps=3, batch_size=8, shift=0), 1, opts),
+          LoopConfig(steps=3, eval_every=3, lr=1e-2), tmp_path / "ctrl")  # fmt: skip
+    first, _ = load_learner(tmp_path / "first")
+    ctrl, _ = load_learner(tmp_path / "ctrl")
+    for k, v in first.perception.state_dict().items():
+        torch.testing.assert_close(ctrl.perception.state_dict()[k], v)
+    assert any(not torch.equal(v, ctrl.controller.state_dict()[k]) for k, v in first.controller.state_dict().items())
+    with pytest.raises(UserError, match="--freeze-perception"):
+        PerceptionOptions(freeze_perception=True, controller_mode="estimates")
+    with pytest.raises(UserError, match="--freeze-perception"):
+        PerceptionOptions(init="runs/x", freeze_perception=True)
 
 
 def test_a_frozen_controller_comes_from_controller_or_from_the_init_run():

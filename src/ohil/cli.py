@@ -569,6 +569,13 @@ def train_conditioned(
             "data's own); with larger frames the second look crops real pixels.",
         ),
     ] = None,
+    freeze_perception: Annotated[
+        bool,
+        typer.Option(
+            help="perception: keep the --init perception as it is and train the controller alone (with "
+            "--controller-mode privileged or estimates)."
+        ),
+    ] = False,
     error_data: Annotated[
         Optional[Path],
         typer.Option(
@@ -633,7 +640,7 @@ def train_conditioned(
                 None if init is None else str(init), colour_augment, refine, refine_points, goal_frames,
                 push_share, tuple(h for h in hold.split(",") if h and h != "none"), displaced_goal,
                 refine_scale=refine_scale, trunk_size=trunk_size,
-                error_data=None if error_data is None else str(error_data),
+                error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -73,8 +73,8 @@ _WORKER: dict = {}
 
 
 def swap_controller(learner, path) -> dict:
-    """Put the controller of an ``ohil train oracle`` checkpoint in place of a perception
-    body's own (to score one perception with several controllers, no training); ``path`` may
+    """Put the controller of an ``ohil train oracle`` checkpoint (or of a perceive-then-act
+    one) in place of a perception body's own (to score one perception with several controllers, no training); ``path`` may
     name several, comma-separated, which then act as one (:class:`ControllerEnsemble`, the
     mean of their actions). Returns where it came from. Refused for a learner without a body
     or a controller of other sizes."""
@@ -89,8 +89,13 @@ def swap_controller(learner, path) -> dict:
     members, sources = [], []
     for one in str(path).split(","):
         oracle, ckpt = load_learner(one)
+        if oracle.kind == "perception":  # a perceive-then-act run: its controller
+            oracle = oracle.controller
         if oracle.kind != "oracle-state":
-            raise UserError(f"--controller {one}: a {oracle.kind!r} checkpoint; pass an `ohil train oracle` one")
+            raise UserError(
+                f"--controller {one}: a {oracle.kind!r} checkpoint; pass an `ohil train oracle` or `ohil train "
+                "conditioned` one"
+            )
         if any(getattr(own, k) != getattr(oracle.config, k) for k in sizes):
             raise UserError(
                 f"--controller {one}: its state / position / action sizes differ from the body's; pass an oracle "

@@ -96,6 +96,10 @@ class PerceptionOptions:
     trunk_size: int | None = None
     """Square size the first look reads the images at (area-resized); None: the data's own.
     With data rendered larger than this, the second look crops real pixels."""
+    freeze_perception: bool = False
+    """Keep the ``--init`` perception as it is and train the controller alone (on the true
+    positions and, in ``estimates`` mode, on that perception's estimates); the checkpoint is
+    then chosen by the controller's BC on the validation frames' estimates."""
     error_data: str | None = None
     """``errors`` mode: a store on textures the perception never trained on (the validation
     textures): the ``--init`` perception estimates its frames once, and each training frame's
@@ -113,6 +117,11 @@ class PerceptionOptions:
             raise UserError(
                 "--controller-mode errors needs --error-data (a store on the validation textures) and --init (the "
                 "perception whose errors the controller learns to bear)"
+            )
+        if self.freeze_perception and (self.init is None or self.controller_mode == "frozen"):
+            raise UserError(
+                "--freeze-perception keeps an --init perception and trains its controller: add --init and a "
+                "controller mode that trains (privileged or estimates)"
             )
         if self.controller_mode == "frozen" and self.controller is None and self.init is None:
             raise UserError(
@@ -258,6 +267,8 @@ class PerceptionTrainable:
         self.train_frames.chunk = self.val_frames.chunk = self.model.controller.config.chunk
         if options.controller_mode == "frozen":
             self.model.controller.requires_grad_(False)
+        if options.freeze_perception:
+            self.model.perception.requires_grad_(False)
         self.error_bank = None
         if options.controller_mode == "errors":
             self.model.perception.requires_grad_(False)
@@ -355,7 +366,8 @@ class PerceptionTrainable:
             for k, v in coordinate_errors(est, privileged, pre, still).items():
                 errs[k].append(v)
         out = {k: v / len(self.val_idx) for k, v in sums.items()}
-        if self.error_bank is not None:  # the perception is frozen: choose the controller by its BC on estimates
+        if self.error_bank is not None or self.options.freeze_perception:
+            # the perception is frozen: choose the controller by its BC on estimates
             out["val_perception_loss"] = out["val_loss"]
             out["val_loss"] = out["val_bc_on_estimates"]
         if pushes:
