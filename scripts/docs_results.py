@@ -21,6 +21,8 @@ TABLES = {
     "primitives_table.md": "The competence ladder: primitive success per rung",
     "perception_table.md": "What the perception sees: errors per coordinate",
     "perception_table_ensemble.md": "What the perception sees with the controller ensemble: errors per coordinate",
+    "perception_table_trained.md": "What the perception sees with the ensemble of controllers trained on its "
+    "estimates: errors per coordinate",
     "perception_pilots.md": "The perception's pilots (validation textures)",
     "controller_pilots.md": "Controllers on the true positions and on the perception's estimates (validation textures)",
     "goal_pilots.md": "The push goal, held from the first frame: pilots by bin and container (validation textures)",

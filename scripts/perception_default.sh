@@ -5,7 +5,7 @@
 #
 #   bash scripts/perception_default.sh                 # every stage (each skips what is done)
 #   STAGE=data bash scripts/perception_default.sh      # data | train | evaluate | table | ensemble
-#                                                       # | ensemble-trained
+#                                                       # | ensemble-trained | ensemble-trained-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -116,6 +116,17 @@ if [[ $STAGE == ensemble-trained ]]; then
   timed evaluate_trained_validation evaluate perception_trained_validation pick-place validation 1 \
     --controller "$TRAINED"
 fi
+if [[ $STAGE == ensemble-trained-rows ]]; then  # then its push on validation and the test rows, once
+  timed evaluate_trained_push_validation evaluate perception_trained_push_validation push validation 1 \
+    --controller "$TRAINED"
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    timed "evaluate_trained_pick_place_seed$seed" evaluate "perception_trained$suffix" pick-place test $seed \
+      --controller "$TRAINED"
+    timed "evaluate_trained_push_seed$seed" evaluate "perception_trained_push$suffix" push test $seed \
+      --controller "$TRAINED"
+  done
+fi
 
 
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
@@ -148,6 +159,12 @@ if [[ $STAGE == all || $STAGE == table ]]; then
     results/primitives_perception_seed2.json results/primitives_perception_push_validation.json \
     results/primitives_perception_push.json results/primitives_perception_push_seed2.json \
     --out results/perception_table.json > /dev/null
+  if [[ -f results/primitives_perception_trained_push_seed2.json ]]; then
+    $PY scripts/perception_table.py results/primitives_perception_trained_validation.json \
+      results/primitives_perception_trained.json results/primitives_perception_trained_seed2.json \
+      results/primitives_perception_trained_push_validation.json results/primitives_perception_trained_push.json \
+      results/primitives_perception_trained_push_seed2.json --out results/perception_table_trained.json > /dev/null
+  fi
   if [[ -f results/primitives_perception_ensemble_push_seed2.json ]]; then
     $PY scripts/perception_table.py results/primitives_perception_ensemble_validation.json \
       results/primitives_perception_ensemble.json results/primitives_perception_ensemble_seed2.json \
