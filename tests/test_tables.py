@@ -17,6 +17,17 @@ def _evaluation(seed: int, step: int, successes: int) -> dict:
             "rows": {"robot": row, "demonstrator": na, "none": na}}  # fmt: skip
 
 
+def _table(tmp_path, evaluations: list[dict]) -> str:
+    """The primitives table of these evaluations, each saved as a file and loaded as the CLI does."""
+    paths = []
+    for i, e in enumerate(evaluations):
+        p = tmp_path / f"r{i}.json"
+        p.write_text(json.dumps(e))
+        paths.append(p)
+    _, loaded = load_evaluations(paths)
+    return markdown_table(loaded)
+
+
 def test_a_replaced_checkpoint_of_the_same_name_is_not_pooled_with_the_new_one(tmp_path):
     """Two trainings saved under one file name (told apart by their step counts) pool apart."""
     paths = []
@@ -34,16 +45,8 @@ def test_a_replaced_checkpoint_of_the_same_name_is_not_pooled_with_the_new_one(t
 def test_rows_scored_by_another_success_rule_are_named_and_not_pooled(tmp_path):
     """A row made before successes had to hold (no ``settle_steps``) says "first success";
     one made after says how long they held; the two never pool."""
-    paths = []
-    for seed, settle in ((0, None), (2, 25)):
-        e = _evaluation(seed, 100, 5)
-        if settle:
-            e["settle_steps"] = settle
-        p = tmp_path / f"r{seed}.json"
-        p.write_text(json.dumps(e))
-        paths.append(p)
-    _, loaded = load_evaluations(paths)
-    table = markdown_table(loaded)
+    rows = [_evaluation(0, 100, 5), {**_evaluation(2, 100, 5), "settle_steps": 25}]
+    table = _table(tmp_path, rows)
     assert "| test, 0, first success |" in table and "| test, 2, held 25 steps |" in table
     assert "pooled" not in table
 
@@ -51,16 +54,8 @@ def test_rows_scored_by_another_success_rule_are_named_and_not_pooled(tmp_path):
 def test_rows_with_another_controller_are_named_and_not_pooled_with_the_bodys_own(tmp_path):
     """`--controller`: the row names what acted (one checkpoint, or an ensemble's members) and
     pools with its own kind only."""
-    paths = []
     swaps = (None, None, {"path": "checkpoints/o.pt"}, {"ensemble": [{"path": "a/x.pt"}, {"path": "b/y.pt"}]})
-    for i, swap in enumerate(swaps):
-        e = _evaluation(2 * (i % 2), 100, 5)
-        if swap:
-            e["controller"] = swap
-        p = tmp_path / f"r{i}.json"
-        p.write_text(json.dumps(e))
-        paths.append(p)
-    _, loaded = load_evaluations(paths)
-    table = markdown_table(loaded)
+    rows = [{**_evaluation(2 * (i % 2), 100, 5), **({"controller": c} if c else {})} for i, c in enumerate(swaps)]
+    table = _table(tmp_path, rows)
     assert "| p.pt + o.pt |" in table and "| p.pt + the mean of x.pt, y.pt |" in table
     assert table.count("pooled") == 1 and "| **p.pt** |" in table  # only the body's own two seeds pool
