@@ -23,15 +23,6 @@ from ohil.learners import MEMORY, Params, register
 PRIVILEGED_DIM = 8
 
 
-def controller_targets(batch: dict) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """A batch's BC targets for the controller: its (N, chunk, A) action chunks and their mask
-    when the frames were taken with a chunk (:attr:`ohil.train.bc.Frames.chunk`), else its (N, A)
-    actions and no mask."""
-    if "action_chunk" in batch:
-        return torch.as_tensor(batch["action_chunk"]), torch.as_tensor(batch["chunk_mask"])
-    return torch.as_tensor(batch["action"]), None
-
-
 def grip_runs(actions) -> np.ndarray:
     """(T,) the controller's grip clock before each frame of one episode, from its (T, A)
     actions: how many commands in a row, up to and including the previous frame's, kept the
@@ -50,17 +41,13 @@ class GripClock:
     KEY = "grip clock"
 
     @staticmethod
-    def read(memory: dict | None) -> torch.Tensor | None:
-        """(1,) the clock before this frame, or None without an episode memory."""
-        if memory is None:
-            return None
+    def read(memory: dict) -> torch.Tensor:
+        """(1,) the clock before this frame."""
         return torch.tensor([float(memory.get(GripClock.KEY, (None, 0))[1])])
 
     @staticmethod
-    def update(memory: dict | None, action: torch.Tensor) -> None:
+    def update(memory: dict, action: torch.Tensor) -> None:
         """After acting: count the command just given (``action``: (1, A))."""
-        if memory is None:
-            return
         closed = bool(action[-1, -1] > 0)
         last, run = memory.get(GripClock.KEY, (None, 0))
         memory[GripClock.KEY] = (closed, run + 1 if closed == last else 1)
@@ -164,7 +151,7 @@ class OracleStatePolicy(nn.Module):
     def loss(self, state, privileged, actions, clock=None, mask=None) -> torch.Tensor:
         """Behaviour cloning: the MSE, per dimension divided by the action scale. ``actions``
         (N, A) for a one-action controller; (N, chunk, A) targets with their (N, chunk) ``mask``
-        (False past the demo's end) for a chunking one (:func:`controller_targets`)."""
+        (False past the demo's end) for a chunking one (:meth:`bc_loss` reads them from a batch)."""
         if self.config.chunk == 1:
             actions = actions.reshape(len(actions), 1, -1)
         elif actions.dim() != 3 or actions.shape[1] != self.config.chunk:
@@ -177,6 +164,17 @@ class OracleStatePolicy(nn.Module):
             return err.mean()
         mask = torch.as_tensor(mask, dtype=err.dtype)
         return (err * mask).sum() / mask.sum().clamp(min=1.0)
+
+    def bc_loss(self, state: torch.Tensor, privileged: torch.Tensor, batch: dict) -> torch.Tensor:
+        """:meth:`loss` on a batch of :class:`ohil.train.bc.Frames`: its targets (the (N, chunk,
+        A) action chunks and their mask when the frames were taken with a chunk, else the (N, A)
+        actions) and its grip clocks, for the controller's inputs ``privileged`` (the true
+        positions, or estimates of them)."""
+        clock = torch.as_tensor(batch["grip_run"])
+        if "action_chunk" in batch:
+            actions, mask = torch.as_tensor(batch["action_chunk"]), torch.as_tensor(batch["chunk_mask"])
+            return self.loss(state, privileged, actions, clock, mask)
+        return self.loss(state, privileged, torch.as_tensor(batch["action"]), clock)
 
     def control(self, state: torch.Tensor, privileged: torch.Tensor, memory: dict | None) -> torch.Tensor:
         """Actions in [-1, 1] as a rollout takes them. With an episode memory (one frame per

@@ -25,7 +25,7 @@ from ohil.data.dataset import PrimitiveDataset
 from ohil.data.store import DataError
 from ohil.errors import UserError
 from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy, task_descriptor
-from ohil.learners.oracle import OracleConfig, OracleStatePolicy, controller_targets, grip_runs
+from ohil.learners.oracle import OracleConfig, OracleStatePolicy, grip_runs
 from ohil.models.images import images_to_tensor, random_shift
 from ohil.models.policy import PolicyConfig
 from ohil.progress import tqdm
@@ -181,16 +181,14 @@ class OracleTrainable(_BCTrainable):
         )
 
     @staticmethod
-    def _tensors(batch):
-        actions, mask = controller_targets(batch)
-        state, privileged, clock = (torch.as_tensor(batch[k]) for k in ("state", "privileged", "grip_run"))
-        return state, privileged, actions, clock, mask
+    def _bc(model, batch):
+        return model.bc_loss(torch.as_tensor(batch["state"]), torch.as_tensor(batch["privileged"]), batch)
 
     def loss(self, model, batch):
-        return model.loss(*self._tensors(batch)), {}
+        return self._bc(model, batch), {}
 
     def validate(self, model) -> dict[str, float]:
-        return {"val_loss": float(model.loss(*self._tensors(self.val_frames.take(self.val_idx))))}
+        return {"val_loss": float(self._bc(model, self.val_frames.take(self.val_idx)))}
 
 
 class ConditionedTrainable(_BCTrainable):

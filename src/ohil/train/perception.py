@@ -30,7 +30,7 @@ from ohil.config import BCConfig, to_dict
 from ohil.data.dataset import PrimitiveDataset
 from ohil.data.store import DataError
 from ohil.errors import UserError
-from ohil.learners.oracle import OracleConfig, controller_targets
+from ohil.learners.oracle import OracleConfig
 from ohil.learners.perception import PerceiveActConfig, PerceiveActPolicy
 from ohil.models.images import images_to_tensor
 from ohil.models.perception import PerceptionConfig
@@ -316,10 +316,8 @@ class PerceptionTrainable:
     def loss(self, model, batch):
         if "input_error" in batch:  # errors mode: the controller alone, on its inputs to be
             states, privileged = (torch.as_tensor(batch[k]) for k in ("state", "privileged"))
-            (actions, mask), clock = controller_targets(batch), torch.as_tensor(batch["grip_run"])
-            bc = model.controller.loss(states, privileged, actions, clock, mask)
-            noisy = privileged + torch.as_tensor(batch["input_error"])
-            bc_err = model.controller.loss(states, noisy, actions, clock, mask)
+            bc = model.controller.bc_loss(states, privileged, batch)
+            bc_err = model.controller.bc_loss(states, privileged + torch.as_tensor(batch["input_error"]), batch)
             return bc + bc_err, {"bc_privileged": float(bc.detach()), "bc_with_errors": float(bc_err.detach())}
         images, states, desc, privileged, actions = tensors(batch)
         jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
@@ -328,12 +326,11 @@ class PerceptionTrainable:
         goal_mask = self._goal_mask(batch)
         loss, parts = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced)
         if self.options.controller_mode != "frozen":
-            (targets, mask), clock = controller_targets(batch), torch.as_tensor(batch["grip_run"])
-            bc = model.controller.loss(states, privileged, targets, clock, mask)
+            bc = model.controller.bc_loss(states, privileged, batch)
             parts["bc_privileged"] = float(bc.detach())
             loss = loss + bc
             if batch["on_estimates"].all():  # the same pass's estimates, as constants
-                bc_est = model.controller.loss(states, out["estimate"].detach(), targets, clock, mask)
+                bc_est = model.controller.bc_loss(states, out["estimate"].detach(), batch)
                 parts["bc_estimates"] = float(bc_est.detach())
                 loss = loss + bc_est
         return loss, parts
@@ -359,9 +356,7 @@ class PerceptionTrainable:
                 pushes += int(push.sum())
             est = out["estimate"]
             sums["val_loss"] += float(loss) * len(chunk)
-            (targets, mask), clock = controller_targets(batch), torch.as_tensor(batch["grip_run"])
-            bc_est = model.controller.loss(states, est, targets, clock, mask)
-            sums["val_bc_on_estimates"] += float(bc_est) * len(chunk)
+            sums["val_bc_on_estimates"] += float(model.controller.bc_loss(states, est, batch)) * len(chunk)
             pre, still = torch.as_tensor(batch["pre_grasp"]), torch.as_tensor(batch["still"])
             for k, v in coordinate_errors(est, privileged, pre, still).items():
                 errs[k].append(v)
