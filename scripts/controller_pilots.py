@@ -20,14 +20,14 @@ from pathlib import Path
 
 def controller_of(ev: dict) -> tuple[str, dict]:
     """The controller's checkpoint path and its training config (``task.model``, seed)."""
-    import torch
+    from ohil.checkpoints import load_checkpoint
 
     if "ensemble" in ev.get("controller", {}):
         members = [controller_of({"controller": m}) for m in ev["controller"]["ensemble"]]
         seeds = ", ".join(str(cfg["seed"]) for _, cfg in members)
         return f"mean of {len(members)}: " + ", ".join(p for p, _ in members), {"clock": 0, "seed": seeds}
     path = ev["controller"]["path"] if "controller" in ev else ev["checkpoint"]
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    ckpt = load_checkpoint(path)
     task = ckpt["config"]["task"]
     model = task["model"]
     if "controller" in model:  # a perception body's own controller

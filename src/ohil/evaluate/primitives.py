@@ -74,10 +74,11 @@ _WORKER: dict = {}
 
 def swap_controller(learner, path) -> dict:
     """Put the controller of an ``ohil train oracle`` checkpoint (or of a perceive-then-act
-    one) in place of a perception body's own (to score one perception with several controllers, no training); ``path`` may
-    name several, comma-separated, which then act as one (:class:`ControllerEnsemble`, the
-    mean of their actions). Returns where it came from. Refused for a learner without a body
-    or a controller of other sizes."""
+    one) in place of a perception body's own, to score one perception with several
+    controllers without training; ``path`` may name several, comma-separated, which then act
+    as one (:class:`~ohil.learners.oracle.ControllerEnsemble`, the mean of their actions).
+    Returns where it came from. Refused for a learner without a body or a controller of other
+    sizes."""
     from ohil.learners import load_learner
     from ohil.learners.oracle import ControllerEnsemble
 
