@@ -76,9 +76,15 @@ fi
 
 # The controller ensemble (STAGE=ensemble): stage 3's perception, its controller replaced by the
 # mean of four DART oracles trained alike at seeds 0-3 (`ohil train oracle --seed S`, frozen,
-# acting on the estimates: chosen on validation by results/controller_pilots.md).
-ENSEMBLE=checkpoints/oracle_state_dart.pt,checkpoints/oracle_state_dart_s1.pt,checkpoints/oracle_state_dart_s2.pt
-ENSEMBLE=$ENSEMBLE,checkpoints/oracle_state_dart_s3.pt
+# acting on the estimates: chosen on validation by results/controller_pilots.md). The trained
+# ensemble (STAGE=ensemble-trained): each of those four trained 600 steps on the true positions
+# and on stage 3's estimates, stage 3's perception frozen (--freeze-perception), then the mean of
+# the four acting on the estimates.
+ENSEMBLE=checkpoints/oracle_state_dart.pt TRAINED=checkpoints/perception_controller_s0.pt
+for s in 1 2 3; do
+  ENSEMBLE=$ENSEMBLE,checkpoints/oracle_state_dart_s$s.pt
+  TRAINED=$TRAINED,checkpoints/perception_controller_s$s.pt
+done
 if [[ $STAGE == ensemble ]]; then
   for s in 1 2 3; do
     [[ -f checkpoints/oracle_state_dart_s$s.pt ]] || timed "train_oracle_dart_s$s" $OHIL train oracle \
@@ -92,14 +98,22 @@ evaluate() {  # evaluate NAME SUITE SPLIT SEED [--controller ...]
     --trials 3 --workers 2 --videos "results/primitive_videos/$1" --video-tasks 3 --out "results/primitives_$1.json" \
     --preset default "${@:5}"
 }
+# The rows of perception$TAG (TAG "", _ensemble or _trained; further arguments go to evaluate):
+# validation at the development seed 1 first, then the test rows once, at seeds 0 and 2.
+validation_row() {  # validation_row TAG SUITE [ARGS...]
+  local kind
+  kind=$([[ $2 == push ]] && echo _push || echo "")
+  timed "evaluate$1${kind}_validation" evaluate "perception$1${kind}_validation" "$2" validation 1 "${@:3}"
+}
+test_rows() {  # test_rows TAG [ARGS...]
+  local seed suffix
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    timed "evaluate$1_pick_place_seed$seed" evaluate "perception$1$suffix" pick-place test $seed "${@:2}"
+    timed "evaluate$1_push_seed$seed" evaluate "perception$1_push$suffix" push test $seed "${@:2}"
+  done
+}
 
-# The ensemble of controllers trained on the estimates (STAGE=ensemble-trained): each of the four
-# DART oracles above trained 600 steps on the true positions and on stage 3's estimates, stage 3's
-# perception frozen (--freeze-perception), then the mean of the four acting on the estimates.
-TRAINED=""
-for s in 0 1 2 3; do
-  TRAINED=$TRAINED${TRAINED:+,}checkpoints/perception_controller_s$s.pt
-done
 if [[ $STAGE == ensemble-trained ]]; then
   train_member() {  # train_member SEED ORACLE
     local run=runs/perception_controller_s$1
@@ -113,64 +127,38 @@ if [[ $STAGE == ensemble-trained ]]; then
   (train_member 0 checkpoints/oracle_state_dart.pt; train_member 2 checkpoints/oracle_state_dart_s2.pt) &
   (train_member 1 checkpoints/oracle_state_dart_s1.pt; train_member 3 checkpoints/oracle_state_dart_s3.pt) &
   wait
-  timed evaluate_trained_validation evaluate perception_trained_validation pick-place validation 1 \
-    --controller "$TRAINED"
+  validation_row _trained pick-place --controller "$TRAINED"
 fi
 if [[ $STAGE == ensemble-trained-rows ]]; then  # then its push on validation and the test rows, once
-  timed evaluate_trained_push_validation evaluate perception_trained_push_validation push validation 1 \
-    --controller "$TRAINED"
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    timed "evaluate_trained_pick_place_seed$seed" evaluate "perception_trained$suffix" pick-place test $seed \
-      --controller "$TRAINED"
-    timed "evaluate_trained_push_seed$seed" evaluate "perception_trained_push$suffix" push test $seed \
-      --controller "$TRAINED"
-  done
+  validation_row _trained push --controller "$TRAINED"
+  test_rows _trained --controller "$TRAINED"
 fi
 
-
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
-  # Validation first (the development stream, seed 1); the test rows once, at seeds 0 and 2.
-  timed evaluate_validation evaluate perception_validation pick-place validation 1
-  timed evaluate_push_validation evaluate perception_push_validation push validation 1
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    timed "evaluate_pick_place_seed$seed" evaluate "perception$suffix" pick-place test $seed
-    timed "evaluate_push_seed$seed" evaluate "perception_push$suffix" push test $seed
-  done
+  validation_row "" pick-place
+  validation_row "" push
+  test_rows ""
 fi
 
 if [[ $STAGE == ensemble ]]; then
-  timed evaluate_ensemble_validation evaluate perception_ensemble_validation pick-place validation 1 \
-    --controller $ENSEMBLE
-  timed evaluate_ensemble_push_validation evaluate perception_ensemble_push_validation push validation 1 \
-    --controller $ENSEMBLE
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    timed "evaluate_ensemble_pick_place_seed$seed" evaluate "perception_ensemble$suffix" pick-place test $seed \
-      --controller $ENSEMBLE
-    timed "evaluate_ensemble_push_seed$seed" evaluate "perception_ensemble_push$suffix" push test $seed \
-      --controller $ENSEMBLE
-  done
+  validation_row _ensemble pick-place --controller $ENSEMBLE
+  validation_row _ensemble push --controller $ENSEMBLE
+  test_rows _ensemble --controller $ENSEMBLE
 fi
 
+perception_table() {  # perception_table TAG OUT: what perception$TAG's six rows saw
+  $PY scripts/perception_table.py "results/primitives_perception$1_validation.json" \
+    "results/primitives_perception$1.json" "results/primitives_perception$1_seed2.json" \
+    "results/primitives_perception$1_push_validation.json" "results/primitives_perception$1_push.json" \
+    "results/primitives_perception$1_push_seed2.json" --out "$2" > /dev/null
+}
 if [[ $STAGE == all || $STAGE == table ]]; then
-  $PY scripts/perception_table.py results/primitives_perception_validation.json results/primitives_perception.json \
-    results/primitives_perception_seed2.json results/primitives_perception_push_validation.json \
-    results/primitives_perception_push.json results/primitives_perception_push_seed2.json \
-    --out results/perception_table.json > /dev/null
-  if [[ -f results/primitives_perception_trained_push_seed2.json ]]; then
-    $PY scripts/perception_table.py results/primitives_perception_trained_validation.json \
-      results/primitives_perception_trained.json results/primitives_perception_trained_seed2.json \
-      results/primitives_perception_trained_push_validation.json results/primitives_perception_trained_push.json \
-      results/primitives_perception_trained_push_seed2.json --out results/perception_table_trained.json > /dev/null
-  fi
-  if [[ -f results/primitives_perception_ensemble_push_seed2.json ]]; then
-    $PY scripts/perception_table.py results/primitives_perception_ensemble_validation.json \
-      results/primitives_perception_ensemble.json results/primitives_perception_ensemble_seed2.json \
-      results/primitives_perception_ensemble_push_validation.json results/primitives_perception_ensemble_push.json \
-      results/primitives_perception_ensemble_push_seed2.json --out results/perception_table_ensemble.json > /dev/null
-  fi
+  perception_table "" results/perception_table.json
+  for tag in _trained _ensemble; do
+    if [[ -f results/primitives_perception${tag}_push_seed2.json ]]; then
+      perception_table $tag "results/perception_table$tag.json"
+    fi
+  done
   primitives_table
   $PY scripts/docs_results.py
 fi
