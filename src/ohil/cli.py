@@ -527,6 +527,14 @@ def train_conditioned(
     heatmap_weight: Annotated[
         float, typer.Option(min=0.0, help="perception: weight of the heat-map cross-entropy.")
     ] = 1.0,
+    point_weight: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="perception: weight of the second look's point loss (smooth L1, image pixels, between each "
+            "crop's expected position and the true point; 0: its cross-entropy alone).",
+        ),
+    ] = 0.0,
     filters: Annotated[int, typer.Option(min=1, help="perception: conv filters per layer.")] = 32,
     window: Annotated[
         int,
@@ -641,6 +649,7 @@ def train_conditioned(
                 push_share, tuple(h for h in hold.split(",") if h and h != "none"), displaced_goal,
                 refine_scale=refine_scale, trunk_size=trunk_size,
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
+                point_weight=point_weight,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -424,13 +424,18 @@ class Perception(nn.Module):
         heatmap_weight: float = 1.0,
         goal_mask: torch.Tensor | None = None,
         displaced: torch.Tensor | None = None,
+        point_weight: float = 0.0,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """:meth:`loss` of a forward pass's output ``out`` (so that a caller can reuse it).
         ``goal_mask`` (N,) bool: the frames whose goal is trained (its heat map and its
         position); None: every frame's. ``displaced`` (N,) bool: whose goal is a displacement
         of the receptacle; with ``displaced_goal`` it trains the goal-kind head (the trainer
         always passes it; without it, as when a frozen body scores a context, the head's
-        cross-entropy is left out)."""
+        cross-entropy is left out). ``point_weight``: weight of the second look's point loss, the
+        smooth-L1 distance in image pixels between each crop's expected position and its true
+        point (as DSNT, Nibali et al. 2018). The cross-entropy alone leaves the expectation of a
+        broad crop map pulled toward the crop's centre, so that the second look hardly moves the
+        first look's estimate."""
         c = self.config
         if context.dim() == 1:
             context = context.expand(len(privileged), -1)
@@ -453,12 +458,17 @@ class Perception(nn.Module):
             crop_ce = (crop_ce * inside).sum() / inside.sum().clamp_min(1.0)
             ce = ce + crop_ce
             parts["crop_ce"] = float(crop_ce.detach())
+            px = F.smooth_l1_loss(out["crop_uv"], true_uv[:, :k], reduction="none").sum(-1)
+            px = (px * inside).sum() / inside.sum().clamp_min(1.0)
+            parts["crop_point_px"] = float(px.detach())
             parts["crop_inside"] = float(inside.sum() / mask[:, :k].sum().clamp_min(1.0))
         goal_coords = torch.ones(len(mask), 1) if goal_mask is None else goal_mask.float()[:, None]
         coord_mask = torch.cat([mask[:, :1].expand(-1, 3), torch.ones(len(mask), 2), goal_coords.expand(-1, 2)], 1)
         err = ((out["estimate"][:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM) ** 2
         mse = (err * coord_mask).sum() / coord_mask.sum()
         total = heatmap_weight * ce + mse
+        if c.refine and point_weight:
+            total = total + point_weight * px
         if c.displaced_goal and displaced is not None:  # a frozen body is scored without its head's labels
             logit = out["goal_kind_logit"]
             kind = F.binary_cross_entropy_with_logits(logit, displaced.to(logit.dtype), reduction="none")

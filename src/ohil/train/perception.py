@@ -105,6 +105,9 @@ class PerceptionOptions:
     textures): the ``--init`` perception estimates its frames once, and each training frame's
     controller input is its true positions plus the error of one of those demos at the same
     point of its episode (a bias that lasts the episode, as the perception's does)."""
+    point_weight: float = 0.0
+    """Weight of the second look's point loss (smooth L1 in image pixels between each crop's
+    expected position and the true point; :meth:`~ohil.models.perception.Perception.loss_of`)."""
 
     def __post_init__(self) -> None:
         from ohil.learners.perception import check_hold
@@ -135,8 +138,10 @@ class PerceptionOptions:
         self.hold = check_hold(self.hold)
         if not 0.0 <= self.controller_start <= 1.0:
             raise UserError(f"controller_start must be in [0, 1], got {self.controller_start}")
-        if self.heatmap_weight < 0 or self.filters < 1:
-            raise UserError("heatmap_weight must be non-negative and filters positive")
+        if self.heatmap_weight < 0 or self.point_weight < 0 or self.filters < 1:
+            raise UserError("heatmap_weight and point_weight must be non-negative and filters positive")
+        if self.point_weight and not self.refine:
+            raise UserError("--point-weight trains the second look's point: add --refine")
         if self.refine < 0:
             raise UserError(f"refine must be >= 0 (0: no second look), got {self.refine}")
         if self.refine_scale < 1 or (self.trunk_size is not None and self.trunk_size < 16):
@@ -324,7 +329,9 @@ class PerceptionTrainable:
         displaced = torch.as_tensor(batch["displaced"])
         out = model.perception(images, states, desc, jitter, displaced)  # the true goal kind chooses the goal
         goal_mask = self._goal_mask(batch)
-        loss, parts = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced)
+        loss, parts = model.perception.loss_of(
+            out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced, self.options.point_weight
+        )
         if self.options.controller_mode != "frozen":
             bc = model.controller.bc_loss(states, privileged, batch)
             parts["bc_privileged"] = float(bc.detach())
@@ -349,7 +356,9 @@ class PerceptionTrainable:
             images, states, desc, privileged, actions = tensors(batch)
             out = model.perception(images, states, desc)  # the goal kind as the head predicts it
             goal_mask, displaced = self._goal_mask(batch), torch.as_tensor(batch["displaced"])
-            loss, _ = model.perception.loss_of(out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced)
+            loss, _ = model.perception.loss_of(
+                out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced, self.options.point_weight
+            )
             if "goal_kind_logit" in out:
                 push = privileged[:, 7] > 0.5
                 kind_wrong += int(((out["goal_kind_logit"] > 0) != displaced)[push].sum())
