@@ -6,6 +6,7 @@
 #   bash scripts/perception_default.sh                 # every stage (each skips what is done)
 #   STAGE=data bash scripts/perception_default.sh      # data | train | evaluate | table | ensemble
 #                                                       # | ensemble-trained | ensemble-trained-rows
+#                                                       # | data128
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -16,6 +17,8 @@ PY=${PY:-.venv/bin/python}
 STAGE=${STAGE:-all}
 DATA=data/default_train_dart.h5      # 400 pick & place + 60 push subtasks x 4 demos, DART (--perturb 0.3)
 VAL_DATA=data/validation_dart.h5     # validation textures: the quickstart preset's counts
+DATA128=data/default_train_dart_128.h5   # the same subtasks and demos rendered at 128x128 (STAGE=data128)
+VAL_DATA128=data/validation_dart_128.h5
 TIMES=${TIMES:-results/perception_times.json}
 SCRIPT=scripts/perception_default.sh
 # shellcheck source=scripts/timed.sh
@@ -28,6 +31,16 @@ if [[ $STAGE == all || $STAGE == data ]]; then
     --out $DATA --workers 2
   [[ -f $VAL_DATA ]] || timed data_validation $OHIL generate primitives --preset quickstart --split validation \
     --perturb 0.3 --out $VAL_DATA --workers 2
+fi
+
+# The same stores rendered at 128x128: the scene renders with no multisampling, so a 64x64
+# frame's edges fall on whole pixels; the first look reads these area-resized to 64 and the
+# second look crops their own pixels.
+if [[ $STAGE == data128 ]]; then
+  [[ -f $DATA128 ]] || timed data_dart_128 $OHIL generate primitives --preset default --split train --perturb 0.3 \
+    --image-size 128 --out $DATA128 --workers 2
+  [[ -f $VAL_DATA128 ]] || timed data_validation_128 $OHIL generate primitives --preset quickstart \
+    --split validation --perturb 0.3 --image-size 128 --out $VAL_DATA128 --workers 2
 fi
 
 finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }

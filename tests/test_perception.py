@@ -731,3 +731,30 @@ def test_a_controller_learns_to_bear_the_perceptions_own_errors_out_of_fold(tiny
     metrics = [json.loads(line) for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
     last = [m for m in metrics if "val_loss" in m][-1]
     assert last["val_loss"] == last["val_bc_on_estimates"] and "val_perception_loss" in last
+
+
+def test_the_point_loss_is_the_second_looks_pixel_distance_and_trains_its_expectation():
+    """``point_weight`` adds the smooth-L1 distance (image pixels) between each crop's expected
+    position and its true point, over the points inside their crops; it alone reaches the
+    second look's layers."""
+    torch.manual_seed(0)
+    model = Perception(PerceptionConfig(camera=camera_model("far").to_dict(), refine=6, refine_points=2))
+    images, states, context = torch.rand(4, 3, 64, 64), torch.zeros(4, 4), torch.rand(4, 17)
+    privileged = torch.tensor([[0.05 * i, 0.5, 0.02, -0.1, 0.55, -0.1, 0.55, 0.0] for i in range(4)])
+    true_uv = model.project(model.label_points(privileged, context))[:, :2]
+    with torch.no_grad():  # crops 0-3 pixels off their points (the untrained first look is anywhere)
+        off = true_uv - model(images, states, context)["crop_centres"] + torch.rand(4, 2, 2) * 3
+    out = model(images, states, context, jitter=torch.cat([off, torch.zeros(4, 1, 2)], 1))
+    base, _ = model.loss_of(out, context, privileged)
+    total, parts = model.loss_of(out, context, privileged, point_weight=2.0)
+    local = true_uv - (out["crop_centres"] - 6)
+    inside = ((local > 0) & (local < 12)).all(-1)
+    assert inside.any()
+    d = (out["crop_uv"] - true_uv).abs()
+    expected = torch.where(d < 1, 0.5 * d**2, d - 0.5).sum(-1)[inside].mean()
+    torch.testing.assert_close(torch.tensor(parts["crop_point_px"]), expected.detach(), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(total - base, 2 * expected, atol=1e-5, rtol=1e-5)
+    model.zero_grad()
+    (total - base).backward()
+    assert model.refiner[0].weight.grad.abs().sum() > 0
+    assert model.heads.weight.grad is None or model.heads.weight.grad.abs().sum() == 0  # crops centred on detached peaks
