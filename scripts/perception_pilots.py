@@ -51,6 +51,10 @@ def main() -> None:
             changed.append(f"local soft-argmax (window {opts['window']})")
         if opts.get("refine"):
             changed.append(f"second look (crop +-{opts['refine']} px)")
+        if opts.get("point_weight"):
+            changed.append(f"second look's point loss (weight {opts['point_weight']:g})")
+        if opts.get("position_loss", "mse") != "mse":
+            changed.append(f"{opts['position_loss']} position loss")
         if opts.get("controller_mode") == "errors":
             changed.append(
                 f"perception frozen, controller trained on the truth plus the perception's errors on "

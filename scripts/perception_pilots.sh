@@ -15,6 +15,12 @@
 #   r: the same with the DART oracle's controller (no clock): the control
 #   s: the same with the controller of `ohil train oracle --chunk 20` (runs/oracle_chunk20:
 #      it predicts 20 actions a frame and acts on their temporal ensemble)
+#   t: checkpoints/perception.pt (stage 3's options, its own controller frozen) with the second
+#      look's point loss (--point-weight 10: its expected position pulled onto the true point)
+#   u: the same on the 128x128 frames (STAGE=data128 bash scripts/perception_default.sh): the
+#      first look reads them area-resized to 64, the second look crops their own pixels
+#   v: u with an L1 position loss (--position-loss l1) in place of the squared error
+#      (PUSH=1 STEPS=600 bash scripts/perception_pilots.sh t u v)
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
 # the first look's validation row (results/superseded_perception_first_look.md).
@@ -33,14 +39,23 @@ declare -A EXTRA=(
   [p]="--init checkpoints/perception.pt $STAGE3 --controller-mode estimates --controller-start 0"
   [r]="--init checkpoints/perception.pt $STAGE3 --controller-mode estimates --controller-start 0"
   [s]="--init checkpoints/perception.pt $STAGE3 --controller-mode estimates --controller-start 0"
+  [t]="--init checkpoints/perception.pt $STAGE3 --point-weight 10"
+  [u]="--init checkpoints/perception.pt $STAGE3 --point-weight 10 --trunk-size 64 --refine 12 --refine-scale 1"
+  [v]="--init checkpoints/perception.pt $STAGE3 --point-weight 10 --trunk-size 64 --refine 12 --refine-scale 1
+       --position-loss l1"
 )
-# The controller each pilot starts from (with --init: in place of the run's own).
-declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20)
+# The stores each pilot trains and validates on (default: the 64x64 ones).
+declare -A DATA_OF=([u]=data/default_train_dart_128.h5 [v]=data/default_train_dart_128.h5)
+declare -A VAL_OF=([u]=data/validation_dart_128.h5 [v]=data/validation_dart_128.h5)
+# The controller each pilot starts from (with --init: in place of the run's own; "own": the
+# --init run's, as it is).
+declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20 [t]=own [u]=own [v]=own)
 pilot() {
-  local run=runs/pilot_perc_$1
+  local run=runs/pilot_perc_$1 controller=${CONTROLLER[$1]:-checkpoints/oracle_state_dart.pt}
+  [[ $controller == own ]] && controller="" || controller="--controller $controller"
   # shellcheck disable=SC2086
-  $OHIL train conditioned --data $DATA --preset default --controller "${CONTROLLER[$1]:-checkpoints/oracle_state_dart.pt}" \
-    --validation-data $VAL_DATA --steps "$STEPS" --lr-schedule cosine --eval-every "$STEPS" --out "$run" \
+  $OHIL train conditioned --data "${DATA_OF[$1]:-$DATA}" --preset default $controller \
+    --validation-data "${VAL_OF[$1]:-$VAL_DATA}" --steps "$STEPS" --lr-schedule cosine --eval-every "$STEPS" --out "$run" \
     --threads 1 ${EXTRA[$1]} $([[ -f $run/last.pt ]] && echo --resume) > "$run.log" 2>&1
   $OHIL evaluate primitives --policy "$run" --suite pick-place --split validation --seed 1 --tasks 20 --trials 3 \
     --workers 1 --threads 1 --out "${run}_val.json" --preset default >> "$run.log" 2>&1

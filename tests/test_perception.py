@@ -758,3 +758,21 @@ def test_the_point_loss_is_the_second_looks_pixel_distance_and_trains_its_expect
     (total - base).backward()
     assert model.refiner[0].weight.grad.abs().sum() > 0
     assert model.heads.weight.grad is None or model.heads.weight.grad.abs().sum() == 0  # crops centred on detached peaks
+
+
+def test_an_l1_position_loss_weighs_every_coordinate_by_its_absolute_error():
+    """``position_loss="l1"`` replaces the squared error (decimetres) by the absolute one; an
+    unknown name is refused with the choices."""
+    from ohil.errors import UserError
+
+    model = Perception(PerceptionConfig(camera=camera_model("far").to_dict()))
+    images, states, context = torch.rand(3, 3, 64, 64), torch.zeros(3, 4), torch.rand(3, 17)
+    privileged = torch.tensor([[0.05 * i, 0.5, 0.02, -0.1, 0.55, -0.1, 0.55, 0.0] for i in range(3)])
+    out = model(images, states, context)
+    mse, parts = model.loss_of(out, context, privileged, heatmap_weight=0.0)
+    l1, _ = model.loss_of(out, context, privileged, heatmap_weight=0.0, position_loss="l1")
+    err = ((out["estimate"][:, :7] - privileged[:, :7]) * 10).detach()
+    torch.testing.assert_close(mse.detach(), (err**2).mean(), rtol=1e-5, atol=1e-6)  # picks: every coordinate
+    torch.testing.assert_close(l1.detach(), err.abs().mean(), rtol=1e-5, atol=1e-6)
+    with pytest.raises(UserError, match="mse"):
+        model.loss_of(out, context, privileged, position_loss="l2")

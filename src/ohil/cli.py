@@ -535,6 +535,9 @@ def train_conditioned(
             "crop's expected position and the true point; 0: its cross-entropy alone).",
         ),
     ] = 0.0,
+    position_loss: Annotated[
+        str, typer.Option(help="perception: mse or l1, the estimates' error in decimetres that trains them.")
+    ] = "mse",
     filters: Annotated[int, typer.Option(min=1, help="perception: conv filters per layer.")] = 32,
     window: Annotated[
         int,
@@ -649,7 +652,7 @@ def train_conditioned(
                 push_share, tuple(h for h in hold.split(",") if h and h != "none"), displaced_goal,
                 refine_scale=refine_scale, trunk_size=trunk_size,
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
-                point_weight=point_weight,
+                point_weight=point_weight, position_loss=position_loss,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

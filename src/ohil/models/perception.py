@@ -132,6 +132,9 @@ class PerceptionConfig:
         return 2 * self.refine * self.refine_scale
 
 
+POSITION_LOSSES = ("mse", "l1")
+
+
 def map_pixel_centres(logits: torch.Tensor, size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
     """The (w,) u and (h,) v of the centres of an (N, C, h, w) map's pixels, in pixels of an image
     of ``size`` that the map covers whole (image pixel centres at half-integers)."""
@@ -425,6 +428,7 @@ class Perception(nn.Module):
         goal_mask: torch.Tensor | None = None,
         displaced: torch.Tensor | None = None,
         point_weight: float = 0.0,
+        position_loss: str = "mse",
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """:meth:`loss` of a forward pass's output ``out`` (so that a caller can reuse it).
         ``goal_mask`` (N,) bool: the frames whose goal is trained (its heat map and its
@@ -435,7 +439,9 @@ class Perception(nn.Module):
         smooth-L1 distance in image pixels between each crop's expected position and its true
         point (as DSNT, Nibali et al. 2018). The cross-entropy alone leaves the expectation of a
         broad crop map pulled toward the crop's centre, so that the second look hardly moves the
-        first look's estimate."""
+        first look's estimate. ``position_loss``: ``mse`` (squared error in decimetres) or ``l1``
+        (absolute error in decimetres: small errors, as on the frames where the object stands on
+        the table, weigh as much as the carry's large ones)."""
         c = self.config
         if context.dim() == 1:
             context = context.expand(len(privileged), -1)
@@ -464,7 +470,10 @@ class Perception(nn.Module):
             parts["crop_inside"] = float(inside.sum() / mask[:, :k].sum().clamp_min(1.0))
         goal_coords = torch.ones(len(mask), 1) if goal_mask is None else goal_mask.float()[:, None]
         coord_mask = torch.cat([mask[:, :1].expand(-1, 3), torch.ones(len(mask), 2), goal_coords.expand(-1, 2)], 1)
-        err = ((out["estimate"][:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM) ** 2
+        err = (out["estimate"][:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM
+        if position_loss not in POSITION_LOSSES:
+            raise UserError(f"unknown position loss {position_loss!r}; choose from {POSITION_LOSSES}")
+        err = err**2 if position_loss == "mse" else err.abs()
         mse = (err * coord_mask).sum() / coord_mask.sum()
         total = heatmap_weight * ce + mse
         if c.refine and point_weight:

@@ -33,7 +33,7 @@ from ohil.errors import UserError
 from ohil.learners.oracle import OracleConfig
 from ohil.learners.perception import PerceiveActConfig, PerceiveActPolicy
 from ohil.models.images import images_to_tensor
-from ohil.models.perception import PerceptionConfig
+from ohil.models.perception import POSITION_LOSSES, PerceptionConfig
 from ohil.train.bc import Frames
 
 VAL_FRAMES = 2048
@@ -106,6 +106,8 @@ class PerceptionOptions:
     controller input is its true positions plus the error of one of those demos at the same
     point of its episode (a bias that lasts the episode, as the perception's does)."""
     point_weight: float = 0.0
+    position_loss: str = "mse"
+    """How the estimates' error trains the positions: ``mse`` or ``l1`` (in decimetres)."""
     """Weight of the second look's point loss (smooth L1 in image pixels between each crop's
     expected position and the true point; :meth:`~ohil.models.perception.Perception.loss_of`)."""
 
@@ -140,6 +142,8 @@ class PerceptionOptions:
             raise UserError(f"controller_start must be in [0, 1], got {self.controller_start}")
         if self.heatmap_weight < 0 or self.point_weight < 0 or self.filters < 1:
             raise UserError("heatmap_weight and point_weight must be non-negative and filters positive")
+        if self.position_loss not in POSITION_LOSSES:
+            raise UserError(f"unknown --position-loss {self.position_loss!r}; choose from {POSITION_LOSSES}")
         if self.point_weight and not self.refine:
             raise UserError("--point-weight trains the second look's point: add --refine")
         if self.refine < 0:
@@ -330,7 +334,14 @@ class PerceptionTrainable:
         out = model.perception(images, states, desc, jitter, displaced)  # the true goal kind chooses the goal
         goal_mask = self._goal_mask(batch)
         loss, parts = model.perception.loss_of(
-            out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced, self.options.point_weight
+            out,
+            desc,
+            privileged,
+            self.options.heatmap_weight,
+            goal_mask,
+            displaced,
+            self.options.point_weight,
+            self.options.position_loss,
         )
         if self.options.controller_mode != "frozen":
             bc = model.controller.bc_loss(states, privileged, batch)
@@ -357,7 +368,14 @@ class PerceptionTrainable:
             out = model.perception(images, states, desc)  # the goal kind as the head predicts it
             goal_mask, displaced = self._goal_mask(batch), torch.as_tensor(batch["displaced"])
             loss, _ = model.perception.loss_of(
-                out, desc, privileged, self.options.heatmap_weight, goal_mask, displaced, self.options.point_weight
+                out,
+                desc,
+                privileged,
+                self.options.heatmap_weight,
+                goal_mask,
+                displaced,
+                self.options.point_weight,
+                self.options.position_loss,
             )
             if "goal_kind_logit" in out:
                 push = privileged[:, 7] > 0.5
