@@ -757,7 +757,9 @@ def test_the_point_loss_is_the_second_looks_pixel_distance_and_trains_its_expect
     model.zero_grad()
     (total - base).backward()
     assert model.refiner[0].weight.grad.abs().sum() > 0
-    assert model.heads.weight.grad is None or model.heads.weight.grad.abs().sum() == 0  # crops centred on detached peaks
+    assert (
+        model.heads.weight.grad is None or model.heads.weight.grad.abs().sum() == 0
+    )  # crops centred on detached peaks
 
 
 def test_an_l1_position_loss_weighs_every_coordinate_by_its_absolute_error():
