@@ -778,3 +778,50 @@ def test_an_l1_position_loss_weighs_every_coordinate_by_its_absolute_error():
     torch.testing.assert_close(l1.detach(), err.abs().mean(), rtol=1e-5, atol=1e-6)
     with pytest.raises(UserError, match="mse"):
         model.loss_of(out, context, privileged, position_loss="l2")
+
+
+def test_train_ensemble_writes_a_body_whose_controller_is_the_mean_of_several(tiny, tmp_path):
+    """`ohil train ensemble`: the composed checkpoint loads as a perception learner with the
+    same estimates as its body and the mean of its controllers' actions; it records its parts,
+    its own controllers can be swapped in elsewhere, and a body of another kind is refused."""
+    from typer.testing import CliRunner
+
+    from ohil.cli import app
+    from ohil.learners.oracle import ControllerEnsemble
+    from ohil.train.bc import OracleTrainable
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    cfg = BCConfig(steps=2, batch_size=8, shift=0)
+    train(PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions()),
+          LoopConfig(steps=2, eval_every=2), tmp_path / "perc")  # fmt: skip
+    first = _oracle_run(tiny, tmp_path)
+    train(OracleTrainable(PrimitiveDataset(tiny), cfg, 1), LoopConfig(steps=2, eval_every=2, seed=1), tmp_path / "o2")
+    runner = CliRunner()
+    out = tmp_path / "ensemble.pt"
+    result = runner.invoke(
+        app, ["train", "ensemble", "--body", str(tmp_path / "perc"), "--controllers", f"{first},{tmp_path / 'o2'}",
+              "--out", str(out)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    composed, ckpt = load_learner(out)
+    body, _ = load_learner(tmp_path / "perc")
+    members = [load_learner(p)[0] for p in (first, tmp_path / "o2")]
+    assert isinstance(composed.controller, ControllerEnsemble) and composed.config.controllers == 2
+    assert [m["step"] for m in ckpt["config"]["task"]["composed_from"]["controllers"]["ensemble"]] == [2, 2]
+    images, states = torch.rand(3, 3, *body.image_size), torch.rand(3, 4)
+    params = body.adapt_to(None, torch.rand(17))
+    mine, theirs = composed.explain(params, images, states), body.explain(params, images, states)
+    torch.testing.assert_close(mine["estimate"], theirs["estimate"])
+    with torch.no_grad():
+        mean = torch.stack([m(states, theirs["estimate"]) for m in members]).mean(0).clamp(-1, 1)
+    torch.testing.assert_close(mine["action"], mean)
+    from ohil.evaluate.primitives import swap_controller
+
+    swap_controller(body, out)  # a composed body lends its members, flat
+    assert len(body.controller.members) == 2
+    torch.testing.assert_close(body.explain(params, images, states)["action"], mean)
+    refused = runner.invoke(app, ["train", "ensemble", "--body", str(first), "--controllers", str(first),
+                                  "--out", str(tmp_path / "x.pt")])  # fmt: skip
+    assert refused.exit_code == 2 and "perceive-then-act" in refused.output
+    assert not (tmp_path / "x.pt").exists()

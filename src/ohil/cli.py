@@ -449,6 +449,27 @@ def train_lstm(
     )  # fmt: skip
 
 
+@train_app.command("ensemble")
+def train_ensemble(
+    body: Annotated[Path, typer.Option(help="An `ohil train conditioned` (perception) run or checkpoint.")],
+    controllers: Annotated[
+        str,
+        typer.Option(
+            help="Comma-separated `ohil train oracle` or `train conditioned` checkpoints whose controllers act as "
+            "one (the mean of their actions) in place of the body's own."
+        ),
+    ],
+    out: Annotated[Path, typer.Option(help="The composed checkpoint (a .pt file).")],
+) -> None:
+    """Compose a perception body and several controllers into one checkpoint (no training)."""
+    from ohil.train.perception import compose_ensemble
+
+    with _user_errors():
+        parts = compose_ensemble(body, controllers, out)
+    n = len(parts["controllers"].get("ensemble", [parts["controllers"]]))
+    typer.echo(f"{body} with the mean of {n} controller checkpoint(s) -> {out}")
+
+
 @train_app.command("oracle")
 @config_options(BCConfig, BC_OPTIONS)
 def train_oracle(

@@ -90,9 +90,11 @@ def swap_controller(learner, path) -> dict:
     members, sources = [], []
     for one in str(path).split(","):
         oracle, ckpt = load_learner(one)
-        if oracle.kind == "perception":  # a perceive-then-act run: its controller
+        if oracle.kind == "perception":  # a perceive-then-act run: its controller (or its ensemble's members)
             oracle = oracle.controller
-        if oracle.kind != "oracle-state":
+        ensemble = isinstance(oracle, ControllerEnsemble)
+        parts = list(oracle.members) if ensemble else [oracle]
+        if not ensemble and oracle.kind != "oracle-state":
             raise UserError(
                 f"--controller {one}: a {oracle.kind!r} checkpoint; pass an `ohil train oracle` or `ohil train "
                 "conditioned` one"
@@ -102,11 +104,12 @@ def swap_controller(learner, path) -> dict:
                 f"--controller {one}: its state / position / action sizes differ from the body's; pass an oracle "
                 "trained on the same kind of data"
             )
-        members.append(oracle)
+        members += parts
         sources.append({"path": str(ckpt["path"]), "sha256": ckpt["sha256"], "step": ckpt["step"]})
     body.controller = members[0] if len(members) == 1 else ControllerEnsemble(members)
     body.config.controller = members[0].config
-    return sources[0] if len(sources) == 1 else {"ensemble": sources}
+    body.config.controllers = len(members)
+    return sources[0] if len(sources) == 1 and len(members) == 1 else {"ensemble": sources}
 
 
 def _worker_init(

@@ -24,7 +24,7 @@ from torch.func import functional_call
 from ohil.errors import UserError
 from ohil.learners import MEMORY, Params, register
 from ohil.learners.conditioned import DESCRIPTOR_DIM, told_descriptor
-from ohil.learners.oracle import OracleConfig, OracleStatePolicy
+from ohil.learners.oracle import ControllerEnsemble, OracleConfig, OracleStatePolicy
 from ohil.models.perception import Perception, PerceptionConfig
 
 HOLDABLE = {
@@ -60,6 +60,10 @@ class PerceiveActConfig:
     of its first heat map times a Gaussian prior of this many image pixels around where the
     point was found a frame ago (:func:`~ohil.models.perception.track_prior`); 0: every
     frame on its own. Like ``hold``, only a rollout with an episode memory tracks."""
+    controllers: int = 1
+    """How many controllers (of ``controller``'s config, trained apart) act as one, the mean of
+    their actions (:class:`~ohil.learners.oracle.ControllerEnsemble`): ``ohil train ensemble``
+    composes such a body from trained parts."""
 
     def __post_init__(self) -> None:
         if isinstance(self.perception, dict):
@@ -70,6 +74,11 @@ class PerceiveActConfig:
             raise UserError(f"the conditioned rung's context is the {DESCRIPTOR_DIM}-d descriptor")
         self.hold = check_hold(self.hold)
         self.track_sd = check_track(self.track_sd, self.perception)
+        self.controllers = int(self.controllers)
+        if self.controllers < 1:
+            raise UserError(f"controllers must be at least 1, got {self.controllers}")
+        if self.controllers > 1 and (self.controller.clock or self.controller.chunk > 1):
+            raise UserError("an ensemble of controllers takes one-action controllers only (no grip clock, no chunks)")
 
 
 def check_track(sd, perception: PerceptionConfig) -> float:
@@ -116,7 +125,8 @@ class PerceiveActPolicy(nn.Module):
         super().__init__()
         self.config = config
         self.perception = Perception(config.perception)
-        self.controller = OracleStatePolicy(config.controller)
+        members = [OracleStatePolicy(config.controller) for _ in range(config.controllers)]
+        self.controller = members[0] if len(members) == 1 else ControllerEnsemble(members)
 
     @property
     def hold(self) -> tuple[str, ...]:

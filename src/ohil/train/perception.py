@@ -520,3 +520,33 @@ def train_perception_run(
     task.steps = cfg.steps
     loop = LoopConfig.of(cfg, seed)
     return train(task, loop, Path(out), resume=resume, max_minutes=max_minutes)
+
+
+def compose_ensemble(body: str | Path, controllers: str, out: str | Path) -> dict:
+    """Write a perceive-then-act checkpoint whose controller is the mean of several (``ohil
+    train ensemble``; no training): ``body``'s perception (a run or checkpoint of ``ohil train
+    conditioned``) with ``controllers`` (comma-separated ``ohil train oracle`` or ``train
+    conditioned`` checkpoints; the latter give their controllers) acting as one in place of its
+    own. The composed checkpoint loads as any other of its kind, so every evaluation and the
+    pipeline can use it. Written atomically; returns where its parts came from."""
+    from ohil.checkpoints import atomic_save
+    from ohil.evaluate.primitives import swap_controller
+    from ohil.learners import load_learner
+    from ohil.provenance import provenance
+
+    learner, ckpt = load_learner(body)
+    if learner.kind != PerceiveActPolicy.kind:
+        raise UserError(
+            f"{ckpt['path']}: a {learner.kind!r} checkpoint; the body must be a perceive-then-act one (`ohil train "
+            "conditioned`)"
+        )
+    parts = {
+        "body": {"path": str(ckpt["path"]), "sha256": ckpt["sha256"], "step": ckpt["step"]},
+        "controllers": swap_controller(learner, controllers),
+    }
+    task = {**ckpt["config"]["task"], "model": to_dict(learner.config), "composed_from": parts}
+    config = {**ckpt["config"], "task": task, "provenance": provenance(None)}
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_save({"kind": ckpt["kind"], "config": config, "step": ckpt["step"], "model": learner.state_dict()}, out)
+    return parts
