@@ -53,6 +53,10 @@ def main() -> None:
             changed.append(f"second look (crop +-{opts['refine']} px)")
         if opts.get("point_weight"):
             changed.append(f"second look's point loss (weight {opts['point_weight']:g})")
+        if not opts.get("refine_coords", True):
+            changed.append("no coordinates in the second look")
+        if opts.get("refine_jitter", 1.0) != 1.0:
+            changed.append(f"crop jitter {opts['refine_jitter']:g} px")
         if opts.get("position_loss", "mse") != "mse":
             changed.append(f"{opts['position_loss']} position loss")
         if opts.get("controller_mode") == "errors":

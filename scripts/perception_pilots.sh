@@ -21,6 +21,10 @@
 #      first look reads them area-resized to 64, the second look crops their own pixels
 #   v: u with an L1 position loss (--position-loss l1) in place of the squared error
 #      (PUSH=1 STEPS=600 bash scripts/perception_pilots.sh t u v)
+#   w: v with no coordinate channels in the second look (--no-refine-coords: it cannot learn
+#      that the point lies near its crop's centre, and must find it in the crop)
+#   x: w with the crop centres jittered by 3 first-look pixels in training, not 1
+#      (STEPS=600 bash scripts/perception_pilots.sh w x)
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
 # the first look's validation row (results/superseded_perception_first_look.md).
@@ -43,13 +47,17 @@ declare -A EXTRA=(
   [u]="--init checkpoints/perception.pt $STAGE3 --point-weight 10 --trunk-size 64 --refine 12 --refine-scale 1"
   [v]="--init checkpoints/perception.pt $STAGE3 --point-weight 10 --trunk-size 64 --refine 12 --refine-scale 1
        --position-loss l1"
+  [w]="--init checkpoints/perception.pt $STAGE3 --point-weight 10 --trunk-size 64 --refine 12 --refine-scale 1
+       --position-loss l1 --no-refine-coords"
+  [x]="--init checkpoints/perception.pt $STAGE3 --point-weight 10 --trunk-size 64 --refine 12 --refine-scale 1
+       --position-loss l1 --no-refine-coords --refine-jitter 3"
 )
 # The stores each pilot trains and validates on (default: the 64x64 ones).
-declare -A DATA_OF=([u]=data/default_train_dart_128.h5 [v]=data/default_train_dart_128.h5)
-declare -A VAL_OF=([u]=data/validation_dart_128.h5 [v]=data/validation_dart_128.h5)
+declare -A DATA_OF VAL_OF
+for p in u v w x; do DATA_OF[$p]=data/default_train_dart_128.h5 VAL_OF[$p]=data/validation_dart_128.h5; done
 # The controller each pilot starts from (with --init: in place of the run's own; "own": the
 # --init run's, as it is).
-declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20 [t]=own [u]=own [v]=own)
+declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20 [t]=own [u]=own [v]=own [w]=own [x]=own)
 pilot() {
   local run=runs/pilot_perc_$1 controller=${CONTROLLER[$1]:-checkpoints/oracle_state_dart.pt}
   [[ $controller == own ]] && controller="" || controller="--controller $controller"

@@ -825,3 +825,21 @@ def test_train_ensemble_writes_a_body_whose_controller_is_the_mean_of_several(ti
                                   "--out", str(tmp_path / "x.pt")])  # fmt: skip
     assert refused.exit_code == 2 and "perceive-then-act" in refused.output
     assert not (tmp_path / "x.pt").exists()
+
+
+@pytest.mark.parametrize("coords", [True, False])
+def test_a_second_look_without_coordinates_shifts_its_map_with_its_crop(coords):
+    """With ``refine_coords=False`` the second look is translation-equivariant away from its
+    crop's edges: a crop moved by one image pixel gives the same map moved by its crop pixels,
+    so its peak can only follow the image. With coordinates it need not (it can learn where a
+    point usually lies in a crop)."""
+    torch.manual_seed(0)
+    model = Perception(PerceptionConfig(camera=camera_model("far").to_dict(), refine=6, refine_coords=coords))
+    images, context = torch.rand(1, 3, 64, 64), torch.rand(1, 17)
+    with torch.no_grad():
+        a, _ = model.second_look(images, context, torch.tensor([[[30.0, 30.0]]]))
+        b, _ = model.second_look(images, context, torch.tensor([[[31.0, 30.0]]]))  # 2 crop pixels right
+    x, y = a[0, 0, 5:-5, 7:-5], b[0, 0, 5:-5, 5:-7]  # the same image pixels, away from the edges
+    x, y = x - x.mean(), y - y.mean()  # a constant is nothing to a softmax (the crop's norm moves it)
+    same = bool((x - y).abs().max() < 0.02 * x.std())
+    assert same != coords

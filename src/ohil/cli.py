@@ -556,6 +556,19 @@ def train_conditioned(
             "crop's expected position and the true point; 0: its cross-entropy alone).",
         ),
     ] = 0.0,
+    refine_jitter: Annotated[
+        float,
+        typer.Option(
+            min=0.0, help="perception: sd of the second look's crop-centre noise in training, in first-look pixels."
+        ),
+    ] = 1.0,
+    refine_coords: Annotated[
+        bool,
+        typer.Option(
+            help="perception: the second look reads its crop's coordinates (--no-refine-coords: zeros, so that "
+            "it must find the point in what the crop shows)."
+        ),
+    ] = True,
     position_loss: Annotated[
         str, typer.Option(help="perception: mse or l1, the estimates' error in decimetres that trains them.")
     ] = "mse",
@@ -673,7 +686,8 @@ def train_conditioned(
                 push_share, tuple(h for h in hold.split(",") if h and h != "none"), displaced_goal,
                 refine_scale=refine_scale, trunk_size=trunk_size,
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
-                point_weight=point_weight, position_loss=position_loss,
+                point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
+                refine_coords=refine_coords,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -93,6 +93,11 @@ class PerceptionConfig:
     refine_jitter: float = 1.0
     """Standard deviation, in image pixels, of the noise added to the crop centres in training
     (so that the second look learns to correct first estimates that are off)."""
+    refine_coords: bool = True
+    """The second look reads two coordinate channels across its crop; False: zeros in their
+    place (the weights keep their shape), so that it cannot learn where in its crop the point
+    usually lies (near the centre, where the first look put it) and must find it in what the
+    crop shows: but for the crop's edges, a shifted crop then shifts its map alike."""
     refine_points: int = 3
     """How many of the heat maps, in :data:`HEATMAPS` order, get the second look: 3 (all), or 2
     (the object and the receptacle; the goal, a bare spot on the table, keeps its first look)."""
@@ -327,6 +332,8 @@ class Perception(nn.Module):
         ctx = context.repeat_interleave(k, 0)
         lin = torch.linspace(-1.0, 1.0, side)
         coords = torch.stack([lin.view(1, side).expand(side, side), lin.view(side, 1).expand(side, side)])
+        if not c.refine_coords:
+            coords = torch.zeros_like(coords)
         x = torch.cat(
             [crops, torch.cat([ctx, which], -1)[:, :, None, None].expand(-1, -1, side, side),
              coords.expand(n * k, -1, -1, -1)], 1,

@@ -108,6 +108,11 @@ class PerceptionOptions:
     point_weight: float = 0.0
     position_loss: str = "mse"
     """How the estimates' error trains the positions: ``mse`` or ``l1`` (in decimetres)."""
+    refine_jitter: float = 1.0
+    """Standard deviation, in the first look's (trunk) pixels, of the noise on the second look's
+    crop centres in training."""
+    refine_coords: bool = True
+    """The second look reads its crop's coordinates (:attr:`PerceptionConfig.refine_coords`)."""
     """Weight of the second look's point loss (smooth L1 in image pixels between each crop's
     expected position and the true point; :meth:`~ohil.models.perception.Perception.loss_of`)."""
 
@@ -146,6 +151,8 @@ class PerceptionOptions:
             raise UserError(f"unknown --position-loss {self.position_loss!r}; choose from {POSITION_LOSSES}")
         if self.point_weight and not self.refine:
             raise UserError("--point-weight trains the second look's point: add --refine")
+        if self.refine_jitter < 0:
+            raise UserError(f"refine_jitter must be >= 0, got {self.refine_jitter}")
         if self.refine < 0:
             raise UserError(f"refine must be >= 0 (0: no second look), got {self.refine}")
         if self.refine_scale < 1 or (self.trunk_size is not None and self.trunk_size < 16):
@@ -256,8 +263,11 @@ class PerceptionTrainable:
             refine=options.refine,
             refine_points=options.refine_points,
             refine_scale=options.refine_scale,
-            # jitter the crops by one trunk pixel, whatever the image's size
-            refine_jitter=dataset.image_shape[0] / (options.trunk_size or dataset.image_shape[0]),
+            # jitter the crops in trunk pixels, whatever the image's size
+            refine_jitter=options.refine_jitter
+            * dataset.image_shape[0]
+            / (options.trunk_size or dataset.image_shape[0]),
+            refine_coords=options.refine_coords,
             trunk_size=None if options.trunk_size is None else (options.trunk_size, options.trunk_size),
             displaced_goal=options.displaced_goal,
         )
