@@ -6,7 +6,7 @@
 #   bash scripts/perception_default.sh                 # every stage (each skips what is done)
 #   STAGE=data bash scripts/perception_default.sh      # data | train | evaluate | table | ensemble
 #                                                       # | ensemble-trained | ensemble-trained-rows
-#                                                       # | data128
+#                                                       # | data128 | sharp | sharp-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -106,8 +106,9 @@ if [[ $STAGE == ensemble ]]; then
   done
 fi
 
+POLICY=checkpoints/perception.pt  # whose rows evaluate() makes (stage 4's below)
 evaluate() {  # evaluate NAME SUITE SPLIT SEED [--controller ...]
-  $OHIL evaluate primitives --policy checkpoints/perception.pt --suite "$2" --split "$3" --seed "$4" --tasks 20 \
+  $OHIL evaluate primitives --policy "$POLICY" --suite "$2" --split "$3" --seed "$4" --tasks 20 \
     --trials 3 --workers 2 --videos "results/primitive_videos/$1" --video-tasks 3 --out "results/primitives_$1.json" \
     --preset default "${@:5}"
 }
@@ -147,6 +148,47 @@ if [[ $STAGE == ensemble-trained-rows ]]; then  # then its push on validation an
   test_rows _trained --controller "$TRAINED"
 fi
 
+# Stage 4 (STAGE=sharp, then STAGE=sharp-rows): stage 3's perception trained on, on the 128x128
+# frames (first look at 64, area-resized; second look on the frames' own pixels), with the second
+# look's point loss and an L1 position loss (pilot v, chosen among pilots t-x by the target's
+# bias on validation frames, results/perception_pilots.md and results/second_look_probe.md); then four controllers trained on its estimates as the trained
+# ensemble's were, and the perception and the four composed into one checkpoint
+# (`ohil train ensemble`): checkpoints/perception_sharp.pt.
+SHARP_STEPS=${SHARP_STEPS:-2000}
+SHARP="--trunk-size 64 --refine 12 --refine-scale 1 --refine-points 2 --point-weight 10 --position-loss l1
+  --displaced-goal --hold goal"
+if [[ $STAGE == sharp ]]; then
+  # shellcheck disable=SC2086
+  finished runs/perception_sharp || timed train_perception_sharp $OHIL train conditioned --data $DATA128 \
+    --preset default --validation-data $VAL_DATA128 --init checkpoints/perception.pt --controller-mode frozen $SHARP \
+    --goal-frames still --push-share 0.5 --steps "$SHARP_STEPS" --lr-schedule cosine --eval-every 500 \
+    --out runs/perception_sharp $([[ -f runs/perception_sharp/last.pt ]] && echo --resume)
+  sharp_member() {  # sharp_member SEED ORACLE
+    local run=runs/perception_sharp_controller_s$1
+    # shellcheck disable=SC2086
+    finished $run || $OHIL train conditioned --data $DATA128 --preset default --validation-data $VAL_DATA128 \
+      --init runs/perception_sharp --controller "$2" --controller-mode estimates --controller-start 0 \
+      --freeze-perception $SHARP --steps 600 --lr-schedule cosine --eval-every 200 --threads 1 --seed "$1" \
+      --out $run > $run.log 2>&1
+  }
+  sharp_members() {  # two at a time, one thread each
+    (sharp_member 0 checkpoints/oracle_state_dart.pt; sharp_member 2 checkpoints/oracle_state_dart_s2.pt) &
+    (sharp_member 1 checkpoints/oracle_state_dart_s1.pt; sharp_member 3 checkpoints/oracle_state_dart_s3.pt) &
+    wait
+  }
+  members_finished() { for s in 0 1 2 3; do finished runs/perception_sharp_controller_s$s || return 1; done; }
+  members_finished || timed train_perception_sharp_controllers sharp_members
+  members=runs/perception_sharp_controller_s0
+  for s in 1 2 3; do members=$members,runs/perception_sharp_controller_s$s; done
+  timed train_perception_sharp_ensemble $OHIL train ensemble --body runs/perception_sharp --controllers "$members" \
+    --out checkpoints/perception_sharp.pt
+  POLICY=checkpoints/perception_sharp.pt validation_row _sharp pick-place
+fi
+if [[ $STAGE == sharp-rows ]]; then  # its push on validation, then the test rows, once
+  POLICY=checkpoints/perception_sharp.pt validation_row _sharp push
+  POLICY=checkpoints/perception_sharp.pt test_rows _sharp
+fi
+
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
   validation_row "" pick-place
   validation_row "" push
@@ -167,7 +209,7 @@ perception_table() {  # perception_table TAG OUT: what perception$TAG's six rows
 }
 if [[ $STAGE == all || $STAGE == table ]]; then
   perception_table "" results/perception_table.json
-  for tag in _trained _ensemble; do
+  for tag in _trained _ensemble _sharp; do
     if [[ -f results/primitives_perception${tag}_push_seed2.json ]]; then
       perception_table $tag "results/perception_table$tag.json"
     fi
