@@ -15,7 +15,8 @@ whatever the crop shows, 0 that it follows the point). Truth is used to score on
     .venv/bin/python scripts/second_look_probe.py checkpoints/perception.pt data/validation_dart.h5 \
         --out results/second_look_probe.json
 
-Several ``POLICY=STORE`` pairs may be given (a 128x128 body reads a 128x128 store).
+Several ``POLICY=STORE`` pairs may be given (a 128x128 body reads a 128x128 store); a training
+store shows whether the error is the textures' (``--max-frames`` keeps the first demos).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ STEPS = ("first look", "second look", "final")
 
 
 @torch.no_grad()
-def probe(policy: str, store: Path) -> dict:
+def probe(policy: str, store: Path, max_frames: int = 0) -> dict:
     learner, _ = load_learner(policy)
     p = getattr(learner, "perception", None)
     if p is None or not p.config.refine:
@@ -43,6 +44,8 @@ def probe(policy: str, store: Path) -> dict:
     frames = perception_frames(PrimitiveDataset(store), ("train", "valid"))
     a = frames.arrays
     keep = np.nonzero((a["privileged"][:, 7] < 0.5) & a["pre_grasp"])[0]
+    if max_frames and len(keep) > max_frames:  # whole demos, in the store's order
+        keep = keep[a["demo"][keep] <= a["demo"][keep[max_frames]]]
     if not len(keep):
         raise SystemExit(f"{store}: no pick & place frames before a grasp")
     est = {s: [] for s in STEPS}
@@ -85,13 +88,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("pairs", nargs="+", help="POLICY=STORE, or POLICY STORE for one pair")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument(
+        "--max-frames", type=int, default=0, help="about this many frames of each store, whole demos (0: all)"
+    )
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     pairs = [tuple(x.split("=", 1)) for x in a.pairs] if all("=" in x for x in a.pairs) else [tuple(a.pairs)]
     if any(len(pair) != 2 for pair in pairs):
         raise SystemExit("give POLICY STORE, or POLICY=STORE pairs")
-    rows = [probe(policy, Path(store)) for policy, store in pairs]
+    rows = [probe(policy, Path(store), a.max_frames) for policy, store in pairs]
     lines = [
         "| policy | store | step | frames: x/y/z median cm | per-demo |bias| x/y/z median (p90) cm |",
         "| --- | --- | --- | --- | --- |",
