@@ -53,6 +53,8 @@ def main() -> None:
             changed.append(f"second look (crop +-{opts['refine']} px)")
         if opts.get("point_weight"):
             changed.append(f"second look's point loss (weight {opts['point_weight']:g})")
+        if not opts.get("correction_keypoints", True):
+            changed.append("no trunk keypoints in the correction")
         if not opts.get("refine_coords", True):
             changed.append("no coordinates in the second look")
         if opts.get("refine_jitter", 1.0) != 1.0:

@@ -25,6 +25,9 @@
 #      that the point lies near its crop's centre, and must find it in the crop)
 #   x: w with the crop centres jittered by 3 first-look pixels in training, not 1
 #      (STEPS=600 bash scripts/perception_pilots.sh w x)
+#   y: stage 4's perception (runs/perception_sharp, its own controller frozen) and options, the
+#      correction MLP reading no trunk keypoints (--no-correction-keypoints)
+#   z: the same without that: the control (STEPS=600 bash scripts/perception_pilots.sh y z)
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
 # the first look's validation row (results/superseded_perception_first_look.md).
@@ -36,6 +39,8 @@ STEPS=${STEPS:-400}
 DATA=data/default_train_dart.h5
 VAL_DATA=data/validation_dart.h5
 STAGE3="--refine 6 --refine-points 2 --displaced-goal --hold goal --goal-frames still --push-share 0.5"
+STAGE4="--trunk-size 64 --refine 12 --refine-scale 1 --refine-points 2 --point-weight 10 --position-loss l1
+  --displaced-goal --hold goal --goal-frames still --push-share 0.5"
 declare -A EXTRA=(
   [e]="--init checkpoints/perception_first_look.pt --refine 6"
   [f]="--init checkpoints/perception_first_look.pt"
@@ -51,13 +56,15 @@ declare -A EXTRA=(
        --position-loss l1 --no-refine-coords"
   [x]="--init checkpoints/perception.pt $STAGE3 --point-weight 10 --trunk-size 64 --refine 12 --refine-scale 1
        --position-loss l1 --no-refine-coords --refine-jitter 3"
+  [y]="--init runs/perception_sharp $STAGE4 --no-correction-keypoints"
+  [z]="--init runs/perception_sharp $STAGE4"
 )
 # The stores each pilot trains and validates on (default: the 64x64 ones).
 declare -A DATA_OF VAL_OF
-for p in u v w x; do DATA_OF[$p]=data/default_train_dart_128.h5 VAL_OF[$p]=data/validation_dart_128.h5; done
+for p in u v w x y z; do DATA_OF[$p]=data/default_train_dart_128.h5 VAL_OF[$p]=data/validation_dart_128.h5; done
 # The controller each pilot starts from (with --init: in place of the run's own; "own": the
 # --init run's, as it is).
-declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20 [t]=own [u]=own [v]=own [w]=own [x]=own)
+declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20 [t]=own [u]=own [v]=own [w]=own [x]=own [y]=own [z]=own)
 pilot() {
   local run=runs/pilot_perc_$1 controller=${CONTROLLER[$1]:-checkpoints/oracle_state_dart.pt}
   [[ $controller == own ]] && controller="" || controller="--controller $controller"

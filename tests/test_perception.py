@@ -843,3 +843,17 @@ def test_a_second_look_without_coordinates_shifts_its_map_with_its_crop(coords):
     x, y = x - x.mean(), y - y.mean()  # a constant is nothing to a softmax (the crop's norm moves it)
     same = bool((x - y).abs().max() < 0.02 * x.std())
     assert same != coords
+
+
+def test_a_correction_without_keypoints_reads_zeros_in_their_place():
+    """``correction_keypoints=False``: the correction MLP's keypoint inputs are zeros (and only
+    those), so that the trunk's other channels cannot move the estimate."""
+    torch.manual_seed(0)
+    seen = {}
+    for keypoints in (True, False):
+        model = Perception(PerceptionConfig(camera=camera_model("far").to_dict(), correction_keypoints=keypoints))
+        model.mlp[0].register_forward_hook(lambda m, args, out, k=keypoints: seen.__setitem__(k, args[0]))
+        model(torch.rand(2, 3, 64, 64), torch.rand(2, 4), torch.rand(2, 17))
+    n = 2 * model.config.filters
+    assert seen[True][:, :n].abs().sum() > 0 and (seen[False][:, :n] == 0).all()
+    assert seen[False][:, n:].abs().sum() > 0

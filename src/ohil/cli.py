@@ -569,6 +569,13 @@ def train_conditioned(
             "it must find the point in what the crop shows)."
         ),
     ] = True,
+    correction_keypoints: Annotated[
+        bool,
+        typer.Option(
+            help="perception: the correction MLP reads every trunk channel's keypoint (--no-correction-keypoints: "
+            "zeros, so that the arm elsewhere in the image cannot move the estimate)."
+        ),
+    ] = True,
     position_loss: Annotated[
         str, typer.Option(help="perception: mse or l1, the estimates' error in decimetres that trains them.")
     ] = "mse",
@@ -687,7 +694,7 @@ def train_conditioned(
                 refine_scale=refine_scale, trunk_size=trunk_size,
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
-                refine_coords=refine_coords,
+                refine_coords=refine_coords, correction_keypoints=correction_keypoints,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -93,6 +93,11 @@ class PerceptionConfig:
     refine_jitter: float = 1.0
     """Standard deviation, in image pixels, of the noise added to the crop centres in training
     (so that the second look learns to correct first estimates that are off)."""
+    correction_keypoints: bool = True
+    """The correction MLP reads every trunk channel's soft-argmax keypoint beside the heat-map
+    points, their table positions and the robot state; False: zeros in their place (the weights
+    keep their shape), so that what the arm does elsewhere in the image cannot move the estimate
+    (the goal-kind head reads them either way)."""
     refine_coords: bool = True
     """The second look reads two coordinate channels across its crop; False: zeros in their
     place (the weights keep their shape), so that it cannot learn where in its crop the point
@@ -394,7 +399,10 @@ class Perception(nn.Module):
         geometric = torch.cat([plane[:, 0], plane[:, 1, :2], plane[:, 2, :2]], -1)  # (N, 7)
         keypoints = soft_argmax_pixels(x, c.image_size).flatten(1) / max(c.image_size)
         features = torch.cat([keypoints, point.flatten(1) / max(c.image_size), geometric * DM, states], -1)
-        positions = geometric + self.mlp(features) / DM
+        inputs = features
+        if not c.correction_keypoints:
+            inputs = torch.cat([torch.zeros_like(keypoints), features[:, keypoints.shape[1] :]], -1)
+        positions = geometric + self.mlp(inputs) / DM
         push = context[:, c.push_index : c.push_index + 1] if c.push_index is not None else torch.zeros(n, 1)
         if c.displaced_goal:
             pooled = torch.cat([features, x.mean((2, 3)), x.amax((2, 3))], -1).detach()

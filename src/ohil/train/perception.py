@@ -111,6 +111,8 @@ class PerceptionOptions:
     refine_jitter: float = 1.0
     """Standard deviation, in the first look's (trunk) pixels, of the noise on the second look's
     crop centres in training."""
+    correction_keypoints: bool = True
+    """The correction MLP reads the trunk's keypoints (:attr:`PerceptionConfig.correction_keypoints`)."""
     refine_coords: bool = True
     """The second look reads its crop's coordinates (:attr:`PerceptionConfig.refine_coords`)."""
     """Weight of the second look's point loss (smooth L1 in image pixels between each crop's
@@ -268,6 +270,7 @@ class PerceptionTrainable:
             * dataset.image_shape[0]
             / (options.trunk_size or dataset.image_shape[0]),
             refine_coords=options.refine_coords,
+            correction_keypoints=options.correction_keypoints,
             trunk_size=None if options.trunk_size is None else (options.trunk_size, options.trunk_size),
             displaced_goal=options.displaced_goal,
         )
