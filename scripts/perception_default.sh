@@ -153,7 +153,9 @@ fi
 # look's point loss and an L1 position loss (pilot v, chosen among pilots t-x by the target's
 # bias on validation frames, results/perception_pilots.md and results/second_look_probe.md); then four controllers trained on its estimates as the trained
 # ensemble's were, and the perception and the four composed into one checkpoint
-# (`ohil train ensemble`): checkpoints/perception_sharp.pt.
+# (`ohil train ensemble`): checkpoints/perception_sharp.pt. The perception is the run's last
+# checkpoint, not its best.pt: the validation loss (heat-map cross-entropies, which the point loss
+# lets rise) chose step 500, whose target errors on the validation frames are the worst of the run's.
 SHARP_STEPS=${SHARP_STEPS:-2000}
 SHARP="--trunk-size 64 --refine 12 --refine-scale 1 --refine-points 2 --point-weight 10 --position-loss l1
   --displaced-goal --hold goal"
@@ -167,7 +169,7 @@ if [[ $STAGE == sharp ]]; then
     local run=runs/perception_sharp_controller_s$1
     # shellcheck disable=SC2086
     finished $run || $OHIL train conditioned --data $DATA128 --preset default --validation-data $VAL_DATA128 \
-      --init runs/perception_sharp --controller "$2" --controller-mode estimates --controller-start 0 \
+      --init runs/perception_sharp/last.pt --controller "$2" --controller-mode estimates --controller-start 0 \
       --freeze-perception $SHARP --steps 600 --lr-schedule cosine --eval-every 200 --threads 1 --seed "$1" \
       --out $run > $run.log 2>&1
   }
@@ -180,7 +182,7 @@ if [[ $STAGE == sharp ]]; then
   members_finished || timed train_perception_sharp_controllers sharp_members
   members=runs/perception_sharp_controller_s0
   for s in 1 2 3; do members=$members,runs/perception_sharp_controller_s$s; done
-  timed train_perception_sharp_ensemble $OHIL train ensemble --body runs/perception_sharp --controllers "$members" \
+  timed train_perception_sharp_ensemble $OHIL train ensemble --body runs/perception_sharp/last.pt --controllers "$members" \
     --out checkpoints/perception_sharp.pt
   POLICY=checkpoints/perception_sharp.pt validation_row _sharp pick-place
 fi

@@ -25,7 +25,7 @@
 #      that the point lies near its crop's centre, and must find it in the crop)
 #   x: w with the crop centres jittered by 3 first-look pixels in training, not 1
 #      (STEPS=600 bash scripts/perception_pilots.sh w x)
-#   y: stage 4's perception (runs/perception_sharp, its own controller frozen) and options, the
+#   y: stage 4's perception (runs/perception_sharp/last.pt, its own controller frozen) and options, the
 #      correction MLP reading no trunk keypoints (--no-correction-keypoints)
 #   z: the same without that: the control (STEPS=600 bash scripts/perception_pilots.sh y z)
 #
@@ -56,8 +56,8 @@ declare -A EXTRA=(
        --position-loss l1 --no-refine-coords"
   [x]="--init checkpoints/perception.pt $STAGE3 --point-weight 10 --trunk-size 64 --refine 12 --refine-scale 1
        --position-loss l1 --no-refine-coords --refine-jitter 3"
-  [y]="--init runs/perception_sharp $STAGE4 --no-correction-keypoints"
-  [z]="--init runs/perception_sharp $STAGE4"
+  [y]="--init runs/perception_sharp/last.pt $STAGE4 --no-correction-keypoints"
+  [z]="--init runs/perception_sharp/last.pt $STAGE4"
 )
 # The stores each pilot trains and validates on (default: the 64x64 ones).
 declare -A DATA_OF VAL_OF
