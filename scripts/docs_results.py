@@ -23,6 +23,9 @@ TABLES = {
     "perception_table_ensemble.md": "What the perception sees with the controller ensemble: errors per coordinate",
     "perception_table_trained.md": "What the perception sees with the ensemble of controllers trained on its "
     "estimates: errors per coordinate",
+    "perception_table_sharp.md": "What stage 4's perception (128x128 frames, the point loss) sees: errors per "
+    "coordinate",
+    "second_look_probe.md": "Where the target's depth error comes from: each step of the perception",
     "perception_pilots.md": "The perception's pilots (validation textures)",
     "controller_pilots.md": "Controllers on the true positions and on the perception's estimates (validation textures)",
     "goal_pilots.md": "The push goal, held from the first frame: pilots by bin and container (validation textures)",
