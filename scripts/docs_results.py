@@ -43,6 +43,7 @@ TABLES = {
     "identity_probe_validation.md": "Does the perception find the target? First frames of fresh validation scenes",
     "identity_probe_test.md": "Does the perception find the target? First frames of fresh test scenes (final checkpoint)",
     "failures_by_family.md": "Failed pick & place trials by the target's texture family",
+    "failures_by_family_sharp.md": "Stage 4's failed pick & place trials by the target's texture family",
     "reach_probe.md": "Does the perception keep the target through the reach? Expert demos, validation and test",
     "reach_probe_track.md": "The same with tracking (--track 4), validation",
     "pipeline.md": "From nothing to the tables: the recorded stage times",
