@@ -81,7 +81,7 @@ def main() -> None:
                 f"perception from {Path(opts['init']).name}, controller from {Path(opts['controller']).name}"
             )
         elif opts.get("init"):
-            changed.append(f"started from {Path(opts['init']).name}")
+            changed.append(f"started from {_checkpoint_name(opts['init'])}")
         if clock:
             changed.append(f"controller reads its grip clock (cap {clock})")
         chunk = config["task"]["model"]["controller"].get("chunk", 1)
@@ -128,6 +128,12 @@ def main() -> None:
             rbias = _bias(r["receptacle_bias_median_cm"], r["receptacle_bias_p90_cm"])
         lines.append(f"| {r['pilot']} | {r['changed']} | {steps} | {t} | {rec} | {cl} | {bias} | {rbias} | {push} |")
     print(write_result(a.out, result, "\n".join(lines)))
+
+
+def _checkpoint_name(path: str) -> str:
+    """A checkpoint's file name, with its run folder's for a run's ``best.pt`` or ``last.pt``."""
+    p = Path(path)
+    return f"{p.parent.name}/{p.name}" if p.name in ("best.pt", "last.pt") else p.name
 
 
 def _closed_loop(ev: dict) -> dict:
