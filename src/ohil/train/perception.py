@@ -345,17 +345,7 @@ class PerceptionTrainable:
         jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
         displaced = torch.as_tensor(batch["displaced"])
         out = model.perception(images, states, desc, jitter, displaced)  # the true goal kind chooses the goal
-        goal_mask = self._goal_mask(batch)
-        loss, parts = model.perception.loss_of(
-            out,
-            desc,
-            privileged,
-            self.options.heatmap_weight,
-            goal_mask,
-            displaced,
-            self.options.point_weight,
-            self.options.position_loss,
-        )
+        loss, parts = self._perception_loss(model, out, desc, privileged, batch)
         if self.options.controller_mode != "frozen":
             bc = model.controller.bc_loss(states, privileged, batch)
             parts["bc_privileged"] = float(bc.detach())
@@ -365,6 +355,14 @@ class PerceptionTrainable:
                 parts["bc_estimates"] = float(bc_est.detach())
                 loss = loss + bc_est
         return loss, parts
+
+    def _perception_loss(self, model, out: dict, desc, privileged, batch: dict):
+        """The perception's loss of a forward pass ``out`` on ``batch``, with the run's weights."""
+        o = self.options
+        return model.perception.loss_of(
+            out, desc, privileged, o.heatmap_weight, self._goal_mask(batch), torch.as_tensor(batch["displaced"]),
+            o.point_weight, o.position_loss,
+        )  # fmt: skip
 
     def _goal_mask(self, batch: dict) -> torch.Tensor | None:
         """The frames whose push goal is trained and validated (None: every frame's)."""
@@ -379,17 +377,8 @@ class PerceptionTrainable:
             batch = self.val_frames.take(chunk)
             images, states, desc, privileged, actions = tensors(batch)
             out = model.perception(images, states, desc)  # the goal kind as the head predicts it
-            goal_mask, displaced = self._goal_mask(batch), torch.as_tensor(batch["displaced"])
-            loss, _ = model.perception.loss_of(
-                out,
-                desc,
-                privileged,
-                self.options.heatmap_weight,
-                goal_mask,
-                displaced,
-                self.options.point_weight,
-                self.options.position_loss,
-            )
+            displaced = torch.as_tensor(batch["displaced"])
+            loss, _ = self._perception_loss(model, out, desc, privileged, batch)
             if "goal_kind_logit" in out:
                 push = privileged[:, 7] > 0.5
                 kind_wrong += int(((out["goal_kind_logit"] > 0) != displaced)[push].sum())
