@@ -825,6 +825,14 @@ def test_train_ensemble_writes_a_body_whose_controller_is_the_mean_of_several(ti
                                   "--out", str(tmp_path / "x.pt")])  # fmt: skip
     assert refused.exit_code == 2 and "perceive-then-act" in refused.output
     assert not (tmp_path / "x.pt").exists()
+    from ohil.errors import UserError
+
+    with pytest.raises(UserError, match="mean of 2"):  # training takes one controller: say how
+        PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(init=str(out)))
+    task = PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, PerceptionOptions(init=str(out), controller=str(first)))
+    torch.testing.assert_close(
+        task.model.state_dict()["perception.heads.weight"], ckpt["model"]["perception.heads.weight"]
+    )
 
 
 @pytest.mark.parametrize("coords", [True, False])

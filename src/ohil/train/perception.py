@@ -282,6 +282,12 @@ class PerceptionTrainable:
             from ohil.checkpoints import load_checkpoint
 
             ckpt = load_checkpoint(options.init, PerceiveActPolicy.kind)
+            members = ckpt["config"]["task"]["model"].get("controllers", 1)
+            if members > 1 and oracle is None:
+                raise UserError(
+                    f"--init {options.init}: its controller is the mean of {members} (`ohil train ensemble`), which "
+                    "training does not take: add --controller ORACLE to train one controller on its perception"
+                )
             if oracle is not None:  # both: the perception from --init, the controller from --controller
                 ckpt = {**ckpt, "model": {k: v for k, v in ckpt["model"].items() if not k.startswith("controller.")}}
             new = _load_init(self.model, ckpt, skip="controller." if oracle is not None else None)
