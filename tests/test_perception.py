@@ -865,3 +865,27 @@ def test_a_correction_without_keypoints_reads_zeros_in_their_place():
     n = 2 * model.config.filters
     assert seen[True][:, :n].abs().sum() > 0 and (seen[False][:, :n] == 0).all()
     assert seen[False][:, n:].abs().sum() > 0
+
+
+def test_film_starts_as_the_identity_and_then_reads_the_context():
+    """``film=True`` adds per-layer scales and shifts from the context that start at zero: the
+    trunk of a model without them, loaded into one with them, gives the same maps; once the
+    FiLM weights move, two contexts give trunks that differ by more than their bias channels
+    can (the gradient reaches the FiLM weights)."""
+    from ohil.checkpoints import load_weights
+
+    torch.manual_seed(0)
+    cam = camera_model("far").to_dict()
+    plain, film = Perception(PerceptionConfig(camera=cam)), Perception(PerceptionConfig(camera=cam, film=True))
+    new = load_weights(film, {"model": plain.state_dict(), "path": "plain", "kind": "perception"}, new_ok=True)
+    assert sorted(new) and all(k.startswith("film.") for k in new)
+    images, context = torch.rand(2, 3, 64, 64), torch.rand(2, 17)
+    torch.testing.assert_close(film.trunk(images, context), plain.trunk(images, context))
+    film.trunk(images, context).square().mean().backward()
+    assert all(layer.weight.grad.abs().sum() > 0 for layer in film.film)
+    with torch.no_grad():
+        for layer in film.film:
+            layer.weight.normal_(0, 0.5)
+    one = film.trunk(images[:1], context[:1])
+    other = film.trunk(images[:1], context[1:])
+    assert not torch.allclose(one, other, atol=1e-3)

@@ -576,6 +576,13 @@ def train_conditioned(
             "zeros, so that the arm elsewhere in the image cannot move the estimate)."
         ),
     ] = True,
+    film: Annotated[
+        bool,
+        typer.Option(
+            help="perception: the context also scales and shifts every trunk layer (FiLM, starting as the "
+            "identity, so an --init run without it loads unchanged)."
+        ),
+    ] = False,
     position_loss: Annotated[
         str, typer.Option(help="perception: mse or l1, the estimates' error in decimetres that trains them.")
     ] = "mse",
@@ -694,7 +701,7 @@ def train_conditioned(
                 refine_scale=refine_scale, trunk_size=trunk_size,
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
-                refine_coords=refine_coords, correction_keypoints=correction_keypoints,
+                refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -106,6 +106,12 @@ class PerceptionConfig:
     refine_points: int = 3
     """How many of the heat maps, in :data:`HEATMAPS` order, get the second look: 3 (all), or 2
     (the object and the receptacle; the goal, a bare spot on the table, keeps its first look)."""
+    film: bool = False
+    """The context also scales and shifts every trunk layer's channels (FiLM, Perez et al.
+    2018: ``x * (1 + gamma(c)) + beta(c)`` after each norm, from a linear map of the context
+    that starts at zero, so that a checkpoint trained without it loads unchanged); off: the
+    context enters as constant input channels alone, which through the first conv is only a
+    context-dependent bias of its channels."""
     displaced_goal: bool = False
     """A push's goal is of one of two kinds: a *marker* the goal heat map finds (the bin's), or a
     *displacement* of the receptacle (a container's: a bare spot beside where it stood). With
@@ -239,6 +245,11 @@ class Perception(nn.Module):
             ch = out
         self.convs, self.norms = nn.ModuleList(convs), nn.ModuleList(norms)
         self.heads = nn.Conv2d(c.filters, len(HEATMAPS), 1)
+        if c.film:
+            self.film = nn.ModuleList(nn.Linear(c.context_dim, 2 * c.filters) for _ in range(c.conv_layers))
+            for layer in self.film:  # the identity until trained
+                nn.init.zeros_(layer.weight)
+                nn.init.zeros_(layer.bias)
         if c.refine:
             ch = 3 + c.context_dim + len(HEATMAPS) + 2
             layers = []
@@ -297,8 +308,12 @@ class Perception(nn.Module):
         ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
         xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
         x = torch.cat([images, context[:, :, None, None].expand(-1, -1, h, w), xs, ys], 1)
-        for conv, norm in zip(self.convs, self.norms, strict=True):
-            x = F.relu(norm(conv(x)))
+        for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
+            x = norm(conv(x))
+            if self.config.film:
+                gamma, beta = self.film[i](context)[:, :, None, None].chunk(2, 1)
+                x = x * (1 + gamma) + beta
+            x = F.relu(x)
         return x
 
     def heatmap_logits(self, images: torch.Tensor, context: torch.Tensor) -> torch.Tensor:

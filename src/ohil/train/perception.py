@@ -115,6 +115,8 @@ class PerceptionOptions:
     """The correction MLP reads the trunk's keypoints (:attr:`PerceptionConfig.correction_keypoints`)."""
     refine_coords: bool = True
     """The second look reads its crop's coordinates (:attr:`PerceptionConfig.refine_coords`)."""
+    film: bool = False
+    """The context scales and shifts every trunk layer (:attr:`PerceptionConfig.film`)."""
     """Weight of the second look's point loss (smooth L1 in image pixels between each crop's
     expected position and the true point; :meth:`~ohil.models.perception.Perception.loss_of`)."""
 
@@ -271,6 +273,7 @@ class PerceptionTrainable:
             / (options.trunk_size or dataset.image_shape[0]),
             refine_coords=options.refine_coords,
             correction_keypoints=options.correction_keypoints,
+            film=options.film,
             trunk_size=None if options.trunk_size is None else (options.trunk_size, options.trunk_size),
             displaced_goal=options.displaced_goal,
         )
