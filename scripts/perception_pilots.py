@@ -28,8 +28,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
     # Pilots whose run folders are gone (an earlier session's) keep their rows from --out.
-    found = {run.name for run in a.runs.glob("pilot_perc_?")}
-    alone = {p.name[: -len("_val.json")] for p in a.runs.glob("pilot_perc_?_val.json")} - found
+    found = {run.name for run in a.runs.glob("pilot_perc_*") if run.is_dir()}
+    evaluated = {p.name[: -len("_val.json")] for p in a.runs.glob("pilot_perc_*_val.json")}
+    alone = {name for name in evaluated if not name.endswith("_push")} - found
     old = json.loads(a.out.read_text())["rows"] if a.out.exists() else []
     rows = [r for r in old if r["pilot"] not in found | alone]
     for name in sorted(alone):
@@ -38,7 +39,7 @@ def main() -> None:
         if ev.get("track_sd"):
             changed.append(f"tracking (--track {ev['track_sd']:g})")
         rows.append({"pilot": name, "changed": ", ".join(changed), **_closed_loop(ev)})
-    for run in sorted(a.runs.glob("pilot_perc_?")):
+    for run in sorted((a.runs / name for name in found), key=lambda r: (len(r.name), r.name)):
         config = json.loads((run / "config.json").read_text())
         summary = json.loads((run / "summary.json").read_text())
         ev_path = run.with_name(run.name + "_val.json")
@@ -57,6 +58,8 @@ def main() -> None:
             changed.append("no trunk keypoints in the correction")
         if not opts.get("refine_coords", True):
             changed.append("no coordinates in the second look")
+        if opts.get("film"):
+            changed.append("FiLM in the trunk")
         if opts.get("refine_jitter", 1.0) != 1.0:
             changed.append(f"crop jitter {opts['refine_jitter']:g} px")
         if opts.get("position_loss", "mse") != "mse":
