@@ -6,7 +6,7 @@
 #   bash scripts/perception_default.sh                 # every stage (each skips what is done)
 #   STAGE=data bash scripts/perception_default.sh      # data | train | evaluate | table | ensemble
 #                                                       # | ensemble-trained | ensemble-trained-rows
-#                                                       # | data128 | sharp | sharp-rows
+#                                                       # | data128 | sharp | sharp-rows | ceiling
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -189,6 +189,21 @@ fi
 if [[ $STAGE == sharp-rows ]]; then  # its push on validation, then the test rows, once
   POLICY=checkpoints/perception_sharp.pt validation_row _sharp push
   POLICY=checkpoints/perception_sharp.pt test_rows _sharp
+fi
+
+# The ceiling (STAGE=ceiling): the oracle rung (checkpoints/oracle_state_dart.pt, the true
+# positions) on the test rows' very subtasks and placements, by the same success rule (held 25
+# steps): what a perfect perception would give the stage-3 and stage-4 controllers' teacher.
+if [[ $STAGE == ceiling ]]; then
+  for seed in 0 2; do
+    for suite in pick-place push; do
+      kind=$([[ $suite == push ]] && echo _push || echo "")
+      suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+      $OHIL evaluate primitives --policy checkpoints/oracle_state_dart.pt --suite $suite --split test --seed $seed \
+        --tasks 20 --trials 3 --workers 2 --video-tasks 0 --out "results/primitives_oracle_state_dart_held$kind$suffix.json" \
+        --preset default
+    done
+  done
 fi
 
 if [[ $STAGE == all || $STAGE == evaluate ]]; then

@@ -2,7 +2,9 @@
 # from every primitives row that exists, in one order, so that each script's table stage gives
 # the same table (the ladder's rungs, then perceive-then-act's rows). Needs $OHIL.
 PRIMITIVE_ROWS=(
-  oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push conditioned conditioned_push
+  oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push
+  oracle_state_dart_held oracle_state_dart_held_seed2 oracle_state_dart_held_push oracle_state_dart_held_push_seed2
+  conditioned conditioned_push
   conditioned_dart_validation conditioned_dart conditioned_dart_seed2
   daml_context daml_context_push perception perception_seed2 perception_push perception_push_seed2
   perception_ensemble_validation perception_ensemble_push_validation perception_ensemble perception_ensemble_seed2
