@@ -7,6 +7,7 @@
 #   STAGE=data bash scripts/perception_default.sh      # data | train | evaluate | table | ensemble
 #                                                       # | ensemble-trained | ensemble-trained-rows
 #                                                       # | data128 | sharp | sharp-rows | ceiling
+#                                                       # | film | film-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -148,6 +149,34 @@ if [[ $STAGE == ensemble-trained-rows ]]; then  # then its push on validation an
   test_rows _trained --controller "$TRAINED"
 fi
 
+# composed TAG BODY FLAGS: four controllers trained 600 steps each on BODY's estimates (its
+# perception frozen; the DART oracles at seeds 0-3 as their starts, two at a time on one thread
+# each: runs/perception${TAG}_controller_s*), then BODY and the four composed into one checkpoint
+# (`ohil train ensemble`): checkpoints/perception$TAG.pt.
+composed() {
+  local tag=$1 body=$2 flags=$3 members s
+  mkdir -p runs
+  member() {  # member SEED ORACLE
+    local run=runs/perception${tag}_controller_s$1
+    # shellcheck disable=SC2086
+    finished $run || $OHIL train conditioned --data $DATA128 --preset default --validation-data $VAL_DATA128 \
+      --init "$body" --controller "$2" --controller-mode estimates --controller-start 0 \
+      --freeze-perception $flags --steps 600 --lr-schedule cosine --eval-every 200 --threads 1 --seed "$1" \
+      --out $run > $run.log 2>&1
+  }
+  members() {
+    (member 0 checkpoints/oracle_state_dart.pt; member 2 checkpoints/oracle_state_dart_s2.pt) &
+    (member 1 checkpoints/oracle_state_dart_s1.pt; member 3 checkpoints/oracle_state_dart_s3.pt) &
+    wait
+  }
+  members_finished() { for s in 0 1 2 3; do finished runs/perception${tag}_controller_s$s || return 1; done; }
+  members_finished || timed "train_perception${tag}_controllers" members
+  members=runs/perception${tag}_controller_s0
+  for s in 1 2 3; do members=$members,runs/perception${tag}_controller_s$s; done
+  timed "train_perception${tag}_ensemble" $OHIL train ensemble --body "$body" --controllers "$members" \
+    --out "checkpoints/perception$tag.pt"
+}
+
 # Stage 4 (STAGE=sharp, then STAGE=sharp-rows): stage 3's perception trained on, on the 128x128
 # frames (first look at 64, area-resized; second look on the frames' own pixels), with the second
 # look's point loss and an L1 position loss (pilot v, chosen among pilots t-x by the target's
@@ -165,30 +194,32 @@ if [[ $STAGE == sharp ]]; then
     --preset default --validation-data $VAL_DATA128 --init checkpoints/perception.pt --controller-mode frozen $SHARP \
     --goal-frames still --push-share 0.5 --steps "$SHARP_STEPS" --lr-schedule cosine --eval-every 500 \
     --out runs/perception_sharp $([[ -f runs/perception_sharp/last.pt ]] && echo --resume)
-  sharp_member() {  # sharp_member SEED ORACLE
-    local run=runs/perception_sharp_controller_s$1
-    # shellcheck disable=SC2086
-    finished $run || $OHIL train conditioned --data $DATA128 --preset default --validation-data $VAL_DATA128 \
-      --init runs/perception_sharp/last.pt --controller "$2" --controller-mode estimates --controller-start 0 \
-      --freeze-perception $SHARP --steps 600 --lr-schedule cosine --eval-every 200 --threads 1 --seed "$1" \
-      --out $run > $run.log 2>&1
-  }
-  sharp_members() {  # two at a time, one thread each
-    (sharp_member 0 checkpoints/oracle_state_dart.pt; sharp_member 2 checkpoints/oracle_state_dart_s2.pt) &
-    (sharp_member 1 checkpoints/oracle_state_dart_s1.pt; sharp_member 3 checkpoints/oracle_state_dart_s3.pt) &
-    wait
-  }
-  members_finished() { for s in 0 1 2 3; do finished runs/perception_sharp_controller_s$s || return 1; done; }
-  members_finished || timed train_perception_sharp_controllers sharp_members
-  members=runs/perception_sharp_controller_s0
-  for s in 1 2 3; do members=$members,runs/perception_sharp_controller_s$s; done
-  timed train_perception_sharp_ensemble $OHIL train ensemble --body runs/perception_sharp/last.pt --controllers "$members" \
-    --out checkpoints/perception_sharp.pt
+  composed _sharp runs/perception_sharp/last.pt "$SHARP"
   POLICY=checkpoints/perception_sharp.pt validation_row _sharp pick-place
 fi
 if [[ $STAGE == sharp-rows ]]; then  # its push on validation, then the test rows, once
   POLICY=checkpoints/perception_sharp.pt validation_row _sharp push
   POLICY=checkpoints/perception_sharp.pt test_rows _sharp
+fi
+
+# Stage 5 (STAGE=film, then STAGE=film-rows): stage 4's perception (runs/perception_sharp/last.pt)
+# trained FILM_STEPS more steps with FiLM in its trunk (--film: the descriptor scales and shifts
+# every trunk layer, which the first look's identity hangs on; pilot aa against its control z,
+# chosen by the identity probe on validation scenes, results/identity_probe_film.md), then four
+# controllers on its estimates and the composition, as stage 4's: checkpoints/perception_film.pt.
+FILM_STEPS=${FILM_STEPS:-600}
+if [[ $STAGE == film ]]; then
+  # shellcheck disable=SC2086
+  finished runs/perception_film || timed train_perception_film $OHIL train conditioned --data $DATA128 \
+    --preset default --validation-data $VAL_DATA128 --init runs/perception_sharp/last.pt $SHARP --film \
+    --goal-frames still --push-share 0.5 --steps "$FILM_STEPS" --lr-schedule cosine --eval-every "$FILM_STEPS" \
+    --out runs/perception_film $([[ -f runs/perception_film/last.pt ]] && echo --resume)
+  composed _film runs/perception_film/last.pt "$SHARP --film"
+  POLICY=checkpoints/perception_film.pt validation_row _film pick-place
+fi
+if [[ $STAGE == film-rows ]]; then
+  POLICY=checkpoints/perception_film.pt validation_row _film push
+  POLICY=checkpoints/perception_film.pt test_rows _film
 fi
 
 # The ceiling (STAGE=ceiling): the oracle rung (checkpoints/oracle_state_dart.pt, the true
@@ -234,7 +265,7 @@ perception_table() {  # perception_table TAG OUT: what perception$TAG's six rows
 }
 if [[ $STAGE == all || $STAGE == table ]]; then
   perception_table "" results/perception_table.json
-  for tag in _trained _ensemble _sharp; do
+  for tag in _trained _ensemble _sharp _film; do
     if [[ -f results/primitives_perception${tag}_push_seed2.json ]]; then
       perception_table $tag "results/perception_table$tag.json"
     fi
