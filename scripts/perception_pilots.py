@@ -60,6 +60,8 @@ def main() -> None:
             changed.append("no coordinates in the second look")
         if opts.get("film"):
             changed.append("FiLM in the trunk")
+        if opts.get("relabel"):
+            changed.append(f"relabelled targets (share {opts['relabel']:g})")
         if opts.get("refine_jitter", 1.0) != 1.0:
             changed.append(f"crop jitter {opts['refine_jitter']:g} px")
         if opts.get("position_loss", "mse") != "mse":

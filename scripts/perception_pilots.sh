@@ -32,6 +32,9 @@
 #      channels, not only the first conv's bias; STEPS=600 bash scripts/perception_pilots.sh aa)
 #   ab: aa with colour augmentation (--colour-augment: channels permuted and brightness scaled,
 #      the descriptor alike; STEPS=600 bash scripts/perception_pilots.sh ab)
+#   ac: z with relabelled targets (--relabel 0.5: half the pick frames before the grasp name
+#      another object of the scene as the target, and half the two-container picks the other
+#      container, descriptor and position alike; STEPS=600 bash scripts/perception_pilots.sh ac)
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
 # the first look's validation row (results/superseded_perception_first_look.md).
@@ -64,13 +67,14 @@ declare -A EXTRA=(
   [z]="--init runs/perception_sharp/last.pt $STAGE4"
   [aa]="--init runs/perception_sharp/last.pt $STAGE4 --film"
   [ab]="--init runs/perception_sharp/last.pt $STAGE4 --film --colour-augment"
+  [ac]="--init runs/perception_sharp/last.pt $STAGE4 --relabel 0.5"
 )
 # The stores each pilot trains and validates on (default: the 64x64 ones).
 declare -A DATA_OF VAL_OF
-for p in u v w x y z aa ab; do DATA_OF[$p]=data/default_train_dart_128.h5 VAL_OF[$p]=data/validation_dart_128.h5; done
+for p in u v w x y z aa ab ac; do DATA_OF[$p]=data/default_train_dart_128.h5 VAL_OF[$p]=data/validation_dart_128.h5; done
 # The controller each pilot starts from (with --init: in place of the run's own; "own": the
 # --init run's, as it is).
-declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20 [t]=own [u]=own [v]=own [w]=own [x]=own [y]=own [z]=own [aa]=own [ab]=own)
+declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20 [t]=own [u]=own [v]=own [w]=own [x]=own [y]=own [z]=own [aa]=own [ab]=own [ac]=own)
 pilot() {
   local run=runs/pilot_perc_$1 controller=${CONTROLLER[$1]:-checkpoints/oracle_state_dart.pt}
   [[ $controller == own ]] && controller="" || controller="--controller $controller"

@@ -889,3 +889,69 @@ def test_film_starts_as_the_identity_and_then_reads_the_context():
     one = film.trunk(images[:1], context[:1])
     other = film.trunk(images[:1], context[1:])
     assert not torch.allclose(one, other, atol=1e-3)
+
+
+def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, tmp_path):
+    """``--relabel``: the table of a store's other objects holds each one's descriptor part and
+    resting centre by the same convention that puts the true target on its privileged position
+    (checked on every pick demo's first frame), and a batch relabelled at share 1 swaps every
+    pick frame before the grasp for one of them (descriptor and position alike), every
+    two-container pick's receptacle for the other container, and leaves pushes and the carry
+    alone. Training with it needs a frozen controller, and a relabelled step runs."""
+    from ohil.data import store
+    from ohil.errors import UserError
+    from ohil.learners.conditioned import object_descriptor
+    from ohil.train.perception import (
+        PerceptionOptions,
+        PerceptionTrainable,
+        perception_frames,
+        relabel,
+        relabel_table,
+        resting_position,
+    )  # fmt: skip
+
+    data = PrimitiveDataset(tiny)
+    names = data.demo_names("train", "robot")
+    table = relabel_table(data, ("train",))
+    frames = perception_frames(data, ("train",))
+    picks = 0
+    for i, name in enumerate(names):
+        g = data.file["data"][name]
+        task, placement = store.task_from_json(g.attrs["task"]), json.loads(g.attrs["placement"])
+        p = task.primitives[0]
+        if p.kind != "pick-place":
+            assert table.n_objects[i] == 0 and not table.has_receptacle[i]
+            continue
+        picks += 1
+        first = g["obs"]["privileged"][0]
+        np.testing.assert_allclose(resting_position(task, placement, p.obj), first[:3], atol=2e-3)
+        others = [j for j in range(len(task.objects)) if j != p.obj]
+        assert table.n_objects[i] == len(others) >= 1
+        for k, j in enumerate(others):
+            np.testing.assert_allclose(table.objects[i, k], object_descriptor(task.objects[j]), atol=1e-6)
+            np.testing.assert_allclose(table.object_positions[i, k], resting_position(task, placement, j), atol=1e-6)
+        assert table.has_receptacle[i] == (task.layout == "containers")
+    assert picks
+    idx = np.arange(len(frames))
+    batch = frames.take(idx)
+    out = relabel(batch, table, 1.0, np.random.default_rng(0))
+    push = batch["privileged"][:, 7] > 0.5
+    moved = (out["descriptor"][:, :10] != batch["descriptor"][:, :10]).any(1)
+    assert (moved == (~push & batch["pre_grasp"])).all()
+    assert (out["relabelled"][:, 0] == moved).all()
+    changed = np.abs(out["privileged"] - batch["privileged"]).max(1) > 0
+    assert not changed[push].any() and (out["privileged"][:, 5:] == batch["privileged"][:, 5:]).all()
+    rec = table.has_receptacle[batch["demo"]] & ~push
+    assert (out["relabelled"][:, 1] == rec).all()
+    assert (np.abs(out["privileged"][rec, 3:5] - batch["privileged"][rec, 3:5]).max(1) > 0.01).all()
+    same = relabel(batch, table, 0.0, np.random.default_rng(0))
+    assert (same["descriptor"] == batch["descriptor"]).all() and (same["privileged"] == batch["privileged"]).all()
+
+    cfg = BCConfig(steps=1, batch_size=8, shift=0)
+    with pytest.raises(UserError, match="frozen"):
+        PerceptionOptions(relabel=0.5, controller_mode="estimates", controller=str(_oracle_run(tiny, tmp_path)))
+    task = PerceptionTrainable(data, cfg, 0, PerceptionOptions(relabel=0.5, controller=str(tmp_path / "oracle")))
+    a, b = task.sample_batch(3), task.sample_batch(3)
+    assert (a["descriptor"] == b["descriptor"]).all()  # the same step, the same relabelling
+    loss, _ = task.loss(task.model, a)
+    assert torch.isfinite(loss)

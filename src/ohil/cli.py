@@ -583,6 +583,16 @@ def train_conditioned(
             "identity, so an --init run without it loads unchanged)."
         ),
     ] = False,
+    relabel: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="perception: share of pick frames whose target (before the grasp) and receptacle (a "
+            "container) are relabelled as another object or container of the scene, descriptor and position "
+            "alike (needs a frozen controller).",
+        ),
+    ] = 0.0,
     position_loss: Annotated[
         str, typer.Option(help="perception: mse or l1, the estimates' error in decimetres that trains them.")
     ] = "mse",
@@ -702,6 +712,7 @@ def train_conditioned(
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
                 refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
+                relabel=relabel,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -48,13 +48,21 @@ def task_descriptor(task, k: int = 0) -> np.ndarray:
     receptacle colour mean (3), std (3); is push]``.
     """
     p = task.primitives[k]
-    if p.obj is None:
-        obj = np.zeros(10)
-    else:
-        o = task.objects[p.obj]
-        obj = np.r_[colour_stats(o.texture), float(o.shape == "cylinder"), np.asarray(o.half_size) * 10]
-    rec = colour_stats(task.receptacle_textures[_RECEPTACLE_SLOT[p.receptacle]])
+    obj = np.zeros(10) if p.obj is None else object_descriptor(task.objects[p.obj])
+    rec = receptacle_descriptor(task, p.receptacle)
     return np.r_[obj, rec, float(p.kind == "push")].astype(np.float32)
+
+
+def object_descriptor(obj) -> np.ndarray:
+    """(10,) the object part of :func:`task_descriptor` for one of a task's objects: colour mean
+    and std, is cylinder, half size xyz x 10."""
+    return np.r_[colour_stats(obj.texture), float(obj.shape == "cylinder"), np.asarray(obj.half_size) * 10]
+
+
+def receptacle_descriptor(task, receptacle: str) -> np.ndarray:
+    """(6,) the receptacle part of :func:`task_descriptor` for one of a task's receptacles
+    (``bin``, ``container0`` or ``container1``): its colour mean and std."""
+    return colour_stats(task.receptacle_textures[_RECEPTACLE_SLOT[receptacle]])
 
 
 def told_descriptor(task) -> torch.Tensor:

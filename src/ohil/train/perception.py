@@ -106,6 +106,8 @@ class PerceptionOptions:
     controller input is its true positions plus the error of one of those demos at the same
     point of its episode (a bias that lasts the episode, as the perception's does)."""
     point_weight: float = 0.0
+    """Weight of the second look's point loss (smooth L1 in image pixels between each crop's
+    expected position and the true point; :meth:`~ohil.models.perception.Perception.loss_of`)."""
     position_loss: str = "mse"
     """How the estimates' error trains the positions: ``mse`` or ``l1`` (in decimetres)."""
     refine_jitter: float = 1.0
@@ -117,8 +119,14 @@ class PerceptionOptions:
     """The second look reads its crop's coordinates (:attr:`PerceptionConfig.refine_coords`)."""
     film: bool = False
     """The context scales and shifts every trunk layer (:attr:`PerceptionConfig.film`)."""
-    """Weight of the second look's point loss (smooth L1 in image pixels between each crop's
-    expected position and the true point; :meth:`~ohil.models.perception.Perception.loss_of`)."""
+    relabel: float = 0.0
+    """Share of the pick frames of each batch whose target object is relabelled as another
+    object on the table, and (in a two-container scene) whose receptacle as the other
+    container: that object's descriptor and resting position (from the demo's placement) in
+    place of the true ones, so that the heat maps learn to find whatever object the descriptor
+    describes, with the same frames' other objects as the distractors (up to four times the
+    identity problems of the data; :func:`relabel`: objects before the grasp only). Needs a
+    frozen controller (the frame's action is the true target's)."""
 
     def __post_init__(self) -> None:
         from ohil.learners.perception import check_hold
@@ -161,6 +169,13 @@ class PerceptionOptions:
             raise UserError(f"refine must be >= 0 (0: no second look), got {self.refine}")
         if self.refine_scale < 1 or (self.trunk_size is not None and self.trunk_size < 16):
             raise UserError("refine_scale must be >= 1 and trunk_size >= 16")
+        if not 0.0 <= self.relabel <= 1.0:
+            raise UserError(f"--relabel is a share of the pick frames, in [0, 1]; got {self.relabel}")
+        if self.relabel and self.controller_mode != "frozen":
+            raise UserError(
+                "--relabel trains the perception on targets the demo's actions were not for: keep the controller "
+                "frozen (--controller-mode frozen) and train it apart"
+            )
 
 
 NO_PRIVILEGED = (
@@ -173,6 +188,96 @@ def perception_frames(dataset: PrimitiveDataset, splits: tuple[str, ...]) -> Fra
     """Every frame of some splits' robot demos with its image, privileged positions and
     whether it comes before the demo's first grasp."""
     return Frames(dataset, splits, images=True, no_privileged=NO_PRIVILEGED)
+
+
+@dataclass
+class RelabelTable:
+    """Per demo of a :class:`~ohil.train.bc.Frames` (its ``demo`` index), the other objects and
+    receptacle a pick's frames can be relabelled with (:attr:`PerceptionOptions.relabel`)."""
+
+    objects: np.ndarray
+    """(demos, K, 10) the other objects' descriptor parts (:func:`object_descriptor`)."""
+    object_positions: np.ndarray
+    """(demos, K, 3) their resting centres (placement x, y; half height above the table)."""
+    n_objects: np.ndarray
+    """(demos,) how many of the K are real (0 for a push)."""
+    receptacle: np.ndarray
+    """(demos, 6) the other container's descriptor part (zeros where there is none)."""
+    receptacle_position: np.ndarray
+    """(demos, 2) its x, y."""
+    has_receptacle: np.ndarray
+    """(demos,) bool: a pick in a two-container scene."""
+
+
+def relabel_table(dataset: PrimitiveDataset, splits: tuple[str, ...]) -> RelabelTable:
+    """The :class:`RelabelTable` of the robot demos of ``splits`` (in :class:`Frames` order), read
+    from each demo's task and placement: a pick's other objects stand where they were placed
+    (the expert reaches past them), at their half height above the table (z = 0)."""
+    import json
+
+    from ohil.data import store
+    from ohil.learners.conditioned import object_descriptor, receptacle_descriptor
+
+    names = [n for s in splits for n in dataset.demo_names(s, "robot")]
+    k = 1
+    rows = []
+    for name in names:
+        attrs = dataset.file["data"][name].attrs
+        task = store.task_from_json(attrs["task"])
+        placement = json.loads(attrs["placement"])
+        p = task.primitives[0]
+        objs, rec = [], None
+        if p.kind == "pick-place":
+            for j, o in enumerate(task.objects):
+                if j != p.obj:
+                    objs.append((object_descriptor(o), resting_position(task, placement, j)))
+            others = [r for r in placement["receptacles"] if r != p.receptacle and r.startswith("container")]
+            if p.receptacle.startswith("container") and others:
+                rec = (receptacle_descriptor(task, others[0]), placement["receptacles"][others[0]][:2])
+        k = max(k, len(objs))
+        rows.append((objs, rec))
+    n = len(names)
+    table = RelabelTable(
+        np.zeros((n, k, 10), np.float32), np.zeros((n, k, 3), np.float32), np.zeros(n, np.int64),
+        np.zeros((n, 6), np.float32), np.zeros((n, 2), np.float32), np.zeros(n, bool),
+    )  # fmt: skip
+    for i, (objs, rec) in enumerate(rows):
+        table.n_objects[i] = len(objs)
+        for j, (desc, pos) in enumerate(objs):
+            table.objects[i, j], table.object_positions[i, j] = desc, pos
+        if rec is not None:
+            table.receptacle[i], table.receptacle_position[i], table.has_receptacle[i] = rec[0], rec[1], True
+    return table
+
+
+def resting_position(task, placement: dict, j: int) -> tuple[float, float, float]:
+    """Object ``j``'s centre as placed: the placement's x, y and its half height above the
+    table top (z = 0), as the privileged state has it before anything moves."""
+    x, y = placement["objects"][j][:2]
+    return float(x), float(y), float(task.objects[j].half_size[2])
+
+
+def relabel(batch: dict, table: RelabelTable, share: float, rng: np.random.Generator) -> dict:
+    """``batch`` with a ``share`` of its pick frames' targets (and, apart, receptacles) swapped
+    for another object (container) of the same scene: the descriptor's object part (receptacle
+    part) and the privileged position alike. Objects only before the grasp (the reach, where a
+    pick finds its target; afterwards the true target rides in the hand, and the correction
+    learns that from the robot state), receptacles on every pick frame (they stand still).
+    Push frames are left alone (their goal hangs on the receptacle). Adds ``relabelled``
+    (N, 2) bool: object, receptacle."""
+    demo = batch["demo"]
+    n_obj = table.n_objects[demo]
+    obj = (rng.random(len(demo)) < share) & (n_obj > 0) & batch["pre_grasp"].astype(bool)
+    rec = (rng.random(len(demo)) < share) & table.has_receptacle[demo]
+    which = (rng.random(len(demo)) * np.maximum(n_obj, 1)).astype(np.int64)
+    desc, priv = batch["descriptor"].copy(), batch["privileged"].copy()
+    rows = np.nonzero(obj)[0]
+    desc[rows, 0:10] = table.objects[demo[rows], which[rows]]
+    priv[rows, 0:3] = table.object_positions[demo[rows], which[rows]]
+    rows = np.nonzero(rec)[0]
+    desc[rows, 10:16] = table.receptacle[demo[rows]]
+    priv[rows, 3:5] = table.receptacle_position[demo[rows]]
+    return {**batch, "descriptor": desc, "privileged": priv, "relabelled": np.stack([obj, rec], 1)}
 
 
 COLOUR_SLOTS = (slice(0, 3), slice(3, 6), slice(10, 13), slice(13, 16))
@@ -227,6 +332,7 @@ class PerceptionTrainable:
         env = dataset.attrs.get("env_config") or {}
         camera = camera_model(env.get("camera", "far"))
         self.train_frames = perception_frames(dataset, ("train",))
+        self.relabel_table = relabel_table(dataset, ("train",)) if options.relabel else None
         if options.validation_data is not None:
             val = PrimitiveDataset(options.validation_data)
             if val.image_shape != dataset.image_shape or (val.attrs.get("env_config") or {}).get("camera") != env.get(
@@ -331,6 +437,8 @@ class PerceptionTrainable:
         batch = self.train_frames.take(idx)
         late = self.options.controller_mode == "estimates" and step >= self.options.controller_start * self.steps
         batch["on_estimates"] = np.full(self.cfg.batch_size, late)  # per row, so that DDP can shard it
+        if self.options.relabel:
+            batch = relabel(batch, self.relabel_table, self.options.relabel, rng)
         if self.options.colour_augment:
             batch["image"], batch["descriptor"] = colour_augment(batch["image"], batch["descriptor"], rng)
         if self.error_bank is not None:
