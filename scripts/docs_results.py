@@ -5,7 +5,7 @@
 
 ``docs/results.md`` gets every Markdown table under ``results/`` and, for every JSON, the
 command, revision and seed that wrote it. The README's table (between its ``results``
-markers) is ``results/primitives_table.md``.
+markers) is ``results/primitives_table.md``'s pooled rows (:func:`readme_rows`).
 """
 
 from __future__ import annotations
@@ -73,8 +73,20 @@ def results_page() -> str:
 
 def readme(text: str) -> str:
     start, end = text.index(BEGIN), text.index(END)
-    table = (ROOT / "results" / "primitives_table.md").read_text().strip()
+    table = readme_rows((ROOT / "results" / "primitives_table.md").read_text())
     return text[: start + len(BEGIN)] + "\n" + table + "\n" + text[end:]
+
+
+def readme_rows(table: str) -> str:
+    """The README's share of ``results/primitives_table.md``: its header, each checkpoint's
+    pooled test rows (a checkpoint with none keeps its rows), and its closing line."""
+    lines = table.strip().splitlines()
+    rows = [line for line in lines[2:] if line.startswith("|")]
+    key = [(r.split("|")[1].strip().strip("*"), r.split("|")[3].strip()) for r in rows]  # policy, suite
+    pooled = {k for k, r in zip(key, rows, strict=True) if "pooled" in r}
+    kept = [r for k, r in zip(key, rows, strict=True) if "pooled" in r or k not in pooled]
+    rest = [line for line in lines[2:] if not line.startswith("|")]
+    return "\n".join([*lines[:2], *kept, *rest])
 
 
 def main() -> int:

@@ -31,3 +31,23 @@ def test_docs_build_strictly(tmp_path):
     )
     assert r.returncode == 0, r.stderr[-3000:]
     assert (tmp_path / "site" / "perception" / "index.html").exists()
+
+
+def test_the_readme_table_keeps_each_checkpoints_pooled_rows():
+    """The README shows a checkpoint's pooled test rows in place of its per-seed ones; a
+    checkpoint with no pooled row keeps its rows."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("docs_results", ROOT / "scripts" / "docs_results.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    table = "\n".join([
+        "| policy | learner | suite | split |", "| --- | --- | --- | --- |",
+        "| a.pt | x | push | test, 0 |", "| **a.pt** | x | push | test, **pooled (seeds 0, 2)** |",
+        "| a.pt | x | pick-place | test, 0 |", "| b.pt | x | push | test, 0 |", "", "Written by it.",
+    ])  # fmt: skip
+    rows = mod.readme_rows(table).splitlines()
+    assert rows[2:] == [
+        "| **a.pt** | x | push | test, **pooled (seeds 0, 2)** |", "| a.pt | x | pick-place | test, 0 |",
+        "| b.pt | x | push | test, 0 |", "", "Written by it.",
+    ]  # fmt: skip
