@@ -44,8 +44,11 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
         params = learner.adapt_to(None, task_descriptor(spec))
         image, state = observation_tensors(obs)
         with torch.no_grad():
-            est = learner.explain(params, image, state)["estimate"][0, :3].numpy()
-        truth = env.privileged_state()[:3]
+            full = learner.explain(params, image, state)["estimate"][0].numpy()
+        est, truth = full[:3], env.privileged_state()[:3]
+        # the receptacle, in a two-container scene (the other container its distractor)
+        containers = spec.layout == "containers"
+        rec_err = (full[3:5] - env.privileged_state()[3:5]) * 100 if containers else None
         target = spec.primitives[0].obj
         colour = np.array([colour_stats(o.texture) for o in spec.objects])
         others = [j for j in range(len(spec.objects)) if j != target]
@@ -63,6 +66,8 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
             "on_other_object": bool(miss and nearest is not None and np.linalg.norm(xy[nearest] - est[:2]) < 0.03),
             "colour_distance": float(np.min(np.linalg.norm(colour[others] - colour[target], axis=1))) if others else None,
             "family": int(spec.objects[target].texture // 150),
+            "receptacle_error_cm": None if rec_err is None else rec_err.round(3).tolist(),
+            "receptacle_miss": None if rec_err is None else bool(np.linalg.norm(rec_err) > miss_cm),
         })  # fmt: skip
     return out
 
@@ -73,8 +78,11 @@ HIDDEN = 0.25
 
 def summary(records: list[dict]) -> dict:
     seen = [r for r in records if r["target_hidden"] <= HIDDEN]
+    containers = [r for r in records if r.get("receptacle_miss") is not None]
     return {**_summary(seen), "hidden_scenes": len(records) - len(seen),
-            "hidden_misses": sum(r["miss"] for r in records if r["target_hidden"] > HIDDEN)}  # fmt: skip
+            "hidden_misses": sum(r["miss"] for r in records if r["target_hidden"] > HIDDEN),
+            "container_scenes": len(containers),
+            "receptacle_misses": sum(r["receptacle_miss"] for r in containers)}  # fmt: skip
 
 
 def _summary(records: list[dict]) -> dict:
@@ -114,13 +122,14 @@ def main() -> None:
         med = "/".join(f"{v:.2f}" for v in s["hit_median_abs_cm"]) if s["hit_median_abs_cm"] else "-"
         lines.append(
             f"| {policy} | {a.split} | {a.seed} | {s['hidden_misses']}/{s['hidden_scenes']} | {s['scenes']} | {s['misses']} ({100 * s['miss_rate']:.1f}%) | "
-            f"{s['on_other_object']} | {bins} | {med} |"
+            f"{s['on_other_object']} | {bins} | {med} | {s['receptacle_misses']}/{s['container_scenes']} |"
         )
     result = {**script_provenance(a.seed, None), "split": a.split, "miss_cm": a.miss_cm, "policies": rows}
     head = (
         f"| policy | split | seed | hidden by the arm: missed / scenes | target seen: scenes | target missed (> {a.miss_cm:g} cm on the table) | of them on another object | "
         "missed by colour distance to the most alike object 0-0.2, 0.2-0.3, 0.3-0.4, > 0.4 | "
-        "x/y/z median error of the rest (cm) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
+        f"x/y/z median error of the rest (cm) | two-container scenes: receptacle missed (> {a.miss_cm:g} cm) |\n"
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
     )
     note = (
         "First frames of fresh pick & place scenes (a reset, no rollout), the target's estimate against the truth. "
