@@ -35,6 +35,7 @@
 #   ac: z with relabelled targets (--relabel 0.5: half the pick frames before the grasp name
 #      another object of the scene as the target, and half the two-container picks the other
 #      container, descriptor and position alike; STEPS=600 bash scripts/perception_pilots.sh ac)
+#   ad: ac with FiLM in the trunk (--relabel 0.5 --film; STEPS=600 bash scripts/perception_pilots.sh ad)
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
 # the first look's validation row (results/superseded_perception_first_look.md).
@@ -68,13 +69,14 @@ declare -A EXTRA=(
   [aa]="--init runs/perception_sharp/last.pt $STAGE4 --film"
   [ab]="--init runs/perception_sharp/last.pt $STAGE4 --film --colour-augment"
   [ac]="--init runs/perception_sharp/last.pt $STAGE4 --relabel 0.5"
+  [ad]="--init runs/perception_sharp/last.pt $STAGE4 --relabel 0.5 --film"
 )
 # The stores each pilot trains and validates on (default: the 64x64 ones).
 declare -A DATA_OF VAL_OF
-for p in u v w x y z aa ab ac; do DATA_OF[$p]=data/default_train_dart_128.h5 VAL_OF[$p]=data/validation_dart_128.h5; done
+for p in u v w x y z aa ab ac ad; do DATA_OF[$p]=data/default_train_dart_128.h5 VAL_OF[$p]=data/validation_dart_128.h5; done
 # The controller each pilot starts from (with --init: in place of the run's own; "own": the
 # --init run's, as it is).
-declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20 [t]=own [u]=own [v]=own [w]=own [x]=own [y]=own [z]=own [aa]=own [ab]=own [ac]=own)
+declare -A CONTROLLER=([p]=runs/oracle_clock [s]=runs/oracle_chunk20 [t]=own [u]=own [v]=own [w]=own [x]=own [y]=own [z]=own [aa]=own [ab]=own [ac]=own [ad]=own)
 pilot() {
   local run=runs/pilot_perc_$1 controller=${CONTROLLER[$1]:-checkpoints/oracle_state_dart.pt}
   [[ $controller == own ]] && controller="" || controller="--controller $controller"
