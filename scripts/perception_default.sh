@@ -7,7 +7,7 @@
 #   STAGE=data bash scripts/perception_default.sh      # data | train | evaluate | table | ensemble
 #                                                       # | ensemble-trained | ensemble-trained-rows
 #                                                       # | data128 | sharp | sharp-rows | ceiling
-#                                                       # | film | film-rows
+#                                                       # | relabel | relabel-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -202,24 +202,25 @@ if [[ $STAGE == sharp-rows ]]; then  # its push on validation, then the test row
   POLICY=checkpoints/perception_sharp.pt test_rows _sharp
 fi
 
-# Stage 5 (STAGE=film, then STAGE=film-rows): stage 4's perception (runs/perception_sharp/last.pt)
-# trained FILM_STEPS more steps with FiLM in its trunk (--film: the descriptor scales and shifts
-# every trunk layer, which the first look's identity hangs on; pilot aa against its control z,
-# chosen by the identity probe on validation scenes, results/identity_probe_film.md), then four
-# controllers on its estimates and the composition, as stage 4's: checkpoints/perception_film.pt.
-FILM_STEPS=${FILM_STEPS:-600}
-if [[ $STAGE == film ]]; then
+# Stage 5 (STAGE=relabel, then STAGE=relabel-rows): stage 4's perception (runs/perception_sharp/last.pt)
+# trained RELABEL_STEPS more steps with relabelled targets (--relabel 0.5: half the pick frames
+# before the grasp name another object of the scene as the target, half the two-container picks
+# the other container; pilot ac against its control z and against FiLM, pilots aa and ad, chosen
+# by the identity probe on 2,000 validation scenes, results/identity_probe_pilots.md), then four
+# controllers on its estimates and the composition, as stage 4's: checkpoints/perception_relabel.pt.
+RELABEL_STEPS=${RELABEL_STEPS:-1500}
+if [[ $STAGE == relabel ]]; then
   # shellcheck disable=SC2086
-  finished runs/perception_film || timed train_perception_film $OHIL train conditioned --data $DATA128 \
-    --preset default --validation-data $VAL_DATA128 --init runs/perception_sharp/last.pt $SHARP --film \
-    --goal-frames still --push-share 0.5 --steps "$FILM_STEPS" --lr-schedule cosine --eval-every "$FILM_STEPS" \
-    --out runs/perception_film $([[ -f runs/perception_film/last.pt ]] && echo --resume)
-  composed _film runs/perception_film/last.pt "$SHARP --film"
-  POLICY=checkpoints/perception_film.pt validation_row _film pick-place
+  finished runs/perception_relabel || timed train_perception_relabel $OHIL train conditioned --data $DATA128 \
+    --preset default --validation-data $VAL_DATA128 --init runs/perception_sharp/last.pt $SHARP --relabel 0.5 \
+    --goal-frames still --push-share 0.5 --steps "$RELABEL_STEPS" --lr-schedule cosine --eval-every 500 \
+    --out runs/perception_relabel $([[ -f runs/perception_relabel/last.pt ]] && echo --resume)
+  composed _relabel runs/perception_relabel/last.pt "$SHARP"
+  POLICY=checkpoints/perception_relabel.pt validation_row _relabel pick-place
 fi
-if [[ $STAGE == film-rows ]]; then
-  POLICY=checkpoints/perception_film.pt validation_row _film push
-  POLICY=checkpoints/perception_film.pt test_rows _film
+if [[ $STAGE == relabel-rows ]]; then
+  POLICY=checkpoints/perception_relabel.pt validation_row _relabel push
+  POLICY=checkpoints/perception_relabel.pt test_rows _relabel
 fi
 
 # The ceiling (STAGE=ceiling): the oracle rung (checkpoints/oracle_state_dart.pt, the true
@@ -265,7 +266,7 @@ perception_table() {  # perception_table TAG OUT: what perception$TAG's six rows
 }
 if [[ $STAGE == all || $STAGE == table ]]; then
   perception_table "" results/perception_table.json
-  for tag in _trained _ensemble _sharp _film; do
+  for tag in _trained _ensemble _sharp _relabel; do
     if [[ -f results/primitives_perception${tag}_push_seed2.json ]]; then
       perception_table $tag "results/perception_table$tag.json"
     fi
