@@ -237,13 +237,16 @@ if [[ $STAGE == ceiling ]]; then
     done
   done
 fi
-if [[ $STAGE == ceiling || $STAGE == table ]]; then  # stage 4's failures against the ceiling's, trial by trial
-  r=results/primitives_perception_sharp o=results/primitives_oracle_state_dart_held
-  if [[ -f ${o}_push_seed2.json && -f ${r}_push_seed2.json ]]; then
-    $PY scripts/ceiling_failures.py --perception $r.json ${r}_seed2.json ${r}_push.json ${r}_push_seed2.json \
-      --oracle $o.json ${o}_seed2.json ${o}_push.json ${o}_push_seed2.json --out results/ceiling_failures_sharp.json \
-      > /dev/null
-  fi
+if [[ $STAGE == ceiling || $STAGE == table ]]; then  # stages 4 and 5's failures against the ceiling's, trial by trial
+  o=results/primitives_oracle_state_dart_held
+  for tag in _sharp _relabel; do
+    r=results/primitives_perception$tag
+    if [[ -f ${o}_push_seed2.json && -f ${r}_push_seed2.json ]]; then
+      $PY scripts/ceiling_failures.py --perception $r.json ${r}_seed2.json ${r}_push.json ${r}_push_seed2.json \
+        --oracle $o.json ${o}_seed2.json ${o}_push.json ${o}_push_seed2.json \
+        --out "results/ceiling_failures$tag.json" > /dev/null
+    fi
+  done
 fi
 
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
