@@ -891,7 +891,7 @@ def test_film_starts_as_the_identity_and_then_reads_the_context():
     assert not torch.allclose(one, other, atol=1e-3)
 
 
-def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, tmp_path):
+def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, tmp_path, sim):
     """``--relabel``: the table of a store's other objects holds each one's descriptor part and
     resting centre by the same convention that puts the true target on its privileged position
     (checked on every pick demo's first frame), and a batch relabelled at share 1 swaps every
@@ -914,7 +914,8 @@ def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, 
     names = data.demo_names("train", "robot")
     table = relabel_table(data, ("train",))
     frames = perception_frames(data, ("train",))
-    picks = 0
+    env = sim.make("pick-place", image_size=(64, 64))
+    picks = preplaced = 0
     for i, name in enumerate(names):
         g = data.file["data"][name]
         task, placement = store.task_from_json(g.attrs["task"]), json.loads(g.attrs["placement"])
@@ -925,13 +926,19 @@ def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, 
         picks += 1
         first = g["obs"]["privileged"][0]
         np.testing.assert_allclose(resting_position(task, placement, p.obj), first[:3], atol=2e-3)
-        others = [j for j in range(len(task.objects)) if j != p.obj]
+        others = [j for j in range(len(task.objects)) if j != p.obj and j not in task.preplaced]
         assert table.n_objects[i] == len(others) >= 1
-        for k, j in enumerate(others):
+        env.reset(options={"task": task, "placement": store.placement_from_json(g.attrs["placement"])})
+        for k, j in enumerate(others):  # where the simulator puts them, not only the convention
             np.testing.assert_allclose(table.objects[i, k], object_descriptor(task.objects[j]), atol=1e-6)
-            np.testing.assert_allclose(table.object_positions[i, k], resting_position(task, placement, j), atol=1e-6)
+            np.testing.assert_allclose(table.object_positions[i, k], env.object_pos(j), atol=3e-3)
+        preplaced += len(task.preplaced)
         assert table.has_receptacle[i] == (task.layout == "containers")
-    assert picks
+        if table.has_receptacle[i]:
+            other = next(r for r in ("container0", "container1") if r != p.receptacle)
+            np.testing.assert_allclose(table.receptacle_position[i], placement["receptacles"][other], atol=1e-6)
+    env.close()
+    assert picks and preplaced  # the tiny store has bin scenes with objects already in the bin
     idx = np.arange(len(frames))
     batch = frames.take(idx)
     out = relabel(batch, table, 1.0, np.random.default_rng(0))

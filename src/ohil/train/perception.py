@@ -211,8 +211,10 @@ class RelabelTable:
 
 def relabel_table(dataset: PrimitiveDataset, splits: tuple[str, ...]) -> RelabelTable:
     """The :class:`RelabelTable` of the robot demos of ``splits`` (in :class:`Frames` order), read
-    from each demo's task and placement: a pick's other objects stand where they were placed
-    (the expert reaches past them), at their half height above the table (z = 0)."""
+    from each demo's task and placement: a pick's other objects on the table stand where they
+    were placed (the expert reaches past them), at their half height above the table (z = 0).
+    Objects pre-placed in the bin are left out: a pick never targets them, and the placement
+    holds no table position for them."""
     import json
 
     from ohil.data import store
@@ -229,7 +231,7 @@ def relabel_table(dataset: PrimitiveDataset, splits: tuple[str, ...]) -> Relabel
         objs, rec = [], None
         if p.kind == "pick-place":
             for j, o in enumerate(task.objects):
-                if j != p.obj:
+                if j != p.obj and j not in task.preplaced:  # pre-placed ones stand in the bin
                     objs.append((object_descriptor(o), resting_position(task, placement, j)))
             others = [r for r in placement["receptacles"] if r != p.receptacle and r.startswith("container")]
             if p.receptacle.startswith("container") and others:
@@ -251,8 +253,9 @@ def relabel_table(dataset: PrimitiveDataset, splits: tuple[str, ...]) -> Relabel
 
 
 def resting_position(task, placement: dict, j: int) -> tuple[float, float, float]:
-    """Object ``j``'s centre as placed: the placement's x, y and its half height above the
-    table top (z = 0), as the privileged state has it before anything moves."""
+    """Object ``j``'s centre as placed on the table (not pre-placed in a receptacle): the
+    placement's x, y and its half height above the table top (z = 0), as the privileged state
+    has it before anything moves."""
     x, y = placement["objects"][j][:2]
     return float(x), float(y), float(task.objects[j].half_size[2])
 
