@@ -962,3 +962,15 @@ def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, 
     assert (a["descriptor"] == b["descriptor"]).all()  # the same step, the same relabelling
     loss, _ = task.loss(task.model, a)
     assert torch.isfinite(loss)
+
+
+def test_relabelling_a_store_without_placements_names_the_problem(tmp_path):
+    """A store whose demos record no task or placement (written outside the simulator) cannot be
+    relabelled: a clear error that says so and what to do."""
+    from conftest import make_synthetic_store
+    from ohil.data.store import DataError
+    from ohil.train.perception import relabel_table
+
+    path = make_synthetic_store(tmp_path / "synthetic.h5")
+    with pytest.raises(DataError, match="--relabel"):
+        relabel_table(PrimitiveDataset(path), ("train",))

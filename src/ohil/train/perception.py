@@ -225,6 +225,12 @@ def relabel_table(dataset: PrimitiveDataset, splits: tuple[str, ...]) -> Relabel
     rows = []
     for name in names:
         attrs = dataset.file["data"][name].attrs
+        if "placement" not in attrs or "task" not in attrs:
+            raise DataError(
+                f"{dataset.path}: demo {name} records no task or placement, so --relabel cannot tell where the "
+                "scene's other objects stand; train without --relabel, or regenerate the store with `ohil generate "
+                "primitives`"
+            )
         task = store.task_from_json(attrs["task"])
         placement = json.loads(attrs["placement"])
         p = task.primitives[0]
