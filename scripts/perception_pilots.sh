@@ -36,6 +36,8 @@
 #      another object of the scene as the target, and half the two-container picks the other
 #      container, descriptor and position alike; STEPS=600 bash scripts/perception_pilots.sh ac)
 #   ad: ac with FiLM in the trunk (--relabel 0.5 --film; STEPS=600 bash scripts/perception_pilots.sh ad)
+#      (ac and ad ran before relabel_table left out the objects pre-placed in the bin: see
+#      docs/perception.md, "Identity")
 #
 # Each pilot's closed loop: 20 subtasks x 3 on validation textures at seed 1, the same tasks as
 # the first look's validation row (results/superseded_perception_first_look.md).
