@@ -911,9 +911,10 @@ def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, 
     )  # fmt: skip
 
     data = PrimitiveDataset(tiny)
-    names = data.demo_names("train", "robot")
-    table = relabel_table(data, ("train",))
     frames = perception_frames(data, ("train",))
+    names = frames.names
+    assert names == data.demo_names("train", "robot")
+    table = relabel_table(data, names)
     env = sim.make("pick-place", image_size=(64, 64))
     picks = preplaced = 0
     for i, name in enumerate(names):
@@ -973,4 +974,5 @@ def test_relabelling_a_store_without_placements_names_the_problem(tmp_path):
 
     path = make_synthetic_store(tmp_path / "synthetic.h5")
     with pytest.raises(DataError, match="--relabel"):
-        relabel_table(PrimitiveDataset(path), ("train",))
+        data = PrimitiveDataset(path)
+        relabel_table(data, data.demo_names("train", "robot"))

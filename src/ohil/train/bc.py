@@ -52,7 +52,8 @@ class Frames:
     ):
         """``no_privileged``: what to tell the user when a demo has no privileged positions."""
         splits = (splits,) if isinstance(splits, str) else tuple(splits)
-        names = [n for s in splits for n in dataset.demo_names(s, "robot")]
+        self.names = names = [n for s in splits for n in dataset.demo_names(s, "robot")]
+        """The demos' names, in the order of the ``demo`` indices."""
         if not names:
             raise DataError(f"{dataset.path}: no robot demonstrations in the {'/'.join(splits)} split")
         keys = (

@@ -209,9 +209,9 @@ class RelabelTable:
     """(demos,) bool: a pick in a two-container scene."""
 
 
-def relabel_table(dataset: PrimitiveDataset, splits: tuple[str, ...]) -> RelabelTable:
-    """The :class:`RelabelTable` of the robot demos of ``splits`` (in :class:`Frames` order), read
-    from each demo's task and placement: a pick's other objects on the table stand where they
+def relabel_table(dataset: PrimitiveDataset, names: list[str]) -> RelabelTable:
+    """The :class:`RelabelTable` of the demos ``names`` (a :class:`Frames`' ``names``, in its
+    ``demo`` order), read from each demo's task and placement: a pick's other objects on the table stand where they
     were placed (the expert reaches past them), at their half height above the table (z = 0).
     Objects pre-placed in the bin are left out: a pick never targets them, and the placement
     holds no table position for them."""
@@ -220,7 +220,6 @@ def relabel_table(dataset: PrimitiveDataset, splits: tuple[str, ...]) -> Relabel
     from ohil.data import store
     from ohil.learners.conditioned import object_descriptor, receptacle_descriptor
 
-    names = [n for s in splits for n in dataset.demo_names(s, "robot")]
     k = 1
     rows = []
     for name in names:
@@ -341,7 +340,7 @@ class PerceptionTrainable:
         env = dataset.attrs.get("env_config") or {}
         camera = camera_model(env.get("camera", "far"))
         self.train_frames = perception_frames(dataset, ("train",))
-        self.relabel_table = relabel_table(dataset, ("train",)) if options.relabel else None
+        self.relabel_table = relabel_table(dataset, self.train_frames.names) if options.relabel else None
         if options.validation_data is not None:
             val = PrimitiveDataset(options.validation_data)
             if val.image_shape != dataset.image_shape or (val.attrs.get("env_config") or {}).get("camera") != env.get(
