@@ -45,10 +45,10 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
         image, state = observation_tensors(obs)
         with torch.no_grad():
             full = learner.explain(params, image, state)["estimate"][0].numpy()
-        est, truth = full[:3], env.privileged_state()[:3]
+        privileged = env.privileged_state()
+        est, truth = full[:3], privileged[:3]
         # the receptacle, in a two-container scene (the other container its distractor)
-        containers = spec.layout == "containers"
-        rec_err = (full[3:5] - env.privileged_state()[3:5]) * 100 if containers else None
+        rec_err = (full[3:5] - privileged[3:5]) * 100 if spec.layout == "containers" else None
         target = spec.primitives[0].obj
         colour = np.array([colour_stats(o.texture) for o in spec.objects])
         others = [j for j in range(len(spec.objects)) if j != target]
