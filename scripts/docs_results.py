@@ -25,7 +25,10 @@ TABLES = {
     "estimates: errors per coordinate",
     "perception_table_sharp.md": "What stage 4's perception (128x128 frames, the point loss) sees: errors per "
     "coordinate",
+    "perception_table_relabel.md": "What stage 5's perception (relabelled targets) sees: errors per coordinate",
     "second_look_probe.md": "Where the target's depth error comes from: each step of the perception",
+    "ceiling_failures_sharp.md": "Stage 4's failed trials against the oracle's on the same trials",
+    "ceiling_failures_relabel.md": "Stage 5's failed trials against the oracle's on the same trials",
     "perception_pilots.md": "The perception's pilots (validation textures)",
     "controller_pilots.md": "Controllers on the true positions and on the perception's estimates (validation textures)",
     "goal_pilots.md": "The push goal, held from the first frame: pilots by bin and container (validation textures)",
@@ -44,6 +47,11 @@ TABLES = {
     "identity_probe_test.md": "Does the perception find the target? First frames of fresh test scenes (final checkpoint)",
     "failures_by_family.md": "Failed pick & place trials by the target's texture family",
     "failures_by_family_sharp.md": "Stage 4's failed pick & place trials by the target's texture family",
+    "failures_by_family_relabel.md": "Stage 5's failed pick & place trials by the target's texture family",
+    "identity_probe_pilots.md": "Does the perception find the target and the receptacle? The identity pilots, "
+    "2,000 validation scenes",
+    "identity_probe_stages.md": "Stages 4 and 5 on 2,000 validation scenes: target and receptacle found",
+    "identity_probe_stages_test.md": "Stages 4 and 5 on 2,000 test scenes (final checkpoints)",
     "reach_probe.md": "Does the perception keep the target through the reach? Expert demos, validation and test",
     "reach_probe_track.md": "The same with tracking (--track 4), validation",
     "pipeline.md": "From nothing to the tables: the recorded stage times",
