@@ -498,12 +498,19 @@ def train_oracle(
             "ensemble of its recent chunks): it carries the robot through the expert's timed pauses (1: one).",
         ),
     ] = 1,
+    release_point: Annotated[
+        bool,
+        typer.Option(
+            help="Give the controller a pick's release point (the free spot of the receptacle, where the expert "
+            "drops the object) in place of the receptacle's centre.",
+        ),
+    ] = False,
 ) -> None:
     """Ladder rung 1: behaviour cloning from privileged state (positions, which is the target)."""
     from ohil.train.bc import train_bc_run
 
     overrides["steps"] = steps
-    options = {"clock": clock, "chunk": chunk}
+    options = {"clock": clock, "chunk": chunk, "release_point": release_point}
     _train(
         lambda: train_bc_run("oracle", data, out, preset, overrides, options, resume, max_minutes, seed),
         steps, threads, out, _bc_report,

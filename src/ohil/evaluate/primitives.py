@@ -52,8 +52,14 @@ def env_options(ckpt: dict, split: str) -> dict:
     return cfg
 
 
+def release_point(learner) -> bool:
+    """Whether ``learner``'s positions give a pick's release point, not the receptacle's centre
+    (``privileged_state(release=True)``): what it reads, or what its perception estimates."""
+    return bool(getattr(learner, "release_point", False))
+
+
 def _privileged(learner, env):
-    return env.privileged_state() if "privileged_state" in learner.reads else None
+    return env.privileged_state(release=release_point(learner)) if "privileged_state" in learner.reads else None
 
 
 def one_shot_demo(env, seed: int, spec):
@@ -185,7 +191,11 @@ def evaluate_task(
     budget = 3 * max(len(d.images) for d in demos.values())
     # The robot expert from each trial's own placement: the actions the rollout should take,
     # for the open-loop error (which separates "which object" from closed-loop control).
-    episodes = [run_expert(robot_env, derive_seed(task_seed, 2, k), options={"task": spec}) for k in range(trials)]
+    release = release_point(learner)
+    episodes = [
+        run_expert(robot_env, derive_seed(task_seed, 2, k), options={"task": spec}, release=release)
+        for k in range(trials)
+    ]
     references = [demo_tensors(ep, True) for ep in episodes]
     privileged = [torch.as_tensor(ep.privileged) if "privileged_state" in learner.reads else None for ep in episodes]
     with_video = video_dir is not None and i < videos
@@ -218,7 +228,7 @@ def evaluate_task(
                     if explains:  # what the perception saw, scored against the truth (never acted on)
                         out = learner.explain(episode, *observation_tensors(obs))
                         action = out["action"][0].numpy()
-                        seen.append(_seen(out, robot_env.privileged_state(), action))
+                        seen.append(_seen(out, robot_env.privileged_state(release=release), action))
                     else:
                         action = policy_action(learner, episode, obs, _privileged(learner, robot_env))
                 obs, _, _, truncated, info = robot_env.step(action)

@@ -111,7 +111,12 @@ PERTURB_CORRELATION = 0.8
 
 
 def run_expert(
-    env: TabletopEnv, seed: int, options: dict | None = None, render: bool = True, perturb: float = 0.0
+    env: TabletopEnv,
+    seed: int,
+    options: dict | None = None,
+    render: bool = True,
+    perturb: float = 0.0,
+    release: bool = False,
 ) -> Episode:
     """Reset ``env`` with ``seed`` and run its expert to the end of the task's plan.
 
@@ -121,6 +126,8 @@ def run_expert(
     reach action plus smooth noise of that standard deviation (action units, x/y/z, AR(1)),
     while the episode records the expert's own action, which steers back to its plan from
     wherever the noise put the hand: the corrective labels behaviour cloning lacks.
+    ``release``: the episode's privileged states give a pick's release point
+    (:meth:`TabletopEnv.privileged_state`).
     """
     obs, info = env.reset(seed=seed, options=options)
     expert = Expert(env, seed=np.random.SeedSequence([seed, 7]))
@@ -138,7 +145,7 @@ def run_expert(
         if render:
             images.append(obs["image"])
         states.append(obs["state"])
-        privileged.append(env.privileged_state(step.primitive))
+        privileged.append(env.privileged_state(step.primitive, release=release))
         actions.append(action)
         phases.append(step.phase)
         prims.append(step.primitive)

@@ -12,7 +12,7 @@ from ohil.experts.plan import Stage, move_steps
 from ohil.experts.style import Style
 from ohil.sim import scene
 from ohil.sim.env import TabletopEnv
-from ohil.sim.tasks import CONTAINER_PUSH, INSIDE_SLOTS, slot_offset
+from ohil.sim.tasks import CONTAINER_PUSH
 
 GRASP_Z = 0.05
 """Hand height for a grasp: the 9 cm finger pads then reach 5 mm above the table."""
@@ -34,31 +34,13 @@ def _hold(name, p, steps, grip) -> Stage:
     return Stage(name, p.copy(), p.copy(), max(1, int(steps)), grip)
 
 
-def drop_point(env: TabletopEnv, receptacle: str) -> np.ndarray:
-    """Where to release an object: the quadrant spot farthest from what is already inside.
-
-    An empty container gets its centre; the bin, which takes up to three objects, is
-    filled spot by spot so objects do not land on each other.
-    """
-    centre = env.receptacle_xy(receptacle)
-    occupied = [env.object_pos(i)[:2] for i in range(len(env.task.objects)) if env.inside(i, receptacle)]
-    if receptacle != "bin" and not occupied:
-        return centre
-    candidates = centre + INSIDE_SLOTS * slot_offset(receptacle)
-    if not occupied:
-        gaps = -np.linalg.norm(candidates - env.hand_target()[:2], axis=1)
-    else:
-        gaps = np.min(np.linalg.norm(candidates[:, None] - np.array(occupied)[None], axis=-1), axis=1)
-    return candidates[int(np.argmax(gaps))]
-
-
 def pick_place_stages(env: TabletopEnv, obj: int, receptacle: str, style: Style, rng) -> list[Stage]:
     scale = env.config.action_scale
     p0 = env.hand_target()
     o = env.object_pos(obj)
     grasp = np.array([o[0] - 0.004, o[1], max(GRASP_Z, o[2] + 0.02)])
     above = np.r_[grasp[:2], style.hover_z]
-    drop = drop_point(env, receptacle)
+    drop = env.release_point(receptacle)
     carry = np.r_[drop, style.carry_z]
     release = np.r_[drop, RELEASE_Z]
     lift = np.r_[grasp[:2], style.carry_z]

@@ -79,6 +79,11 @@ class OracleConfig:
     grasp hold, where the fingers have closed and the plan still waits, from the first frame
     of the lift: it averages "wait" and "lift" there, and a target estimated a few mm low
     keeps it waiting. The clock is the robot's own command history, no privileged input."""
+    release_point: bool = False
+    """Read a pick's receptacle and goal as its release point (``privileged_state(release=True)``:
+    the quadrant spot the expert drops the object on) instead of the receptacle's centre. From
+    the centre alone the controller cannot tell which spot of the bin is free: it drops onto an
+    object already there about one bin pick in ten. False in checkpoints made before it."""
     chunk: int = 1
     """Actions predicted per frame: the frame's own and the next ``chunk - 1`` of its demo
     (action chunking, as in ACT, Zhao et al. 2023). A rollout acts on the temporal ensemble: at
@@ -107,6 +112,12 @@ class OracleStatePolicy(nn.Module):
     kind = "oracle-state"
     needs_actions = False
     reads = frozenset({"privileged_state"})
+
+    @property
+    def release_point(self) -> bool:
+        """Whether it reads a pick's release point (:attr:`OracleConfig.release_point`)."""
+        return self.config.release_point
+
     image_size = None
 
     def __init__(self, config: OracleConfig):

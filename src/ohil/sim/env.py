@@ -88,6 +88,7 @@ class TabletopEnv(gym.Env):
         self.placement: Placement | None = None
         self._start: dict[str, np.ndarray] = {}
         self._done_primitives = 0
+        self._release: dict[int, np.ndarray] = {}
         self._steps = 0
         self.max_steps = 0
 
@@ -164,6 +165,7 @@ class TabletopEnv(gym.Env):
         self.placement = options.get("placement") or tasks.sample_placement(rng, self.task)
         self._place(self.task, self.placement)
         self._done_primitives = 0
+        self._release = {}
         self._steps = 0
         self.max_steps = self.config.max_steps_per_primitive * len(self.task.primitives)
         return self._observation(), self._info()
@@ -272,7 +274,7 @@ class TabletopEnv(gym.Env):
         seg = r.render()
         return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1).astype(np.int32)
 
-    def privileged_state(self, k: int | None = None) -> np.ndarray:
+    def privileged_state(self, k: int | None = None, release: bool = False) -> np.ndarray:
         """(8,) float32 privileged state for primitive ``k`` (default: the first not done).
 
         ``[object xyz, receptacle xy, goal xy, is_push]``: the pick's target object (zeros for
@@ -280,12 +282,19 @@ class TabletopEnv(gym.Env):
         must end (itself for a pick; the bin's marker, or 10 cm to the left of a container's
         start (its success shift), for a push). What the oracle-state rung of the ladder reads; never an input
         of the visual policies.
+
+        ``release``: a pick's receptacle and goal are its :meth:`release_point` as it stood
+        when the pick became the primitive to do (the episode's start for the first), not the
+        receptacle's centre: the spot the expert drops the object on, which the centre does not
+        say once something is inside.
         """
         task = self.task
         k = min(self._done_primitives, len(task.primitives) - 1) if k is None else k
         p = task.primitives[k]
         rec = self.receptacle_xy(p.receptacle)
         if p.kind == "pick-place":
+            if release:
+                rec = self._release.setdefault(k, self.release_point(p.receptacle))
             obj, goal, push = self.object_pos(p.obj), rec, 0.0
         elif p.displaced_goal:
             obj, goal, push = np.zeros(3), self._start[p.receptacle] - [tasks.CONTAINER_SUCCESS_SHIFT, 0.0], 1.0
@@ -326,6 +335,23 @@ class TabletopEnv(gym.Env):
 
     def bin_target(self) -> np.ndarray:
         return self.data.mocap_pos[self._target_mocap][:2].copy()
+
+    def release_point(self, receptacle: str) -> np.ndarray:
+        """Where a pick into ``receptacle`` releases its object, as things stand now: the
+        quadrant spot farthest from what is already inside. An empty container gets its
+        centre; the bin, which takes up to three objects, is filled spot by spot so objects
+        do not land on each other, and an empty bin gets the spot nearest the hand. The
+        expert's plan reads it when the pick starts."""
+        centre = self.receptacle_xy(receptacle)
+        occupied = [self.object_pos(i)[:2] for i in range(len(self.task.objects)) if self.inside(i, receptacle)]
+        if receptacle != "bin" and not occupied:
+            return centre
+        candidates = centre + tasks.INSIDE_SLOTS * tasks.slot_offset(receptacle)
+        if not occupied:
+            gaps = -np.linalg.norm(candidates - self.hand_target()[:2], axis=1)
+        else:
+            gaps = np.min(np.linalg.norm(candidates[:, None] - np.array(occupied)[None], axis=-1), axis=1)
+        return candidates[int(np.argmax(gaps))]
 
     def inside(self, i: int, name: str) -> bool:
         """Object ``i`` rests within receptacle ``name`` (centre inside the walls, below the rim)."""
@@ -368,6 +394,9 @@ class TabletopEnv(gym.Env):
         each = [self.primitive_done(k) for k in range(len(self.task.primitives))]
         while self._done_primitives < len(each) and each[self._done_primitives]:
             self._done_primitives += 1
+        k = self._done_primitives
+        if k < len(each) and k not in self._release and self.task.primitives[k].kind == "pick-place":
+            self._release[k] = self.release_point(self.task.primitives[k].receptacle)  # as the pick starts
         return {
             "success": self._success(each),
             "primitive_index": self._done_primitives,

@@ -38,6 +38,34 @@ STILL_M = 0.01
 as not yet moved (a push's goal is then where the first frame shows it)."""
 
 
+def release_points(dataset: PrimitiveDataset, names: list[str]) -> np.ndarray:
+    """(len(names), 2) each pick demo's release point (:meth:`TabletopEnv.release_point` at
+    the demo's start, where its expert dropped the object), NaN for a push: the demo's scene
+    set up again from its task and placement, without running it."""
+    from ohil import sim
+
+    env = None
+    points = np.full((len(names), 2), np.nan, np.float32)
+    for j, name in enumerate(names):
+        attrs = dataset.file["data"][name].attrs
+        if "placement" not in attrs or "task" not in attrs:
+            raise DataError(
+                f"{dataset.path}: demo {name} records no task or placement, so --release-point cannot tell where "
+                "its expert released; train without it, or regenerate the store with `ohil generate primitives`"
+            )
+        task = store.task_from_json(attrs["task"])
+        p = task.primitives[0]
+        if p.kind != "pick-place":
+            continue
+        if env is None:  # the scene only: a tiny render, the store's physics
+            recorded = dataset.attrs.get("env_config") or {}
+            options = {k: v for k, v in recorded.items() if k in ("frame_skip", "action_scale")}
+            env = sim.cached_make("pick-place", image_size=(16, 16), **options)
+        env.reset(options={"task": task, "placement": store.placement_from_json(attrs["placement"])})
+        points[j] = env.release_point(p.receptacle)
+    return points
+
+
 class Frames:
     """Every frame of some splits' robot demos, in memory: state, action, privileged state,
     the demo's subtask and task descriptor, whether the frame comes before the demo's first
@@ -48,9 +76,16 @@ class Frames:
     asked) the image."""
 
     def __init__(
-        self, dataset: PrimitiveDataset, splits: str | tuple[str, ...], images: bool, no_privileged: str | None = None
+        self,
+        dataset: PrimitiveDataset,
+        splits: str | tuple[str, ...],
+        images: bool,
+        no_privileged: str | None = None,
+        release: bool = False,
     ):
-        """``no_privileged``: what to tell the user when a demo has no privileged positions."""
+        """``no_privileged``: what to tell the user when a demo has no privileged positions.
+        ``release``: a pick's receptacle and goal columns are its :func:`release_points` (as
+        ``privileged_state(release=True)`` gives them), not the receptacle's centre."""
         splits = (splits,) if isinstance(splits, str) else tuple(splits)
         self.names = names = [n for s in splits for n in dataset.demo_names(s, "robot")]
         """The demos' names, in the order of the ``demo`` indices."""
@@ -87,6 +122,10 @@ class Frames:
             parts["demo"].append(np.full(t, j))
             if images:
                 parts["image"].append(g["obs"]["image"][()])
+        if release:
+            for privileged, point in zip(parts["privileged"], release_points(dataset, names), strict=True):
+                if not np.isnan(point[0]):
+                    privileged[:, 3:5] = privileged[:, 5:7] = point
         self.arrays = {k: np.concatenate(v) for k, v in parts.items() if v}
         lengths = np.array([len(a) for a in parts["action"]])
         self.demo_end = np.repeat(np.cumsum(lengths) - 1, lengths)
@@ -126,14 +165,17 @@ class _BCTrainable:
 
     images = True
 
+    release_point = False
+    """Whether a pick's receptacle and goal columns are its release point (:class:`Frames`)."""
+
     def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int):
         dataset.require_robot()
         self.dataset, self.cfg, self.seed = dataset, cfg, seed
         torch.manual_seed(seed)
         self.action_scale = tuple(float(v) for v in dataset.action_std("train"))
-        self.train_frames = Frames(dataset, "train", self.images)
+        self.train_frames = Frames(dataset, "train", self.images, release=self.release_point)
         self.validation_split = _validation_split(dataset, self.kind)
-        self.val_frames = Frames(dataset, self.validation_split, self.images)
+        self.val_frames = Frames(dataset, self.validation_split, self.images, release=self.release_point)
         rng = np.random.default_rng([seed, 1])
         self.val_idx = rng.choice(len(self.val_frames), min(VAL_FRAMES, len(self.val_frames)), replace=False)
         self.model = self.build_model()
@@ -163,8 +205,16 @@ class OracleTrainable(_BCTrainable):
     kind = OracleStatePolicy.kind
     images = False
 
-    def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, clock: int = 0, chunk: int = 1):
-        self.clock, self.chunk = clock, chunk
+    def __init__(
+        self,
+        dataset: PrimitiveDataset,
+        cfg: BCConfig,
+        seed: int,
+        clock: int = 0,
+        chunk: int = 1,
+        release_point: bool = False,
+    ):
+        self.clock, self.chunk, self.release_point = clock, chunk, release_point
         super().__init__(dataset, cfg, seed)
         self.train_frames.chunk = self.val_frames.chunk = chunk
 
@@ -178,6 +228,7 @@ class OracleTrainable(_BCTrainable):
                 action_scale=self.action_scale,
                 clock=self.clock,
                 chunk=self.chunk,
+                release_point=self.release_point,
             )
         )
 
