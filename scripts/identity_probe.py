@@ -19,7 +19,7 @@ import torch
 from tqdm import tqdm
 
 from ohil import sim
-from ohil.evaluate.primitives import env_options, observation_tensors
+from ohil.evaluate.primitives import env_options, observation_tensors, release_point
 from ohil.learners import load_learner
 from ohil.learners.conditioned import colour_stats, task_descriptor
 from ohil.provenance import script_provenance, write_result
@@ -45,7 +45,7 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
         image, state = observation_tensors(obs)
         with torch.no_grad():
             full = learner.explain(params, image, state)["estimate"][0].numpy()
-        privileged = env.privileged_state()
+        privileged = env.privileged_state(release=release_point(learner))
         est, truth = full[:3], privileged[:3]
         # the receptacle, in a two-container scene (the other container its distractor)
         rec_err = (full[3:5] - privileged[3:5]) * 100 if spec.layout == "containers" else None

@@ -38,7 +38,7 @@ def _init(policy: str, suite: str, split: str) -> None:
 
 def _trial(args) -> bool:
     from ohil import sim
-    from ohil.evaluate.primitives import EVAL_STREAM
+    from ohil.evaluate.primitives import EVAL_STREAM, release_point
     from ohil.learners import begin_episode
     from ohil.seeds import derive_seed
 
@@ -53,7 +53,7 @@ def _trial(args) -> bool:
     for _ in range(450):
         if fresh:
             offset = rng.normal(size=5) * sd_mm / 1000
-        p = env.privileged_state().copy()
+        p = env.privileged_state(release=release_point(learner)).copy()
         p[0:5] += offset
         if p[7] < 0.5:
             p[5:7] = p[3:5]  # a pick's goal is its receptacle

@@ -7,7 +7,7 @@
 #   STAGE=data bash scripts/perception_default.sh      # data | train | evaluate | table | ensemble
 #                                                       # | ensemble-trained | ensemble-trained-rows
 #                                                       # | data128 | sharp | sharp-rows | ceiling
-#                                                       # | relabel | relabel-rows
+#                                                       # | relabel | relabel-rows | release | release-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -153,8 +153,8 @@ fi
 # perception frozen; the DART oracles at seeds 0-3 as their starts, two at a time on one thread
 # each: runs/perception${TAG}_controller_s*), then BODY and the four composed into one checkpoint
 # (`ohil train ensemble`): checkpoints/perception$TAG.pt.
-composed() {
-  local tag=$1 body=$2 flags=$3 members s
+composed() {  # composed TAG BODY FLAGS [ORACLE_PREFIX]: the members start from ORACLE_PREFIX{,_s1,_s2,_s3}.pt
+  local tag=$1 body=$2 flags=$3 oracle=${4:-checkpoints/oracle_state_dart} members s
   mkdir -p runs
   member() {  # member SEED ORACLE
     local run=runs/perception${tag}_controller_s$1
@@ -165,8 +165,8 @@ composed() {
       --out $run > $run.log 2>&1
   }
   members() {
-    (member 0 checkpoints/oracle_state_dart.pt; member 2 checkpoints/oracle_state_dart_s2.pt) &
-    (member 1 checkpoints/oracle_state_dart_s1.pt; member 3 checkpoints/oracle_state_dart_s3.pt) &
+    (member 0 "$oracle.pt"; member 2 "${oracle}_s2.pt") &
+    (member 1 "${oracle}_s1.pt"; member 3 "${oracle}_s3.pt") &
     wait
   }
   members_finished() { for s in 0 1 2 3; do finished runs/perception${tag}_controller_s$s || return 1; done; }
@@ -223,6 +223,54 @@ if [[ $STAGE == relabel-rows ]]; then
   POLICY=checkpoints/perception_relabel.pt test_rows _relabel
 fi
 
+# Stage 6 (STAGE=release, then STAGE=release-rows): a pick's release point. The oracle rung, given
+# the receptacle's centre, cannot tell which spot of a bin is free, and drops onto an object already
+# there (8 of the ceiling's 9 failed test picks). Four DART oracles at seeds 0-3 read the release
+# point instead (`ohil train oracle --release-point`: checkpoints/oracle_release{,_s1,_s2,_s3}.pt);
+# stage 5's perception is trained RELEASE_STEPS more steps to estimate it (--release-point, with
+# stage 5's relabelling; its controller the new seed-0 oracle, frozen) and holds a pick's
+# receptacle from the episode's first frame, where the hand's start, which picks an empty bin's
+# spot, is in view (--hold goal,receptacle); then four controllers on its estimates and the
+# composition, as stage 4's: checkpoints/perception_release.pt. Its ceiling is
+# results/primitives_oracle_release_held*.json (STAGE=release-rows).
+RELEASE_STEPS=${RELEASE_STEPS:-1500}
+RELEASE="${SHARP/--hold goal/--hold goal,receptacle} --release-point"
+if [[ $STAGE == release ]]; then
+  oracle_release() {  # oracle_release SEED OUT
+    finished runs/oracle_release_s$1 || $OHIL train oracle --data $DATA --preset default --release-point --seed "$1" \
+      --threads 1 --out runs/oracle_release_s$1 > runs/oracle_release_s$1.log 2>&1
+    cp runs/oracle_release_s$1/best.pt "$2"
+  }
+  oracles() {
+    (oracle_release 0 checkpoints/oracle_release.pt; oracle_release 2 checkpoints/oracle_release_s2.pt) &
+    (oracle_release 1 checkpoints/oracle_release_s1.pt; oracle_release 3 checkpoints/oracle_release_s3.pt) &
+    wait
+  }
+  mkdir -p runs
+  [[ -f checkpoints/oracle_release_s3.pt && -f checkpoints/oracle_release_s2.pt ]] || timed train_oracle_release oracles
+  # shellcheck disable=SC2086
+  finished runs/perception_release || timed train_perception_release $OHIL train conditioned --data $DATA128 \
+    --preset default --validation-data $VAL_DATA128 --init checkpoints/perception_relabel.pt \
+    --controller checkpoints/oracle_release.pt --controller-mode frozen $RELEASE --relabel 0.5 \
+    --goal-frames still --push-share 0.5 --steps "$RELEASE_STEPS" --lr-schedule cosine --eval-every 500 \
+    --out runs/perception_release $([[ -f runs/perception_release/last.pt ]] && echo --resume)
+  composed _release runs/perception_release/last.pt "$RELEASE" checkpoints/oracle_release
+  POLICY=checkpoints/perception_release.pt validation_row _release pick-place
+fi
+if [[ $STAGE == release-rows ]]; then
+  POLICY=checkpoints/perception_release.pt test_rows _release
+  POLICY=checkpoints/perception_release.pt validation_row _release push
+  for seed in 0 2; do
+    for suite in pick-place push; do
+      kind=$([[ $suite == push ]] && echo _push || echo "")
+      suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+      $OHIL evaluate primitives --policy checkpoints/oracle_release.pt --suite $suite --split test --seed $seed \
+        --tasks 20 --trials 3 --workers 2 --video-tasks 0 \
+        --out "results/primitives_oracle_release_held$kind$suffix.json" --preset default
+    done
+  done
+fi
+
 # The ceiling (STAGE=ceiling): the oracle rung (checkpoints/oracle_state_dart.pt, the true
 # positions) on the test rows' very subtasks and placements, by the same success rule (held 25
 # steps): what a perfect perception would give the stage-3 and stage-4 controllers' teacher.
@@ -239,8 +287,9 @@ if [[ $STAGE == ceiling ]]; then
 fi
 if [[ $STAGE == ceiling || $STAGE == table ]]; then  # stages 4 and 5's failures against the ceiling's, trial by trial
   o=results/primitives_oracle_state_dart_held
-  for tag in _sharp _relabel; do
+  for tag in _sharp _relabel _release; do
     r=results/primitives_perception$tag
+    [[ $tag == _release ]] && o=results/primitives_oracle_release_held
     if [[ -f ${o}_push_seed2.json && -f ${r}_push_seed2.json ]]; then
       $PY scripts/ceiling_failures.py --perception $r.json ${r}_seed2.json ${r}_push.json ${r}_push_seed2.json \
         --oracle $o.json ${o}_seed2.json ${o}_push.json ${o}_push_seed2.json \
@@ -269,7 +318,7 @@ perception_table() {  # perception_table TAG OUT: what perception$TAG's six rows
 }
 if [[ $STAGE == all || $STAGE == table ]]; then
   perception_table "" results/perception_table.json
-  for tag in _trained _ensemble _sharp _relabel; do
+  for tag in _trained _ensemble _sharp _relabel _release; do
     if [[ -f results/primitives_perception${tag}_push_seed2.json ]]; then
       perception_table $tag "results/perception_table$tag.json"
     fi

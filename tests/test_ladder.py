@@ -10,6 +10,7 @@ import torch
 
 from ohil.config import BCConfig, DAMLConfig, get_preset
 from ohil.data.dataset import PrimitiveDataset
+from ohil.experts import run_expert
 from ohil.learners import REGISTRY, load_learner
 from ohil.learners.conditioned import DESCRIPTOR_DIM, task_descriptor
 from ohil.meta.adapt import AdaptConfig, Demo, adapt
@@ -319,3 +320,67 @@ def test_a_finished_rung_extends_with_more_steps(tiny, tmp_path):
     other = OracleTrainable(PrimitiveDataset(tiny), dataclasses.replace(cfg, steps=6, batch_size=16), 0)
     with pytest.raises(CheckpointError, match=r"another configuration \(bc.batch_size\)"):
         train(other, LoopConfig(steps=6, eval_every=2), tmp_path / "run", resume=True)
+
+
+def test_the_release_point_is_the_free_spot_the_expert_drops_on(sim):
+    """A bin with objects already in it: ``privileged_state(release=True)`` names the quadrant
+    spot the expert drops on, clear of them, held for the whole pick; without it, the centre."""
+    env = sim.make("pick-place")
+    seed = next(
+        s for s in range(50) if env.reset(seed=s) and env.task.preplaced and env.task.primitives[0].receptacle == "bin"
+    )
+    spec = env.task
+    env.reset(seed=seed, options={"task": spec})  # the placement the expert's episode starts from
+    p = spec.primitives[0]
+    centre = env.receptacle_xy("bin")
+    np.testing.assert_allclose(env.privileged_state()[3:7], np.r_[centre, centre], atol=1e-6)
+    point = env.privileged_state(release=True)[3:5]
+    np.testing.assert_allclose(env.privileged_state(release=True)[5:7], point)
+    inside = [env.object_pos(i)[:2] for i in env.task.preplaced]
+    assert min(np.linalg.norm(point - q) for q in inside) > 0.06
+    ep = run_expert(env, seed, options={"task": spec}, render=False, release=True)
+    assert ep.success
+    np.testing.assert_allclose(ep.privileged[:, 3:5], np.repeat(point[None], len(ep.privileged), 0), atol=1e-6)
+    assert np.linalg.norm(env.object_pos(p.obj)[:2] - point) < 0.03  # where the object came to rest
+    env.close()
+
+
+def test_frames_give_picks_their_release_point_from_the_demos_placement(tiny):
+    """``Frames(release=True)``: every pick frame's receptacle and goal are the demo's release
+    point, set up again from its placement (the object's resting place at the demo's end); push
+    frames are unchanged."""
+    from ohil.train.bc import Frames, release_points
+
+    dataset = PrimitiveDataset(tiny)
+    plain = Frames(dataset, "train", images=False).arrays
+    frames = Frames(dataset, "train", images=False, release=True)
+    points = release_points(dataset, frames.names)
+    a = frames.arrays
+    picks = np.nonzero(~np.isnan(points[:, 0]))[0]
+    assert len(picks) and len(picks) < len(points)
+    for j in range(len(points)):
+        rows = a["demo"] == j
+        if j in picks:
+            assert np.all(a["privileged"][rows, 3:5] == points[j]) and np.all(a["privileged"][rows, 5:7] == points[j])
+            assert np.linalg.norm(a["privileged"][rows][-1, :2] - points[j]) < 0.03
+        else:
+            np.testing.assert_array_equal(a["privileged"][rows], plain["privileged"][rows])
+    np.testing.assert_array_equal(a["privileged"][:, :3], plain["privileged"][:, :3])
+
+
+def test_a_release_point_oracle_trains_loads_and_is_fed_the_release_point(tiny, tmp_path, sim):
+    from ohil.evaluate.primitives import _privileged
+    from ohil.train.bc import OracleTrainable
+
+    dataset = PrimitiveDataset(tiny)
+    task = OracleTrainable(dataset, BCConfig(steps=4, batch_size=16, eval_every=4, shift=0), 0, release_point=True)
+    _fit(task, tmp_path, steps=4)
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.release_point
+    env = sim.make("pick-place")
+    env.reset(seed=0)
+    np.testing.assert_array_equal(_privileged(learner, env), env.privileged_state(release=True))
+    old, _ = load_learner(tmp_path / "run")
+    old.config.release_point = False  # as a checkpoint made before the option
+    np.testing.assert_array_equal(_privileged(old, env), env.privileged_state())
+    env.close()

@@ -976,3 +976,37 @@ def test_relabelling_a_store_without_placements_names_the_problem(tmp_path):
     with pytest.raises(DataError, match="--relabel"):
         data = PrimitiveDataset(path)
         relabel_table(data, data.demo_names("train", "robot"))
+
+
+def test_a_release_point_perception_learns_the_release_point_and_needs_a_controller_that_reads_it(tiny, tmp_path):
+    """`--release-point`: the frames' pick receptacles are the release points, the body says it
+    gives them (so the evaluation scores and feeds it by them), and a controller or --init run
+    that reads the receptacle's centre is refused with the flag to change, and the other way."""
+    from ohil.errors import UserError
+    from ohil.train.bc import OracleTrainable, release_points
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    dataset = PrimitiveDataset(tiny)
+    cfg = BCConfig(steps=2, batch_size=8, shift=0)
+    for flag in (False, True):
+        oracle = OracleTrainable(dataset, BCConfig(steps=2, batch_size=16, eval_every=2), 0, release_point=flag)
+        train(oracle, LoopConfig(steps=2, eval_every=2), tmp_path / f"oracle_{flag}")
+    with pytest.raises(UserError, match="--release-point"):
+        PerceptionTrainable(
+            dataset, cfg, 0, PerceptionOptions(controller=str(tmp_path / "oracle_False"), release_point=True)
+        )
+    with pytest.raises(UserError, match="--release-point"):
+        PerceptionTrainable(dataset, cfg, 0, PerceptionOptions(controller=str(tmp_path / "oracle_True")))
+    task = PerceptionTrainable(
+        dataset, cfg, 0, PerceptionOptions(controller=str(tmp_path / "oracle_True"), release_point=True)
+    )
+    a = task.train_frames.arrays
+    points = release_points(dataset, task.train_frames.names)
+    pick = ~np.isnan(points[a["demo"], 0])
+    np.testing.assert_array_equal(a["privileged"][pick, 3:5], points[a["demo"][pick]])
+    train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "release")
+    learner, _ = load_learner(tmp_path / "release")
+    assert learner.release_point
+    with pytest.raises(UserError, match="--release-point"):
+        PerceptionTrainable(dataset, cfg, 0, PerceptionOptions(init=str(tmp_path / "release")))

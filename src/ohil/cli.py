@@ -600,6 +600,13 @@ def train_conditioned(
             "alike (needs a frozen controller).",
         ),
     ] = 0.0,
+    release_point: Annotated[
+        bool,
+        typer.Option(
+            help="perception: estimate a pick's release point (the free spot of the receptacle) in place of the "
+            "receptacle's centre, for a controller trained with `ohil train oracle --release-point`.",
+        ),
+    ] = False,
     position_loss: Annotated[
         str, typer.Option(help="perception: mse or l1, the estimates' error in decimetres that trains them.")
     ] = "mse",
@@ -719,7 +726,7 @@ def train_conditioned(
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
                 refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
-                relabel=relabel,
+                relabel=relabel, release_point=release_point,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

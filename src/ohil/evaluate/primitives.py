@@ -110,6 +110,13 @@ def swap_controller(learner, path) -> dict:
                 f"--controller {one}: its state / position / action sizes differ from the body's; pass an oracle "
                 "trained on the same kind of data"
             )
+        if own.release_point != oracle.config.release_point:
+            said = {True: "a pick's release point", False: "the receptacle's centre"}
+            raise UserError(
+                f"--controller {one}: it reads {said[oracle.config.release_point]} where the body's perception "
+                f"gives {said[own.release_point]}; pass controllers trained alike (`ohil train oracle "
+                "--release-point` or without)"
+            )
         members += parts
         sources.append({"path": str(ckpt["path"]), "sha256": ckpt["sha256"], "step": ckpt["step"]})
     body.controller = members[0] if len(members) == 1 else ControllerEnsemble(members)

@@ -252,6 +252,8 @@ class ControllerEnsemble(nn.Module):
             raise UserError("an ensemble needs at least one controller")
         if any(m.config.clock or m.config.chunk > 1 for m in members):
             raise UserError("ensemble one-action controllers only (no grip clock, no action chunks)")
+        if len({m.config.release_point for m in members}) > 1:
+            raise UserError("an ensemble's controllers must all read the release point (--release-point) or none")
         self.members = nn.ModuleList(members)
         self.config = members[0].config
 

@@ -121,6 +121,12 @@ class PerceiveActPolicy(nn.Module):
     needs_actions = False
     reads = frozenset({"task"})
 
+    @property
+    def release_point(self) -> bool:
+        """Whether its estimates and its controller give a pick's release point (the receptacle's
+        free spot), as ``privileged_state(release=True)`` does, not the receptacle's centre."""
+        return self.config.controller.release_point
+
     def __init__(self, config: PerceiveActConfig):
         super().__init__()
         self.config = config
@@ -223,6 +229,10 @@ class OneShotOnBody(nn.Module):
         from ohil.models.demo_encoder import frame_indices
 
         return torch.as_tensor(frame_indices(length, self.frames_read))
+
+    @property
+    def release_point(self) -> bool:
+        return self.body.release_point
 
     @property
     def hold(self) -> tuple[str, ...]:

@@ -46,7 +46,7 @@ def release_points(dataset: PrimitiveDataset, names: list[str]) -> np.ndarray:
 
     env = None
     points = np.full((len(names), 2), np.nan, np.float32)
-    for j, name in enumerate(names):
+    for j, name in enumerate(tqdm(names, desc=f"release points {dataset.path.name}", unit="demo", leave=False)):
         attrs = dataset.file["data"][name].attrs
         if "placement" not in attrs or "task" not in attrs:
             raise DataError(

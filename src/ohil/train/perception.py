@@ -128,6 +128,12 @@ class PerceptionOptions:
     identity problems of the data; :func:`relabel`: objects before the grasp only). Needs a
     frozen controller (the frame's action is the true target's)."""
 
+    release_point: bool = False
+    """A pick's receptacle and goal are its release point (:class:`~ohil.train.bc.Frames`'
+    ``release``; :attr:`OracleConfig.release_point`): the heat map learns to find the free spot
+    of the receptacle, for a controller that reads it. A ``--controller`` or ``--init``
+    controller must read the same."""
+
     def __post_init__(self) -> None:
         from ohil.learners.perception import check_hold
 
@@ -184,10 +190,10 @@ NO_PRIVILEGED = (
 )
 
 
-def perception_frames(dataset: PrimitiveDataset, splits: tuple[str, ...]) -> Frames:
-    """Every frame of some splits' robot demos with its image, privileged positions and
-    whether it comes before the demo's first grasp."""
-    return Frames(dataset, splits, images=True, no_privileged=NO_PRIVILEGED)
+def perception_frames(dataset: PrimitiveDataset, splits: tuple[str, ...], release: bool = False) -> Frames:
+    """Every frame of some splits' robot demos with its image, privileged positions (a pick's
+    release point with ``release``) and whether it comes before the demo's first grasp."""
+    return Frames(dataset, splits, images=True, no_privileged=NO_PRIVILEGED, release=release)
 
 
 @dataclass
@@ -339,7 +345,8 @@ class PerceptionTrainable:
         torch.manual_seed(seed)
         env = dataset.attrs.get("env_config") or {}
         camera = camera_model(env.get("camera", "far"))
-        self.train_frames = perception_frames(dataset, ("train",))
+        release = options.release_point
+        self.train_frames = perception_frames(dataset, ("train",), release)
         self.relabel_table = relabel_table(dataset, self.train_frames.names) if options.relabel else None
         if options.validation_data is not None:
             val = PrimitiveDataset(options.validation_data)
@@ -350,9 +357,9 @@ class PerceptionTrainable:
                     f"{val.path}: made with another camera or image size than {dataset.path}; make the validation "
                     "store with the same preset"
                 )
-            self.val_frames, self.validation_split = perception_frames(val, ("train", "valid")), str(val.path)
+            self.val_frames, self.validation_split = perception_frames(val, ("train", "valid"), release), str(val.path)
         elif dataset.demo_names("valid", "robot"):
-            self.val_frames, self.validation_split = perception_frames(dataset, ("valid",)), "valid"
+            self.val_frames, self.validation_split = perception_frames(dataset, ("valid",), release), "valid"
         else:
             warnings.warn(f"{dataset.path}: no validation subtasks; validating on training frames", stacklevel=2)
             self.val_frames, self.validation_split = self.train_frames, "train"
@@ -368,10 +375,12 @@ class PerceptionTrainable:
         action_scale = tuple(float(v) for v in dataset.action_std("train"))
         controller_cfg = OracleConfig(
             state_dim=a["state"].shape[1], privileged_dim=a["privileged"].shape[1], action_dim=a["action"].shape[1],
-            action_scale=action_scale,
+            action_scale=action_scale, release_point=release,
         )  # fmt: skip
         if oracle is not None:
             controller_cfg = oracle.config
+            if oracle.config.release_point != release:
+                raise UserError(_release_mismatch(f"--controller {options.controller}", oracle.config.release_point))
         perception = PerceptionConfig(
             image_size=dataset.image_shape,
             state_dim=a["state"].shape[1],
@@ -405,6 +414,8 @@ class PerceptionTrainable:
                     f"--init {options.init}: its controller is the mean of {members} (`ohil train ensemble`), which "
                     "training does not take: add --controller ORACLE to train one controller on its perception"
                 )
+            if oracle is None and ckpt["config"]["task"]["model"]["controller"].get("release_point", False) != release:
+                raise UserError(_release_mismatch(f"--init {options.init}'s controller", not release))
             if oracle is not None:  # both: the perception from --init, the controller from --controller
                 ckpt = {**ckpt, "model": {k: v for k, v in ckpt["model"].items() if not k.startswith("controller.")}}
             new = _load_init(self.model, ckpt, skip="controller." if oracle is not None else None)
@@ -607,6 +618,15 @@ def _load_init(model: torch.nn.Module, ckpt: dict, skip: str | None = None) -> l
     except CheckpointError as err:
         raise CheckpointError(f"--init: {err}; start it with the same --filters, or train from nothing") from err
     return sorted({k.split(".")[1] for k in new if skip is None or not k.startswith(skip)})
+
+
+def _release_mismatch(what: str, reads_release: bool) -> str:
+    said = "a pick's release point" if reads_release else "the receptacle's centre"
+    trained = "with" if reads_release else "without"
+    return (
+        f"{what} reads {said}, so the perception must be trained {trained} --release-point as well (or give a "
+        f"controller made by `ohil train oracle` {'without' if reads_release else 'with'} --release-point)"
+    )
 
 
 def _load_controller(path: str | None):
