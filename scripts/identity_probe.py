@@ -36,6 +36,7 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
     if "task" not in learner.reads or not hasattr(learner, "explain"):
         raise SystemExit(f"{policy}: a told perception body is needed (kind {learner.kind!r})")
     env = sim.make("pick-place", embodiment="robot", **env_options(ckpt, split))
+    releases = release_point(learner)
     out = []
     for i in tqdm(range(scenes), desc="identity probe", unit="scene"):
         rng = np.random.default_rng(derive_seed(seed, PROBE_STREAM, i))
@@ -45,10 +46,12 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
         image, state = observation_tensors(obs)
         with torch.no_grad():
             full = learner.explain(params, image, state)["estimate"][0].numpy()
-        privileged = env.privileged_state(release=release_point(learner))
+        privileged = env.privileged_state(release=releases)
         est, truth = full[:3], privileged[:3]
         # the receptacle, in a two-container scene (the other container its distractor)
         rec_err = (full[3:5] - privileged[3:5]) * 100 if spec.layout == "containers" else None
+        # a bin's release point (a body that estimates it), with what is already in the bin
+        release_err = (full[3:5] - privileged[3:5]) * 100 if spec.layout == "bin" and releases else None
         target = spec.primitives[0].obj
         colour = np.array([colour_stats(o.texture) for o in spec.objects])
         others = [j for j in range(len(spec.objects)) if j != target]
@@ -68,6 +71,9 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
             "family": int(spec.objects[target].texture // 150),
             "receptacle_error_cm": None if rec_err is None else rec_err.round(3).tolist(),
             "receptacle_miss": None if rec_err is None else bool(np.linalg.norm(rec_err) > miss_cm),
+            "objects_in_bin": len(spec.preplaced) if spec.layout == "bin" else None,
+            "release_error_cm": None if release_err is None else release_err.round(3).tolist(),
+            "release_miss": None if release_err is None else bool(np.linalg.norm(release_err) > miss_cm),
         })  # fmt: skip
     return out
 
@@ -79,10 +85,15 @@ HIDDEN = 0.25
 def summary(records: list[dict]) -> dict:
     seen = [r for r in records if r["target_hidden"] <= HIDDEN]
     containers = [r for r in records if r.get("receptacle_miss") is not None]
+    bins = [r for r in records if r.get("release_miss") is not None]
     return {**_summary(seen), "hidden_scenes": len(records) - len(seen),
             "hidden_misses": sum(r["miss"] for r in records if r["target_hidden"] > HIDDEN),
             "container_scenes": len(containers),
-            "receptacle_misses": sum(r["receptacle_miss"] for r in containers)}  # fmt: skip
+            "receptacle_misses": sum(r["receptacle_miss"] for r in containers),
+            "release_by_objects_in_bin": {
+                str(n): {"scenes": sum(r["objects_in_bin"] == n for r in bins),
+                         "misses": sum(r["release_miss"] for r in bins if r["objects_in_bin"] == n)}
+                for n in sorted({r["objects_in_bin"] for r in bins})}}  # fmt: skip
 
 
 def _summary(records: list[dict]) -> dict:
@@ -122,14 +133,17 @@ def main() -> None:
         med = "/".join(f"{v:.2f}" for v in s["hit_median_abs_cm"]) if s["hit_median_abs_cm"] else "-"
         lines.append(
             f"| {policy} | {a.split} | {a.seed} | {s['hidden_misses']}/{s['hidden_scenes']} | {s['scenes']} | {s['misses']} ({100 * s['miss_rate']:.1f}%) | "
-            f"{s['on_other_object']} | {bins} | {med} | {s['receptacle_misses']}/{s['container_scenes']} |"
+            f"{s['on_other_object']} | {bins} | {med} | {s['receptacle_misses']}/{s['container_scenes']} | "
+            + (", ".join(f"{v['misses']}/{v['scenes']}" for v in s["release_by_objects_in_bin"].values()) or "-")
+            + " |"
         )
     result = {**script_provenance(a.seed, None), "split": a.split, "miss_cm": a.miss_cm, "policies": rows}
     head = (
         f"| policy | split | seed | hidden by the arm: missed / scenes | target seen: scenes | target missed (> {a.miss_cm:g} cm on the table) | of them on another object | "
         "missed by colour distance to the most alike object 0-0.2, 0.2-0.3, 0.3-0.4, > 0.4 | "
-        f"x/y/z median error of the rest (cm) | two-container scenes: receptacle missed (> {a.miss_cm:g} cm) |\n"
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
+        f"x/y/z median error of the rest (cm) | two-container scenes: receptacle missed (> {a.miss_cm:g} cm) | "
+        "bin scenes: release point missed / scenes, with 0, 1, 2 objects already inside (a release-point body) |\n"
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
     )
     note = (
         "First frames of fresh pick & place scenes (a reset, no rollout), the target's estimate against the truth. "
