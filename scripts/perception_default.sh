@@ -227,12 +227,13 @@ fi
 # the receptacle's centre, cannot tell which spot of a bin is free, and drops onto an object already
 # there (8 of the ceiling's 9 failed test picks). Four DART oracles at seeds 0-3 read the release
 # point instead (`ohil train oracle --release-point`: checkpoints/oracle_release{,_s1,_s2,_s3}.pt);
-# stage 5's perception is trained RELEASE_STEPS more steps to estimate it (--release-point, with
-# stage 5's relabelling; its controller the new seed-0 oracle, frozen) and holds a pick's
-# receptacle from the episode's first frame, where the hand's start, which picks an empty bin's
-# spot, is in view (--hold goal,receptacle); then four controllers on its estimates and the
-# composition, as stage 4's: checkpoints/perception_release.pt. Its ceiling is
-# results/primitives_oracle_release_held*.json (STAGE=release-rows).
+# stage 5's perception is trained RELEASE_STEPS more steps to estimate it (--release-point: the
+# receptacle still found at its centre, a bin head and a slot head that say which of the bin's
+# spots hold objects, and the release rule on top; with stage 5's relabelling; its controller the
+# new seed-0 oracle, frozen). A pick's receptacle is held from the episode's first frame, where the
+# hand's start, which picks an empty bin's spot, is the robot state (--hold goal,receptacle). Then
+# four controllers on its estimates and the composition, as stage 4's:
+# checkpoints/perception_release.pt. Its ceiling: results/primitives_oracle_release_held*.json.
 RELEASE_STEPS=${RELEASE_STEPS:-1500}
 RELEASE="${SHARP/--hold goal/--hold goal,receptacle} --release-point"
 if [[ $STAGE == release ]]; then

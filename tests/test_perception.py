@@ -124,7 +124,9 @@ def test_poisoned_privileged_state_and_spec_leave_the_actions_alone(tiny, tmp_pa
 
     clean = run()
     rng = np.random.default_rng(1)
-    monkeypatch.setattr(TabletopEnv, "privileged_state", lambda self, k=None: rng.normal(size=8).astype(np.float32) * 9)
+    monkeypatch.setattr(
+        TabletopEnv, "privileged_state", lambda self, k=None, release=False: rng.normal(size=8).astype(np.float32) * 9
+    )
     np.testing.assert_array_equal(run(), clean)
 
 
@@ -1010,3 +1012,75 @@ def test_a_release_point_perception_learns_the_release_point_and_needs_a_control
     assert learner.release_point
     with pytest.raises(UserError, match="--release-point"):
         PerceptionTrainable(dataset, cfg, 0, PerceptionOptions(init=str(tmp_path / "release")))
+
+
+def test_the_release_rule_on_the_true_scene_gives_the_envs_release_point(sim):
+    """:func:`release_rule` on a bin's true centre, which spots hold objects (from the
+    placement, :func:`occupied_slots`) and the robot state's hand gives the spot the env's rule
+    gives, in every bin scene with at most one object inside; with two, the two free spots tie
+    (the env breaks the tie by millimetres) and the rule's is one of them."""
+    from ohil.data import store
+    from ohil.models.perception import release_rule
+    from ohil.sim.tasks import slot_offset
+    from ohil.train.bc import occupied_slots
+
+    env = sim.make("pick-place", image_size=(16, 16))
+    checked = {0: 0, 1: 0, 2: 0}
+    for seed in range(60):
+        obs, _ = env.reset(seed=seed)
+        if env.task.primitives[0].receptacle != "bin":
+            continue
+        occupied = occupied_slots(env.task, store.placement_to_json(env.placement))
+        assert occupied.sum() == len(env.task.preplaced)
+        truth = env.privileged_state(release=True)[3:5]
+        got = release_rule(
+            torch.as_tensor(env.receptacle_xy("bin"), dtype=torch.float32)[None], torch.as_tensor(occupied)[None],
+            torch.as_tensor(obs["state"][:2])[None], slot_offset("bin"),
+        )[0].numpy()  # fmt: skip
+        n = int(occupied.sum())
+        if n < 2:
+            np.testing.assert_allclose(got, truth, atol=0.006)
+        else:
+            inside = [env.object_pos(i)[:2] for i in env.task.preplaced]
+            assert min(np.linalg.norm(got - q) for q in inside) > 0.06
+        checked[n] += 1
+    assert min(checked.values()) >= 2, checked
+    env.close()
+
+
+def test_a_release_slots_perception_trains_its_heads_and_releases_by_the_rule(tiny):
+    """With ``release_slots`` the estimate of a bin pick is the release rule on the estimated
+    centre, the slot head's spots and the hand; a push keeps its receptacle and goal; the
+    receptacle and its map train on the centre, and the bin and slot heads get gradients."""
+    from ohil.models.perception import release_rule
+    from ohil.sim.tasks import slot_offset
+    from ohil.train.bc import Frames
+
+    dataset = PrimitiveDataset(tiny)
+    frames = Frames(dataset, "train", images=True, release=True)
+    a = frames.arrays
+    idx = np.r_[np.nonzero(a["bin_pick"])[0][:3], np.nonzero(a["privileged"][:, 7] > 0.5)[0][:3]]
+    assert len(idx) == 6
+    b = frames.take(idx)
+    cfg = PerceptionConfig(image_size=dataset.image_shape, camera=camera_model("far").to_dict(),
+                           release_slots=slot_offset("bin"))  # fmt: skip
+    model = Perception(cfg)
+    images = torch.as_tensor(b["image"]).permute(0, 3, 1, 2).float() / 255
+    states, desc = torch.as_tensor(b["state"]), torch.as_tensor(b["descriptor"])
+    with torch.no_grad():
+        model.bin_head[-1].bias.fill_(10.0)  # say "the bin" everywhere
+        out = model(images, states, desc)
+    est, centre = out["estimate"], out["centre"]
+    rule = release_rule(centre[:, 3:5], out["slot_logits"] > 0, states[:, :2], cfg.release_slots)
+    torch.testing.assert_close(est[:3, 3:5], rule[:3])
+    torch.testing.assert_close(est[:3, 5:7], rule[:3])
+    torch.testing.assert_close(est[3:, 3:7], centre[3:, 3:7])  # pushes
+    loss, parts = model.loss_of(
+        model(images, states, desc), desc, torch.as_tensor(b["privileged"]), centre=torch.as_tensor(b["centre"]),
+        occupied=torch.as_tensor(b["occupied"]), bin_pick=torch.as_tensor(b["bin_pick"]),
+        slot_mask=torch.as_tensor(b["bin_pick"]),
+    )  # fmt: skip
+    loss.backward()
+    assert {"bin_ce", "slot_ce"} <= set(parts)
+    assert model.slot_head[0].weight.grad.abs().sum() > 0 and model.bin_head[0].weight.grad.abs().sum() > 0
+    np.testing.assert_array_equal(b["centre"][3:], b["privileged"][3:, 3:7])  # a push's centre is its own

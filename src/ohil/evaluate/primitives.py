@@ -373,6 +373,9 @@ def evaluate_primitives(
     from concurrent.futures import ProcessPoolExecutor
 
     jobs = [(i, seed, trials, video_dir, videos, settle) for i in range(tasks)]
+    # the learner, for the summary, loaded here first: a bad checkpoint or --controller fails
+    # in one line before any worker starts
+    _worker_init(policy_run, suite, split, 1, envs=False, hold=hold, track=track, controller=controller)
     outs: list[dict] = []
     bar = tqdm(total=tasks, desc=f"evaluate {suite}", unit="task")
     if workers <= 1:
@@ -391,7 +394,6 @@ def evaluate_primitives(
             for out in pool.map(_task_job, jobs):  # in task order
                 outs.append(out)
                 bar.update()
-        # the learner, for the summary
         _worker_init(policy_run, suite, split, 1, envs=False, hold=hold, track=track, controller=controller)
     bar.close()
     learner, ckpt, options = _WORKER["learner"], _WORKER["ckpt"], _WORKER["options"]

@@ -120,6 +120,16 @@ class PerceptionConfig:
     estimate and the receptacle's estimate plus a learned offset; off: the goal map's estimate
     always."""
 
+    release_slots: float = 0.0
+    """Estimate a pick's release point (:meth:`ohil.sim.env.TabletopEnv.release_point`) for a
+    controller that reads it: > 0, the distance (m) along x and y from the bin's centre to its
+    four quadrant spots. A bin head (an MLP on the pooled maps) says whether the pick's
+    receptacle is the bin, a slot head (an MLP on the trunk's features where each spot projects
+    into the image, beside which spot it is) whether each spot already holds an object, and
+    :func:`release_rule` turns the receptacle's estimated centre, the free spots and the hand
+    (the robot state) into the spot the expert would drop on; a container gets its centre. The
+    receptacle is still trained on its centre (``loss_of``'s ``centre``); 0: off."""
+
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
         self.trunk_size = self.image_size if self.trunk_size is None else tuple(int(s) for s in self.trunk_size)
@@ -212,6 +222,23 @@ def heatmap_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch.
     return -(targets * F.log_softmax(logits.flatten(2), -1).reshape_as(targets)).flatten(2).sum(-1)
 
 
+SLOTS = torch.tensor([[-1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [1.0, -1.0]])
+"""A receptacle's quadrant spots in units of the slot offset (:data:`ohil.sim.tasks.INSIDE_SLOTS`)."""
+
+
+def release_rule(centre: torch.Tensor, occupied: torch.Tensor, hand: torch.Tensor, offset: float) -> torch.Tensor:
+    """(N, 2) where to release into a bin centred at ``centre`` (N, 2) whose spots
+    ``occupied`` (N, 4) bool already hold objects, the hand at ``hand`` (N, 2): the spot
+    farthest from the occupied ones, or with none, the spot nearest the hand (the rule of
+    :meth:`ohil.sim.env.TabletopEnv.release_point`, with the spots standing for the objects)."""
+    spots = centre[:, None] + SLOTS.to(centre) * offset  # (N, 4, 2)
+    apart = torch.cdist(spots, spots)  # (N, 4, 4)
+    from_occupied = torch.where(occupied[:, None, :], apart, torch.full_like(apart, 1e3)).amin(-1)
+    from_hand = -torch.linalg.norm(spots - hand[:, None], dim=-1)
+    gaps = torch.where(occupied.any(-1, keepdim=True), from_occupied, from_hand)
+    return spots[torch.arange(len(spots)), gaps.argmax(-1)]
+
+
 def crop(images: torch.Tensor, centres: torch.Tensor, half: float, side: int) -> torch.Tensor:
     """(N, C, H, W) images, (N, K, 2) centres in pixels -> (N * K, C, side, side) bilinear
     crops ``2 half`` image pixels square around each centre (zeros outside the image)."""
@@ -273,6 +300,9 @@ class Perception(nn.Module):
             # the head reads the trunk's maps pooled over the image beside the keypoint features.
             self.goal_kind = nn.Sequential(nn.Linear(width + 2 * c.filters, 64), nn.ReLU(), nn.Linear(64, 1))
             self.goal_offset = nn.Parameter(torch.zeros(2))  # metres from the receptacle (an Adam step ~ 1 mm)
+        if c.release_slots:
+            self.bin_head = nn.Sequential(nn.Linear(width + 2 * c.filters, 64), nn.ReLU(), nn.Linear(64, 1))
+            self.slot_head = nn.Sequential(nn.Linear(c.filters + len(SLOTS), 64), nn.ReLU(), nn.Linear(64, 1))
         cam = c.camera
         self.register_buffer("cam_pos", torch.tensor(cam["pos"], dtype=torch.float32), persistent=False)
         self.register_buffer("cam_rot", torch.tensor(cam["rot"], dtype=torch.float32), persistent=False)
@@ -419,8 +449,8 @@ class Perception(nn.Module):
             inputs = torch.cat([torch.zeros_like(keypoints), features[:, keypoints.shape[1] :]], -1)
         positions = geometric + self.mlp(inputs) / DM
         push = context[:, c.push_index : c.push_index + 1] if c.push_index is not None else torch.zeros(n, 1)
+        pooled = torch.cat([features, x.mean((2, 3)), x.amax((2, 3))], -1).detach()
         if c.displaced_goal:
-            pooled = torch.cat([features, x.mean((2, 3)), x.amax((2, 3))], -1).detach()
             logit = self.goal_kind(pooled).squeeze(-1)
             out["goal_kind_logit"] = logit
             gate = torch.sigmoid(logit) if displaced is None else displaced.to(logit.dtype)
@@ -430,8 +460,37 @@ class Perception(nn.Module):
         # The privileged layout holds no object on a push (zeros): a controller trained on it
         # must see the same, not whatever the object map found.
         positions = torch.cat([positions[:, :3] * (1 - push), positions[:, 3:]], -1)
+        if c.release_slots:
+            out["centre"] = positions
+            out["bin_logit"] = self.bin_head(pooled).squeeze(-1)
+            out["slot_logits"] = self.slot_logits(x, positions[:, 3:5].detach(), context)
+            spot = release_rule(positions[:, 3:5], out["slot_logits"] > 0, states[:, :2], c.release_slots)
+            bin_pick = ((out["bin_logit"] > 0).to(push.dtype) * (1 - push[:, 0]))[:, None]
+            release = bin_pick * spot + (1 - bin_pick) * positions[:, 3:5]
+            pick = 1 - push
+            positions = torch.cat(
+                [
+                    positions[:, :3],
+                    pick * release + push * positions[:, 3:5],
+                    pick * release + push * positions[:, 5:7],
+                ],
+                -1,
+            )
         out["estimate"] = torch.cat([positions, push], -1)
         return out
+
+    def slot_logits(self, x: torch.Tensor, centre: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """(N, 4) whether each quadrant spot of a bin centred at ``centre`` (N, 2) holds an object
+        (> 0): the slot head on the trunk's maps ``x`` sampled where each spot projects."""
+        c = self.config
+        spots = centre[:, None] + SLOTS.to(centre) * c.release_slots
+        z = self.plane_heights(context)[:, 1:2, None].expand(-1, len(SLOTS), 1)
+        uv = self.project(torch.cat([spots, z], -1))  # image pixels
+        h, w = c.image_size
+        grid = torch.stack([uv[..., 0] / w * 2 - 1, uv[..., 1] / h * 2 - 1], -1)[:, :, None]  # (N, 4, 1, 2)
+        feats = F.grid_sample(x, grid, align_corners=False)[..., 0].transpose(1, 2)  # (N, 4, C)
+        which = torch.eye(len(SLOTS), dtype=x.dtype).expand(len(x), -1, -1)
+        return self.slot_head(torch.cat([feats, which], -1))[..., 0]
 
     def loss(
         self,
@@ -459,6 +518,10 @@ class Perception(nn.Module):
         displaced: torch.Tensor | None = None,
         point_weight: float = 0.0,
         position_loss: str = "mse",
+        centre: torch.Tensor | None = None,
+        occupied: torch.Tensor | None = None,
+        bin_pick: torch.Tensor | None = None,
+        slot_mask: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """:meth:`loss` of a forward pass's output ``out`` (so that a caller can reuse it).
         ``goal_mask`` (N,) bool: the frames whose goal is trained (its heat map and its
@@ -471,10 +534,19 @@ class Perception(nn.Module):
         broad crop map pulled toward the crop's centre, so that the second look hardly moves the
         first look's estimate. ``position_loss``: ``mse`` (squared error in decimetres) or ``l1``
         (absolute error in decimetres: small errors, as on the frames where the object stands on
-        the table, weigh as much as the carry's large ones)."""
+        the table, weigh as much as the carry's large ones). With ``release_slots``: ``centre``
+        (N, 4) the receptacle's centre and a pick's goal (``privileged`` then holds the release
+        point, which the positions are not trained on), ``occupied`` (N, 4) the spots that hold
+        an object, ``bin_pick`` (N,) whether the pick's receptacle is the bin and ``slot_mask``
+        (N,) the frames whose spots are trained (a bin pick before its grasp); the bin and slot
+        heads' cross-entropies join the loss."""
         c = self.config
         if context.dim() == 1:
             context = context.expand(len(privileged), -1)
+        estimate = out["estimate"]
+        if c.release_slots and centre is not None:  # the receptacle's map and position train on its centre
+            estimate = out["centre"]
+            privileged = torch.cat([privileged[:, :3], centre, privileged[:, 7:]], -1)
         push = privileged[:, 7] > 0.5
         goal = push if goal_mask is None else push & goal_mask
         mask = torch.stack([~push, torch.ones_like(push), goal], 1).float()  # (N, 3)
@@ -500,7 +572,7 @@ class Perception(nn.Module):
             parts["crop_inside"] = float(inside.sum() / mask[:, :k].sum().clamp_min(1.0))
         goal_coords = torch.ones(len(mask), 1) if goal_mask is None else goal_mask.float()[:, None]
         coord_mask = torch.cat([mask[:, :1].expand(-1, 3), torch.ones(len(mask), 2), goal_coords.expand(-1, 2)], 1)
-        err = (out["estimate"][:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM
+        err = (estimate[:, :POSITION_DIM] - privileged[:, :POSITION_DIM]) * DM
         if position_loss not in POSITION_LOSSES:
             raise UserError(f"unknown position loss {position_loss!r}; choose from {POSITION_LOSSES}")
         err = err**2 if position_loss == "mse" else err.abs()
@@ -514,6 +586,15 @@ class Perception(nn.Module):
             kind = (kind * push).sum() / push.sum().clamp_min(1)
             total = total + kind
             parts["goal_kind_ce"] = float(kind.detach())
+        if c.release_slots and occupied is not None:
+            picks = (~push).float()
+            bin_ce = F.binary_cross_entropy_with_logits(out["bin_logit"], bin_pick.float(), reduction="none")
+            bin_ce = (bin_ce * picks).sum() / picks.sum().clamp_min(1)
+            slot_ce = F.binary_cross_entropy_with_logits(out["slot_logits"], occupied.float(), reduction="none")
+            trained = slot_mask.float()[:, None]
+            slot_ce = (slot_ce * trained).sum() / (trained.sum() * len(SLOTS)).clamp_min(1)
+            total = total + bin_ce + slot_ce
+            parts["bin_ce"], parts["slot_ce"] = float(bin_ce.detach()), float(slot_ce.detach())
         return total, {
             "heatmap_ce": float(ce.detach()),
             "position_mse_dm": float(mse.detach()),

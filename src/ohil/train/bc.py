@@ -66,6 +66,22 @@ def release_points(dataset: PrimitiveDataset, names: list[str]) -> np.ndarray:
     return points
 
 
+def occupied_slots(task, placement_json: str | None) -> np.ndarray:
+    """(4,) bool: which quadrant spots (:data:`~ohil.sim.tasks.INSIDE_SLOTS`) of a pick's
+    receptacle hold an object pre-placed there when the demo starts, from its placement (all
+    False for a push, an empty receptacle or a demo that records no placement)."""
+    from ohil.sim.tasks import INSIDE_SLOTS
+
+    occupied = np.zeros(len(INSIDE_SLOTS), bool)
+    p = task.primitives[0]
+    if placement_json is None or p.kind != "pick-place" or task.holder != p.receptacle:
+        return occupied
+    inside = store.placement_from_json(placement_json).inside
+    for i in task.preplaced:
+        occupied[int(np.argmax(INSIDE_SLOTS @ inside[i]))] = True
+    return occupied
+
+
 class Frames:
     """Every frame of some splits' robot demos, in memory: state, action, privileged state,
     the demo's subtask and task descriptor, whether the frame comes before the demo's first
@@ -93,7 +109,7 @@ class Frames:
             raise DataError(f"{dataset.path}: no robot demonstrations in the {'/'.join(splits)} split")
         keys = (
             "state", "action", "privileged", "image", "subtask", "descriptor", "pre_grasp", "still", "displaced", "demo",
-            "grip_run",
+            "grip_run", "occupied", "bin_pick",
         )  # fmt: skip
         parts = {k: [] for k in keys}
         for j, name in enumerate(tqdm(names, desc=f"load {dataset.path.name}", unit="demo", leave=False)):
@@ -120,9 +136,14 @@ class Frames:
             parts["displaced"].append(np.full(t, task.primitives[0].displaced_goal))
             parts["pre_grasp"].append(np.arange(t) < first)
             parts["demo"].append(np.full(t, j))
+            occupied = occupied_slots(task, g.attrs.get("placement"))
+            parts["occupied"].append(np.repeat(occupied[None], t, 0))
+            p = task.primitives[0]
+            parts["bin_pick"].append(np.full(t, p.kind == "pick-place" and p.receptacle == "bin"))
             if images:
                 parts["image"].append(g["obs"]["image"][()])
-        if release:
+        if release:  # the centre stays, for a perception trained to find it (``centre``)
+            parts["centre"] = [p[:, 3:7].copy() for p in parts["privileged"]]
             for privileged, point in zip(parts["privileged"], release_points(dataset, names), strict=True):
                 if not np.isnan(point[0]):
                     privileged[:, 3:5] = privileged[:, 5:7] = point

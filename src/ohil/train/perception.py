@@ -129,10 +129,12 @@ class PerceptionOptions:
     frozen controller (the frame's action is the true target's)."""
 
     release_point: bool = False
-    """A pick's receptacle and goal are its release point (:class:`~ohil.train.bc.Frames`'
-    ``release``; :attr:`OracleConfig.release_point`): the heat map learns to find the free spot
-    of the receptacle, for a controller that reads it. A ``--controller`` or ``--init``
-    controller must read the same."""
+    """Estimate a pick's release point for a controller that reads it
+    (:attr:`OracleConfig.release_point`; :attr:`PerceptionConfig.release_slots`): the receptacle
+    still found at its centre, a bin head and a slot head trained on each demo's scene (which
+    spots hold objects, :func:`~ohil.train.bc.occupied_slots`), and the release rule on top. The
+    controller is trained and validated on the release points (:class:`~ohil.train.bc.Frames`'
+    ``release``). A ``--controller`` or ``--init`` controller must read the same."""
 
     def __post_init__(self) -> None:
         from ohil.learners.perception import check_hold
@@ -291,7 +293,11 @@ def relabel(batch: dict, table: RelabelTable, share: float, rng: np.random.Gener
     rows = np.nonzero(rec)[0]
     desc[rows, 10:16] = table.receptacle[demo[rows]]
     priv[rows, 3:5] = table.receptacle_position[demo[rows]]
-    return {**batch, "descriptor": desc, "privileged": priv, "relabelled": np.stack([obj, rec], 1)}
+    out = {**batch, "descriptor": desc, "privileged": priv, "relabelled": np.stack([obj, rec], 1)}
+    if "centre" in batch:  # a container's release point is its centre
+        out["centre"] = batch["centre"].copy()
+        out["centre"][rows, 0:2] = table.receptacle_position[demo[rows]]
+    return out
 
 
 COLOUR_SLOTS = (slice(0, 3), slice(3, 6), slice(10, 13), slice(13, 16))
@@ -336,6 +342,7 @@ class PerceptionTrainable:
 
     def __init__(self, dataset: PrimitiveDataset, cfg: BCConfig, seed: int, options: PerceptionOptions):
         from ohil.sim.camera import camera_model
+        from ohil.sim.tasks import slot_offset
 
         dataset.require_robot()
         self.dataset, self.cfg, self.seed, self.options = dataset, cfg, seed, options
@@ -399,6 +406,7 @@ class PerceptionTrainable:
             film=options.film,
             trunk_size=None if options.trunk_size is None else (options.trunk_size, options.trunk_size),
             displaced_goal=options.displaced_goal,
+            release_slots=slot_offset("bin") if release else 0.0,
         )
         self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg, options.hold))
         if oracle is not None:
@@ -495,9 +503,16 @@ class PerceptionTrainable:
     def _perception_loss(self, model, out: dict, desc, privileged, batch: dict):
         """The perception's loss of a forward pass ``out`` on ``batch``, with the run's weights."""
         o = self.options
+        slots = {}
+        if o.release_point:  # the receptacle on its centre, the bin and slot heads on the demo's scene
+            bin_pick = torch.as_tensor(batch["bin_pick"])
+            slots = {
+                "centre": torch.as_tensor(batch["centre"]), "occupied": torch.as_tensor(batch["occupied"]),
+                "bin_pick": bin_pick, "slot_mask": bin_pick & torch.as_tensor(batch["pre_grasp"]),
+            }  # fmt: skip
         return model.perception.loss_of(
             out, desc, privileged, o.heatmap_weight, self._goal_mask(batch), torch.as_tensor(batch["displaced"]),
-            o.point_weight, o.position_loss,
+            o.point_weight, o.position_loss, **slots,
         )  # fmt: skip
 
     def _goal_mask(self, batch: dict) -> torch.Tensor | None:
