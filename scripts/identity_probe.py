@@ -74,6 +74,9 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
             "objects_in_bin": len(spec.preplaced) if spec.layout == "bin" else None,
             "release_error_cm": None if release_err is None else release_err.round(3).tolist(),
             "release_miss": None if release_err is None else bool(np.linalg.norm(release_err) > miss_cm),
+            # what a miss costs: a release onto an object already in the bin (a free spot is as good as the rule's)
+            "release_on_object": None if release_err is None else bool(any(
+                np.linalg.norm(full[3:5] - env.object_pos(j)[:2]) < 0.03 for j in spec.preplaced)),
         })  # fmt: skip
     return out
 
@@ -92,7 +95,8 @@ def summary(records: list[dict]) -> dict:
             "receptacle_misses": sum(r["receptacle_miss"] for r in containers),
             "release_by_objects_in_bin": {
                 str(n): {"scenes": sum(r["objects_in_bin"] == n for r in bins),
-                         "misses": sum(r["release_miss"] for r in bins if r["objects_in_bin"] == n)}
+                         "misses": sum(r["release_miss"] for r in bins if r["objects_in_bin"] == n),
+                         "on_object": sum(r["release_on_object"] for r in bins if r["objects_in_bin"] == n)}
                 for n in sorted({r["objects_in_bin"] for r in bins})}}  # fmt: skip
 
 
@@ -134,7 +138,13 @@ def main() -> None:
         lines.append(
             f"| {policy} | {a.split} | {a.seed} | {s['hidden_misses']}/{s['hidden_scenes']} | {s['scenes']} | {s['misses']} ({100 * s['miss_rate']:.1f}%) | "
             f"{s['on_other_object']} | {bins} | {med} | {s['receptacle_misses']}/{s['container_scenes']} | "
-            + (", ".join(f"{v['misses']}/{v['scenes']}" for v in s["release_by_objects_in_bin"].values()) or "-")
+            + (
+                ", ".join(
+                    f"{v['misses']} ({v['on_object']} on an object)/{v['scenes']}"
+                    for v in s["release_by_objects_in_bin"].values()
+                )
+                or "-"
+            )
             + " |"
         )
     result = {**script_provenance(a.seed, None), "split": a.split, "miss_cm": a.miss_cm, "policies": rows}
@@ -142,7 +152,8 @@ def main() -> None:
         f"| policy | split | seed | hidden by the arm: missed / scenes | target seen: scenes | target missed (> {a.miss_cm:g} cm on the table) | of them on another object | "
         "missed by colour distance to the most alike object 0-0.2, 0.2-0.3, 0.3-0.4, > 0.4 | "
         f"x/y/z median error of the rest (cm) | two-container scenes: receptacle missed (> {a.miss_cm:g} cm) | "
-        "bin scenes: release point missed / scenes, with 0, 1, 2 objects already inside (a release-point body) |\n"
+        "bin scenes: release point missed (of them on an object already inside) / scenes, with 0, 1, 2 objects "
+        "inside (a release-point body; two inside leave two free spots, and the other one counts as a miss) |\n"
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
     )
     note = (

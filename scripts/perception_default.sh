@@ -265,9 +265,9 @@ if [[ $STAGE == release-rows ]]; then
     for suite in pick-place push; do
       kind=$([[ $suite == push ]] && echo _push || echo "")
       suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-      $OHIL evaluate primitives --policy checkpoints/oracle_release.pt --suite $suite --split test --seed $seed \
-        --tasks 20 --trials 3 --workers 2 --video-tasks 0 \
-        --out "results/primitives_oracle_release_held$kind$suffix.json" --preset default
+      out="results/primitives_oracle_release_held$kind$suffix.json"
+      [[ -f $out ]] || $OHIL evaluate primitives --policy checkpoints/oracle_release.pt --suite $suite --split test \
+        --seed $seed --tasks 20 --trials 3 --workers 2 --video-tasks 0 --out "$out" --preset default
     done
   done
 fi

@@ -4,7 +4,6 @@
 PRIMITIVE_ROWS=(
   oracle_state oracle_state_push oracle_state_dart oracle_state_dart_push
   oracle_state_dart_held oracle_state_dart_held_seed2 oracle_state_dart_held_push oracle_state_dart_held_push_seed2
-  oracle_state_dart_validation40 oracle_release_validation40
   oracle_release_held oracle_release_held_seed2 oracle_release_held_push oracle_release_held_push_seed2
   conditioned conditioned_push
   conditioned_dart_validation conditioned_dart conditioned_dart_seed2
