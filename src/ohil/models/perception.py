@@ -37,6 +37,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from ohil.errors import UserError
+from ohil.sim.tasks import INSIDE_SLOTS
 
 HEATMAPS = ("object", "receptacle", "goal")
 """The heat-map channels, in order."""
@@ -222,7 +223,7 @@ def heatmap_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch.
     return -(targets * F.log_softmax(logits.flatten(2), -1).reshape_as(targets)).flatten(2).sum(-1)
 
 
-SLOTS = torch.tensor([[-1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [1.0, -1.0]])
+SLOTS = torch.as_tensor(INSIDE_SLOTS, dtype=torch.float32)
 """A receptacle's quadrant spots in units of the slot offset (:data:`ohil.sim.tasks.INSIDE_SLOTS`)."""
 
 
