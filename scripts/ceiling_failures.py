@@ -80,9 +80,10 @@ def main() -> None:
             f"{r['perception_successes']} / {r['oracle_successes']} of {r['trials']} | {len(r['oracle_fails_too'])} | "
             f"{len(r['gross_estimate'])} | {len(r['near_estimate'])} ({near}) | {len(r['oracle_only_failures'])} |"
         )
+    oracles = sorted({Path(json.loads(Path(o).read_text())["checkpoint"]).name for o in a.oracle})
     note = (
         "Each perception trial is paired with the oracle's trial on the same subtask and placement "
-        "(`checkpoints/oracle_state_dart.pt`, the true positions; the perception body's controllers "
+        f"({', '.join(f'`{o}`' for o in oracles)}, the true positions; the perception body's controllers "
         "were trained from it). A bias is the per-episode mean error of the target's estimate (the "
         "frames before the first grasp) or the receptacle's (the carry and release)."
     )
