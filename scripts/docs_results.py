@@ -50,6 +50,7 @@ TABLES = {
     "failures_by_family.md": "Failed pick & place trials by the target's texture family",
     "failures_by_family_sharp.md": "Stage 4's failed pick & place trials by the target's texture family",
     "failures_by_family_relabel.md": "Stage 5's failed pick & place trials by the target's texture family",
+    "failures_by_family_release.md": "Stage 6's failed pick & place trials by the target's texture family",
     "identity_probe_pilots.md": "Does the perception find the target and the receptacle? The identity pilots, "
     "2,000 validation scenes",
     "identity_probe_stages.md": "Stages 4 and 5 on 2,000 validation scenes: target and receptacle found",
