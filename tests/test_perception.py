@@ -426,6 +426,15 @@ def test_evaluate_swaps_in_an_oracle_controller_and_records_it(tiny, tmp_path):
         swap_controller(oracle, oracle_path)
     swap_controller(learner, tmp_path / "perc")  # a perceive-then-act run lends its controller
     torch.testing.assert_close(learner.explain(params, images, states)["action"], before["action"])
+    release = tmp_path / "release"  # a controller that reads release points, on a body that gives centres
+    train(OracleTrainable(PrimitiveDataset(tiny), BCConfig(steps=2, batch_size=8, shift=0), 0, release_point=True),
+          LoopConfig(steps=2, eval_every=2), release)  # fmt: skip
+    with pytest.raises(UserError, match="--release-point"):
+        swap_controller(learner, release)
+    from ohil.evaluate.primitives import evaluate_primitives
+
+    with pytest.raises(UserError, match="--release-point"):  # in one line, before any worker starts
+        evaluate_primitives(tmp_path / "perc", "pick-place", 1, 1, workers=2, controller=str(release))
 
 
 def test_a_push_goal_trains_only_on_the_frames_before_the_receptacle_moves(tiny):
