@@ -40,6 +40,7 @@ TABLES = {
     "displaced goal",
     "superseded_perception_refine.md": "Stage 2 of the perception (perception_refine.pt): its rows, replaced by stage 3",
     "offset_curve.md": "How precise must perception be? The controller against a constant offset",
+    "offset_curve_release.md": "The release-point controller against a constant offset",
     "control_step.md": "The control step",
     "descriptor_tolerance.md": "How precise must a one-shot context be? The body against noise on the descriptor",
     "one_shot_pilots.md": "The one-shot learners' pilots (validation textures)",
