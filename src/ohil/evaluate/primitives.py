@@ -373,9 +373,6 @@ def evaluate_primitives(
     from concurrent.futures import ProcessPoolExecutor
 
     jobs = [(i, seed, trials, video_dir, videos, settle) for i in range(tasks)]
-    # the learner, for the summary, loaded here first: a bad checkpoint or --controller fails
-    # in one line before any worker starts
-    _worker_init(policy_run, suite, split, 1, envs=False, hold=hold, track=track, controller=controller)
     outs: list[dict] = []
     bar = tqdm(total=tasks, desc=f"evaluate {suite}", unit="task")
     if workers <= 1:
@@ -384,6 +381,9 @@ def evaluate_primitives(
             outs.append(_task_job(job))
             bar.update()
     else:
+        # the learner, for the summary, loaded here first: a bad checkpoint or --controller fails
+        # in one line before any worker starts
+        _worker_init(policy_run, suite, split, 1, envs=False, hold=hold, track=track, controller=controller)
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(
             workers,
@@ -394,7 +394,6 @@ def evaluate_primitives(
             for out in pool.map(_task_job, jobs):  # in task order
                 outs.append(out)
                 bar.update()
-        _worker_init(policy_run, suite, split, 1, envs=False, hold=hold, track=track, controller=controller)
     bar.close()
     learner, ckpt, options = _WORKER["learner"], _WORKER["ckpt"], _WORKER["options"]
     plan = row_plan(learner)

@@ -450,7 +450,8 @@ class Perception(nn.Module):
             inputs = torch.cat([torch.zeros_like(keypoints), features[:, keypoints.shape[1] :]], -1)
         positions = geometric + self.mlp(inputs) / DM
         push = context[:, c.push_index : c.push_index + 1] if c.push_index is not None else torch.zeros(n, 1)
-        pooled = torch.cat([features, x.mean((2, 3)), x.amax((2, 3))], -1).detach()
+        if c.displaced_goal or c.release_slots:  # what the scene-kind heads read
+            pooled = torch.cat([features, x.mean((2, 3)), x.amax((2, 3))], -1).detach()
         if c.displaced_goal:
             logit = self.goal_kind(pooled).squeeze(-1)
             out["goal_kind_logit"] = logit
@@ -467,16 +468,8 @@ class Perception(nn.Module):
             out["slot_logits"] = self.slot_logits(x, positions[:, 3:5].detach(), context)
             spot = release_rule(positions[:, 3:5], out["slot_logits"] > 0, states[:, :2], c.release_slots)
             bin_pick = ((out["bin_logit"] > 0).to(push.dtype) * (1 - push[:, 0]))[:, None]
-            release = bin_pick * spot + (1 - bin_pick) * positions[:, 3:5]
-            pick = 1 - push
-            positions = torch.cat(
-                [
-                    positions[:, :3],
-                    pick * release + push * positions[:, 3:5],
-                    pick * release + push * positions[:, 5:7],
-                ],
-                -1,
-            )
+            release = bin_pick * spot + (1 - bin_pick) * positions[:, 3:5]  # a push keeps its receptacle
+            positions = torch.cat([positions[:, :3], release, (1 - push) * release + push * positions[:, 5:7]], -1)
         out["estimate"] = torch.cat([positions, push], -1)
         return out
 

@@ -294,7 +294,9 @@ class TabletopEnv(gym.Env):
         rec = self.receptacle_xy(p.receptacle)
         if p.kind == "pick-place":
             if release:
-                rec = self._release.setdefault(k, self.release_point(p.receptacle))
+                if k not in self._release:  # asked before the pick started (a k ahead of the env)
+                    self._release[k] = self.release_point(p.receptacle)
+                rec = self._release[k]
             obj, goal, push = self.object_pos(p.obj), rec, 0.0
         elif p.displaced_goal:
             obj, goal, push = np.zeros(3), self._start[p.receptacle] - [tasks.CONTAINER_SUCCESS_SHIFT, 0.0], 1.0
