@@ -1,7 +1,11 @@
 """The control step of perceive-then-act (perception + controller, batch 1, one thread)
 against two references in the same run: the end-to-end conditioned network (DAML's) and
-the simulator's own step (10 physics steps + a 64x64 render), which is the budget a policy
-must stay under to keep up.
+the simulator's own step (10 physics steps + a render at the policy's image size), which is
+the budget a policy must stay under to keep up.
+
+The step is timed as a rollout takes it: within one episode (``begin_episode``), after its
+first frame, so a body that holds points from the first frame (``--hold``) does what it does
+at every later step; the first frame of a fresh episode is timed apart (``first_frame``).
 
 Usage: ``python benchmarks/control_step.py --policy checkpoints/perception.pt --out results/control_step.json``
 
@@ -22,7 +26,7 @@ from timing import summary, times
 
 
 def main() -> None:
-    from ohil.learners import load_learner
+    from ohil.learners import begin_episode, load_learner
     from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy
     from ohil.models.policy import PolicyConfig
 
@@ -50,8 +54,11 @@ def main() -> None:
     def sim_step():
         env.step(rng.uniform(-1, 1, 4))
 
+    episode = begin_episode(learner, params)
     with torch.no_grad():
-        ours = times(lambda: learner.act(params, image, state), a.repeats)
+        learner.act(episode, image, state)  # the episode's first frame: what it holds, it holds from here
+        ours = times(lambda: learner.act(episode, image, state), a.repeats)
+        first = times(lambda: learner.act(begin_episode(learner, params), image, state), max(a.repeats // 3, 1))
         end_to_end = times(lambda: e2e.act(e2e_params, image, state), a.repeats)
     stepped = times(sim_step, a.repeats)
     env.close()
@@ -61,6 +68,8 @@ def main() -> None:
         "batch": 1,
         "image_size": [h, w],
         "perception_and_controller": summary(ours),
+        "first_frame": summary(first),
+        "holds": list(getattr(learner, "hold", ())),
         "end_to_end_conditioned": summary(end_to_end),
         "simulator_step_with_render": summary(stepped),
         "ratio_to_end_to_end_median": round(float(np.median(ours) / np.median(end_to_end)), 3),

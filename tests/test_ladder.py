@@ -366,6 +366,10 @@ def test_frames_give_picks_their_release_point_from_the_demos_placement(tiny):
         else:
             np.testing.assert_array_equal(a["privileged"][rows], plain["privileged"][rows])
     np.testing.assert_array_equal(a["privileged"][:, :3], plain["privileged"][:, :3])
+    # the store records each pick demo's point at generation; setting the scenes up again agrees
+    stored = [dataset.file["data"][frames.names[j]].attrs.get("release_point") for j in range(len(points))]
+    assert all((s is not None) == (j in picks) for j, s in enumerate(stored))
+    np.testing.assert_array_equal(release_points(dataset, frames.names, recompute=True), points)
 
 
 def test_a_release_point_oracle_trains_loads_and_is_fed_the_release_point(tiny, tmp_path, sim):

@@ -1093,3 +1093,59 @@ def test_a_release_slots_perception_trains_its_heads_and_releases_by_the_rule(ti
     assert {"bin_ce", "slot_ce"} <= set(parts)
     assert model.slot_head[0].weight.grad.abs().sum() > 0 and model.bin_head[0].weight.grad.abs().sum() > 0
     np.testing.assert_array_equal(b["centre"][3:], b["privileged"][3:, 3:7])  # a push's centre is its own
+
+
+@pytest.mark.parametrize("push", [False, True])
+def test_a_held_scene_is_not_estimated_again_and_the_actions_are_the_same(push):
+    """Within an episode whose held points cover what the scene heads write (a pick's release
+    point, a push's displaced goal), the heads run on the first frame only; every estimate and
+    action is the one the body gives when it runs them on every frame."""
+    from ohil.learners import begin_episode
+    from ohil.learners.oracle import OracleConfig
+    from ohil.learners.perception import PerceiveActConfig, PerceiveActPolicy
+    from ohil.sim.tasks import slot_offset
+
+    cfg = PerceptionConfig(image_size=(32, 32), filters=8, conv_layers=2, hidden=16, camera=camera_model("far").to_dict(),
+                           trunk_size=(16, 16), displaced_goal=True, release_slots=slot_offset("bin"))  # fmt: skip
+    body = PerceiveActConfig(cfg, OracleConfig(state_dim=4, privileged_dim=8, action_dim=4, hidden=16),
+                             hold=("goal", "receptacle"))  # fmt: skip
+    torch.manual_seed(0)
+    model = PerceiveActPolicy(body).eval()
+    with torch.no_grad():
+        model.perception.bin_head[-1].bias.fill_(10.0)  # every pick is a bin pick: the release rule applies
+        model.perception.goal_kind[-1].bias.fill_(10.0)  # every push goal is displaced
+        model.perception.goal_offset.fill_(0.05)
+    descriptor = np.zeros(17, np.float32)
+    descriptor[16] = float(push)
+    params = model.adapt_to(None, descriptor)
+    images, states = torch.rand(5, 1, 3, 32, 32), torch.rand(5, 1, 4)
+    calls = []
+    model.perception.goal_kind.register_forward_hook(lambda *_: calls.append("goal_kind"))
+    model.perception.slot_head.register_forward_hook(lambda *_: calls.append("slot"))
+    skipping, every = begin_episode(model, params), begin_episode(model, params)
+    for t, (image, state) in enumerate(zip(images, states, strict=True)):
+        calls.clear()
+        a = model.explain(skipping, image, state)
+        ran = bool(calls)
+        model._scene_held = lambda memory: False  # the old way: the heads on every frame
+        b = model.explain(every, image, state)
+        del model._scene_held
+        assert torch.equal(a["estimate"], b["estimate"]) and torch.equal(a["action"], b["action"])
+        assert ran == (t == 0), t
+    # without an episode memory (training, batched calls) every frame gets the heads
+    calls.clear()
+    model.explain(params, images[1], states[1])
+    assert calls
+
+
+def test_area_resize_is_interpolate_area():
+    """The first look's resize: the average pool for whole-number factors, bit for bit
+    ``F.interpolate(mode="area")``; other sizes go through interpolate."""
+    import torch.nn.functional as F
+
+    from ohil.models.perception import area_resize
+
+    torch.manual_seed(0)
+    for size, to in [((128, 128), (64, 64)), ((128, 128), (32, 32)), ((96, 96), (64, 64)), ((64, 128), (32, 64))]:
+        x = torch.rand(2, 3, *size)
+        assert torch.equal(area_resize(x, to), F.interpolate(x, size=to, mode="area")), (size, to)

@@ -103,6 +103,14 @@ def _successful_episodes(env, spec, base_seed: int, code: int, count: int, pertu
     return episodes, failures
 
 
+def _release_point(env, spec, placement) -> np.ndarray:
+    """Where the expert of a pick demo released its object (:meth:`TabletopEnv.release_point`
+    at the demo's start): its scene set up again from the placement, for ``--release-point``
+    training to read instead of setting every demo up again at each start."""
+    env.reset(options={"task": spec, "placement": placement})
+    return np.asarray(env.release_point(spec.primitives[0].receptacle), np.float32)
+
+
 def run_unit(unit: Unit, job: Job, path: Path) -> tuple[int, int]:
     """Generate ``unit`` into the part file ``path``; return (frames, expert failures)."""
     from ohil import sim
@@ -134,6 +142,8 @@ def run_unit(unit: Unit, job: Job, path: Path) -> tuple[int, int]:
                 g.attrs.update(seed=seed, embodiment=embodiment, length=len(ep.images))
                 g.attrs["placement"] = store.placement_to_json(placement)
                 g.attrs["boundaries"] = json.dumps(ep.boundaries)
+                if robot and job.kind != "compound" and spec.primitives[0].kind == "pick-place":
+                    g.attrs["release_point"] = _release_point(env, spec, placement)
                 frames += len(ep.images)
         f.attrs["failures"] = failures
         f.attrs["complete"] = True

@@ -19,6 +19,7 @@ from torch import nn
 
 from ohil.errors import UserError
 from ohil.learners import MEMORY, Params, register
+from ohil.models.layers import run_layers
 
 PRIVILEGED_DIM = 8
 
@@ -140,6 +141,16 @@ class OracleStatePolicy(nn.Module):
 
     def predict(self, state: torch.Tensor, privileged: torch.Tensor, clock: torch.Tensor | None = None) -> torch.Tensor:
         """(N, chunk, A): each frame's action and the next ``chunk - 1`` (see :attr:`OracleConfig.chunk`)."""
+        return self.head(self.inputs(state, privileged, clock))
+
+    def head(self, inputs: torch.Tensor) -> torch.Tensor:
+        """(N, chunk, A) from the network's (N, width) :meth:`inputs`."""
+        out = run_layers(self.net, inputs)
+        return out.reshape(len(out), self.config.chunk, self.config.action_dim)
+
+    def inputs(self, state: torch.Tensor, privileged: torch.Tensor, clock: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, width): what the network reads, the state and privileged state (and, as the
+        config says, the positions relative to the hand and the grip clock)."""
         parts = [state, privileged]
         if self.config.relative:
             hand = state[..., :3]
@@ -156,8 +167,7 @@ class OracleStatePolicy(nn.Module):
                 )
             clock = torch.as_tensor(clock, dtype=state.dtype).reshape(*state.shape[:-1], 1)
             parts.append(clock.clamp(max=self.config.clock) / self.config.clock)
-        out = self.net(torch.cat(parts, dim=-1))
-        return out.reshape(len(out), self.config.chunk, self.config.action_dim)
+        return torch.cat(parts, dim=-1)
 
     def loss(self, state, privileged, actions, clock=None, mask=None) -> torch.Tensor:
         """Behaviour cloning: the MSE, per dimension divided by the action scale. ``actions``
@@ -258,6 +268,9 @@ class ControllerEnsemble(nn.Module):
         self.config = members[0].config
 
     def forward(self, state: torch.Tensor, privileged: torch.Tensor, clock=None) -> torch.Tensor:
+        if len({m.config.relative for m in self.members}) == 1:  # one input for all (the same numbers)
+            x = self.members[0].inputs(state, privileged)
+            return torch.stack([m.head(x)[:, 0] for m in self.members]).mean(0)
         return torch.stack([m(state, privileged) for m in self.members]).mean(0)
 
     def control(self, state: torch.Tensor, privileged: torch.Tensor, memory: dict | None) -> torch.Tensor:

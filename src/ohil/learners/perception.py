@@ -102,18 +102,20 @@ def hold_estimate(estimate: torch.Tensor, memory: dict, hold: tuple[str, ...]) -
     if "first" not in memory:
         memory["first"] = estimate[:1].clone()
     first = memory["first"]
-    push = bool(first[0, 7] > 0.5)
-    columns = []
-    if "goal" in hold and push:
-        columns.append(slice(5, 7))
-    if "receptacle" in hold and not push:
-        columns.append(slice(3, 7))
-    if not columns:
+    columns = held_columns(hold, bool(first[0, 7] > 0.5))
+    if columns is None:
         return estimate
     estimate = estimate.clone()
-    for c in columns:
-        estimate[:, c] = first[:, c]
+    estimate[:, columns] = first[:, columns]
     return estimate
+
+
+def held_columns(hold: tuple[str, ...], push: bool) -> slice | None:
+    """The estimate's columns that ``hold`` keeps for a push (its goal) or a pick (its
+    receptacle and goal); None: none."""
+    if push:
+        return slice(5, 7) if "goal" in hold else None
+    return slice(3, 7) if "receptacle" in hold else None
 
 
 class PerceiveActPolicy(nn.Module):
@@ -181,7 +183,7 @@ class PerceiveActPolicy(nn.Module):
         track = memory.get("track") if memory is not None and self.track_sd else None
         if track is not None and len(track) != len(image):
             track = track[:1].expand(len(image), -1, -1)
-        kwargs = {"track": track, "track_sd": self.track_sd}
+        kwargs = {"track": track, "track_sd": self.track_sd, "scene": not self._scene_held(memory)}
         if perception:
             out = functional_call(self.perception, perception, (image, state, context), kwargs)
         else:
@@ -195,6 +197,18 @@ class PerceiveActPolicy(nn.Module):
 
     def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:
         return self.explain(params, image, state)["action"]
+
+    def _scene_held(self, memory: dict | None) -> bool:
+        """Whether the episode already holds every column the perception's scene heads write
+        (a pick's release point, a push's displaced goal): then they need not run, and the
+        estimate the controller acts on is the same."""
+        if memory is None or "first" not in memory:
+            return False
+        push = bool(memory["first"][0, 7] > 0.5)
+        columns, held = self.perception.scene_columns(push), held_columns(self.hold, push)
+        if columns is None:
+            return True
+        return held is not None and held.start <= columns[0] and columns[1] <= held.stop
 
 
 class OneShotOnBody(nn.Module):

@@ -37,6 +37,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from ohil.errors import UserError
+from ohil.models.layers import run_layers
 from ohil.sim.tasks import INSIDE_SLOTS
 
 HEATMAPS = ("object", "receptacle", "goal")
@@ -169,6 +170,16 @@ def map_pixel_centres(logits: torch.Tensor, size: tuple[int, int]) -> tuple[torc
     us = (torch.arange(w, dtype=logits.dtype) + 0.5) * (size[1] / w)
     vs = (torch.arange(h, dtype=logits.dtype) + 0.5) * (size[0] / h)
     return us, vs
+
+
+def area_resize(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """(N, C, H, W) -> (N, C, h, w), each pixel the mean of the ones it covers (as
+    ``F.interpolate(mode="area")``); a whole-number factor takes the plain average pool, which
+    gives the same numbers at half the cost."""
+    (big_h, big_w), (h, w) = images.shape[-2:], size
+    if big_h % h == 0 and big_w % w == 0 and big_h // h == big_w // w:
+        return F.avg_pool2d(images, big_h // h)
+    return F.interpolate(images, size=size, mode="area")
 
 
 def soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -334,13 +345,13 @@ class Perception(nn.Module):
         image, the context as constant channels and two coordinate channels, through the convs),
         the images first area-resized to :attr:`PerceptionConfig.trunk_size`."""
         if tuple(images.shape[-2:]) != self.config.trunk_size:
-            images = F.interpolate(images, size=self.config.trunk_size, mode="area")
+            images = area_resize(images, self.config.trunk_size)
         n, _, h, w = images.shape
         ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
         xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
         x = torch.cat([images, context[:, :, None, None].expand(-1, -1, h, w), xs, ys], 1)
         for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
-            x = norm(conv(x))
+            x = run_layers((conv, norm), x)
             if self.config.film:
                 gamma, beta = self.film[i](context)[:, :, None, None].chunk(2, 1)
                 x = x * (1 + gamma) + beta
@@ -389,7 +400,7 @@ class Perception(nn.Module):
             [crops, torch.cat([ctx, which], -1)[:, :, None, None].expand(-1, -1, side, side),
              coords.expand(n * k, -1, -1, -1)], 1,
         )  # fmt: skip
-        logits = self.refiner(x).reshape(n, k, side, side)
+        logits = run_layers(self.refiner, x).reshape(n, k, side, side)
         local = soft_argmax_pixels(logits, (2 * c.refine, 2 * c.refine))  # pixels from the crop's corner
         return logits, centres - c.refine + local
 
@@ -402,6 +413,7 @@ class Perception(nn.Module):
         displaced: torch.Tensor | None = None,
         track: torch.Tensor | None = None,
         track_sd: float = 0.0,
+        scene: bool = True,
     ) -> dict[str, torch.Tensor]:
         """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
         (N, 8): object xyz, receptacle xy, goal xy and the push flag. With a second look, also
@@ -413,7 +425,10 @@ class Perception(nn.Module):
         found its points a frame ago (image pixels); the crops are then centred on the peak
         of each first map times a Gaussian prior of ``track_sd`` pixels around them
         (:func:`track_prior`), so that an alike object elsewhere does not take the crop from
-        the one being followed (a rollout's memory; see :mod:`ohil.learners.perception`)."""
+        the one being followed (a rollout's memory; see :mod:`ohil.learners.perception`).
+        ``scene=False`` skips the scene heads (the goal kind, the bin and its spots): the
+        columns of :meth:`scene_columns` are then the positions' own, for a caller that holds
+        them from an earlier frame; every other column is unchanged."""
         c = self.config
         n, _, h, w = images.shape
         if (h, w) != c.image_size:
@@ -448,11 +463,13 @@ class Perception(nn.Module):
         inputs = features
         if not c.correction_keypoints:
             inputs = torch.cat([torch.zeros_like(keypoints), features[:, keypoints.shape[1] :]], -1)
-        positions = geometric + self.mlp(inputs) / DM
+        positions = geometric + run_layers(self.mlp, inputs) / DM
         push = context[:, c.push_index : c.push_index + 1] if c.push_index is not None else torch.zeros(n, 1)
-        if c.displaced_goal or c.release_slots:  # what the scene-kind heads read
+        scene_goal = c.displaced_goal and scene
+        scene_release = c.release_slots and scene
+        if scene_goal or scene_release:  # what the scene-kind heads read
             pooled = torch.cat([features, x.mean((2, 3)), x.amax((2, 3))], -1).detach()
-        if c.displaced_goal:
+        if scene_goal:
             logit = self.goal_kind(pooled).squeeze(-1)
             out["goal_kind_logit"] = logit
             gate = torch.sigmoid(logit) if displaced is None else displaced.to(logit.dtype)
@@ -462,7 +479,7 @@ class Perception(nn.Module):
         # The privileged layout holds no object on a push (zeros): a controller trained on it
         # must see the same, not whatever the object map found.
         positions = torch.cat([positions[:, :3] * (1 - push), positions[:, 3:]], -1)
-        if c.release_slots:
+        if scene_release:
             out["centre"] = positions
             out["bin_logit"] = self.bin_head(pooled).squeeze(-1)
             out["slot_logits"] = self.slot_logits(x, positions[:, 3:5].detach(), context)
@@ -472,6 +489,14 @@ class Perception(nn.Module):
             positions = torch.cat([positions[:, :3], release, (1 - push) * release + push * positions[:, 5:7]], -1)
         out["estimate"] = torch.cat([positions, push], -1)
         return out
+
+    def scene_columns(self, push: bool) -> tuple[int, int] | None:
+        """The estimate's columns the scene heads change, for a push or a pick (None: none):
+        a push's goal with ``displaced_goal``, a pick's receptacle and goal (its release
+        point) with ``release_slots``."""
+        if push:
+            return (5, 7) if self.config.displaced_goal else None
+        return (3, 7) if self.config.release_slots else None
 
     def slot_logits(self, x: torch.Tensor, centre: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """(N, 4) whether each quadrant spot of a bin centred at ``centre`` (N, 2) holds an object

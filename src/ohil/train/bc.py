@@ -38,16 +38,22 @@ STILL_M = 0.01
 as not yet moved (a push's goal is then where the first frame shows it)."""
 
 
-def release_points(dataset: PrimitiveDataset, names: list[str]) -> np.ndarray:
+def release_points(dataset: PrimitiveDataset, names: list[str], recompute: bool = False) -> np.ndarray:
     """(len(names), 2) each pick demo's release point (:meth:`TabletopEnv.release_point` at
-    the demo's start, where its expert dropped the object), NaN for a push: the demo's scene
-    set up again from its task and placement, without running it."""
+    the demo's start, where its expert dropped the object), NaN for a push: as the store
+    recorded it (``ohil generate primitives`` does), else the demo's scene set up again from
+    its task and placement, without running it (``recompute``: always)."""
     from ohil import sim
 
     env = None
     points = np.full((len(names), 2), np.nan, np.float32)
-    for j, name in enumerate(tqdm(names, desc=f"release points {dataset.path.name}", unit="demo", leave=False)):
-        attrs = dataset.file["data"][name].attrs
+    group = dataset.file["data"]
+    missing = [j for j, name in enumerate(names) if recompute or "release_point" not in group[name].attrs]
+    for j in set(range(len(names))) - set(missing):
+        points[j] = group[names[j]].attrs["release_point"]
+    for j in tqdm(missing, desc=f"release points {dataset.path.name}", unit="demo", leave=False, disable=not missing):
+        name = names[j]
+        attrs = group[name].attrs
         if "placement" not in attrs or "task" not in attrs:
             raise DataError(
                 f"{dataset.path}: demo {name} records no task or placement, so --release-point cannot tell where "
