@@ -5,7 +5,11 @@ the budget a policy must stay under to keep up.
 
 The step is timed as a rollout takes it: within one episode (``begin_episode``), after its
 first frame, so a body that holds points from the first frame (``--hold``) does what it does
-at every later step; the first frame of a fresh episode is timed apart (``first_frame``).
+at every later step; the first frame of a fresh episode is timed apart (``first_frame``), and
+so is a call without an episode memory, which estimates everything every frame
+(``every_frame_no_memory``: what this benchmark timed before it took the episode's view). All
+of them and the references are timed in turns, a call of each per round, so that a machine
+whose speed drifts during the run moves them alike.
 
 Usage: ``python benchmarks/control_step.py --policy checkpoints/perception.pt --out results/control_step.json``
 
@@ -22,7 +26,7 @@ import torch
 from ohil import sim  # selects the GL backend before mujoco is imported
 from ohil.config import save_json
 from ohil.provenance import provenance
-from timing import summary, times
+from timing import summary, times_interleaved
 
 
 def main() -> None:
@@ -57,18 +61,31 @@ def main() -> None:
     episode = begin_episode(learner, params)
     with torch.no_grad():
         learner.act(episode, image, state)  # the episode's first frame: what it holds, it holds from here
-        ours = times(lambda: learner.act(episode, image, state), a.repeats)
-        first = times(lambda: learner.act(begin_episode(learner, params), image, state), max(a.repeats // 3, 1))
-        end_to_end = times(lambda: e2e.act(e2e_params, image, state), a.repeats)
-    stepped = times(sim_step, a.repeats)
+        t = times_interleaved(
+            {
+                "ours": lambda: learner.act(episode, image, state),
+                "first": lambda: learner.act(begin_episode(learner, params), image, state),
+                "every_frame": lambda: learner.act(params, image, state),
+                "end_to_end": lambda: e2e.act(e2e_params, image, state),
+                "sim": sim_step,
+            },
+            a.repeats,
+        )
     env.close()
+    ours, first, end_to_end, stepped = t["ours"], t["first"], t["end_to_end"], t["sim"]
     result = {
-        **provenance(0, "default", f"python benchmarks/control_step.py --policy {a.policy} --out {a.out}"),
+        **provenance(
+            0,
+            "default",
+            f"python benchmarks/control_step.py --policy {a.policy} --out {a.out}"
+            + (f" --repeats {a.repeats}" if a.repeats != 300 else ""),
+        ),
         "threads": 1,
         "batch": 1,
         "image_size": [h, w],
         "perception_and_controller": summary(ours),
         "first_frame": summary(first),
+        "every_frame_no_memory": summary(t["every_frame"]),
         "holds": list(getattr(learner, "hold", ())),
         "end_to_end_conditioned": summary(end_to_end),
         "simulator_step_with_render": summary(stepped),

@@ -19,6 +19,22 @@ def times(fn, repeats: int, warmup: int = 10) -> np.ndarray:
     return np.asarray(out) * 1000
 
 
+def times_interleaved(fns: dict, repeats: int, warmup: int = 10) -> dict[str, np.ndarray]:
+    """As :func:`times` for each of ``fns`` (name -> callable), taken in turns (one call of each
+    per round), so that a machine that slows down or speeds up during the run moves them all
+    alike and their ratios hold."""
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    out = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            out[name].append(time.perf_counter() - t)
+    return {name: np.asarray(v) * 1000 for name, v in out.items()}
+
+
 def summary(ms: np.ndarray) -> dict:
     """Median and 95th percentile, in ms."""
     return {"median_ms": round(float(np.median(ms)), 3), "p95_ms": round(float(np.percentile(ms, 95)), 3)}
