@@ -15,9 +15,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import multiprocessing
 import shutil
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +27,7 @@ from ohil.data import store
 from ohil.data.store import DataError
 from ohil.errors import UserError
 from ohil.faults import kill_point
+from ohil.parallel import worker_pool
 from ohil.progress import tqdm
 from ohil.seeds import derive_seed
 
@@ -269,7 +268,7 @@ def _map(fn, args: list, workers: int):
     if workers <= 1 or len(args) <= 1:
         yield from map(fn, args)
         return
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with worker_pool(workers) as pool:
         yield from pool.map(fn, args)
 
 

@@ -18,8 +18,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,6 +30,7 @@ from ohil.data import store
 from ohil.errors import UserError
 from ohil.evaluate.rollout import StageWatch, matching_env_options, policy_action, wilson
 from ohil.learners import begin_episode
+from ohil.parallel import worker_pool
 from ohil.progress import tqdm
 from ohil.seeds import derive_seed
 
@@ -257,8 +257,7 @@ def _run_all(data: Path, models: ModelPaths, items: list, workers: int, desc: st
             bar.update()
     else:
         _CTX = None  # the trials ran in the workers: this process holds no context of theirs
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init, initargs=(models, str(data), 1)) as pool:
+        with worker_pool(workers, _init, (models, str(data), 1)) as pool:
             for fut in as_completed([pool.submit(_trial, item) for item in items]):
                 i, rec = fut.result()
                 out[i] = rec

@@ -369,8 +369,7 @@ def evaluate_primitives(
     after the primitive first counts as done."""
     if settle < 0:
         raise UserError(f"--settle-steps must be >= 0, got {settle}")
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from ohil.parallel import worker_pool
 
     jobs = [(i, seed, trials, video_dir, videos, settle) for i in range(tasks)]
     outs: list[dict] = []
@@ -384,13 +383,7 @@ def evaluate_primitives(
         # the learner, for the summary, loaded here first: a bad checkpoint or --controller fails
         # in one line before any worker starts
         _worker_init(policy_run, suite, split, 1, envs=False, hold=hold, track=track, controller=controller)
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(
-            workers,
-            mp_context=ctx,
-            initializer=_worker_init,
-            initargs=(policy_run, suite, split, 1, True, hold, track, controller),
-        ) as pool:
+        with worker_pool(workers, _worker_init, (policy_run, suite, split, 1, True, hold, track, controller)) as pool:
             for out in pool.map(_task_job, jobs):  # in task order
                 outs.append(out)
                 bar.update()
