@@ -27,6 +27,10 @@ from ohil.seeds import derive_seed
 from ohil.sim.visibility import object_views
 
 PROBE_STREAM = 9041
+"""The probes' scene stream (scripts/slot_probe.py reads the same scenes at a seed)."""
+
+ON_OBJECT_M = 0.03
+"""A release point this near an object already inside lands on it."""
 """Seed stream of the probe's scenes (apart from the evaluation's subtasks)."""
 COLOUR_BINS = ((0.0, 0.2), (0.2, 0.3), (0.3, 0.4), (0.4, 10.0))
 
@@ -76,7 +80,7 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
             "release_miss": None if release_err is None else bool(np.linalg.norm(release_err) > miss_cm),
             # what a miss costs: a release onto an object already in the bin (a free spot is as good as the rule's)
             "release_on_object": None if release_err is None else bool(any(
-                np.linalg.norm(full[3:5] - env.object_pos(j)[:2]) < 0.03 for j in spec.preplaced)),
+                np.linalg.norm(full[3:5] - env.object_pos(j)[:2]) < ON_OBJECT_M for j in spec.preplaced)),
         })  # fmt: skip
     return out
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from identity_probe import ON_OBJECT_M, PROBE_STREAM  # the same scenes at a seed, scored alike
 from tqdm import tqdm
 
 from ohil import sim
@@ -27,12 +28,6 @@ from ohil.models.perception import release_rule
 from ohil.provenance import script_provenance, write_result
 from ohil.seeds import derive_seed
 from ohil.train.bc import occupied_slots
-
-PROBE_STREAM = 9041
-"""The identity probe's scene stream (scripts/identity_probe.py): the same scenes at a seed."""
-
-ON_OBJECT_M = 0.03
-"""A release point this near an object already inside lands on it."""
 
 
 def probe(policy: str, split: str, seed: int, scenes: int) -> list[dict]:

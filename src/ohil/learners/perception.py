@@ -208,7 +208,7 @@ class PerceiveActPolicy(nn.Module):
         columns, held = self.perception.scene_columns(push), held_columns(self.hold, push)
         if columns is None:
             return True
-        return held is not None and held.start <= columns[0] and columns[1] <= held.stop
+        return held is not None and held.start <= columns.start and columns.stop <= held.stop
 
 
 class OneShotOnBody(nn.Module):

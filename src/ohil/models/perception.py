@@ -490,13 +490,13 @@ class Perception(nn.Module):
         out["estimate"] = torch.cat([positions, push], -1)
         return out
 
-    def scene_columns(self, push: bool) -> tuple[int, int] | None:
+    def scene_columns(self, push: bool) -> slice | None:
         """The estimate's columns the scene heads change, for a push or a pick (None: none):
         a push's goal with ``displaced_goal``, a pick's receptacle and goal (its release
         point) with ``release_slots``."""
         if push:
-            return (5, 7) if self.config.displaced_goal else None
-        return (3, 7) if self.config.release_slots else None
+            return slice(5, 7) if self.config.displaced_goal else None
+        return slice(3, 7) if self.config.release_slots else None
 
     def slot_logits(self, x: torch.Tensor, centre: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """(N, 4) whether each quadrant spot of a bin centred at ``centre`` (N, 2) holds an object

@@ -47,13 +47,11 @@ def release_points(dataset: PrimitiveDataset, names: list[str], recompute: bool 
 
     env = None
     points = np.full((len(names), 2), np.nan, np.float32)
-    group = dataset.file["data"]
-    missing = [j for j, name in enumerate(names) if recompute or "release_point" not in group[name].attrs]
-    for j in set(range(len(names))) - set(missing):
-        points[j] = group[names[j]].attrs["release_point"]
-    for j in tqdm(missing, desc=f"release points {dataset.path.name}", unit="demo", leave=False, disable=not missing):
-        name = names[j]
-        attrs = group[name].attrs
+    for j, name in enumerate(tqdm(names, desc=f"release points {dataset.path.name}", unit="demo", leave=False)):
+        attrs = dataset.file["data"][name].attrs
+        if not recompute and "release_point" in attrs:
+            points[j] = attrs["release_point"]
+            continue
         if "placement" not in attrs or "task" not in attrs:
             raise DataError(
                 f"{dataset.path}: demo {name} records no task or placement, so --release-point cannot tell where "
