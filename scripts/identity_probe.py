@@ -27,11 +27,11 @@ from ohil.seeds import derive_seed
 from ohil.sim.visibility import object_views
 
 PROBE_STREAM = 9041
-"""The probes' scene stream (scripts/slot_probe.py reads the same scenes at a seed)."""
+"""Seed stream of the probes' scenes, apart from the evaluation's subtasks (scripts/slot_probe.py
+reads the same stream at a seed of its own)."""
 
 ON_OBJECT_M = 0.03
 """A release point this near an object already inside lands on it."""
-"""Seed stream of the probe's scenes (apart from the evaluation's subtasks)."""
 COLOUR_BINS = ((0.0, 0.2), (0.2, 0.3), (0.3, 0.4), (0.4, 10.0))
 
 

@@ -607,6 +607,14 @@ def train_conditioned(
             "receptacle's centre, for a controller trained with `ohil train oracle --release-point`.",
         ),
     ] = False,
+    slot_crop: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="perception, with --release-point: the slot head reads a crop this many image pixels each side "
+            "of each spot, through convs of its own (0: the trunk's maps at the spot).",
+        ),
+    ] = 0,
     position_loss: Annotated[
         str, typer.Option(help="perception: mse or l1, the estimates' error in decimetres that trains them.")
     ] = "mse",
@@ -726,7 +734,7 @@ def train_conditioned(
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
                 refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
-                relabel=relabel, release_point=release_point,
+                relabel=relabel, release_point=release_point, slot_crop=slot_crop,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -132,6 +132,12 @@ class PerceptionConfig:
     (the robot state) into the spot the expert would drop on; a container gets its centre. The
     receptacle is still trained on its centre (``loss_of``'s ``centre``); 0: off."""
 
+    slot_crop: int = 0
+    """With ``release_slots``: > 0, the slot head reads a crop of the image at its own
+    resolution, this many image pixels each side of each spot's projection, through a small
+    CNN of its own (the *slot look*), so that its loss trains nothing else; 0: the trunk's maps
+    sampled at the spot (their loss then reaches the trunk)."""
+
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
         self.trunk_size = self.image_size if self.trunk_size is None else tuple(int(s) for s in self.trunk_size)
@@ -147,6 +153,8 @@ class PerceptionConfig:
             raise UserError("refine, refine_jitter must be >= 0 and refine_scale, refine_layers >= 1")
         if not 1 <= self.refine_points <= len(HEATMAPS):
             raise UserError(f"refine_points must be 1-{len(HEATMAPS)}, got {self.refine_points}")
+        if self.slot_crop < 0 or (self.slot_crop and not self.release_slots):
+            raise UserError(f"slot_crop must be >= 0 and needs release_slots, got {self.slot_crop}")
         if self.camera and not {"pos", "rot", "fovy"} <= set(self.camera):
             raise UserError("camera needs pos, rot and fovy (see ohil.sim.camera.CameraModel.to_dict)")
 
@@ -234,6 +242,15 @@ def heatmap_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch.
     return -(targets * F.log_softmax(logits.flatten(2), -1).reshape_as(targets)).flatten(2).sum(-1)
 
 
+SLOT_FILTERS = 16
+"""Channels of the slot look's convs (:attr:`PerceptionConfig.slot_crop`)."""
+
+SLOT_LOOK_Z = 0.033
+"""Height (m, above the receptacle plane) at which the slot look centres its crops: the middle of
+an object standing in a spot (the floor, 6 mm, plus a half height of 2-3 cm). From this
+camera an object rises well above its foot's projection, over the floor of the spot behind
+it, so a crop at the floor would see its neighbour's object as much as its own."""
+
 SLOTS = torch.as_tensor(INSIDE_SLOTS, dtype=torch.float32)
 """A receptacle's quadrant spots in units of the slot offset (:data:`ohil.sim.tasks.INSIDE_SLOTS`)."""
 
@@ -314,7 +331,19 @@ class Perception(nn.Module):
             self.goal_offset = nn.Parameter(torch.zeros(2))  # metres from the receptacle (an Adam step ~ 1 mm)
         if c.release_slots:
             self.bin_head = nn.Sequential(nn.Linear(width + 2 * c.filters, 64), nn.ReLU(), nn.Linear(64, 1))
-            self.slot_head = nn.Sequential(nn.Linear(c.filters + len(SLOTS), 64), nn.ReLU(), nn.Linear(64, 1))
+            if c.slot_crop:  # its own names: a trunk-read slot head of an --init does not load into it
+                self.slot_look = nn.Sequential(
+                    nn.Conv2d(3, SLOT_FILTERS, 3, padding=1), nn.GroupNorm(4, SLOT_FILTERS), nn.ReLU(),
+                    nn.Conv2d(SLOT_FILTERS, SLOT_FILTERS, 3, stride=2, padding=1), nn.GroupNorm(4, SLOT_FILTERS),
+                    nn.ReLU(),
+                    nn.Conv2d(SLOT_FILTERS, SLOT_FILTERS, 3, stride=2, padding=1), nn.ReLU(),
+                )  # fmt: skip
+                # each crop's maps pooled by mean and max, beside which spot it is
+                self.slot_look_head = nn.Sequential(
+                    nn.Linear(2 * SLOT_FILTERS + len(SLOTS), 64), nn.ReLU(), nn.Linear(64, 1)
+                )
+            else:
+                self.slot_head = nn.Sequential(nn.Linear(c.filters + len(SLOTS), 64), nn.ReLU(), nn.Linear(64, 1))
         cam = c.camera
         self.register_buffer("cam_pos", torch.tensor(cam["pos"], dtype=torch.float32), persistent=False)
         self.register_buffer("cam_rot", torch.tensor(cam["rot"], dtype=torch.float32), persistent=False)
@@ -482,7 +511,7 @@ class Perception(nn.Module):
         if scene_release:
             out["centre"] = positions
             out["bin_logit"] = self.bin_head(pooled).squeeze(-1)
-            out["slot_logits"] = self.slot_logits(x, positions[:, 3:5].detach(), context)
+            out["slot_logits"] = self.slot_logits(x, positions[:, 3:5].detach(), context, images)
             spot = release_rule(positions[:, 3:5], out["slot_logits"] > 0, states[:, :2], c.release_slots)
             bin_pick = ((out["bin_logit"] > 0).to(push.dtype) * (1 - push[:, 0]))[:, None]
             release = bin_pick * spot + (1 - bin_pick) * positions[:, 3:5]  # a push keeps its receptacle
@@ -498,18 +527,32 @@ class Perception(nn.Module):
             return slice(5, 7) if self.config.displaced_goal else None
         return slice(3, 7) if self.config.release_slots else None
 
-    def slot_logits(self, x: torch.Tensor, centre: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+    def slot_logits(
+        self, x: torch.Tensor, centre: torch.Tensor, context: torch.Tensor, images: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """(N, 4) whether each quadrant spot of a bin centred at ``centre`` (N, 2) holds an object
-        (> 0): the slot head on the trunk's maps ``x`` sampled where each spot projects."""
+        (> 0): the slot head on the trunk's maps ``x`` sampled where each spot projects, or with
+        ``slot_crop`` on the slot look's features of the ``images``' crop around where an object
+        standing there would show its middle (:data:`SLOT_LOOK_Z`)."""
         c = self.config
         spots = centre[:, None] + SLOTS.to(centre) * c.release_slots
         z = self.plane_heights(context)[:, 1:2, None].expand(-1, len(SLOTS), 1)
+        if c.slot_crop:
+            z = z + SLOT_LOOK_Z
         uv = self.project(torch.cat([spots, z], -1))  # image pixels
-        h, w = c.image_size
-        grid = torch.stack([uv[..., 0] / w * 2 - 1, uv[..., 1] / h * 2 - 1], -1)[:, :, None]  # (N, 4, 1, 2)
-        feats = F.grid_sample(x, grid, align_corners=False)[..., 0].transpose(1, 2)  # (N, 4, C)
-        which = torch.eye(len(SLOTS), dtype=x.dtype).expand(len(x), -1, -1)
-        return self.slot_head(torch.cat([feats, which], -1))[..., 0]
+        n = len(x)
+        if c.slot_crop:
+            crops = crop(images, uv, float(c.slot_crop), 2 * c.slot_crop)  # (N * 4, 3, s, s)
+            maps = run_layers(self.slot_look, crops)
+            feats = torch.cat([maps.mean((2, 3)), maps.amax((2, 3))], -1).reshape(n, len(SLOTS), -1)
+            head = self.slot_look_head
+        else:
+            head = self.slot_head
+            h, w = c.image_size
+            grid = torch.stack([uv[..., 0] / w * 2 - 1, uv[..., 1] / h * 2 - 1], -1)[:, :, None]  # (N, 4, 1, 2)
+            feats = F.grid_sample(x, grid, align_corners=False)[..., 0].transpose(1, 2)  # (N, 4, C)
+        which = torch.eye(len(SLOTS), dtype=x.dtype).expand(n, -1, -1)
+        return run_layers(head, torch.cat([feats, which], -1))[..., 0]
 
     def loss(
         self,

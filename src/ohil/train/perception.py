@@ -135,6 +135,9 @@ class PerceptionOptions:
     spots hold objects, :func:`~ohil.train.bc.occupied_slots`), and the release rule on top. The
     controller is trained and validated on the release points (:class:`~ohil.train.bc.Frames`'
     ``release``). A ``--controller`` or ``--init`` controller must read the same."""
+    slot_crop: int = 0
+    """With ``release_point``: the slot head reads crops this many image pixels each side of each
+    spot through convs of its own (:attr:`PerceptionConfig.slot_crop`); 0: the trunk's maps."""
 
     def __post_init__(self) -> None:
         from ohil.learners.perception import check_hold
@@ -179,6 +182,8 @@ class PerceptionOptions:
             raise UserError("refine_scale must be >= 1 and trunk_size >= 16")
         if not 0.0 <= self.relabel <= 1.0:
             raise UserError(f"--relabel is a share of the pick frames, in [0, 1]; got {self.relabel}")
+        if self.slot_crop and not self.release_point:
+            raise UserError("--slot-crop sets the release point's slot head: add --release-point")
         if self.relabel and self.controller_mode != "frozen":
             raise UserError(
                 "--relabel trains the perception on targets the demo's actions were not for: keep the controller "
@@ -407,6 +412,7 @@ class PerceptionTrainable:
             trunk_size=None if options.trunk_size is None else (options.trunk_size, options.trunk_size),
             displaced_goal=options.displaced_goal,
             release_slots=slot_offset("bin") if release else 0.0,
+            slot_crop=options.slot_crop,
         )
         self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg, options.hold))
         if oracle is not None:
