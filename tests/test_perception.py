@@ -3,6 +3,7 @@ the told rung's contract (it reads the descriptor and nothing else)."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 
@@ -170,8 +171,6 @@ def test_a_primitive_success_must_hold_for_the_settle_steps(tiny, tmp_path, monk
 def test_the_descriptor_reads_only_the_target_and_receptacle_appearance(sim):
     """Garbage in every other field of the spec (the distractors, the other receptacles'
     textures, what is pre-placed, where the gripper starts, the name) leaves it unchanged."""
-    import dataclasses
-
     from ohil.sim.tasks import sample_object
 
     rng = np.random.default_rng(4)
@@ -1021,6 +1020,25 @@ def test_a_release_point_perception_learns_the_release_point_and_needs_a_control
     assert learner.release_point
     with pytest.raises(UserError, match="--release-point"):
         PerceptionTrainable(dataset, cfg, 0, PerceptionOptions(init=str(tmp_path / "release")))
+
+    # a slot look added to that body and trained alone: every other weight stays the --init's
+    look = PerceptionOptions(controller=str(tmp_path / "oracle_True"), init=str(tmp_path / "release"),
+                             release_point=True, slot_crop=3, train_new=True, slot_share=0.5)  # fmt: skip
+    task = PerceptionTrainable(dataset, cfg, 0, look)
+    assert task.init_source["new_parameters"] == ["slot_look", "slot_look_head"]
+    batch = task.sample_batch(0)  # half of it the frames that train the slot head
+    assert len(batch["action"]) == 8 and batch["bin_pick"][4:].all() and batch["pre_grasp"][4:].all()
+    before = {k: v.clone() for k, v in task.model.state_dict().items()}
+    train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "look")
+    after = torch.load(tmp_path / "look" / "last.pt", weights_only=False)["model"]
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert changed and all(k.startswith("perception.slot_look") for k in changed), changed
+    with pytest.raises(UserError, match="nothing new"):
+        PerceptionTrainable(dataset, cfg, 0, dataclasses.replace(look, init=str(tmp_path / "look")))
+    with pytest.raises(UserError, match="--train-new"):
+        PerceptionOptions(controller=str(tmp_path / "oracle_True"), release_point=True, train_new=True)
+    with pytest.raises(UserError, match="--slot-share"):
+        PerceptionOptions(controller=str(tmp_path / "oracle_True"), slot_share=0.5)
 
 
 def test_the_release_rule_on_the_true_scene_gives_the_envs_release_point(sim):

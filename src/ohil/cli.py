@@ -607,6 +607,22 @@ def train_conditioned(
             "receptacle's centre, for a controller trained with `ohil train oracle --release-point`.",
         ),
     ] = False,
+    slot_share: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="perception, with --release-point: share of each batch drawn from bin picks before their grasp "
+            "(the frames that train the slot head).",
+        ),
+    ] = 0.0,
+    train_new: Annotated[
+        bool,
+        typer.Option(
+            help="perception: train only the parts the --init checkpoint lacks (e.g. a slot look added with "
+            "--slot-crop); the rest, and the frozen controller, stay as they are.",
+        ),
+    ] = False,
     slot_crop: Annotated[
         int,
         typer.Option(
@@ -734,7 +750,8 @@ def train_conditioned(
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
                 refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
-                relabel=relabel, release_point=release_point, slot_crop=slot_crop,
+                relabel=relabel, release_point=release_point, slot_crop=slot_crop, train_new=train_new,
+                slot_share=slot_share,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -85,6 +85,9 @@ class PerceptionOptions:
     push_share: float = 0.0
     """Share of each batch drawn from push frames (the rest from picks); 0: frames drawn
     uniformly (the default data holds about 7 pick frames to each push frame)."""
+    slot_share: float = 0.0
+    """With ``release_point``: share of each batch drawn from the frames that train the slot head
+    (bin picks before their grasp), the rest drawn as without it; 0: none apart."""
     hold: tuple[str, ...] = ()
     """What the trained body holds for the episode (:data:`~ohil.learners.perception.HOLDABLE`);
     recorded in its config, overridable at evaluation."""
@@ -135,6 +138,9 @@ class PerceptionOptions:
     spots hold objects, :func:`~ohil.train.bc.occupied_slots`), and the release rule on top. The
     controller is trained and validated on the release points (:class:`~ohil.train.bc.Frames`'
     ``release``). A ``--controller`` or ``--init`` controller must read the same."""
+    train_new: bool = False
+    """Train only the parts of the perception that the ``--init`` checkpoint lacks (a slot look
+    added to a release-point body); the rest, and the frozen controller, stay as they are."""
     slot_crop: int = 0
     """With ``release_point``: the slot head reads crops this many image pixels each side of each
     spot through convs of its own (:attr:`PerceptionConfig.slot_crop`); 0: the trunk's maps."""
@@ -182,6 +188,15 @@ class PerceptionOptions:
             raise UserError("refine_scale must be >= 1 and trunk_size >= 16")
         if not 0.0 <= self.relabel <= 1.0:
             raise UserError(f"--relabel is a share of the pick frames, in [0, 1]; got {self.relabel}")
+        if self.train_new and (self.init is None or self.controller_mode != "frozen"):
+            raise UserError(
+                "--train-new trains what a body adds to its --init checkpoint: add --init, and keep the controller "
+                "frozen (--controller-mode frozen)"
+            )
+        if not 0.0 <= self.slot_share <= 1.0 or (self.slot_share and not self.release_point):
+            raise UserError(
+                f"--slot-share is a share of each batch, in [0, 1], with --release-point; got {self.slot_share}"
+            )
         if self.slot_crop and not self.release_point:
             raise UserError("--slot-crop sets the release point's slot head: add --release-point")
         if self.relabel and self.controller_mode != "frozen":
@@ -381,9 +396,12 @@ class PerceptionTrainable:
             raise DataError(
                 f"{dataset.path}: --push-share needs both push and pick & place demos in the training split"
             )
+        a = self.train_frames.arrays
+        self.slot_idx = np.nonzero(a["bin_pick"] & a["pre_grasp"])[0]
+        if options.slot_share and not len(self.slot_idx):
+            raise DataError(f"{dataset.path}: --slot-share needs bin picks in the training split, and it has none")
         rng = np.random.default_rng([seed, 1])
         self.val_idx = rng.choice(len(self.val_frames), min(VAL_FRAMES, len(self.val_frames)), replace=False)
-        a = self.train_frames.arrays
         action_scale = tuple(float(v) for v in dataset.action_std("train"))
         controller_cfg = OracleConfig(
             state_dim=a["state"].shape[1], privileged_dim=a["privileged"].shape[1], action_dim=a["action"].shape[1],
@@ -433,6 +451,15 @@ class PerceptionTrainable:
             if oracle is not None:  # both: the perception from --init, the controller from --controller
                 ckpt = {**ckpt, "model": {k: v for k, v in ckpt["model"].items() if not k.startswith("controller.")}}
             new = _load_init(self.model, ckpt, skip="controller." if oracle is not None else None)
+            if options.train_new:
+                if not new:
+                    raise UserError(
+                        f"--train-new: --init {options.init} already has every part of this body, so there is "
+                        "nothing new to train; add the part (e.g. --slot-crop) or drop --train-new"
+                    )
+                self.model.requires_grad_(False)
+                for name in new:
+                    getattr(self.model.perception, name).requires_grad_(True)
             self.init_source = {"path": str(ckpt["path"]), "step": ckpt["step"], "new_parameters": new}
         self.train_frames.chunk = self.val_frames.chunk = self.model.controller.config.chunk
         if options.controller_mode == "frozen":
@@ -461,12 +488,16 @@ class PerceptionTrainable:
 
     def sample_batch(self, step: int) -> dict:
         rng = np.random.default_rng([self.seed, step])
-        n = self.cfg.batch_size
+        n = slots = self.cfg.batch_size
+        if self.options.slot_share:
+            n -= int(round(self.options.slot_share * n))
         if self.options.push_share:
             pushes = int(round(self.options.push_share * n))
             idx = np.r_[rng.choice(self.push_idx, pushes), rng.choice(self.pick_idx, n - pushes)]
         else:
             idx = rng.integers(0, len(self.train_frames), n)
+        if slots > n:
+            idx = np.r_[idx, rng.choice(self.slot_idx, slots - n)].astype(int)
         batch = self.train_frames.take(idx)
         late = self.options.controller_mode == "estimates" and step >= self.options.controller_start * self.steps
         batch["on_estimates"] = np.full(self.cfg.batch_size, late)  # per row, so that DDP can shard it
@@ -631,9 +662,13 @@ class ErrorBank:
 def _load_init(model: torch.nn.Module, ckpt: dict, skip: str | None = None) -> list[str]:
     """Start ``model`` from ``ckpt``'s weights. Parts this model adds (a second look on a run
     without one) start fresh and are returned by name, but for those under ``skip`` (loaded
-    from elsewhere); any weight that does not fit is an error."""
+    from elsewhere); a slot look takes the place of the checkpoint's slot head, whose weights
+    are left out; any other weight that does not fit is an error."""
     from ohil.checkpoints import CheckpointError, load_weights
 
+    if any(k.startswith("perception.slot_look_head.") for k in model.state_dict()):
+        # a slot look replaces the trunk-read slot head of an --init release-point body
+        ckpt = {**ckpt, "model": {k: v for k, v in ckpt["model"].items() if not k.startswith("perception.slot_head.")}}
     try:
         new = load_weights(model, ckpt, new_ok=True)
     except CheckpointError as err:
