@@ -742,10 +742,13 @@ def train_conditioned(
 
         with _user_errors():
             options = PerceptionOptions(
-                None if controller is None else str(controller), controller_mode, controller_start,
-                None if validation_data is None else str(validation_data), heatmap_weight, filters, window,
-                None if init is None else str(init), colour_augment, refine, refine_points, goal_frames,
-                push_share, tuple(h for h in hold.split(",") if h and h != "none"), displaced_goal,
+                controller=None if controller is None else str(controller), controller_mode=controller_mode,
+                controller_start=controller_start,
+                validation_data=None if validation_data is None else str(validation_data),
+                heatmap_weight=heatmap_weight, filters=filters, window=window,
+                init=None if init is None else str(init), colour_augment=colour_augment, refine=refine,
+                refine_points=refine_points, goal_frames=goal_frames, push_share=push_share,
+                hold=tuple(h for h in hold.split(",") if h and h != "none"), displaced_goal=displaced_goal,
                 refine_scale=refine_scale, trunk_size=trunk_size,
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,

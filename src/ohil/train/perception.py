@@ -85,9 +85,6 @@ class PerceptionOptions:
     push_share: float = 0.0
     """Share of each batch drawn from push frames (the rest from picks); 0: frames drawn
     uniformly (the default data holds about 7 pick frames to each push frame)."""
-    slot_share: float = 0.0
-    """With ``release_point``: share of each batch drawn from the frames that train the slot head
-    (bin picks before their grasp), the rest drawn as without it; 0: none apart."""
     hold: tuple[str, ...] = ()
     """What the trained body holds for the episode (:data:`~ohil.learners.perception.HOLDABLE`);
     recorded in its config, overridable at evaluation."""
@@ -144,6 +141,9 @@ class PerceptionOptions:
     slot_crop: int = 0
     """With ``release_point``: the slot head reads crops this many image pixels each side of each
     spot through convs of its own (:attr:`PerceptionConfig.slot_crop`); 0: the trunk's maps."""
+    slot_share: float = 0.0
+    """With ``release_point``: share of each batch drawn from the frames that train the slot head
+    (bin picks before their grasp), the rest drawn as without it; 0: none apart."""
 
     def __post_init__(self) -> None:
         from ohil.learners.perception import check_hold
