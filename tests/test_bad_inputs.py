@@ -42,6 +42,16 @@ CASES = [
         ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--controller", "{bad}/no_task.pt"],
         "controller",
     ),
+    (
+        "slot-crop-alone",
+        ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--slot-crop", "6"],
+        "add --release-point",
+    ),
+    (
+        "train-new-without-init",
+        ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--train-new"],
+        "--train-new",
+    ),
     ("seed-negative", ["train", "oracle", "--data", "{tiny}", "--out", "{tmp}/run", "--seed", "-1"], "--seed"),
     ("fps-0", ["export", "lerobot", "{tiny}", "--out", "{tmp}/run", "--fps", "0"], "--fps must be"),
     ("crf-99", ["export", "lerobot", "{tiny}", "--out", "{tmp}/run", "--crf", "99"], "--crf must be"),

@@ -1113,32 +1113,33 @@ def test_a_release_slots_perception_trains_its_heads_and_releases_by_the_rule(ti
     np.testing.assert_array_equal(b["centre"][3:], b["privileged"][3:, 3:7])  # a push's centre is its own
 
 
-@pytest.mark.parametrize("slot_crop", [0, 6])
-def test_the_slot_loss_reaches_the_trunk_only_without_the_slot_look(slot_crop):
-    """The slot head's loss trains the trunk when the head reads the trunk's maps; with a slot
-    look (crops of the image through convs of its own) it trains the look alone, which reads
-    the pixels around each spot: a spot's logit moves when its crop's pixels change and not
-    when pixels far from every spot do."""
+@pytest.mark.parametrize("slot_crop, slot_window", [(0, 0), (6, 0), (0, 3)])
+def test_the_slot_loss_reaches_the_trunk_only_with_the_one_sample_head(slot_crop, slot_window):
+    """The slot head's loss trains the trunk when the head reads one sample of the trunk's maps
+    (stage 6's); with a slot look (crops of the image through convs of its own) or a window of
+    the trunk's maps (detached) it trains its own head alone. A spot's logit reads the pixels
+    around that spot: it moves when they change, and the other image's logits do not; a slot
+    look's logits do not move when pixels far from every spot do."""
     from ohil.errors import UserError
     from ohil.models.perception import SLOT_LOOK_Z, SLOTS
     from ohil.sim.tasks import slot_offset
 
     cfg = PerceptionConfig(image_size=(64, 64), filters=8, conv_layers=2, hidden=16, camera=camera_model("far").to_dict(),
-                           release_slots=slot_offset("bin"), slot_crop=slot_crop)  # fmt: skip
+                           release_slots=slot_offset("bin"), slot_crop=slot_crop, slot_window=slot_window)  # fmt: skip
     torch.manual_seed(0)
     model = Perception(cfg)
     images, context = torch.rand(2, 3, 64, 64), torch.rand(2, 17)
     centre = torch.tensor([[0.0, 0.65], [0.1, 0.6]])
-    x = model.trunk(images, context)
-    logits = model.slot_logits(x, centre, context, images)
+    logits = model.slot_logits(model.trunk(images, context), centre, context, images)
     assert logits.shape == (2, 4)
-    trunk_grad = torch.autograd.grad(model.slot_logits(model.trunk(images, context), centre, context, images).sum(),
-                                     model.convs[0].weight, allow_unused=True)[0]  # fmt: skip
-    if not slot_crop:
+    trunk_grad = torch.autograd.grad(logits.sum(), model.convs[0].weight, allow_unused=True)[0]
+    if not (slot_crop or slot_window):
         assert trunk_grad is not None and trunk_grad.abs().sum() > 0
         return
     assert trunk_grad is None
-    assert not hasattr(model, "slot_head") and model.slot_look_head[0].in_features == 2 * 16 + 4
+    head = model.slot_look_head if slot_crop else model.slot_window_head
+    assert not hasattr(model, "slot_head")
+    assert head[0].in_features == (2 * 16 if slot_crop else 9 * 8) + 4
     spots = centre[:, None] + SLOTS * cfg.release_slots
     uv = model.project(torch.cat([spots, torch.full((2, 4, 1), cfg.receptacle_z + SLOT_LOOK_Z)], -1))
     u, v = uv[0, 0].round().long().tolist()
@@ -1146,13 +1147,17 @@ def test_the_slot_loss_reaches_the_trunk_only_without_the_slot_look(slot_crop):
     near[0, :, v - 2 : v + 2, u - 2 : u + 2] = 0.0  # inside spot 0's crop of the first image
     far[:, :, :3, :3] = 0.0  # the image's corner: no spot's crop
     with torch.no_grad():
-        base = model.slot_logits(x, centre, context, images)
-        moved = model.slot_logits(x, centre, context, near)
-        still = model.slot_logits(x, centre, context, far)
+        base = model.slot_logits(model.trunk(images, context), centre, context, images)
+        moved = model.slot_logits(model.trunk(near, context), centre, context, near)
+        still = model.slot_logits(model.trunk(far, context), centre, context, far)
     assert (moved[0, 0] - base[0, 0]).abs() > 0 and torch.equal(moved[1], base[1])
-    torch.testing.assert_close(still, base)
+    if slot_crop:  # (the trunk's group norms see the whole image)
+        torch.testing.assert_close(still, base)
     with pytest.raises(UserError, match="release_slots"):
         PerceptionConfig(image_size=(64, 64), camera=camera_model("far").to_dict(), slot_crop=4)
+    with pytest.raises(UserError, match="slot_window"):
+        PerceptionConfig(image_size=(64, 64), camera=camera_model("far").to_dict(), release_slots=0.04, slot_crop=4,
+                         slot_window=3)  # fmt: skip
 
 
 @pytest.mark.parametrize("push", [False, True])

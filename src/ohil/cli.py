@@ -607,6 +607,14 @@ def train_conditioned(
             "receptacle's centre, for a controller trained with `ohil train oracle --release-point`.",
         ),
     ] = False,
+    slot_window: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="perception, with --release-point: the slot head reads a k x k grid of the trunk's maps, "
+            "detached, around where an object in each spot shows its middle (0: one sample at the spot).",
+        ),
+    ] = 0,
     slot_share: Annotated[
         float,
         typer.Option(
@@ -754,7 +762,7 @@ def train_conditioned(
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
                 refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
                 relabel=relabel, release_point=release_point, slot_crop=slot_crop, train_new=train_new,
-                slot_share=slot_share,
+                slot_share=slot_share, slot_window=slot_window,
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

@@ -138,6 +138,12 @@ class PerceptionConfig:
     CNN of its own (the *slot look*), so that its loss trains nothing else; 0: the trunk's maps
     sampled at the spot (their loss then reaches the trunk)."""
 
+    slot_window: int = 0
+    """With ``release_slots`` and no ``slot_crop``: > 0, the slot head reads a ``k`` x ``k`` grid,
+    one trunk cell apart, of the trunk's maps *detached*, centred where an object standing in
+    the spot shows its middle (:data:`SLOT_LOOK_Z`), through a head of its own; 0: one sample at
+    the spot's floor."""
+
     def __post_init__(self) -> None:
         self.image_size = tuple(int(s) for s in self.image_size)
         self.trunk_size = self.image_size if self.trunk_size is None else tuple(int(s) for s in self.trunk_size)
@@ -155,6 +161,10 @@ class PerceptionConfig:
             raise UserError(f"refine_points must be 1-{len(HEATMAPS)}, got {self.refine_points}")
         if self.slot_crop < 0 or (self.slot_crop and not self.release_slots):
             raise UserError(f"slot_crop must be >= 0 and needs release_slots, got {self.slot_crop}")
+        if self.slot_window < 0 or (self.slot_window and (not self.release_slots or self.slot_crop)):
+            raise UserError(
+                f"slot_window must be >= 0 and needs release_slots and no slot_crop, got {self.slot_window}"
+            )
         if self.camera and not {"pos", "rot", "fovy"} <= set(self.camera):
             raise UserError("camera needs pos, rot and fovy (see ohil.sim.camera.CameraModel.to_dict)")
 
@@ -341,6 +351,10 @@ class Perception(nn.Module):
                 # each crop's maps pooled by mean and max, beside which spot it is
                 self.slot_look_head = nn.Sequential(
                     nn.Linear(2 * SLOT_FILTERS + len(SLOTS), 64), nn.ReLU(), nn.Linear(64, 1)
+                )
+            elif c.slot_window:
+                self.slot_window_head = nn.Sequential(
+                    nn.Linear(c.slot_window**2 * c.filters + len(SLOTS), 64), nn.ReLU(), nn.Linear(64, 1)
                 )
             else:
                 self.slot_head = nn.Sequential(nn.Linear(c.filters + len(SLOTS), 64), nn.ReLU(), nn.Linear(64, 1))
@@ -537,7 +551,7 @@ class Perception(nn.Module):
         c = self.config
         spots = centre[:, None] + SLOTS.to(centre) * c.release_slots
         z = self.plane_heights(context)[:, 1:2, None].expand(-1, len(SLOTS), 1)
-        if c.slot_crop:
+        if c.slot_crop or c.slot_window:
             z = z + SLOT_LOOK_Z
         uv = self.project(torch.cat([spots, z], -1))  # image pixels
         n = len(x)
@@ -547,10 +561,17 @@ class Perception(nn.Module):
             feats = torch.cat([maps.mean((2, 3)), maps.amax((2, 3))], -1).reshape(n, len(SLOTS), -1)
             head = self.slot_look_head
         else:
-            head = self.slot_head
             h, w = c.image_size
-            grid = torch.stack([uv[..., 0] / w * 2 - 1, uv[..., 1] / h * 2 - 1], -1)[:, :, None]  # (N, 4, 1, 2)
-            feats = F.grid_sample(x, grid, align_corners=False)[..., 0].transpose(1, 2)  # (N, 4, C)
+            k = c.slot_window or 1
+            cell = torch.tensor([w / x.shape[-1], h / x.shape[-2]], dtype=uv.dtype)  # image pixels a trunk cell
+            steps = torch.arange(k, dtype=uv.dtype) - (k - 1) / 2
+            offsets = torch.stack(torch.meshgrid(steps, steps, indexing="xy"), -1).reshape(-1, 2) * cell  # (k*k, 2)
+            points = uv[:, :, None] + offsets  # (N, 4, k*k, 2)
+            grid = torch.stack([points[..., 0] / w * 2 - 1, points[..., 1] / h * 2 - 1], -1)
+            maps = x.detach() if c.slot_window else x
+            feats = F.grid_sample(maps, grid, align_corners=False)  # (N, C, 4, k*k)
+            feats = feats.permute(0, 2, 3, 1).reshape(n, len(SLOTS), -1)  # (N, 4, k*k*C)
+            head = self.slot_window_head if c.slot_window else self.slot_head
         which = torch.eye(len(SLOTS), dtype=x.dtype).expand(n, -1, -1)
         return run_layers(head, torch.cat([feats, which], -1))[..., 0]
 

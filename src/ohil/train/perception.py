@@ -141,6 +141,9 @@ class PerceptionOptions:
     slot_crop: int = 0
     """With ``release_point``: the slot head reads crops this many image pixels each side of each
     spot through convs of its own (:attr:`PerceptionConfig.slot_crop`); 0: the trunk's maps."""
+    slot_window: int = 0
+    """With ``release_point``: the slot head reads a k x k grid of the trunk's maps, detached,
+    around each spot's object middle (:attr:`PerceptionConfig.slot_window`); 0: one sample."""
     slot_share: float = 0.0
     """With ``release_point``: share of each batch drawn from the frames that train the slot head
     (bin picks before their grasp), the rest drawn as without it; 0: none apart."""
@@ -197,6 +200,8 @@ class PerceptionOptions:
             raise UserError(
                 f"--slot-share is a share of each batch, in [0, 1], with --release-point; got {self.slot_share}"
             )
+        if self.slot_window and not self.release_point:
+            raise UserError("--slot-window sets the release point's slot head: add --release-point")
         if self.slot_crop and not self.release_point:
             raise UserError("--slot-crop sets the release point's slot head: add --release-point")
         if self.relabel and self.controller_mode != "frozen":
@@ -431,6 +436,7 @@ class PerceptionTrainable:
             displaced_goal=options.displaced_goal,
             release_slots=slot_offset("bin") if release else 0.0,
             slot_crop=options.slot_crop,
+            slot_window=options.slot_window,
         )
         self.model = PerceiveActPolicy(PerceiveActConfig(perception, controller_cfg, options.hold))
         if oracle is not None:
@@ -560,6 +566,7 @@ class PerceptionTrainable:
     def validate(self, model) -> dict[str, float]:
         sums = {"val_loss": 0.0, "val_bc_on_estimates": 0.0}
         kind_wrong, pushes = 0, 0
+        spots = {"missed": 0, "occupied": 0, "called_full": 0, "free": 0}  # the slot head's, on bin picks
         errs = {"object": [], "receptacle": [], "goal": [], "goal_still": []}
         for chunk in np.array_split(self.val_idx, max(1, len(self.val_idx) // 256)):
             batch = self.val_frames.take(chunk)
@@ -571,6 +578,13 @@ class PerceptionTrainable:
                 push = privileged[:, 7] > 0.5
                 kind_wrong += int(((out["goal_kind_logit"] > 0) != displaced)[push].sum())
                 pushes += int(push.sum())
+            if "slot_logits" in out:
+                mask = torch.as_tensor(batch["bin_pick"] & batch["pre_grasp"])
+                occupied, called = torch.as_tensor(batch["occupied"])[mask], (out["slot_logits"] > 0)[mask]
+                spots["missed"] += int((occupied & ~called).sum())
+                spots["occupied"] += int(occupied.sum())
+                spots["called_full"] += int((~occupied & called).sum())
+                spots["free"] += int((~occupied).sum())
             est = out["estimate"]
             sums["val_loss"] += float(loss) * len(chunk)
             sums["val_bc_on_estimates"] += float(model.controller.bc_loss(states, est, batch)) * len(chunk)
@@ -584,6 +598,9 @@ class PerceptionTrainable:
             out["val_loss"] = out["val_bc_on_estimates"]
         if pushes:
             out["val_goal_kind_error"] = kind_wrong / pushes
+        if spots["occupied"]:  # of the spots that hold an object, called free; of the free ones, called full
+            out["val_slot_missed"] = spots["missed"] / spots["occupied"]
+            out["val_slot_called_full"] = spots["called_full"] / max(spots["free"], 1)
         for what, names in (("object", "xyz"), ("receptacle", "xy"), ("goal", "xy"), ("goal_still", "xy")):
             e = np.concatenate(errs[what])
             for d, name in enumerate(names):
@@ -666,8 +683,8 @@ def _load_init(model: torch.nn.Module, ckpt: dict, skip: str | None = None) -> l
     are left out; any other weight that does not fit is an error."""
     from ohil.checkpoints import CheckpointError, load_weights
 
-    if any(k.startswith("perception.slot_look_head.") for k in model.state_dict()):
-        # a slot look replaces the trunk-read slot head of an --init release-point body
+    if any(k.startswith(("perception.slot_look_head.", "perception.slot_window_head.")) for k in model.state_dict()):
+        # a slot look or window replaces the one-sample slot head of an --init release-point body
         ckpt = {**ckpt, "model": {k: v for k, v in ckpt["model"].items() if not k.startswith("perception.slot_head.")}}
     try:
         new = load_weights(model, ckpt, new_ok=True)
