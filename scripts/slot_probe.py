@@ -7,6 +7,9 @@ head's part in those releases from the centre's. Truth is used to score only.
 
     .venv/bin/python scripts/slot_probe.py checkpoints/perception_release.pt --split validation --seed 3 \
         --scenes 250 --out results/slot_probe_release.json
+
+``--split train`` scores new scenes on the textures the body trained on: the gap to validation's
+is what the slot head has not learnt to carry to new textures.
 """
 
 from __future__ import annotations
@@ -94,7 +97,10 @@ def summary(records: list[dict]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("policy", help="a release-point perception checkpoint or run")
-    ap.add_argument("--split", default="validation", choices=("validation", "test"))
+    ap.add_argument(
+        "--split", default="validation", choices=("train", "validation", "test"),
+        help="the scenes' textures (train: new scenes, on the textures the body trained on)",
+    )  # fmt: skip
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--scenes", type=int, default=250, help="bin scenes with objects inside")
     ap.add_argument("--threads", type=int, default=1)
