@@ -545,9 +545,23 @@ class Perception(nn.Module):
         self, x: torch.Tensor, centre: torch.Tensor, context: torch.Tensor, images: torch.Tensor | None = None
     ) -> torch.Tensor:
         """(N, 4) whether each quadrant spot of a bin centred at ``centre`` (N, 2) holds an object
-        (> 0): the slot head on the trunk's maps ``x`` sampled where each spot projects, or with
-        ``slot_crop`` on the slot look's features of the ``images``' crop around where an object
-        standing there would show its middle (:data:`SLOT_LOOK_Z`)."""
+        (> 0): the slot head on :meth:`slot_features`."""
+        return self.slot_head_layers()(self.slot_features(x, centre, context, images))[..., 0]
+
+    def slot_head_layers(self) -> nn.Module:
+        """The slot head that reads :meth:`slot_features` (the slot look's, the window's or the
+        one-sample head)."""
+        c = self.config
+        return self.slot_look_head if c.slot_crop else self.slot_window_head if c.slot_window else self.slot_head
+
+    def slot_features(
+        self, x: torch.Tensor, centre: torch.Tensor, context: torch.Tensor, images: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """(N, 4, F) what the slot head reads of each spot of a bin centred at ``centre``: the
+        trunk's maps ``x`` sampled where the spot projects, or with ``slot_crop`` the slot look's
+        features of the ``images``' crop around where an object standing there would show its
+        middle (:data:`SLOT_LOOK_Z`), or with ``slot_window`` a window of the detached maps
+        there; beside them, which spot it is (one-hot)."""
         c = self.config
         spots = centre[:, None] + SLOTS.to(centre) * c.release_slots
         z = self.plane_heights(context)[:, 1:2, None].expand(-1, len(SLOTS), 1)
@@ -559,7 +573,6 @@ class Perception(nn.Module):
             crops = crop(images, uv, float(c.slot_crop), 2 * c.slot_crop)  # (N * 4, 3, s, s)
             maps = run_layers(self.slot_look, crops)
             feats = torch.cat([maps.mean((2, 3)), maps.amax((2, 3))], -1).reshape(n, len(SLOTS), -1)
-            head = self.slot_look_head
         else:
             h, w = c.image_size
             k = c.slot_window or 1
@@ -571,9 +584,8 @@ class Perception(nn.Module):
             maps = x.detach() if c.slot_window else x
             feats = F.grid_sample(maps, grid, align_corners=False)  # (N, C, 4, k*k)
             feats = feats.permute(0, 2, 3, 1).reshape(n, len(SLOTS), -1)  # (N, 4, k*k*C)
-            head = self.slot_window_head if c.slot_window else self.slot_head
         which = torch.eye(len(SLOTS), dtype=x.dtype).expand(n, -1, -1)
-        return run_layers(head, torch.cat([feats, which], -1))[..., 0]
+        return torch.cat([feats, which], -1)
 
     def loss(
         self,
