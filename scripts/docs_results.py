@@ -60,6 +60,8 @@ TABLES = {
     "identity_probe_release_test.md": "Stage 6 on 2,000 test scenes (final checkpoint)",
     "slot_probe_release.md": "Stage 6's slot head on validation bins that already hold objects: what puts a "
     "release on an object",
+    "slot_probe_release_train.md": "The same on new scenes of the training textures: the slot head misses as "
+    "often there",
     "superseded_release_heatmap/identity_probe.md": "The first stage 6 (a heat map for the release "
     "point): 600 validation scenes, the bin's release point found?",
     "reach_probe.md": "Does the perception keep the target through the reach? Expert demos, validation and test",
