@@ -250,6 +250,15 @@ def test_crops_sample_the_pixels_around_their_centre():
     for k in range(2):
         torch.testing.assert_close(crops[k, 0, 0], centres[0, k, 0] + offsets, atol=1e-4, rtol=0)
         torch.testing.assert_close(crops[k, 1, :, 0], centres[0, k, 1] + offsets, atol=1e-4, rtol=0)
+    # several images with several crops each, image-major: each crop is its image's own
+    torch.manual_seed(0)
+    images, centres = torch.rand(2, 3, 32, 32), torch.rand(2, 3, 2) * 32
+    crops = crop(images, centres, half=5.0, side=10)
+    for n in range(2):
+        for k in range(3):
+            torch.testing.assert_close(
+                crops[n * 3 + k], crop(images[n : n + 1], centres[n : n + 1, k : k + 1], 5.0, 10)[0]
+            )
 
 
 def test_the_second_look_maps_its_crop_labels_back_to_the_true_point():

@@ -288,9 +288,9 @@ def crop(images: torch.Tensor, centres: torch.Tensor, half: float, side: int) ->
     v = centres[..., 1, None] + steps
     gx = (2 * u / w - 1)[..., None, :].expand(n, k, side, side)
     gy = (2 * v / h - 1)[..., :, None].expand(n, k, side, side)
-    grid = torch.stack([gx, gy], -1).reshape(n * k, side, side, 2)
-    source = images[:, None].expand(n, k, *images.shape[1:]).reshape(n * k, *images.shape[1:])
-    return F.grid_sample(source, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    grid = torch.stack([gx, gy], -1).reshape(n, k * side, side, 2)  # the K crops stacked, each image read once
+    out = F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    return out.reshape(n, -1, k, side, side).transpose(1, 2).reshape(n * k, -1, side, side)
 
 
 class Perception(nn.Module):
