@@ -62,6 +62,10 @@ TABLES = {
     "release on an object",
     "slot_probe_release_train.md": "The same on new scenes of the training textures: the slot head misses as "
     "often there",
+    "slot_pilots/pilot_window3.md": "Slot head pilots (validation, not kept): a detached 3x3 window alone, on the "
+    "quickstart store's demos",
+    "slot_pilots/scenes_window3.md": "The same window on 6,000 fresh bin scenes' first frames",
+    "slot_pilots/scenes_look6.md": "A slot look (convs on crops) on the same 6,000 scenes",
     "superseded_release_heatmap/identity_probe.md": "The first stage 6 (a heat map for the release "
     "point): 600 validation scenes, the bin's release point found?",
     "reach_probe.md": "Does the perception keep the target through the reach? Expert demos, validation and test",
