@@ -66,6 +66,8 @@ TABLES = {
     "quickstart store's demos",
     "slot_pilots/scenes_window3.md": "The same window on 6,000 fresh bin scenes' first frames",
     "slot_pilots/scenes_look6.md": "A slot look (convs on crops) on the same 6,000 scenes",
+    "slot_pilots/scenes_look10.md": "A slot look with a wider crop (half 10) on the same scenes: releases onto an "
+    "object halved",
     "superseded_release_heatmap/identity_probe.md": "The first stage 6 (a heat map for the release "
     "point): 600 validation scenes, the bin's release point found?",
     "reach_probe.md": "Does the perception keep the target through the reach? Expert demos, validation and test",
