@@ -1004,7 +1004,7 @@ def test_a_release_point_perception_learns_the_release_point_and_needs_a_control
     from ohil.errors import UserError
     from ohil.train.bc import OracleTrainable, release_points
     from ohil.train.loop import LoopConfig, train
-    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable, tensors
 
     dataset = PrimitiveDataset(tiny)
     cfg = BCConfig(steps=2, batch_size=8, shift=0)
@@ -1037,6 +1037,17 @@ def test_a_release_point_perception_learns_the_release_point_and_needs_a_control
     assert task.init_source["new_parameters"] == ["slot_look", "slot_look_head"]
     batch = task.sample_batch(0)  # half of it the frames that train the slot head
     assert len(batch["action"]) == 8 and batch["bin_pick"][4:].all() and batch["pre_grasp"][4:].all()
+    # validation scores the slot head on the bin picks' spots: occupied ones called free, free ones called full
+    task.val_frames, task.val_idx = task.train_frames, task.slot_idx
+    metrics = task.validate(task.model)
+    b = task.train_frames.take(task.slot_idx)
+    with torch.no_grad():
+        images, states, desc, _, _ = tensors(b)
+        called = (task.model.perception(images, states, desc)["slot_logits"] > 0).numpy()
+    occupied = b["occupied"]
+    assert occupied.any() and (~occupied).any()
+    assert metrics["val_slot_missed"] == (occupied & ~called).sum() / occupied.sum()
+    assert metrics["val_slot_called_full"] == (~occupied & called).sum() / (~occupied).sum()
     before = {k: v.clone() for k, v in task.model.state_dict().items()}
     train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "look")
     after = torch.load(tmp_path / "look" / "last.pt", weights_only=False)["model"]
