@@ -36,6 +36,7 @@ from ohil.learners.perception import PerceiveActPolicy
 from ohil.provenance import provenance
 from ohil.seeds import derive_seed
 from ohil.train.bc import occupied_slots
+from ohil.train.perception import _load_init
 
 SCENE_STREAM = 9077
 """Seed stream of the pilot's training scenes (apart from the probes' and the data's)."""
@@ -95,11 +96,11 @@ def train(a) -> None:
     model = PerceiveActPolicy(
         dataclasses.replace(learner.config, perception=slot_config(learner.perception, a.head, a.size))
     )
-    own = learner.state_dict()
-    model.load_state_dict({k: v for k, v in own.items() if not k.startswith("perception.slot_head.")}, strict=False)
+    # the body's weights but its one-sample slot head, as `train conditioned --init` loads them
+    new = _load_init(model, {**ckpt, "model": learner.state_dict()})
     perception = model.perception
     head = perception.slot_head_layers()
-    trained = list(head.parameters()) + (list(perception.slot_look.parameters()) if a.head == "look" else [])
+    trained = [p for name in new for p in getattr(perception, name).parameters()]
     context, centre = torch.as_tensor(cache["context"]), torch.as_tensor(cache["centre"])
 
     cached = None

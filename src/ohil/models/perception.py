@@ -293,6 +293,11 @@ def crop(images: torch.Tensor, centres: torch.Tensor, half: float, side: int) ->
     return out.reshape(n, -1, k, side, side).transpose(1, 2).reshape(n * k, -1, side, side)
 
 
+def logit_head(width: int) -> nn.Sequential:
+    """The scene heads' MLP: ``width`` features -> 64 -> one logit (goal kind, bin, slots)."""
+    return nn.Sequential(nn.Linear(width, 64), nn.ReLU(), nn.Linear(64, 1))
+
+
 class Perception(nn.Module):
     """(images (N, 3, H, W) in [0, 1], states (N, S), context (N, D) or (D,)) -> estimates."""
 
@@ -337,10 +342,10 @@ class Perception(nn.Module):
         if c.displaced_goal:
             # Which kind is a property of the scene (a bin and its marker, or two containers):
             # the head reads the trunk's maps pooled over the image beside the keypoint features.
-            self.goal_kind = nn.Sequential(nn.Linear(width + 2 * c.filters, 64), nn.ReLU(), nn.Linear(64, 1))
+            self.goal_kind = logit_head(width + 2 * c.filters)
             self.goal_offset = nn.Parameter(torch.zeros(2))  # metres from the receptacle (an Adam step ~ 1 mm)
         if c.release_slots:
-            self.bin_head = nn.Sequential(nn.Linear(width + 2 * c.filters, 64), nn.ReLU(), nn.Linear(64, 1))
+            self.bin_head = logit_head(width + 2 * c.filters)
             if c.slot_crop:  # its own names: a trunk-read slot head of an --init does not load into it
                 self.slot_look = nn.Sequential(
                     nn.Conv2d(3, SLOT_FILTERS, 3, padding=1), nn.GroupNorm(4, SLOT_FILTERS), nn.ReLU(),
@@ -349,15 +354,11 @@ class Perception(nn.Module):
                     nn.Conv2d(SLOT_FILTERS, SLOT_FILTERS, 3, stride=2, padding=1), nn.ReLU(),
                 )  # fmt: skip
                 # each crop's maps pooled by mean and max, beside which spot it is
-                self.slot_look_head = nn.Sequential(
-                    nn.Linear(2 * SLOT_FILTERS + len(SLOTS), 64), nn.ReLU(), nn.Linear(64, 1)
-                )
+                self.slot_look_head = logit_head(2 * SLOT_FILTERS + len(SLOTS))
             elif c.slot_window:
-                self.slot_window_head = nn.Sequential(
-                    nn.Linear(c.slot_window**2 * c.filters + len(SLOTS), 64), nn.ReLU(), nn.Linear(64, 1)
-                )
+                self.slot_window_head = logit_head(c.slot_window**2 * c.filters + len(SLOTS))
             else:
-                self.slot_head = nn.Sequential(nn.Linear(c.filters + len(SLOTS), 64), nn.ReLU(), nn.Linear(64, 1))
+                self.slot_head = logit_head(c.filters + len(SLOTS))
         cam = c.camera
         self.register_buffer("cam_pos", torch.tensor(cam["pos"], dtype=torch.float32), persistent=False)
         self.register_buffer("cam_rot", torch.tensor(cam["rot"], dtype=torch.float32), persistent=False)

@@ -679,7 +679,7 @@ class ErrorBank:
 def _load_init(model: torch.nn.Module, ckpt: dict, skip: str | None = None) -> list[str]:
     """Start ``model`` from ``ckpt``'s weights. Parts this model adds (a second look on a run
     without one) start fresh and are returned by name, but for those under ``skip`` (loaded
-    from elsewhere); a slot look takes the place of the checkpoint's slot head, whose weights
+    from elsewhere); a slot look or window takes the place of the checkpoint's slot head, whose weights
     are left out; any other weight that does not fit is an error."""
     from ohil.checkpoints import CheckpointError, load_weights
 
