@@ -268,6 +268,37 @@ def generate_compound(
         _run_generation(compound_units(suite, n, split, seed), job, out, preset, seed, workers, shard, num_shards)
 
 
+@generate_app.command("scenes")
+def generate_scenes(
+    out: Annotated[Path, typer.Option(help="HDF5 file to write.")],
+    scenes: Annotated[int, typer.Option(min=1, help="Bin pick & place scenes in all shards.")] = 6000,
+    preset: Annotated[str, typer.Option(help="Preset whose camera and image size render the scenes.")] = "default",
+    split: Annotated[str, typer.Option(help="train, validation or test textures.")] = "train",
+    seed: Annotated[int, typer.Option(min=0, help="Base seed.")] = 0,
+    workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 1,
+    shard: Annotated[int, typer.Option(help="This shard's index (for cluster schedulers).")] = 0,
+    num_shards: Annotated[int, typer.Option(help="Number of shards.")] = 1,
+    image_size: Annotated[
+        Optional[int],
+        typer.Option(min=16, max=640, help="Square frames of this many pixels in place of the preset's."),
+    ] = None,
+) -> None:
+    """First frames of fresh bin pick & place scenes and which spots hold objects (no expert):
+    what `ohil train slot` trains a release-point body's slot head on."""
+    from ohil.config import get_preset, to_dict
+    from ohil.data.generate import Job
+    from ohil.data.scenes import SCENES_PER_UNIT, scene_units
+
+    if split not in ("train", "validation", "test"):
+        _fail(f"--split must be train, validation or test, got {split!r}")
+    with _user_errors():
+        p = get_preset(preset)
+        if image_size is not None:
+            p.env.image_size = (image_size, image_size)
+        job = Job("scenes", to_dict(p.env), SCENES_PER_UNIT, split)
+        _run_generation(scene_units(scenes, split, seed), job, out, preset, seed, workers, shard, num_shards)
+
+
 @data_app.command("info")
 def data_info(path: Annotated[Path, typer.Argument(help="A data set.")]) -> None:
     """Counts, sizes, lengths and splits."""
@@ -776,6 +807,48 @@ def train_conditioned(
         lambda: train_bc_run("conditioned", data, out, preset, overrides, model, resume, max_minutes, seed),
         steps, threads, out, _bc_report,
     )  # fmt: skip
+
+
+@train_app.command("slot")
+def train_slot(
+    body: Annotated[
+        Path, typer.Option(help="A release-point perception body (`train conditioned --release-point`), kept frozen.")
+    ],
+    scenes: Annotated[Path, typer.Option(help="Training-texture scenes (`ohil generate scenes --split train`).")],
+    out: RunOption,
+    val_scenes: Annotated[
+        Optional[Path],
+        typer.Option(help="Validation-texture scenes that choose best.pt (default: the last tenth of --scenes)."),
+    ] = None,
+    crop: Annotated[
+        int, typer.Option(min=2, help="The slot look's crop: image pixels each side of each spot's object middle.")
+    ] = 10,
+    steps: Annotated[int, typer.Option(min=1, help="Optimiser steps.")] = 1500,
+    batch_size: Annotated[int, typer.Option(min=1, help="Scenes per step (four spots each).")] = 256,
+    lr: Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")] = 1e-3,
+    eval_every: Annotated[int, typer.Option(min=1, help="Validate and checkpoint every this many steps.")] = 250,
+    resume: ResumeOption = False,
+    max_minutes: MinutesOption = None,
+    seed: SeedOption = 0,
+    threads: ThreadsOption = 2,
+) -> None:
+    """A release-point body's slot head, trained on fresh scenes' first frames as a slot look beside the
+    frozen body; writes the whole body with its new slot head (evaluate it as any perception run)."""
+    from ohil.train.loop import LoopConfig
+    from ohil.train.slot import SlotConfig
+    from ohil.train.slot import train_slot as run
+
+    cfg = SlotConfig(str(body), str(scenes), None if val_scenes is None else str(val_scenes), crop, batch_size)
+    loop = LoopConfig.capped(steps, lr, eval_every, seed)
+    _train(lambda: run(cfg, loop, out, resume, max_minutes), steps, threads, out, _slot_report)
+
+
+def _slot_report(summary: dict) -> str:
+    last = summary["last"] or {}
+    return (
+        f"validation: occupied spots missed {last.get('val_slot_missed', float('nan')):.3f}, "
+        f"free spots called full {last.get('val_slot_called_full', float('nan')):.3f}"
+    )
 
 
 @train_app.command("encoder")

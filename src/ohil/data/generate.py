@@ -53,7 +53,7 @@ class Job:
     """Everything a worker needs; the same for every unit of a run."""
 
     kind: str
-    """``primitives`` or ``compound``."""
+    """``primitives``, ``compound`` or ``scenes`` (first frames, :mod:`ohil.data.scenes`)."""
     env_config: dict
     demos: int
     """Demos per embodiment per unit."""
@@ -152,7 +152,12 @@ def run_unit(unit: Unit, job: Job, path: Path) -> tuple[int, int]:
 
 def _worker(args: tuple[Unit, Job, str]) -> tuple[int, int, int]:
     unit, job, path = args
-    frames, failures = run_unit(unit, job, Path(path))
+    if job.kind == "scenes":
+        from ohil.data import scenes
+
+        frames, failures = scenes.run_unit(unit, job, Path(path))
+    else:
+        frames, failures = run_unit(unit, job, Path(path))
     return unit.index, frames, failures
 
 
@@ -252,7 +257,12 @@ def generate(
         ) from err
     merged = False
     if all(_part_ok(part_path(parts, u.index)) for u in units):
-        merge(units, job, parts, out, {**root_attrs, "run_hash": run_hash})
+        if job.kind == "scenes":
+            from ohil.data import scenes
+
+            scenes.merge(units, job, parts, out, {**root_attrs, "run_hash": run_hash})
+        else:
+            merge(units, job, parts, out, {**root_attrs, "run_hash": run_hash})
         kill_point("generate.merged")
         shutil.rmtree(parts)  # everything is in ``out`` now; a rerun finds it complete
         merged = True

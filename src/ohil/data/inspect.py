@@ -26,6 +26,14 @@ def info(path: str | Path) -> dict:
             "git_rev": attrs.get("git_rev"),
             "seed": attrs.get("seed"),
         }
+        if attrs["kind"] == "scenes":
+            occupied = f["data/occupied"][()]
+            out["scenes"] = int(len(occupied))
+            out["frames"] = int(len(occupied))
+            out["scenes_by_objects_in_bin"] = {
+                str(n): int((occupied.sum(1) == n).sum()) for n in range(occupied.shape[1] + 1)
+            }
+            return out
         groups = list(f["data"].values())
         if attrs["kind"] == "primitives":
             by = {}
@@ -52,6 +60,10 @@ def validate(path: str | Path) -> dict:
     path = Path(path)
     with store.open_store(path) as f:
         kind = f.attrs["kind"]
+    if kind == "scenes":
+        _validate_scenes(path)
+        return info(path)
+    with store.open_store(path) as f:
         h, w, _ = store.root_attr(f, "image_shape")
         groups = f["data"]
         if not len(groups):
@@ -109,6 +121,24 @@ def validate(path: str | Path) -> dict:
                 if any(split_of(t) != split for t in ids):
                     raise DataError(f"{path}: demo {n} uses textures outside the {split!r} split")
     return info(path)
+
+
+def _validate_scenes(path: Path) -> None:
+    from ohil.data.scenes import read_scenes
+    from ohil.sim.textures import split_of
+
+    scenes = read_scenes(path)
+    image = scenes["image"]
+    if image.dtype != np.uint8 or image.ndim != 4 or image.shape[-1] != 3:
+        raise DataError(f"{path}: images are {image.shape[1:]} {image.dtype}, expected (H, W, 3) uint8")
+    if not all(np.all(np.isfinite(scenes[k])) for k in ("state", "descriptor", "centre")):
+        raise DataError(f"{path}: non-finite states, descriptors or centres; regenerate it")
+    with store.open_store(path) as f:
+        for i, text in enumerate(f["data/task"][()]):
+            task = json.loads(text)
+            ids = [o["texture"] for o in task["objects"]] + list(task["receptacle_textures"])
+            if any(split_of(t) != scenes["texture_split"] for t in ids):
+                raise DataError(f"{path}: scene {i} uses textures outside the {scenes['texture_split']!r} split")
 
 
 def show(path: str | Path, demo: str, out: str | Path, size: int = 128) -> Path:

@@ -60,6 +60,8 @@ def episodes_from_store(path: str | os.PathLike, embodiment: str = "robot") -> t
     episodes = []
     with store.open_store(path) as f:
         attrs = {k: store.root_attr(f, k) for k in f.attrs}
+        if attrs["kind"] == "scenes":
+            raise UserError(f"{path}: a scene store holds first frames, not episodes; there is nothing to export")
         if attrs["kind"] == "primitives":
             valid = {n.decode() for n in f["mask"]["valid"][()]} if "mask" in f else set()
             for name, g in f["data"].items():

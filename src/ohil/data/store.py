@@ -37,7 +37,8 @@ from ohil.faults import kill_point
 from ohil.sim.tasks import ObjectSpec, Placement, Primitive, TaskSpec
 
 SCHEMA_VERSION = 1
-KINDS = ("primitives", "compound")
+KINDS = ("primitives", "compound", "scenes")
+"""Data-set kinds; a ``scenes`` store (first frames for the slot head) is laid out in :mod:`ohil.data.scenes`."""
 IMAGE_CHUNK = 8
 
 
@@ -260,6 +261,11 @@ def open_store(path: str | os.PathLike, kind: str | None = None) -> h5py.File:
                 raise DataError(
                     f"{path}: this is a compound (evaluation) data set; training reads primitive data only. "
                     "Pass a file made by `ohil generate primitives`"
+                )
+            if found == "scenes":
+                raise DataError(
+                    f"{path}: a scene store (first frames, `ohil generate scenes`), which trains a slot head only "
+                    "(`ohil train slot`); pass a file made by `ohil generate primitives`"
                 )
             raise DataError(f"{path}: a {found} data set, but a {kind} data set is needed")
         if "data" not in f:
