@@ -8,6 +8,7 @@
 #                                                       # | ensemble-trained | ensemble-trained-rows
 #                                                       # | data128 | sharp | sharp-rows | ceiling
 #                                                       # | relabel | relabel-rows | release | release-rows
+#                                                       # | slot | slot-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -272,6 +273,36 @@ if [[ $STAGE == release-rows ]]; then
   done
 fi
 
+# Stage 7 (STAGE=slot, then STAGE=slot-rows): stage 6's slot head, which says which of a bin's
+# spots hold objects, missed an object inside in 30 of 130 one-inside and 42 of 120 two-inside
+# validation bins (results/slot_probe_release.md); trained on the demos, a slot look learns their
+# frames by heart (results/slot_pilots/). It decides on an episode's first frame alone, so it is
+# trained on SLOT_SCENES fresh bin scenes' first frames instead (`ohil generate scenes`, no expert),
+# as a slot look on a crop SLOT_CROP pixels each side of each spot, beside stage 6's body, frozen
+# (`ohil train slot`: every other weight, the four controllers too, bit for bit), best.pt chosen
+# on validation-texture scenes -> checkpoints/perception_slot.pt; then the slot probe and the rows.
+SLOT_SCENES=${SLOT_SCENES:-12000}
+SLOT_CROP=${SLOT_CROP:-10}
+SCENES128=data/scenes_train_128.h5
+VAL_SCENES128=data/scenes_validation_128.h5
+if [[ $STAGE == slot ]]; then
+  [[ -f $SCENES128 ]] || timed scenes_train $OHIL generate scenes --preset default --image-size 128 --split train \
+    --scenes "$SLOT_SCENES" --workers 2 --out $SCENES128
+  [[ -f $VAL_SCENES128 ]] || timed scenes_validation $OHIL generate scenes --preset default --image-size 128 \
+    --split validation --scenes 1000 --workers 2 --out $VAL_SCENES128
+  finished runs/perception_slot || timed train_slot $OHIL train slot --body checkpoints/perception_release.pt \
+    --scenes $SCENES128 --val-scenes $VAL_SCENES128 --crop "$SLOT_CROP" --steps 1500 --eval-every 250 \
+    --out runs/perception_slot $([[ -f runs/perception_slot/last.pt ]] && echo --resume)
+  cp runs/perception_slot/best.pt checkpoints/perception_slot.pt
+  $PY scripts/slot_probe.py checkpoints/perception_slot.pt --split validation --seed 3 --scenes 250 \
+    --out results/slot_probe_slot.json > /dev/null
+  POLICY=checkpoints/perception_slot.pt validation_row _slot pick-place
+fi
+if [[ $STAGE == slot-rows ]]; then
+  POLICY=checkpoints/perception_slot.pt test_rows _slot
+  POLICY=checkpoints/perception_slot.pt validation_row _slot push
+fi
+
 # The ceiling (STAGE=ceiling): the oracle rung (checkpoints/oracle_state_dart.pt, the true
 # positions) on the test rows' very subtasks and placements, by the same success rule (held 25
 # steps): what a perfect perception would give the stage-3 and stage-4 controllers' teacher.
@@ -288,9 +319,9 @@ if [[ $STAGE == ceiling ]]; then
 fi
 if [[ $STAGE == ceiling || $STAGE == table ]]; then  # stages 4 and 5's failures against the ceiling's, trial by trial
   o=results/primitives_oracle_state_dart_held
-  for tag in _sharp _relabel _release; do
+  for tag in _sharp _relabel _release _slot; do
     r=results/primitives_perception$tag
-    [[ $tag == _release ]] && o=results/primitives_oracle_release_held
+    [[ $tag == _release || $tag == _slot ]] && o=results/primitives_oracle_release_held
     if [[ -f ${o}_push_seed2.json && -f ${r}_push_seed2.json ]]; then
       $PY scripts/ceiling_failures.py --perception $r.json ${r}_seed2.json ${r}_push.json ${r}_push_seed2.json \
         --oracle $o.json ${o}_seed2.json ${o}_push.json ${o}_push_seed2.json \
@@ -319,7 +350,7 @@ perception_table() {  # perception_table TAG OUT: what perception$TAG's six rows
 }
 if [[ $STAGE == all || $STAGE == table ]]; then
   perception_table "" results/perception_table.json
-  for tag in _trained _ensemble _sharp _relabel _release; do
+  for tag in _trained _ensemble _sharp _relabel _release _slot; do
     if [[ -f results/primitives_perception${tag}_push_seed2.json ]]; then
       perception_table $tag "results/perception_table$tag.json"
     fi
