@@ -68,6 +68,13 @@ TABLES = {
     "slot_pilots/scenes_look6.md": "A slot look (convs on crops) on the same 6,000 scenes",
     "slot_pilots/scenes_look10.md": "A slot look with a wider crop (half 10) on the same scenes: releases onto an "
     "object halved",
+    "slot_probe_slot.md": "Stage 7's slot look, trained on 12,000 fresh bin scenes beside stage 6's body: the "
+    "same 250 validation bins",
+    "perception_table_slot.md": "What stage 7's perception (stage 6 with the slot look) sees: errors per coordinate",
+    "ceiling_failures_slot.md": "Stage 7's failed trials against the release-point oracle's on the same trials",
+    "failure_traces_release_validation.md": "How stage 6's failed validation picks fail, step by step",
+    "failure_traces_release.md": "How stage 6's failed test picks fail, step by step (seed 0)",
+    "failure_traces_release_seed2.md": "How stage 6's failed test picks fail, step by step (seed 2)",
     "superseded_release_heatmap/identity_probe.md": "The first stage 6 (a heat map for the release "
     "point): 600 validation scenes, the bin's release point found?",
     "reach_probe.md": "Does the perception keep the target through the reach? Expert demos, validation and test",

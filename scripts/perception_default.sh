@@ -298,9 +298,14 @@ if [[ $STAGE == slot ]]; then
     --out results/slot_probe_slot.json > /dev/null
   POLICY=checkpoints/perception_slot.pt validation_row _slot pick-place
 fi
+# A push never reads the slot head (its receptacle and goal are stage 6's bit for bit, tested:
+# test_a_push_never_reads_the_slot_head), so stage 7's push rows are stage 6's and are not run again.
 if [[ $STAGE == slot-rows ]]; then
-  POLICY=checkpoints/perception_slot.pt test_rows _slot
-  POLICY=checkpoints/perception_slot.pt validation_row _slot push
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    [[ -f results/primitives_perception_slot$suffix.json ]] || POLICY=checkpoints/perception_slot.pt \
+      timed "evaluate_slot_pick_place_seed$seed" evaluate "perception_slot$suffix" pick-place test $seed
+  done
 fi
 
 # The ceiling (STAGE=ceiling): the oracle rung (checkpoints/oracle_state_dart.pt, the true

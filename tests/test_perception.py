@@ -1180,6 +1180,29 @@ def test_the_slot_loss_reaches_the_trunk_only_with_the_one_sample_head(slot_crop
                          slot_window=3)  # fmt: skip
 
 
+def test_a_push_never_reads_the_slot_head():
+    """A push keeps its receptacle and goal whatever the slot head says (stage 7 changes only the
+    slot head of stage 6, so its push rows are stage 6's); a bin pick's release point moves with it."""
+    from ohil.sim.tasks import slot_offset
+
+    cfg = PerceptionConfig(image_size=(64, 64), filters=8, conv_layers=2, hidden=16, camera=camera_model("far").to_dict(),
+                           release_slots=slot_offset("bin"), slot_crop=6)  # fmt: skip
+    torch.manual_seed(0)
+    model = Perception(cfg).eval()
+    with torch.no_grad():
+        model.bin_head[-1].bias.fill_(10.0)  # the bin head says "bin" on every frame
+    images, states, context = torch.rand(4, 3, 64, 64), torch.rand(4, 4), torch.rand(4, 17)
+    context[:, -1] = torch.tensor([1.0, 1.0, 0.0, 0.0])  # two pushes, two picks
+    with torch.no_grad():
+        before = model(images, states, context)
+        for p in model.slot_look_head.parameters():
+            p.copy_(torch.randn_like(p) * 3)
+        after = model(images, states, context)
+    assert not torch.equal(before["slot_logits"], after["slot_logits"])
+    assert torch.equal(before["estimate"][:2], after["estimate"][:2])  # the pushes: bit for bit
+    assert not torch.equal(before["estimate"][2:, 3:7], after["estimate"][2:, 3:7])  # the picks' release points
+
+
 @pytest.mark.parametrize("push", [False, True])
 def test_a_held_scene_is_not_estimated_again_and_the_actions_are_the_same(push):
     """Within an episode whose held points cover what the scene heads write (a pick's release
