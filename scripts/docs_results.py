@@ -70,6 +70,10 @@ TABLES = {
     "object halved",
     "slot_probe_slot.md": "Stage 7's slot look, trained on 12,000 fresh bin scenes beside stage 6's body: the "
     "same 250 validation bins",
+    "slot_probe_1000_release_validation.md": "Stage 6's slot head on 1,000 more validation bins (seed 4)",
+    "slot_probe_1000_slot_validation.md": "Stage 7's slot look on the same 1,000 validation bins",
+    "slot_probe_1000_release_test.md": "Stage 6's slot head on 1,000 test bins (final checkpoints, once)",
+    "slot_probe_1000_slot_test.md": "Stage 7's slot look on the same 1,000 test bins",
     "perception_table_slot.md": "What stage 7's perception (stage 6 with the slot look) sees: errors per coordinate",
     "ceiling_failures_slot.md": "Stage 7's failed trials against the release-point oracle's on the same trials",
     "failure_traces_release_validation.md": "How stage 6's failed validation picks fail, step by step",
