@@ -111,21 +111,16 @@ def validate(path: str | Path) -> dict:
             if (train | valid) != set(groups):
                 raise DataError(f"{path}: masks do not cover every demo")
             split = f.attrs.get("texture_split")
-            from ohil.sim.textures import split_of
-
             for n in groups:
                 if "task" not in groups[n].attrs:
                     continue  # imported demos (videos, LeRobot) carry no simulator task: no texture split
-                task = json.loads(groups[n].attrs["task"])
-                ids = [o["texture"] for o in task["objects"]] + list(task["receptacle_textures"])
-                if any(split_of(t) != split for t in ids):
+                if _outside_split(groups[n].attrs["task"], split):
                     raise DataError(f"{path}: demo {n} uses textures outside the {split!r} split")
     return info(path)
 
 
 def _validate_scenes(path: Path) -> None:
     from ohil.data.scenes import read_scenes
-    from ohil.sim.textures import split_of
 
     scenes = read_scenes(path)
     image = scenes["image"]
@@ -135,10 +130,17 @@ def _validate_scenes(path: Path) -> None:
         raise DataError(f"{path}: non-finite states, descriptors or centres; regenerate it")
     with store.open_store(path) as f:
         for i, text in enumerate(f["data/task"][()]):
-            task = json.loads(text)
-            ids = [o["texture"] for o in task["objects"]] + list(task["receptacle_textures"])
-            if any(split_of(t) != scenes["texture_split"] for t in ids):
+            if _outside_split(text, scenes["texture_split"]):
                 raise DataError(f"{path}: scene {i} uses textures outside the {scenes['texture_split']!r} split")
+
+
+def _outside_split(task_json: str, split: str) -> bool:
+    """Whether a stored task (JSON) uses a texture outside the texture split ``split``."""
+    from ohil.sim.textures import split_of
+
+    task = json.loads(task_json)
+    ids = [o["texture"] for o in task["objects"]] + list(task["receptacle_textures"])
+    return any(split_of(t) != split for t in ids)
 
 
 def show(path: str | Path, demo: str, out: str | Path, size: int = 128) -> Path:

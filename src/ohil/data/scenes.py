@@ -153,7 +153,6 @@ def read_scenes(path: str | Path) -> dict:
             texture_split=str(f.attrs["texture_split"]),
             env_config=store.root_attr(f, "env_config"),
             path=str(path),
-            seed_of_store=int(f.attrs.get("seed", 0)),
         )
     n = len(out["image"])
     if any(len(out[k]) != n for k in ("state", "descriptor", "occupied", "centre")) or out["occupied"].shape[1:] != (
