@@ -323,6 +323,30 @@ def test_a_perturbed_run_is_recorded_and_refused_as_another_configuration(tmp_pa
         gen.generate(units, jobs[0.0], tmp_path / "0.2.h5", {"seed": 0})
 
 
+def test_a_dropping_run_is_recorded_and_refused_as_another_configuration(tmp_path):
+    """``--drop``: the robot's pick demos change (they drop their object and go back for it:
+    longer), the demonstrator's do not, the file records the share, and it is part of the
+    configuration."""
+    from ohil.config import to_dict
+    from ohil.data import generate as gen
+
+    p = get_preset("tiny")
+    units = [u for u in gen.primitive_units(p, "train", seed=0) if u.env == "pick-place"][:1]
+    jobs = {d: gen.Job("primitives", to_dict(p.env), 2, "train", drop=d) for d in (0.0, 1.0)}
+    for d, job in jobs.items():
+        gen.generate(units, job, tmp_path / f"{d}.h5", {"seed": 0})
+    with h5py.File(tmp_path / "0.0.h5") as clean, h5py.File(tmp_path / "1.0.h5") as dropped:
+        assert clean.attrs["expert_drop"] == 0.0 and dropped.attrs["expert_drop"] == 1.0
+        for name in clean["data"]:
+            a, b = clean["data"][name], dropped["data"][name]
+            if a.attrs["embodiment"] == "demonstrator":
+                np.testing.assert_array_equal(a["obs/image"][()], b["obs/image"][()])
+            else:
+                assert len(b["actions"]) > len(a["actions"]), name
+    with pytest.raises(DataError, match="another configuration"):
+        gen.generate(units, jobs[0.0], tmp_path / "1.0.h5", {"seed": 0})
+
+
 def test_a_larger_render_keeps_the_episodes_seed_for_seed(tiny, tmp_path):
     """`--image-size` renders the same demos larger: every state, action and privileged
     position equals the preset's store's, only the frames differ in size (the recorded env

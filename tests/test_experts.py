@@ -116,3 +116,46 @@ def test_a_perturbed_expert_records_its_corrections_not_the_noise(sim):
     assert drift > 0.02 and np.linalg.norm(noisy_end - clean_end) < 0.015, (drift, noisy_end - clean_end)
     again = run_expert(env, seed=2, render=False, perturb=0.3)
     np.testing.assert_array_equal(again.actions, noisy.actions)  # the noise is seeded
+
+
+def test_a_dropping_expert_goes_back_for_its_object(sim):
+    """``drop``: the env executes an open grip for a few steps of the carry while the episode
+    records the expert's own action (hold on); the object falls, the hand waits, still, and the
+    expert plans the pick again from where the object lies, lifts it again and finishes. The
+    phase still rises to 1; the same seed gives the same episode; ``drop=0`` is the expert of old."""
+    from ohil.experts import DROP_OPEN_STEPS
+
+    env = sim.make("pick-place")
+    executed = []
+    step = env.step
+
+    def recording_step(action, *args, **kwargs):
+        executed.append(np.asarray(action).copy())
+        return step(action, *args, **kwargs)
+
+    env.step = recording_step
+    for seed in range(6):
+        executed.clear()
+        ep = run_expert(env, seed=seed, render=False, drop=1.0)
+        if ep.success:
+            break
+    assert ep.success, "the expert recovered from none of six drops"
+    assert ep.info["dropped"] == 1
+    sent = np.asarray(executed)
+    forced = np.nonzero((sent[:, 3] < 0) & (ep.actions[:, 3] > 0))[0]
+    assert len(forced) == DROP_OPEN_STEPS and np.all(np.diff(forced) == 1), forced  # one drop, labelled "hold on"
+    z = ep.privileged[:, 2]
+    rest = z[0]
+    assert z[forced[0]] > rest + 0.03, "the drop came before the object was carried"
+    down = forced[0] + np.nonzero(z[forced[0] :] < rest + 0.012)[0][0]
+    assert z[down:].max() > rest + 0.03, "the object was never lifted again"
+    waited = np.nonzero(np.all(sent[:, :3] == 0, axis=1) & (sent[:, 3] < 0))[0]
+    assert len(waited) >= 2 and waited[0] == forced[-1] + 1  # the hand stays still while the object settles
+    assert np.all(np.diff(ep.phases) >= 0) and ep.phases[-1] == pytest.approx(1.0)
+    again = run_expert(env, seed=seed, render=False, drop=1.0)
+    np.testing.assert_array_equal(again.actions, ep.actions)
+    np.testing.assert_array_equal(
+        run_expert(env, seed=seed, render=False, drop=0.0).actions, run_expert(env, seed=seed, render=False).actions
+    )
+    push = sim.make("push")
+    assert run_expert(push, seed=0, render=False, drop=1.0).info["dropped"] == 0  # a push has nothing to drop

@@ -214,6 +214,15 @@ def generate_primitives(
             "actions stay the expert's corrections. 0: none.",
         ),
     ] = 0.0,
+    drop: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="Share of the robot's picks that drop their object once in the carry (the grip forced open), "
+            "the expert waiting for it to come to rest and going back for it. 0: none.",
+        ),
+    ] = 0.0,
     image_size: Annotated[
         Optional[int],
         typer.Option(
@@ -234,7 +243,7 @@ def generate_primitives(
         p = get_preset(preset)
         if image_size is not None:
             p.env.image_size = (image_size, image_size)
-        job = Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split, perturb)
+        job = Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split, perturb, drop)
         _run_generation(primitive_units(p, split, seed), job, out, preset, seed, workers, shard, num_shards)
 
 

@@ -61,6 +61,9 @@ class Job:
     perturb: float = 0.0
     """DART-style noise on the robot expert's executed actions (:func:`ohil.experts.run_expert`);
     the recorded actions stay the expert's. 0: none."""
+    drop: float = 0.0
+    """Share of the robot's picks made to drop their object once in the carry, the expert then
+    going back for it (:func:`ohil.experts.run_expert`'s ``drop``). 0: none."""
 
 
 def primitive_units(preset: Preset, split: str, seed: int) -> list[Unit]:
@@ -84,7 +87,7 @@ def _env(name: str, job: Job, embodiment: str):
     return sim.cached_make(name, **cfg)
 
 
-def _successful_episodes(env, spec, base_seed: int, code: int, count: int, perturb: float = 0.0):
+def _successful_episodes(env, spec, base_seed: int, code: int, count: int, perturb: float = 0.0, drop: float = 0.0):
     """``count`` successful expert episodes of ``spec``, each from a new placement."""
     from ohil.experts import run_expert
 
@@ -92,7 +95,7 @@ def _successful_episodes(env, spec, base_seed: int, code: int, count: int, pertu
     for k in range(count):
         for attempt in range(MAX_ATTEMPTS):
             seed = derive_seed(base_seed, code, k, attempt)
-            ep = run_expert(env, seed=seed, options={"task": spec}, perturb=perturb)
+            ep = run_expert(env, seed=seed, options={"task": spec}, perturb=perturb, drop=drop)
             if ep.success:
                 episodes.append((seed, ep, env.placement))
                 break
@@ -123,8 +126,9 @@ def run_unit(unit: Unit, job: Job, path: Path) -> tuple[int, int]:
         f.attrs["seed"] = unit.seed
         for code, embodiment in enumerate(("robot", "demonstrator")):
             env = _env(unit.env, job, embodiment)
-            perturb = job.perturb if embodiment == "robot" else 0.0  # the demonstrator has no actions
-            episodes, failed = _successful_episodes(env, spec, unit.seed, code, job.demos, perturb)
+            robot = embodiment == "robot"  # the demonstrator has no actions to perturb, and never drops
+            perturb, drop = (job.perturb, job.drop) if robot else (0.0, 0.0)
+            episodes, failed = _successful_episodes(env, spec, unit.seed, code, job.demos, perturb, drop)
             failures += failed
             for k, (seed, ep, placement) in enumerate(episodes):
                 g = f.create_group(f"{embodiment}_{k}")
@@ -216,8 +220,9 @@ def generate(
         raise DataError(f"--out {out} is a directory; give the HDF5 file to write, e.g. {out / 'data.h5'}")
     parts = out.with_name(out.name + ".parts")
     job_record = dataclasses.asdict(job)
-    if not job.perturb:
-        del job_record["perturb"]  # as data made before the option existed: their reruns still match
+    for option in ("perturb", "drop"):
+        if not getattr(job, option):
+            del job_record[option]  # as data made before the option existed: their reruns still match
     run_config = {"job": job_record, "units": [dataclasses.asdict(u) for u in units]}
     run_hash = hashlib.sha256(json.dumps(run_config, sort_keys=True).encode()).hexdigest()
     if out.exists():
@@ -327,6 +332,7 @@ def merge(units: list[Unit], job: Job, parts: Path, out: Path, root_attrs: dict)
             env_config=job.env_config,
             expert_failures=total_failures,
             expert_perturbation=job.perturb,
+            expert_drop=job.drop,
             **root_attrs,
         )
 

@@ -47,13 +47,22 @@ class Expert:
         self.primitive = 0
         self.plan: Plan | None = None
         self.lengths: list[int] = []
-        """T of each primitive's plan made so far."""
+        """T of each primitive's plan made so far (with a :meth:`replan`, the steps before it plus
+        the new plan's)."""
+        self._before = 0
+        """Steps of the current primitive taken before its current plan (:meth:`replan`, :meth:`hold`)."""
+        self._from = 0.0
+        """The phase the current plan starts from (0, or where a :meth:`replan` left it)."""
+        self._phase = 0.0
+        """The phase of the last step taken."""
+        self.held = 0
+        """Steps of :meth:`hold` since the last plan step."""
 
     @property
     def done(self) -> bool:
         return self.primitive >= len(self.env.task.primitives)
 
-    def _new_plan(self) -> Plan:
+    def _new_plan(self, record: bool = True) -> Plan:
         p = self.env.task.primitives[self.primitive]
         if p.kind == "pick-place":
             stages = pick_place_stages(self.env, p.obj, p.receptacle, self.style, self.rng)
@@ -62,8 +71,34 @@ class Expert:
         length = sum(s.steps for s in stages)
         noise = smooth_noise(self.rng, length, self.style.noise) if self.style.noise else None
         plan = Plan(stages, self.env.config.action_scale, noise)
-        self.lengths.append(plan.length)
+        if record:
+            self.lengths.append(plan.length)
         return plan
+
+    def replan(self) -> None:
+        """Plan the current primitive again from the scene as it is now (after a drop, the
+        object where it fell). Its phase goes on from where it was to 1 over the new plan's
+        steps, so that it still rises monotonically, though no longer as exactly (t + 1) / T."""
+        if self.plan is None:
+            raise RuntimeError("no primitive is under way to plan again")
+        self._before += self.plan.t
+        self._from = self._phase
+        self.lengths.pop()
+        self.plan = self._new_plan()
+        self.lengths[-1] += self._before
+        self.held = 0
+
+    def hold(self) -> tuple[np.ndarray, ExpertStep]:
+        """A step of waiting within the current primitive (for a dropped object to come to rest
+        before a :meth:`replan`), the phase where it was. The action is what the expert would do
+        were it to plan now (the first step of a fresh plan of the primitive), for the episode to
+        record; the caller executes a still hand in its place."""
+        if self.plan is None:
+            raise RuntimeError("no primitive is under way to wait in")
+        self._before += 1
+        self.held += 1
+        action, _, _ = self._new_plan(record=False).act(self.env.hand_target())
+        return action, ExpertStep(self.primitive, self._phase, "wait")
 
     def act(self) -> tuple[np.ndarray, ExpertStep]:
         """The next action (4,) float32 and what the expert knows of it."""
@@ -71,11 +106,16 @@ class Expert:
             raise RuntimeError("the expert has finished every primitive of the task")
         if self.plan is None:
             self.plan = self._new_plan()
-        action, phase, stage = self.plan.act(self.env.hand_target())
+        plan = self.plan
+        action, phase, stage = plan.act(self.env.hand_target())
+        if self._from:
+            phase = self._from + (1 - self._from) * phase
+        self._phase = phase
         step = ExpertStep(self.primitive, phase, stage)
-        if self.plan.done:
+        if plan.done:
             self.primitive += 1
             self.plan = None
+            self._before, self._from, self._phase = 0, 0.0, 0.0
         return action, step
 
 
@@ -108,6 +148,17 @@ class Episode:
 
 PERTURB_CORRELATION = 0.8
 """Step-to-step correlation of the perturbation :func:`run_expert` adds (AR(1))."""
+DROP_OPEN_STEPS = 6
+"""Steps the grip is forced open for a drop (:func:`run_expert`'s ``drop``): the fingers part
+and the object falls; the expert then plans its pick again."""
+DROP_STILL_M = 0.002
+"""After a drop the expert waits until the object moves less than this per step (two steps in a
+row), then plans the pick again from where it lies."""
+DROP_WAIT_STEPS = 25
+"""... or until it has waited this many steps."""
+DROP_CARRY_SHARE = 0.5
+"""A drop comes within this first share of the carry: far from the receptacle, so that the
+object falls onto the table, not into it."""
 
 
 def run_expert(
@@ -117,6 +168,7 @@ def run_expert(
     render: bool = True,
     perturb: float = 0.0,
     release: bool = False,
+    drop: float = 0.0,
 ) -> Episode:
     """Reset ``env`` with ``seed`` and run its expert to the end of the task's plan.
 
@@ -127,21 +179,53 @@ def run_expert(
     while the episode records the expert's own action, which steers back to its plan from
     wherever the noise put the hand: the corrective labels behaviour cloning lacks.
     ``release``: the episode's privileged states give a pick's release point
-    (:meth:`TabletopEnv.privileged_state`).
+    (:meth:`TabletopEnv.privileged_state`). ``drop`` > 0: each pick is, with this
+    probability, made to drop its object once, early in the carry (within
+    :data:`DROP_CARRY_SHARE` of it): the env executes an open grip for
+    :data:`DROP_OPEN_STEPS` steps while the episode records the expert's own actions (hold
+    on), waits with its hand still and open until the object lies still (recording what it
+    would do were it to plan then), and then plans the pick again from where it fell (rise,
+    reach, grasp, carry on): frames of an object leaving the hand and of the expert going back for
+    it, which no clean demonstration shows. ``info["dropped"]`` counts the drops.
     """
     obs, info = env.reset(seed=seed, options=options)
     expert = Expert(env, seed=np.random.SeedSequence([seed, 7]))
     noise_rng = np.random.default_rng([seed, 13])
+    drop_rng = np.random.default_rng([seed, 17])
     noise = np.zeros(3)
     images, states, actions, phases, prims, privileged = [], [], [], [], [], []
+    drop_at: dict[int, int | None] = {}  # primitive -> the carry step it drops at (None: no drop)
+    carried = forced = drops = 0
+    waiting, still, last_obj = False, 0, None
     while not expert.done:
-        action, step = expert.act()
-        executed = action
-        if perturb > 0:
-            innovation = noise_rng.normal(size=3) * np.sqrt(1 - PERTURB_CORRELATION**2)
-            noise = PERTURB_CORRELATION * noise + innovation
-            executed = action.copy()
-            executed[:3] = np.clip(action[:3] + perturb * noise, -1.0, 1.0)
+        if waiting:  # the object falls and comes to rest; the hand stays, open
+            action, step = expert.hold()
+            executed = np.r_[0.0, 0.0, 0.0, -1.0].astype(np.float32)
+        else:
+            plan = expert.plan
+            action, step = expert.act()
+            executed = action
+            if perturb > 0:
+                innovation = noise_rng.normal(size=3) * np.sqrt(1 - PERTURB_CORRELATION**2)
+                noise = PERTURB_CORRELATION * noise + innovation
+                executed = action.copy()
+                executed[:3] = np.clip(action[:3] + perturb * noise, -1.0, 1.0)
+            if drop > 0 and step.stage == "carry" and step.primitive not in drop_at:
+                carry = next(s.steps for s in (plan or expert.plan).stages if s.name == "carry")
+                chosen = drop_rng.random() < drop
+                last = max(1, int(carry * DROP_CARRY_SHARE))
+                drop_at[step.primitive] = int(drop_rng.integers(0, last)) if chosen else None
+                carried = 0
+            if drop_at.get(step.primitive) is not None and step.stage == "carry":
+                if carried == drop_at[step.primitive]:
+                    forced, drops = DROP_OPEN_STEPS, drops + 1
+                    drop_at[step.primitive] = None  # once per pick
+                carried += 1
+        if forced:
+            executed = executed.copy()
+            executed[3] = -1.0  # the fingers part; the label stays the expert's (hold on)
+            forced -= 1
+            waiting, still, last_obj = not forced, 0, None
         if render:
             images.append(obs["image"])
         states.append(obs["state"])
@@ -152,6 +236,15 @@ def run_expert(
         obs, _, _, truncated, info = env.step(executed, render=render)
         if info.get("unstable"):
             break
+        if waiting:
+            obj = env.object_pos(env.task.primitives[step.primitive].obj)
+            moving = last_obj is None or np.linalg.norm(obj - last_obj) > DROP_STILL_M
+            still, last_obj = (0 if moving else still + 1), obj.copy()
+            if still >= 2 or expert.held >= DROP_WAIT_STEPS:
+                waiting = False
+                expert.replan()
+    if drop > 0:
+        info = {**info, "dropped": drops}
     h, w = env.config.image_size
     return Episode(
         images=np.asarray(images, np.uint8) if render else np.zeros((0, h, w, 3), np.uint8),
