@@ -35,6 +35,9 @@ SEED_RANGES = {"train": 0, "test": 1, "validation": 2, "compound-test": 3, "prim
 """Disjoint seed streams: primitive train / test / validation data and compound validation / test tasks."""
 MAX_ATTEMPTS = 5
 """Expert episodes tried per wanted demo before the unit fails (only successes are kept)."""
+DROP_ATTEMPTS = 12
+"""The same with ``--drop``: a pick that drops its object fails more often (a cylinder rolls
+away, a box lands on its edge), and a DART expert fails on some placements already."""
 VALID_FRACTION = store.VALID_FRACTION
 
 
@@ -92,8 +95,9 @@ def _successful_episodes(env, spec, base_seed: int, code: int, count: int, pertu
     from ohil.experts import run_expert
 
     episodes, failures = [], 0
+    attempts = DROP_ATTEMPTS if drop > 0 else MAX_ATTEMPTS
     for k in range(count):
-        for attempt in range(MAX_ATTEMPTS):
+        for attempt in range(attempts):
             seed = derive_seed(base_seed, code, k, attempt)
             ep = run_expert(env, seed=seed, options={"task": spec}, perturb=perturb, drop=drop)
             if ep.success:
@@ -101,7 +105,7 @@ def _successful_episodes(env, spec, base_seed: int, code: int, count: int, pertu
                 break
             failures += 1
         else:
-            raise RuntimeError(f"the expert failed {MAX_ATTEMPTS} times in a row on {spec.name} (seed {base_seed})")
+            raise RuntimeError(f"the expert failed {attempts} times in a row on {spec.name} (seed {base_seed})")
     return episodes, failures
 
 
