@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# Pilots of drop episodes (`ohil generate primitives --drop`), on validation textures only.
+# Usage: STAGE=data|oracle|oracle-probe bash scripts/drop_pilots.sh
+#
+# The question, rung by rung: given the true positions, does a controller trained on demos that
+# drop their object and go back for it pick the object up again after a drop, where one trained
+# without them mostly does not (results/drop_probe_oracle_release.md)? Both oracles are trained
+# alike from nothing on a quickstart-sized store (72 subtasks x 3 demos, DART, 128x128), one with
+# half its picks dropping, then scored by scripts/drop_probe.py (a forced drop in each pick) and
+# by the plain validation row (no drop: what the drops cost the picks that go right).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OHIL=${OHIL:-.venv/bin/ohil}
+PY=${PY:-.venv/bin/python}
+STAGE=${STAGE:-all}
+PLAIN=data/pilot_train_dart_128.h5
+DROP=data/pilot_train_dart_drop_128.h5
+STEPS=${STEPS:-8000}
+OUT=results/drop_pilots
+mkdir -p runs $OUT
+
+if [[ $STAGE == all || $STAGE == data ]]; then
+  [[ -f $PLAIN ]] || $OHIL generate primitives --preset quickstart --split train --perturb 0.3 --image-size 128 \
+    --out $PLAIN --workers 2
+  [[ -f $DROP ]] || $OHIL generate primitives --preset quickstart --split train --perturb 0.3 --drop 0.5 \
+    --image-size 128 --out $DROP --workers 2
+fi
+
+if [[ $STAGE == all || $STAGE == oracle ]]; then
+  oracle() {  # oracle NAME DATA
+    [[ -f runs/pilot_oracle_$1/best.pt ]] || $OHIL train oracle --data "$2" --preset default --release-point \
+      --steps "$STEPS" --seed 0 --threads 1 --out runs/pilot_oracle_$1 > runs/pilot_oracle_$1.log 2>&1
+  }
+  oracle plain $PLAIN &
+  oracle drop $DROP &
+  wait
+fi
+
+if [[ $STAGE == all || $STAGE == oracle-probe ]]; then
+  for name in plain drop; do
+    run=runs/pilot_oracle_$name/best.pt
+    [[ -f $OUT/drop_probe_oracle_$name.json ]] || $PY scripts/drop_probe.py --policy $run --split validation \
+      --tasks 20 --trials 2 --seed 1 --out $OUT/drop_probe_oracle_$name.json
+    [[ -f $OUT/primitives_oracle_$name.json ]] || $OHIL evaluate primitives --policy $run --suite pick-place \
+      --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
+      --out $OUT/primitives_oracle_$name.json
+  done
+fi
