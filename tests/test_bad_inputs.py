@@ -48,6 +48,11 @@ CASES = [
         "add --release-point",
     ),
     (
+        "keep-without-init",
+        ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--keep", "slot_look"],
+        "--keep",
+    ),
+    (
         "train-new-without-init",
         ["train", "conditioned", "--data", "{tiny}", "--out", "{tmp}/run", "--train-new"],
         "--train-new",

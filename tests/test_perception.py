@@ -1055,6 +1055,17 @@ def test_a_release_point_perception_learns_the_release_point_and_needs_a_control
     assert changed and all(k.startswith("perception.slot_look") for k in changed), changed
     with pytest.raises(UserError, match="nothing new"):
         PerceptionTrainable(dataset, cfg, 0, dataclasses.replace(look, init=str(tmp_path / "look")))
+    # --keep: that body trained on (as on demos that drop), its slot look kept as it is
+    kept = dataclasses.replace(look, init=str(tmp_path / "look"), train_new=False, keep=("slot_look", "slot_look_head"))
+    task = PerceptionTrainable(dataset, cfg, 0, kept)
+    before = {k: v.clone() for k, v in task.model.state_dict().items()}
+    train(task, LoopConfig(steps=2, eval_every=2), tmp_path / "kept")
+    after = torch.load(tmp_path / "kept" / "last.pt", weights_only=False)["model"]
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert any(k.startswith("perception.convs") for k in changed), changed
+    assert not any(k.startswith("perception.slot_look") or k.startswith("controller.") for k in changed), changed
+    with pytest.raises(UserError, match="no such part"):
+        PerceptionTrainable(dataset, cfg, 0, dataclasses.replace(kept, keep=("slot_looks",)))
     with pytest.raises(UserError, match="--train-new"):
         PerceptionOptions(controller=str(tmp_path / "oracle_True"), release_point=True, train_new=True)
     with pytest.raises(UserError, match="--slot-share"):

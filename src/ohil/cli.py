@@ -671,6 +671,14 @@ def train_conditioned(
             "--slot-crop); the rest, and the frozen controller, stay as they are.",
         ),
     ] = False,
+    keep: Annotated[
+        str,
+        typer.Option(
+            help="perception: parts of the --init perception to keep as they are, comma-separated (e.g. "
+            "slot_look,slot_look_head: a slot look trained on fresh scenes by `ohil train slot`, which the demos' "
+            "few scenes would otherwise teach by heart).",
+        ),
+    ] = "",
     slot_crop: Annotated[
         int,
         typer.Option(
@@ -802,7 +810,7 @@ def train_conditioned(
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
                 refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
                 relabel=relabel, release_point=release_point, slot_crop=slot_crop, train_new=train_new,
-                slot_share=slot_share, slot_window=slot_window,
+                slot_share=slot_share, slot_window=slot_window, keep=tuple(k for k in keep.split(",") if k),
             )  # fmt: skip
         _train(
             lambda: train_perception_run(data, out, preset, overrides, options, resume, max_minutes, seed),

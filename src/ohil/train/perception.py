@@ -147,6 +147,9 @@ class PerceptionOptions:
     slot_share: float = 0.0
     """With ``release_point``: share of each batch drawn from the frames that train the slot head
     (bin picks before their grasp), the rest drawn as without it; 0: none apart."""
+    keep: tuple[str, ...] = ()
+    """Parts of the ``--init`` perception (its submodules, by name: ``slot_look``, ``mlp``, ...)
+    kept as they are while the rest trains."""
 
     def __post_init__(self) -> None:
         from ohil.learners.perception import check_hold
@@ -196,6 +199,9 @@ class PerceptionOptions:
                 "--train-new trains what a body adds to its --init checkpoint: add --init, and keep the controller "
                 "frozen (--controller-mode frozen)"
             )
+        self.keep = tuple(self.keep)
+        if self.keep and self.init is None:
+            raise UserError("--keep keeps parts of an --init perception: add --init")
         if not 0.0 <= self.slot_share <= 1.0 or (self.slot_share and not self.release_point):
             raise UserError(
                 f"--slot-share is a share of each batch, in [0, 1], with --release-point; got {self.slot_share}"
@@ -472,6 +478,12 @@ class PerceptionTrainable:
             self.model.controller.requires_grad_(False)
         if options.freeze_perception:
             self.model.perception.requires_grad_(False)
+        parts = dict(self.model.perception.named_children())
+        for name in options.keep:
+            if name not in parts or not any(True for _ in parts[name].parameters()):
+                trained = sorted(k for k, m in parts.items() if any(True for _ in m.parameters()))
+                raise UserError(f"--keep {name}: this perception has no such part; choose from {trained}")
+            parts[name].requires_grad_(False)
         self.error_bank = None
         if options.controller_mode == "errors":
             self.model.perception.requires_grad_(False)
