@@ -46,3 +46,37 @@ if [[ $STAGE == all || $STAGE == oracle-probe ]]; then
       --out $OUT/primitives_oracle_$name.json
   done
 fi
+
+# The body (STAGE=perception, then STAGE=perception-probe): stage 7's perception
+# (checkpoints/perception_slot.pt) trained PSTEPS more steps on the drop store, its slot look kept
+# as `ohil train slot` made it (--keep), the controller checkpoints/oracle_release.pt frozen; then
+# that oracle trained 600 steps on the drop store's true positions and that perception's
+# estimates (the perception frozen), as stage 6's ensemble members were; one controller, not four.
+# Scored as the oracles, against stage 7 (results/drop_probe_perception_slot.md, the validation row
+# results/primitives_perception_slot_validation.json).
+PSTEPS=${PSTEPS:-500}
+FLAGS="--trunk-size 64 --refine 12 --refine-scale 1 --refine-points 2 --point-weight 10 --position-loss l1
+  --displaced-goal --hold goal,receptacle --release-point --slot-crop 10"
+finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }
+if [[ $STAGE == all || $STAGE == perception ]]; then
+  # shellcheck disable=SC2086
+  finished runs/pilot_perception_drop || $OHIL train conditioned --data $DROP --preset default \
+    --validation-data data/validation_dart_128.h5 --init checkpoints/perception_slot.pt \
+    --controller checkpoints/oracle_release.pt --controller-mode frozen $FLAGS --keep slot_look,slot_look_head \
+    --relabel 0.5 --goal-frames still --push-share 0.5 --steps "$PSTEPS" --lr-schedule cosine --eval-every 250 \
+    --out runs/pilot_perception_drop $([[ -f runs/pilot_perception_drop/last.pt ]] && echo --resume)
+  # shellcheck disable=SC2086
+  finished runs/pilot_perception_drop_controller || $OHIL train conditioned --data $DROP --preset default \
+    --validation-data data/validation_dart_128.h5 --init runs/pilot_perception_drop/last.pt \
+    --controller checkpoints/oracle_release.pt --controller-mode estimates --controller-start 0 \
+    --freeze-perception $FLAGS --steps 600 --lr-schedule cosine --eval-every 200 \
+    --out runs/pilot_perception_drop_controller $([[ -f runs/pilot_perception_drop_controller/last.pt ]] && echo --resume)
+fi
+if [[ $STAGE == all || $STAGE == perception-probe ]]; then
+  run=runs/pilot_perception_drop_controller/best.pt
+  [[ -f $OUT/drop_probe_perception_drop.json ]] || $PY scripts/drop_probe.py --policy $run --split validation \
+    --tasks 20 --trials 2 --seed 1 --out $OUT/drop_probe_perception_drop.json
+  [[ -f $OUT/primitives_perception_drop.json ]] || $OHIL evaluate primitives --policy $run --suite pick-place \
+    --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
+    --out $OUT/primitives_perception_drop.json
+fi
