@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Pilots of drop episodes (`ohil generate primitives --drop`), on validation textures only.
-# Usage: STAGE=data|oracle|oracle-probe bash scripts/drop_pilots.sh
+# Usage: STAGE=data|baseline|oracle|oracle-probe|perception|perception-probe bash scripts/drop_pilots.sh
 #
 # The question, rung by rung: given the true positions, does a controller trained on demos that
 # drop their object and go back for it pick the object up again after a drop, where one trained
@@ -24,6 +24,14 @@ if [[ $STAGE == all || $STAGE == data ]]; then
     --out $PLAIN --workers 2
   [[ -f $DROP ]] || $OHIL generate primitives --preset quickstart --split train --perturb 0.3 --drop 0.5 \
     --image-size 128 --out $DROP --workers 2
+fi
+
+# The baselines (STAGE=baseline): the release-point oracle and stage 7 as they are.
+if [[ $STAGE == all || $STAGE == baseline ]]; then
+  for name in oracle_release perception_slot; do
+    [[ -f results/drop_probe_$name.json ]] || $PY scripts/drop_probe.py --policy checkpoints/$name.pt \
+      --split validation --tasks 20 --trials 2 --seed 1 --out results/drop_probe_$name.json
+  done
 fi
 
 if [[ $STAGE == all || $STAGE == oracle ]]; then

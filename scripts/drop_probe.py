@@ -30,6 +30,8 @@ from ohil.provenance import script_provenance, write_result
 from ohil.seeds import derive_seed
 
 OPEN = -1.0
+AWAY_M = 0.04
+"""The hand is away from the dropped object when farther than this (in the table plane)."""
 DOWN_M = 0.012
 """The object is down (dropped) once its centre is this close to its resting height (the bin's
 floor is 6 mm up)."""
@@ -55,7 +57,7 @@ def drop_trial(args) -> dict:
     explains = hasattr(learner, "explain")
     watch, step, done_at = StageWatch(), 0, None
     forced_from, dropped_at, relifted = None, None, False
-    on_hand = []
+    on_hand, error = [], []
     while step < budget or (done_at is not None and step < done_at + settle):
         with torch.no_grad():
             if explains:
@@ -74,8 +76,10 @@ def drop_trial(args) -> dict:
         if dropped_at is not None:
             if obj[2] > rest_z + 0.03:
                 relifted = True
-            if estimate is not None:
-                on_hand.append(bool(np.linalg.norm(estimate[:2] - hand[:2]) < np.linalg.norm(estimate[:2] - obj[:2])))
+            if estimate is not None and np.linalg.norm(hand[:2] - obj[:2]) > AWAY_M:
+                miss = np.linalg.norm(estimate[:2] - obj[:2])
+                on_hand.append(bool(np.linalg.norm(estimate[:2] - hand[:2]) < miss))
+                error.append(float(miss) * 100)
         obs, _, _, truncated, info = env.step(action)
         watch.update(env, primitive)
         step += 1
@@ -96,6 +100,7 @@ def drop_trial(args) -> dict:
         "failure": watch.failure(env, primitive, bool(info["success"])),
         "steps": step,
         "estimate_on_the_hand_after_drop": round(float(np.mean(on_hand)), 3) if on_hand else None,
+        "estimate_error_after_drop_cm": round(float(np.median(error)), 2) if error else None,
     }
 
 
@@ -140,6 +145,8 @@ def main() -> None:
     hand = [r["estimate_on_the_hand_after_drop"] for r in dropped if r["estimate_on_the_hand_after_drop"] is not None]
     if hand:
         summary["estimate_on_the_hand_after_drop_median"] = round(float(np.median(hand)), 3)
+        errors = [r["estimate_error_after_drop_cm"] for r in dropped if r["estimate_error_after_drop_cm"] is not None]
+        summary["estimate_error_after_drop_cm_median"] = round(float(np.median(errors)), 2)
     out = {
         **script_provenance(a.seed, "default"),
         "checkpoint": a.policy,
@@ -156,10 +163,11 @@ def main() -> None:
     table = (
         "| policy | reads | trials | dropped | fell into the receptacle | grasped and lifted again | "
         "recovered (lifted again, and the pick succeeds) | "
-        "estimate nearer the hand after the drop (median share of frames) |\n"
-        "| --- | --- | --- | --- | --- | --- | --- | --- |\n"
+        "after the drop, hand away: estimate nearer the hand (median share of frames) | its error (median, cm) |\n"
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
         f"| {a.policy} | {', '.join(reads)} | {len(rows)} | {len(dropped)} | {summary['fell_in']} | {summary['lifted_again']} | "
-        f"{summary['recovered']} [{lo:.0%}, {hi:.0%}] | {summary.get('estimate_on_the_hand_after_drop_median', '-')} |\n"
+        f"{summary['recovered']} [{lo:.0%}, {hi:.0%}] | {summary.get('estimate_on_the_hand_after_drop_median', '-')} | "
+        f"{summary.get('estimate_error_after_drop_cm_median', '-')} |\n"
     )
     note = (
         f"Pick & place, {a.split} subtasks (seed {a.seed}), {a.trials} trial(s) each: the grip forced open for "
