@@ -89,18 +89,23 @@ def test_expert_needs_a_reset_env(sim):
         Expert(env)
 
 
-def test_a_perturbed_expert_records_its_corrections_not_the_noise(sim):
-    """DART: the env executes action + noise, the episode records the expert's action, and
-    the expert steers the hand back, so the plan's end is reached all the same."""
-    env = sim.make("pick-place")
-    executed = []
-    step = env.step
+def record_executed(env) -> list:
+    """The actions ``env`` executes from now on, appended to the returned list."""
+    executed, step = [], env.step
 
     def recording_step(action, *args, **kwargs):
         executed.append(np.asarray(action).copy())
         return step(action, *args, **kwargs)
 
     env.step = recording_step
+    return executed
+
+
+def test_a_perturbed_expert_records_its_corrections_not_the_noise(sim):
+    """DART: the env executes action + noise, the episode records the expert's action, and
+    the expert steers the hand back, so the plan's end is reached all the same."""
+    env = sim.make("pick-place")
+    executed = record_executed(env)
     clean = run_expert(env, seed=2, render=False)
     clean_end = env.hand_target().copy()
     executed.clear()
@@ -126,14 +131,7 @@ def test_a_dropping_expert_goes_back_for_its_object(sim):
     from ohil.experts import DROP_OPEN_STEPS
 
     env = sim.make("pick-place")
-    executed = []
-    step = env.step
-
-    def recording_step(action, *args, **kwargs):
-        executed.append(np.asarray(action).copy())
-        return step(action, *args, **kwargs)
-
-    env.step = recording_step
+    executed = record_executed(env)
     for seed in range(6):
         executed.clear()
         ep = run_expert(env, seed=seed, render=False, drop=1.0)
