@@ -68,6 +68,14 @@ TABLES = {
     "slot_pilots/scenes_look6.md": "A slot look (convs on crops) on the same 6,000 scenes",
     "slot_pilots/scenes_look10.md": "A slot look with a wider crop (half 10) on the same scenes: releases onto an "
     "object halved",
+    "drop_probe_oracle_release.md": "A forced drop in each pick (validation): does the release-point oracle go "
+    "back for the object?",
+    "drop_probe_perception_slot.md": "The same forced drop for stage 7: recoveries, and the estimate after the drop",
+    "drop_pilots/drop_probe_oracle_plain.md": "Drop pilots (validation): an oracle from nothing on a quickstart-sized "
+    "DART store, no drops",
+    "drop_pilots/drop_probe_oracle_drop.md": "The same oracle trained on a store whose picks drop half the time",
+    "drop_pilots/drop_probe_perception_drop.md": "Stage 7's perception trained on that store, with one controller "
+    "trained on its estimates (not kept)",
     "slot_probe_slot.md": "Stage 7's slot look, trained on 12,000 fresh bin scenes beside stage 6's body: the "
     "same 250 validation bins",
     "slot_probe_1000_release_validation.md": "Stage 6's slot head on 1,000 more validation bins (seed 4)",
