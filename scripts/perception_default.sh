@@ -8,7 +8,7 @@
 #                                                       # | ensemble-trained | ensemble-trained-rows
 #                                                       # | data128 | sharp | sharp-rows | ceiling
 #                                                       # | relabel | relabel-rows | release | release-rows
-#                                                       # | slot | slot-rows
+#                                                       # | slot | slot-rows | drop | drop-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -153,15 +153,16 @@ fi
 # composed TAG BODY FLAGS: four controllers trained 600 steps each on BODY's estimates (its
 # perception frozen; the DART oracles at seeds 0-3 as their starts, two at a time on one thread
 # each: runs/perception${TAG}_controller_s*), then BODY and the four composed into one checkpoint
-# (`ohil train ensemble`): checkpoints/perception$TAG.pt.
+# (`ohil train ensemble`): checkpoints/perception$TAG.pt. The members train on $MEMBER_DATA
+# (default: $DATA128).
 composed() {  # composed TAG BODY FLAGS [ORACLE_PREFIX]: the members start from ORACLE_PREFIX{,_s1,_s2,_s3}.pt
   local tag=$1 body=$2 flags=$3 oracle=${4:-checkpoints/oracle_state_dart} members s
   mkdir -p runs
   member() {  # member SEED ORACLE
     local run=runs/perception${tag}_controller_s$1
     # shellcheck disable=SC2086
-    finished $run || $OHIL train conditioned --data $DATA128 --preset default --validation-data $VAL_DATA128 \
-      --init "$body" --controller "$2" --controller-mode estimates --controller-start 0 \
+    finished $run || $OHIL train conditioned --data "${MEMBER_DATA:-$DATA128}" --preset default \
+      --validation-data $VAL_DATA128 --init "$body" --controller "$2" --controller-mode estimates --controller-start 0 \
       --freeze-perception $flags --steps 600 --lr-schedule cosine --eval-every 200 --threads 1 --seed "$1" \
       --out $run > $run.log 2>&1
   }
@@ -306,6 +307,50 @@ if [[ $STAGE == slot-rows ]]; then
     [[ -f results/primitives_perception_slot$suffix.json ]] || POLICY=checkpoints/perception_slot.pt \
       timed "evaluate_slot_pick_place_seed$seed" evaluate "perception_slot$suffix" pick-place test $seed
   done
+fi
+
+# Stage 8 (STAGE=drop, then STAGE=drop-rows; prepared, not yet run): drops. Most of stage 7's failed
+# picks are drops, and neither its controllers nor its perception have seen one
+# (results/drop_probe_*.md); in the pilots (scripts/drop_pilots.sh, results/drop_pilots/) an oracle
+# trained on demos that drop and go back recovers 22 of 28 forced drops against 13 of 32 and loses
+# no clean picks. Every part trained on a default-sized drop store at 128x128 ($DROP128: the
+# default DART store's subtasks with `--drop 0.5`): four release-point oracles on it, stage 7's
+# perception trained DROP_STEPS more on it with its slot look kept (--keep), and four controllers
+# on its estimates from those oracles -> checkpoints/perception_drop.pt; the drop probe and the
+# validation row, then the test rows once.
+DROP128=data/default_train_dart_drop_128.h5
+DROP_STEPS=${DROP_STEPS:-1500}
+if [[ $STAGE == drop ]]; then
+  [[ -f $DROP128 ]] || timed data_drop $OHIL generate primitives --preset default --split train --perturb 0.3 \
+    --drop 0.5 --image-size 128 --out $DROP128 --workers 2
+  oracle_drop() {  # oracle_drop SEED OUT
+    finished runs/oracle_drop_s$1 || $OHIL train oracle --data $DROP128 --preset default --release-point --seed "$1" \
+      --threads 1 --out runs/oracle_drop_s$1 > runs/oracle_drop_s$1.log 2>&1
+    cp runs/oracle_drop_s$1/best.pt "$2"
+  }
+  drop_oracles() {
+    (oracle_drop 0 checkpoints/oracle_drop.pt; oracle_drop 2 checkpoints/oracle_drop_s2.pt) &
+    (oracle_drop 1 checkpoints/oracle_drop_s1.pt; oracle_drop 3 checkpoints/oracle_drop_s3.pt) &
+    wait
+  }
+  mkdir -p runs
+  [[ -f checkpoints/oracle_drop_s3.pt && -f checkpoints/oracle_drop_s2.pt ]] || timed train_oracle_drop drop_oracles
+  # shellcheck disable=SC2086
+  finished runs/perception_drop || timed train_perception_drop $OHIL train conditioned --data $DROP128 \
+    --preset default --validation-data $VAL_DATA128 --init checkpoints/perception_slot.pt \
+    --controller checkpoints/oracle_drop.pt --controller-mode frozen $RELEASE --slot-crop "$SLOT_CROP" \
+    --keep slot_look,slot_look_head --relabel 0.5 --goal-frames still --push-share 0.5 --steps "$DROP_STEPS" \
+    --lr-schedule cosine --eval-every 500 --out runs/perception_drop \
+    $([[ -f runs/perception_drop/last.pt ]] && echo --resume)
+  MEMBER_DATA=$DROP128 composed _drop runs/perception_drop/last.pt "$RELEASE --slot-crop $SLOT_CROP" \
+    checkpoints/oracle_drop
+  $PY scripts/drop_probe.py --policy checkpoints/perception_drop.pt --split validation --tasks 20 --trials 2 \
+    --seed 1 --out results/drop_probe_perception_drop.json > /dev/null
+  POLICY=checkpoints/perception_drop.pt validation_row _drop pick-place
+  POLICY=checkpoints/perception_drop.pt validation_row _drop push
+fi
+if [[ $STAGE == drop-rows ]]; then
+  POLICY=checkpoints/perception_drop.pt test_rows _drop
 fi
 
 # The ceiling (STAGE=ceiling): the oracle rung (checkpoints/oracle_state_dart.pt, the true
