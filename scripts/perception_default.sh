@@ -238,19 +238,25 @@ fi
 # checkpoints/perception_release.pt. Its ceiling: results/primitives_oracle_release_held*.json.
 RELEASE_STEPS=${RELEASE_STEPS:-1500}
 RELEASE="${SHARP/--hold goal/--hold goal,receptacle} --release-point"
-if [[ $STAGE == release ]]; then
-  oracle_release() {  # oracle_release SEED OUT
-    finished runs/oracle_release_s$1 || $OHIL train oracle --data $DATA --preset default --release-point --seed "$1" \
-      --threads 1 --out runs/oracle_release_s$1 > runs/oracle_release_s$1.log 2>&1
-    cp runs/oracle_release_s$1/best.pt "$2"
+# release_oracles NAME DATA: four release-point oracles on DATA at seeds 0-3, two at a time on one
+# thread each (runs/NAME_sS) -> checkpoints/NAME.pt (seed 0) and checkpoints/NAME_s{1,2,3}.pt.
+release_oracles() {
+  local name=$1 data=$2
+  one() {  # one SEED OUT
+    finished runs/${name}_s$1 || $OHIL train oracle --data "$data" --preset default --release-point --seed "$1" \
+      --threads 1 --out runs/${name}_s$1 > runs/${name}_s$1.log 2>&1
+    cp runs/${name}_s$1/best.pt "$2"
   }
-  oracles() {
-    (oracle_release 0 checkpoints/oracle_release.pt; oracle_release 2 checkpoints/oracle_release_s2.pt) &
-    (oracle_release 1 checkpoints/oracle_release_s1.pt; oracle_release 3 checkpoints/oracle_release_s3.pt) &
+  both() {
+    (one 0 checkpoints/$name.pt; one 2 checkpoints/${name}_s2.pt) &
+    (one 1 checkpoints/${name}_s1.pt; one 3 checkpoints/${name}_s3.pt) &
     wait
   }
   mkdir -p runs
-  [[ -f checkpoints/oracle_release_s3.pt && -f checkpoints/oracle_release_s2.pt ]] || timed train_oracle_release oracles
+  [[ -f checkpoints/${name}_s3.pt && -f checkpoints/${name}_s2.pt ]] || timed "train_$name" both
+}
+if [[ $STAGE == release ]]; then
+  release_oracles oracle_release $DATA
   # shellcheck disable=SC2086
   finished runs/perception_release || timed train_perception_release $OHIL train conditioned --data $DATA128 \
     --preset default --validation-data $VAL_DATA128 --init checkpoints/perception_relabel.pt \
@@ -323,18 +329,7 @@ DROP_STEPS=${DROP_STEPS:-1500}
 if [[ $STAGE == drop ]]; then
   [[ -f $DROP128 ]] || timed data_drop $OHIL generate primitives --preset default --split train --perturb 0.3 \
     --drop 0.5 --image-size 128 --out $DROP128 --workers 2
-  oracle_drop() {  # oracle_drop SEED OUT
-    finished runs/oracle_drop_s$1 || $OHIL train oracle --data $DROP128 --preset default --release-point --seed "$1" \
-      --threads 1 --out runs/oracle_drop_s$1 > runs/oracle_drop_s$1.log 2>&1
-    cp runs/oracle_drop_s$1/best.pt "$2"
-  }
-  drop_oracles() {
-    (oracle_drop 0 checkpoints/oracle_drop.pt; oracle_drop 2 checkpoints/oracle_drop_s2.pt) &
-    (oracle_drop 1 checkpoints/oracle_drop_s1.pt; oracle_drop 3 checkpoints/oracle_drop_s3.pt) &
-    wait
-  }
-  mkdir -p runs
-  [[ -f checkpoints/oracle_drop_s3.pt && -f checkpoints/oracle_drop_s2.pt ]] || timed train_oracle_drop drop_oracles
+  release_oracles oracle_drop $DROP128
   # shellcheck disable=SC2086
   finished runs/perception_drop || timed train_perception_drop $OHIL train conditioned --data $DROP128 \
     --preset default --validation-data $VAL_DATA128 --init checkpoints/perception_slot.pt \
