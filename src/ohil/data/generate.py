@@ -158,14 +158,18 @@ def run_unit(unit: Unit, job: Job, path: Path) -> tuple[int, int]:
     return frames, failures
 
 
-def _worker(args: tuple[Unit, Job, str]) -> tuple[int, int, int]:
-    unit, job, path = args
+def _kind_parts(job: Job):
+    """``(run_unit, merge)`` for ``job``'s kind: scenes (:mod:`ohil.data.scenes`) have their own."""
     if job.kind == "scenes":
         from ohil.data import scenes
 
-        frames, failures = scenes.run_unit(unit, job, Path(path))
-    else:
-        frames, failures = run_unit(unit, job, Path(path))
+        return scenes.run_unit, scenes.merge
+    return run_unit, merge
+
+
+def _worker(args: tuple[Unit, Job, str]) -> tuple[int, int, int]:
+    unit, job, path = args
+    frames, failures = _kind_parts(job)[0](unit, job, Path(path))
     return unit.index, frames, failures
 
 
@@ -266,12 +270,7 @@ def generate(
         ) from err
     merged = False
     if all(_part_ok(part_path(parts, u.index)) for u in units):
-        if job.kind == "scenes":
-            from ohil.data import scenes
-
-            scenes.merge(units, job, parts, out, {**root_attrs, "run_hash": run_hash})
-        else:
-            merge(units, job, parts, out, {**root_attrs, "run_hash": run_hash})
+        _kind_parts(job)[1](units, job, parts, out, {**root_attrs, "run_hash": run_hash})
         kill_point("generate.merged")
         shutil.rmtree(parts)  # everything is in ``out`` now; a rerun finds it complete
         merged = True
