@@ -91,24 +91,31 @@ if [[ $STAGE == all || $STAGE == perception-probe ]]; then
 fi
 
 # The controller alone (STAGE=controller, then STAGE=controller-probe): stage 7's perception as it is
-# (frozen, its slot look too) and one controller on its estimates of the drop store, started from
-# the oracle trained on drops (runs/pilot_oracle_drop) and trained 600 steps as above. Apart from
-# the pilot above (whose body also learned on the drop store and whose controller started from the
-# oracle trained without drops), it asks whether the controller's half of the drop fix carries
-# over to stage 7's body unchanged.
+# (frozen, its slot look too) and one controller on its estimates, trained 600 steps as above on the
+# drop store from the oracle trained on drops (runs/pilot_oracle_drop), and likewise on the plain
+# store from the oracle trained without (runs/pilot_oracle_plain): the same body, store size and
+# training, with and without drops. Apart from the pilot above (whose body also learned on the drop
+# store and whose controller started from the oracle trained without drops), it asks whether the
+# controller's half of the drop fix carries over to stage 7's body unchanged.
 if [[ $STAGE == all || $STAGE == controller ]]; then
-  # shellcheck disable=SC2086
-  finished runs/pilot_slot_drop_controller || $OHIL train conditioned --data $DROP --preset default \
-    --validation-data data/validation_dart_128.h5 --init checkpoints/perception_slot.pt \
-    --controller runs/pilot_oracle_drop/best.pt --controller-mode estimates --controller-start 0 \
-    --freeze-perception $FLAGS --steps 600 --lr-schedule cosine --eval-every 200 \
-    --out runs/pilot_slot_drop_controller $([[ -f runs/pilot_slot_drop_controller/last.pt ]] && echo --resume)
+  for name in drop plain; do
+    data=$([[ $name == drop ]] && echo $DROP || echo $PLAIN)
+    run=runs/pilot_slot_${name}_controller
+    # shellcheck disable=SC2086
+    finished $run || $OHIL train conditioned --data "$data" --preset default \
+      --validation-data data/validation_dart_128.h5 --init checkpoints/perception_slot.pt \
+      --controller runs/pilot_oracle_$name/best.pt --controller-mode estimates --controller-start 0 \
+      --freeze-perception $FLAGS --steps 600 --lr-schedule cosine --eval-every 200 \
+      --out $run $([[ -f $run/last.pt ]] && echo --resume)
+  done
 fi
 if [[ $STAGE == all || $STAGE == controller-probe ]]; then
-  run=runs/pilot_slot_drop_controller/best.pt
-  [[ -f $OUT/drop_probe_slot_drop_controller.json ]] || $PY scripts/drop_probe.py --policy $run --split validation \
-    --tasks 20 --trials 2 --seed 1 --out $OUT/drop_probe_slot_drop_controller.json
-  [[ -f $OUT/primitives_slot_drop_controller.json ]] || $OHIL evaluate primitives --policy $run --suite pick-place \
-    --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
-    --out $OUT/primitives_slot_drop_controller.json
+  for name in drop plain; do
+    run=runs/pilot_slot_${name}_controller/best.pt
+    [[ -f $OUT/drop_probe_slot_${name}_controller.json ]] || $PY scripts/drop_probe.py --policy $run \
+      --split validation --tasks 20 --trials 2 --seed 1 --out $OUT/drop_probe_slot_${name}_controller.json
+    [[ -f $OUT/primitives_slot_${name}_controller.json ]] || $OHIL evaluate primitives --policy $run \
+      --suite pick-place --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 \
+      --preset default --out $OUT/primitives_slot_${name}_controller.json
+  done
 fi
