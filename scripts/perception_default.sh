@@ -315,32 +315,25 @@ if [[ $STAGE == slot-rows ]]; then
   done
 fi
 
-# Stage 8 (STAGE=drop, then STAGE=drop-rows; prepared, not yet run): drops. Most of stage 7's failed
-# picks are drops, and neither its controllers nor its perception have seen one
-# (results/drop_probe_*.md); in the pilots (scripts/drop_pilots.sh, results/drop_pilots/) an oracle
-# trained on demos that drop and go back recovers 22 of 28 forced drops against 13 of 32 and loses
-# no clean picks. Every part trained on a default-sized drop store at 128x128 ($DROP128: the
-# default DART store's subtasks with `--drop 0.5`): four release-point oracles on it, stage 7's
-# perception trained DROP_STEPS more on it with its slot look kept (--keep), and four controllers
-# on its estimates from those oracles -> checkpoints/perception_drop.pt; the drop probe and the
-# validation row, then the test rows once.
+# Stage 8 (STAGE=drop, then STAGE=drop-rows): drops. Most of stage 7's failed picks are drops, and
+# neither its controllers nor its perception have seen one (results/drop_probe_*.md). In the pilots
+# (scripts/drop_pilots.sh, results/drop_pilots/) an oracle trained on demos that drop and go back
+# recovers 22 of 28 forced drops against 13 of 32 and loses no clean picks; stage 7's perception
+# trained on them as well sees the dropped object no better, while stage 7's body as it is with one
+# controller from that oracle recovers 17 of 29. So stage 8 keeps stage 7's body bit for bit and
+# changes its controllers: four release-point oracles on a default-sized drop store at 128x128
+# ($DROP128: the default DART store's subtasks with `--drop 0.5`), four controllers on stage 7's
+# estimates of that store started from them -> checkpoints/perception_drop.pt; the drop probe and
+# the validation rows, then the test rows once.
 DROP128=data/default_train_dart_drop_128.h5
-DROP_STEPS=${DROP_STEPS:-1500}
 if [[ $STAGE == drop ]]; then
   [[ -f $DROP128 ]] || timed data_drop $OHIL generate primitives --preset default --split train --perturb 0.3 \
     --drop 0.5 --image-size 128 --out $DROP128 --workers 2
   release_oracles oracle_drop $DROP128
-  # shellcheck disable=SC2086
-  finished runs/perception_drop || timed train_perception_drop $OHIL train conditioned --data $DROP128 \
-    --preset default --validation-data $VAL_DATA128 --init checkpoints/perception_slot.pt \
-    --controller checkpoints/oracle_drop.pt --controller-mode frozen $RELEASE --slot-crop "$SLOT_CROP" \
-    --keep slot_look,slot_look_head --relabel 0.5 --goal-frames still --push-share 0.5 --steps "$DROP_STEPS" \
-    --lr-schedule cosine --eval-every 500 --out runs/perception_drop \
-    $([[ -f runs/perception_drop/last.pt ]] && echo --resume)
-  MEMBER_DATA=$DROP128 composed _drop runs/perception_drop/last.pt "$RELEASE --slot-crop $SLOT_CROP" \
+  MEMBER_DATA=$DROP128 composed _drop checkpoints/perception_slot.pt "$RELEASE --slot-crop $SLOT_CROP" \
     checkpoints/oracle_drop
-  $PY scripts/drop_probe.py --policy checkpoints/perception_drop.pt --split validation --tasks 20 --trials 2 \
-    --seed 1 --out results/drop_probe_perception_drop.json > /dev/null
+  [[ -f results/drop_probe_perception_drop.json ]] || $PY scripts/drop_probe.py --policy checkpoints/perception_drop.pt \
+    --split validation --tasks 20 --trials 2 --seed 1 --out results/drop_probe_perception_drop.json > /dev/null
   POLICY=checkpoints/perception_drop.pt validation_row _drop pick-place
   POLICY=checkpoints/perception_drop.pt validation_row _drop push
 fi
