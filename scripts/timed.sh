@@ -2,15 +2,16 @@
 # time under NAME in $TIMES (a results JSON with the script's own command, revision and
 # preset). The revision is the one the stage started at (the code that ran), so that edits
 # made while a long stage runs do not mark its record. Needs OHIL-side Python in $PY and the
-# calling script's name in $SCRIPT.
+# calling script's name in $SCRIPT. Its locals carry a prefix of their own: bash scoping is dynamic,
+# so a plain `name` here would be the `name` that CMD (a shell function) reads.
 timed() {
-  local name=$1
+  local _timed_name=$1
   shift
-  local start=$SECONDS
-  local rev
-  rev=$($PY -c 'from ohil.provenance import git_rev; print(git_rev())')
+  local _timed_start=$SECONDS
+  local _timed_rev
+  _timed_rev=$($PY -c 'from ohil.provenance import git_rev; print(git_rev())')
   "$@"
-  $PY - "$TIMES" "$name" "$((SECONDS - start))" "$*" "$SCRIPT" "$rev" <<'PYEOF'
+  $PY - "$TIMES" "$_timed_name" "$((SECONDS - _timed_start))" "$*" "$SCRIPT" "$_timed_rev" <<'PYEOF'
 import fcntl, json, sys
 from pathlib import Path
 from ohil.config import save_json
