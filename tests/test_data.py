@@ -326,25 +326,37 @@ def test_a_perturbed_run_is_recorded_and_refused_as_another_configuration(tmp_pa
 def test_a_dropping_run_is_recorded_and_refused_as_another_configuration(tmp_path):
     """``--drop``: the robot's pick demos change (they drop their object and go back for it:
     longer), the demonstrator's do not, the file records the share, and it is part of the
-    configuration."""
+    configuration; so is ``--drop-grip`` (the fingers closed while the expert waits: other robot
+    states)."""
     from ohil.config import to_dict
     from ohil.data import generate as gen
 
     p = get_preset("tiny")
     units = [u for u in gen.primitive_units(p, "train", seed=0) if u.env == "pick-place"][:1]
-    jobs = {d: gen.Job("primitives", to_dict(p.env), 2, "train", drop=d) for d in (0.0, 1.0)}
-    for d, job in jobs.items():
-        gen.generate(units, job, tmp_path / f"{d}.h5", {"seed": 0})
-    with h5py.File(tmp_path / "0.0.h5") as clean, h5py.File(tmp_path / "1.0.h5") as dropped:
-        assert clean.attrs["expert_drop"] == 0.0 and dropped.attrs["expert_drop"] == 1.0
-        for name in clean["data"]:
-            a, b = clean["data"][name], dropped["data"][name]
+    runs = {"clean": (0.0, "open"), "open": (1.0, "open"), "closed": (1.0, "closed")}
+    jobs = {k: gen.Job("primitives", to_dict(p.env), 2, "train", drop=d, drop_grip=g) for k, (d, g) in runs.items()}
+    for k, job in jobs.items():
+        gen.generate(units, job, tmp_path / f"{k}.h5", {"seed": 0})
+    files = {k: h5py.File(tmp_path / f"{k}.h5") for k in runs}
+    try:
+        assert [f.attrs["expert_drop"] for f in files.values()] == [0.0, 1.0, 1.0]
+        assert [f.attrs["expert_drop_grip"] for f in files.values()] == ["open", "open", "closed"]
+        clean, dropped, closed = (files[k]["data"] for k in runs)
+        for name in clean:
+            a, b, c = clean[name], dropped[name], closed[name]
             if a.attrs["embodiment"] == "demonstrator":
                 np.testing.assert_array_equal(a["obs/image"][()], b["obs/image"][()])
             else:
-                assert len(b["actions"]) > len(a["actions"]), name
+                assert len(b["actions"]) > len(a["actions"]) and len(c["actions"]) > len(a["actions"]), name
+                n = min(len(b["actions"]), len(c["actions"]))
+                assert not np.array_equal(b["obs/state"][:n], c["obs/state"][:n]), name
+    finally:
+        for f in files.values():
+            f.close()
     with pytest.raises(DataError, match="another configuration"):
-        gen.generate(units, jobs[0.0], tmp_path / "1.0.h5", {"seed": 0})
+        gen.generate(units, jobs["clean"], tmp_path / "open.h5", {"seed": 0})
+    with pytest.raises(DataError, match="another configuration"):
+        gen.generate(units, jobs["closed"], tmp_path / "open.h5", {"seed": 0})
 
 
 def test_a_larger_render_keeps_the_episodes_seed_for_seed(tiny, tmp_path):

@@ -123,18 +123,20 @@ def test_a_perturbed_expert_records_its_corrections_not_the_noise(sim):
     np.testing.assert_array_equal(again.actions, noisy.actions)  # the noise is seeded
 
 
-def test_a_dropping_expert_goes_back_for_its_object(sim):
+@pytest.mark.parametrize("grip", ["open", "closed"])
+def test_a_dropping_expert_goes_back_for_its_object(sim, grip):
     """``drop``: the env executes an open grip for a few steps of the carry while the episode
-    records the expert's own action (hold on); the object falls, the hand waits, still, and the
-    expert plans the pick again from where the object lies, lifts it again and finishes. The
-    phase still rises to 1; the same seed gives the same episode; ``drop=0`` is the expert of old."""
+    records the expert's own action (hold on); the object falls, the hand waits, still (its
+    fingers parted, or closed again on nothing with ``drop_grip="closed"``), and the expert plans
+    the pick again from where the object lies, lifts it again and finishes. The phase still rises
+    to 1; the same seed gives the same episode; ``drop=0`` is the expert of old."""
     from ohil.experts import DROP_OPEN_STEPS
 
     env = sim.make("pick-place")
     executed = record_executed(env)
     for seed in range(6):
         executed.clear()
-        ep = run_expert(env, seed=seed, render=False, drop=1.0)
+        ep = run_expert(env, seed=seed, render=False, drop=1.0, drop_grip=grip)
         if ep.success:
             break
     assert ep.success, "the expert recovered from none of six drops"
@@ -147,13 +149,19 @@ def test_a_dropping_expert_goes_back_for_its_object(sim):
     assert z[forced[0]] > rest + 0.03, "the drop came before the object was carried"
     down = forced[0] + np.nonzero(z[forced[0] :] < rest + 0.012)[0][0]
     assert z[down:].max() > rest + 0.03, "the object was never lifted again"
-    waited = np.nonzero(np.all(sent[:, :3] == 0, axis=1) & (sent[:, 3] < 0))[0]
-    assert len(waited) >= 2 and waited[0] == forced[-1] + 1  # the hand stays still while the object settles
+    wait_grip = -1.0 if grip == "open" else 1.0
+    after = forced[-1] + 1
+    still = np.all(sent[after:, :3] == 0, axis=1) & (sent[after:, 3] == wait_grip)
+    waited = int(np.argmin(still))  # the hand stays still while the object settles, from the drop on
+    assert waited >= 2, still[:5]
+    assert z[after + waited - 1] < rest + 0.012, "the object is not on the table at the wait's end (caught again?)"
     assert np.all(np.diff(ep.phases) >= 0) and ep.phases[-1] == pytest.approx(1.0)
-    again = run_expert(env, seed=seed, render=False, drop=1.0)
+    again = run_expert(env, seed=seed, render=False, drop=1.0, drop_grip=grip)
     np.testing.assert_array_equal(again.actions, ep.actions)
     np.testing.assert_array_equal(
         run_expert(env, seed=seed, render=False, drop=0.0).actions, run_expert(env, seed=seed, render=False).actions
     )
     push = sim.make("push")
     assert run_expert(push, seed=0, render=False, drop=1.0).info["dropped"] == 0  # a push has nothing to drop
+    with pytest.raises(ValueError, match="drop_grip"):
+        run_expert(env, seed=seed, render=False, drop=1.0, drop_grip="loose")

@@ -223,6 +223,13 @@ def generate_primitives(
             "the expert waiting for it to come to rest and going back for it. 0: none.",
         ),
     ] = 0.0,
+    drop_grip: Annotated[
+        str,
+        typer.Option(
+            help="The fingers while the expert waits after a drop: open (they stay parted) or closed (they "
+            "close again on nothing, as after a slip).",
+        ),
+    ] = "open",
     image_size: Annotated[
         Optional[int],
         typer.Option(
@@ -236,6 +243,7 @@ def generate_primitives(
     """Primitive demonstrations: K by the robot and K by the demonstrator per subtask."""
     from ohil.config import get_preset, to_dict
     from ohil.data.generate import Job, primitive_units
+    from ohil.experts import DROP_GRIPS
 
     if split not in ("train", "validation", "test"):
         _fail(f"--split must be train, validation or test, got {split!r}")
@@ -243,7 +251,9 @@ def generate_primitives(
         p = get_preset(preset)
         if image_size is not None:
             p.env.image_size = (image_size, image_size)
-        job = Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split, perturb, drop)
+        if drop_grip not in DROP_GRIPS:
+            _fail(f"--drop-grip must be one of {', '.join(DROP_GRIPS)}, got {drop_grip!r}")
+        job = Job("primitives", to_dict(p.env), p.data.demos_per_subtask, split, perturb, drop, drop_grip)
         _run_generation(primitive_units(p, split, seed), job, out, preset, seed, workers, shard, num_shards)
 
 

@@ -67,6 +67,8 @@ class Job:
     drop: float = 0.0
     """Share of the robot's picks made to drop their object once in the carry, the expert then
     going back for it (:func:`ohil.experts.run_expert`'s ``drop``). 0: none."""
+    drop_grip: str = "open"
+    """The fingers while the expert waits after a drop: ``open`` or ``closed`` (again, on nothing)."""
 
 
 def primitive_units(preset: Preset, split: str, seed: int) -> list[Unit]:
@@ -90,7 +92,9 @@ def _env(name: str, job: Job, embodiment: str):
     return sim.cached_make(name, **cfg)
 
 
-def _successful_episodes(env, spec, base_seed: int, code: int, count: int, perturb: float = 0.0, drop: float = 0.0):
+def _successful_episodes(
+    env, spec, base_seed: int, code: int, count: int, perturb: float = 0.0, drop: float = 0.0, drop_grip: str = "open"
+):
     """``count`` successful expert episodes of ``spec``, each from a new placement."""
     from ohil.experts import run_expert
 
@@ -99,7 +103,7 @@ def _successful_episodes(env, spec, base_seed: int, code: int, count: int, pertu
     for k in range(count):
         for attempt in range(attempts):
             seed = derive_seed(base_seed, code, k, attempt)
-            ep = run_expert(env, seed=seed, options={"task": spec}, perturb=perturb, drop=drop)
+            ep = run_expert(env, seed=seed, options={"task": spec}, perturb=perturb, drop=drop, drop_grip=drop_grip)
             if ep.success:
                 episodes.append((seed, ep, env.placement))
                 break
@@ -132,7 +136,7 @@ def run_unit(unit: Unit, job: Job, path: Path) -> tuple[int, int]:
             env = _env(unit.env, job, embodiment)
             robot = embodiment == "robot"  # the demonstrator has no actions to perturb, and never drops
             perturb, drop = (job.perturb, job.drop) if robot else (0.0, 0.0)
-            episodes, failed = _successful_episodes(env, spec, unit.seed, code, job.demos, perturb, drop)
+            episodes, failed = _successful_episodes(env, spec, unit.seed, code, job.demos, perturb, drop, job.drop_grip)
             failures += failed
             for k, (seed, ep, placement) in enumerate(episodes):
                 g = f.create_group(f"{embodiment}_{k}")
@@ -228,8 +232,8 @@ def generate(
         raise DataError(f"--out {out} is a directory; give the HDF5 file to write, e.g. {out / 'data.h5'}")
     parts = out.with_name(out.name + ".parts")
     job_record = dataclasses.asdict(job)
-    for option in ("perturb", "drop"):
-        if not getattr(job, option):
+    for option, default in (("perturb", 0.0), ("drop", 0.0), ("drop_grip", "open")):
+        if getattr(job, option) == default:
             del job_record[option]  # as data made before the option existed: their reruns still match
     run_config = {"job": job_record, "units": [dataclasses.asdict(u) for u in units]}
     run_hash = hashlib.sha256(json.dumps(run_config, sort_keys=True).encode()).hexdigest()
@@ -336,6 +340,7 @@ def merge(units: list[Unit], job: Job, parts: Path, out: Path, root_attrs: dict)
             expert_failures=total_failures,
             expert_perturbation=job.perturb,
             expert_drop=job.drop,
+            expert_drop_grip=job.drop_grip,
             **root_attrs,
         )
 

@@ -156,6 +156,8 @@ DROP_STILL_M = 0.002
 row), then plans the pick again from where it lies."""
 DROP_WAIT_STEPS = 25
 """... or until it has waited this many steps."""
+DROP_GRIPS = ("open", "closed")
+"""What the fingers do while the expert waits after a drop (:func:`run_expert`'s ``drop_grip``)."""
 DROP_CARRY_SHARE = 0.5
 """A drop comes within this first share of the carry: far from the receptacle, so that the
 object falls onto the table, not into it."""
@@ -169,6 +171,7 @@ def run_expert(
     perturb: float = 0.0,
     release: bool = False,
     drop: float = 0.0,
+    drop_grip: str = "open",
 ) -> Episode:
     """Reset ``env`` with ``seed`` and run its expert to the end of the task's plan.
 
@@ -187,7 +190,13 @@ def run_expert(
     would do were it to plan then), and then plans the pick again from where it fell (rise,
     reach, grasp, carry on): frames of an object leaving the hand and of the expert going back for
     it, which no clean demonstration shows. ``info["dropped"]`` counts the drops.
+    ``drop_grip``: what the fingers do while the expert waits: ``"open"`` (they stay parted) or
+    ``"closed"`` (they close again on nothing once the object has left, as after a slip, so that
+    the frames show an empty closed hand beside the object; the labels are the same).
     """
+    if drop_grip not in DROP_GRIPS:
+        raise ValueError(f"drop_grip must be one of {DROP_GRIPS}, got {drop_grip!r}")
+    wait_grip = -1.0 if drop_grip == "open" else 1.0
     obs, info = env.reset(seed=seed, options=options)
     expert = Expert(env, seed=np.random.SeedSequence([seed, 7]))
     noise_rng = np.random.default_rng([seed, 13])
@@ -200,7 +209,7 @@ def run_expert(
     while not expert.done:
         if waiting:  # the object falls and comes to rest; the hand stays, open
             action, step = expert.hold()
-            executed = np.r_[0.0, 0.0, 0.0, -1.0].astype(np.float32)
+            executed = np.r_[0.0, 0.0, 0.0, wait_grip].astype(np.float32)
         else:
             plan = expert.plan
             action, step = expert.act()
