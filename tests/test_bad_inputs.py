@@ -73,6 +73,11 @@ CASES = [
         "--num-shards must be",
     ),
     ("out-is-dir", ["generate", "primitives", "--preset", "tiny", "--out", "{tmp}"], "is a directory"),
+    (
+        "drop-grip",
+        ["generate", "primitives", "--preset", "tiny", "--out", "{tmp}/run/x.h5", "--drop-grip", "loose"],
+        "--drop-grip must be one of open, closed",
+    ),
     ("unknown-adapt", ["train", "daml", "--data", "{tiny}", "--out", "{tmp}/run", "--adapt", "head"], "adapt"),
     (
         "demo-embodiment",
