@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Pilots of drop episodes (`ohil generate primitives --drop`), on validation textures only.
-# Usage: STAGE=data|baseline|oracle|oracle-probe|perception|perception-probe|controller|controller-probe \
+# Usage: STAGE=data|baseline|oracle|oracle-probe|perception|perception-probe|controller|controller-probe|closed|closed-probe \
 #   bash scripts/drop_pilots.sh
 #
 # The question, rung by rung: given the true positions, does a controller trained on demos that
@@ -118,4 +118,37 @@ if [[ $STAGE == all || $STAGE == controller-probe ]]; then
       --suite pick-place --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 \
       --preset default --out $OUT/primitives_slot_${name}_controller.json
   done
+fi
+
+# The fingers closed again (STAGE=closed, then STAGE=closed-probe): the body pilot above, on a store
+# whose drops close the fingers again on nothing while the expert waits (`--drop-grip closed`), as a
+# slip in a rollout leaves them; everything else as there (stage 7's perception 500 more steps, its
+# slot look kept; one controller from checkpoints/oracle_release.pt, 600 steps), so that the two
+# differ by the store's grip alone. The question: does the perception then see the dropped object
+# while the hand is away (the probe's last two columns), where trained on open-grip drops it did not?
+CLOSED=data/pilot_train_dart_drop_closed_128.h5
+if [[ $STAGE == all || $STAGE == closed ]]; then
+  [[ -f $CLOSED ]] || $OHIL generate primitives --preset quickstart --split train --perturb 0.3 --drop 0.5 \
+    --drop-grip closed --image-size 128 --out $CLOSED --workers 2
+  # shellcheck disable=SC2086
+  finished runs/pilot_perception_closed || $OHIL train conditioned --data $CLOSED --preset default \
+    --validation-data data/validation_dart_128.h5 --init checkpoints/perception_slot.pt \
+    --controller checkpoints/oracle_release.pt --controller-mode frozen $FLAGS --keep slot_look,slot_look_head \
+    --relabel 0.5 --goal-frames still --push-share 0.5 --steps "$PSTEPS" --lr-schedule cosine --eval-every 250 \
+    --out runs/pilot_perception_closed $([[ -f runs/pilot_perception_closed/last.pt ]] && echo --resume)
+  # shellcheck disable=SC2086
+  finished runs/pilot_perception_closed_controller || $OHIL train conditioned --data $CLOSED --preset default \
+    --validation-data data/validation_dart_128.h5 --init runs/pilot_perception_closed/last.pt \
+    --controller checkpoints/oracle_release.pt --controller-mode estimates --controller-start 0 \
+    --freeze-perception $FLAGS --steps 600 --lr-schedule cosine --eval-every 200 \
+    --out runs/pilot_perception_closed_controller \
+    $([[ -f runs/pilot_perception_closed_controller/last.pt ]] && echo --resume)
+fi
+if [[ $STAGE == all || $STAGE == closed-probe ]]; then
+  run=runs/pilot_perception_closed_controller/best.pt
+  [[ -f $OUT/drop_probe_perception_closed.json ]] || $PY scripts/drop_probe.py --policy $run --split validation \
+    --tasks 20 --trials 2 --seed 1 --out $OUT/drop_probe_perception_closed.json
+  [[ -f $OUT/primitives_perception_closed.json ]] || $OHIL evaluate primitives --policy $run --suite pick-place \
+    --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
+    --out $OUT/primitives_perception_closed.json
 fi
