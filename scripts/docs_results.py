@@ -76,6 +76,10 @@ TABLES = {
     "drop_pilots/drop_probe_oracle_drop.md": "The same oracle trained on a store whose picks drop half the time",
     "drop_pilots/drop_probe_perception_drop.md": "Stage 7's perception trained on that store, with one controller "
     "trained on its estimates (not kept)",
+    "drop_pilots/drop_probe_slot_drop_controller.md": "Stage 7's perception as it is, with one controller from the "
+    "drop-trained oracle trained on its estimates of the drop store",
+    "drop_pilots/drop_probe_slot_plain_controller.md": "The same from the oracle trained without drops, on the "
+    "plain store: the matched comparison",
     "slot_probe_slot.md": "Stage 7's slot look, trained on 12,000 fresh bin scenes beside stage 6's body: the "
     "same 250 validation bins",
     "slot_probe_1000_release_validation.md": "Stage 6's slot head on 1,000 more validation bins (seed 4)",
