@@ -80,6 +80,8 @@ TABLES = {
     "drop-trained oracle trained on its estimates of the drop store",
     "drop_pilots/drop_probe_slot_plain_controller.md": "The same from the oracle trained without drops, on the "
     "plain store: the matched comparison",
+    "drop_pilots/drop_probe_perception_closed.md": "Stage 7's perception trained on drops whose fingers close "
+    "again (--drop-grip closed), with one controller, as the open-grip body pilot (not kept)",
     "slot_probe_slot.md": "Stage 7's slot look, trained on 12,000 fresh bin scenes beside stage 6's body: the "
     "same 250 validation bins",
     "slot_probe_1000_release_validation.md": "Stage 6's slot head on 1,000 more validation bins (seed 4)",

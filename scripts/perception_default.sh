@@ -8,7 +8,7 @@
 #                                                       # | ensemble-trained | ensemble-trained-rows
 #                                                       # | data128 | sharp | sharp-rows | ceiling
 #                                                       # | relabel | relabel-rows | release | release-rows
-#                                                       # | slot | slot-rows | drop | drop-rows
+#                                                       # | slot | slot-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -315,31 +315,11 @@ if [[ $STAGE == slot-rows ]]; then
   done
 fi
 
-# Stage 8 (STAGE=drop, then STAGE=drop-rows): drops. Most of stage 7's failed picks are drops, and
-# neither its controllers nor its perception have seen one (results/drop_probe_*.md). In the pilots
-# (scripts/drop_pilots.sh, results/drop_pilots/) an oracle trained on demos that drop and go back
-# recovers 22 of 28 forced drops against 13 of 32 and loses no clean picks; stage 7's perception
-# trained on them as well sees the dropped object no better, while stage 7's body as it is with one
-# controller from that oracle recovers 17 of 29. So stage 8 keeps stage 7's body bit for bit and
-# changes its controllers: four release-point oracles on a default-sized drop store at 128x128
-# ($DROP128: the default DART store's subtasks with `--drop 0.5`), four controllers on stage 7's
-# estimates of that store started from them -> checkpoints/perception_drop.pt; the drop probe and
-# the validation rows, then the test rows once.
-DROP128=data/default_train_dart_drop_128.h5
-if [[ $STAGE == drop ]]; then
-  [[ -f $DROP128 ]] || timed data_drop $OHIL generate primitives --preset default --split train --perturb 0.3 \
-    --drop 0.5 --image-size 128 --out $DROP128 --workers 2
-  release_oracles oracle_drop $DROP128
-  MEMBER_DATA=$DROP128 composed _drop checkpoints/perception_slot.pt "$RELEASE --slot-crop $SLOT_CROP" \
-    checkpoints/oracle_drop
-  [[ -f results/drop_probe_perception_drop.json ]] || $PY scripts/drop_probe.py --policy checkpoints/perception_drop.pt \
-    --split validation --tasks 20 --trials 2 --seed 1 --out results/drop_probe_perception_drop.json > /dev/null
-  POLICY=checkpoints/perception_drop.pt validation_row _drop pick-place
-  POLICY=checkpoints/perception_drop.pt validation_row _drop push
-fi
-if [[ $STAGE == drop-rows ]]; then
-  POLICY=checkpoints/perception_drop.pt test_rows _drop
-fi
+# Drops: no stage 8. Most of stage 7's failed picks are drops (results/drop_probe_*.md), but at pilot
+# scale neither half of drop data helps the pixel policy (scripts/drop_pilots.sh,
+# results/drop_pilots/, docs/perception.md "Drops"): on stage 7's body a controller trained on drops
+# recovers as often as one trained without (17 and 16 of 29), and the body trained on drops, with
+# the fingers open or closed while the expert waits, does not find a dropped object in a rollout.
 
 # The ceiling (STAGE=ceiling): the oracle rung (checkpoints/oracle_state_dart.pt, the true
 # positions) on the test rows' very subtasks and placements, by the same success rule (held 25
