@@ -4,8 +4,11 @@ the carry: once the target object is lifted ``--lift-cm`` above where it stood a
 ``--carry-cm`` from there, the grip is held open for ``--open-steps`` steps whatever the policy says; then the policy acts alone again, for the
 evaluation's budget (three demo lengths, the success held for its settle steps). Per trial:
 whether the object was dropped (it came back down, onto the table or a receptacle's floor), whether it was grasped
-and lifted again, the pick's success, and for a perception body the share of the frames after
-the drop whose target estimate lies nearer the hand than the object. The oracle (true positions)
+and lifted again, the pick's success; and on the frames that decide whether the policy goes back
+(after the drop, before the object is lifted again, while the hand is away from it) the share
+with the fingers closed and, for a perception body, the share whose target estimate lies nearer
+the hand than the object and the estimate's median error. Those are summed up over the drops
+that did not fall into the receptacle. The oracle (true positions)
 says what the controller can do; a perception body says what its estimate lets it do.
 
     .venv/bin/python scripts/drop_probe.py --policy checkpoints/oracle_release.pt --split validation \\
@@ -30,6 +33,8 @@ from ohil.provenance import script_provenance, write_result
 from ohil.seeds import derive_seed
 
 OPEN = -1.0
+CLOSED_BELOW = 0.6
+"""The fingers count as closed while the robot state's grip opening (1: open) is below this."""
 AWAY_M = 0.04
 """The hand is away from the dropped object when farther than this (in the table plane)."""
 DOWN_M = 0.012
@@ -57,7 +62,7 @@ def drop_trial(args) -> dict:
     explains = hasattr(learner, "explain")
     watch, step, done_at = StageWatch(), 0, None
     forced_from, dropped_at, relifted = None, None, False
-    on_hand, error = [], []
+    on_hand, error, closed = [], [], []
     while step < budget or (done_at is not None and step < done_at + settle):
         with torch.no_grad():
             if explains:
@@ -73,13 +78,15 @@ def drop_trial(args) -> dict:
             action[3] = OPEN  # the forced drop
         if forced_from is not None and dropped_at is None and obj[2] < rest_z + DOWN_M:
             dropped_at = step
-        if dropped_at is not None:
+        if dropped_at is not None and not relifted:
             if obj[2] > rest_z + 0.03:
                 relifted = True
-            if estimate is not None and np.linalg.norm(hand[:2] - obj[:2]) > AWAY_M:
-                miss = np.linalg.norm(estimate[:2] - obj[:2])
-                on_hand.append(bool(np.linalg.norm(estimate[:2] - hand[:2]) < miss))
-                error.append(float(miss) * 100)
+            elif np.linalg.norm(hand[:2] - obj[:2]) > AWAY_M:  # what the policy sees before it is back
+                closed.append(bool(env.robot_state()[3] < CLOSED_BELOW))
+                if estimate is not None:
+                    miss = np.linalg.norm(estimate[:2] - obj[:2])
+                    on_hand.append(bool(np.linalg.norm(estimate[:2] - hand[:2]) < miss))
+                    error.append(float(miss) * 100)
         obs, _, _, truncated, info = env.step(action)
         watch.update(env, primitive)
         step += 1
@@ -99,6 +106,7 @@ def drop_trial(args) -> dict:
         "success": bool(info["success"]) and dropped_at is not None,
         "failure": watch.failure(env, primitive, bool(info["success"])),
         "steps": step,
+        "fingers_closed_after_drop": round(float(np.mean(closed)), 3) if closed else None,
         "estimate_on_the_hand_after_drop": round(float(np.mean(on_hand)), 3) if on_hand else None,
         "estimate_error_after_drop_cm": round(float(np.median(error)), 2) if error else None,
     }
@@ -142,11 +150,19 @@ def main() -> None:
         if dropped
         else None,
     }
-    hand = [r["estimate_on_the_hand_after_drop"] for r in dropped if r["estimate_on_the_hand_after_drop"] is not None]
-    if hand:
-        summary["estimate_on_the_hand_after_drop_median"] = round(float(np.median(hand)), 3)
-        errors = [r["estimate_error_after_drop_cm"] for r in dropped if r["estimate_error_after_drop_cm"] is not None]
-        summary["estimate_error_after_drop_cm_median"] = round(float(np.median(errors)), 2)
+    outside = [r for r in dropped if not (r["success"] and not r["lifted_again"])]  # not fallen in
+
+    def median(key: str, digits: int) -> float | None:
+        values = [r[key] for r in outside if r[key] is not None]
+        return round(float(np.median(values)), digits) if values else None
+
+    for key, digits in (
+        ("fingers_closed_after_drop", 3),
+        ("estimate_on_the_hand_after_drop", 3),
+        ("estimate_error_after_drop_cm", 2),
+    ):
+        if (value := median(key, digits)) is not None:
+            summary[f"{key}_median"] = value
     out = {
         **script_provenance(a.seed, "default"),
         "checkpoint": a.policy,
@@ -163,17 +179,20 @@ def main() -> None:
     table = (
         "| policy | reads | trials | dropped | fell into the receptacle | grasped and lifted again | "
         "recovered (lifted again, and the pick succeeds) | "
-        "after the drop, hand away: estimate nearer the hand (median share of frames) | its error (median, cm) |\n"
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
+        "after the drop, before it is lifted again, hand away: fingers closed (median share of frames) | "
+        "estimate nearer the hand (median share) | its error (median, cm) |\n"
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
         f"| {a.policy} | {', '.join(reads)} | {len(rows)} | {len(dropped)} | {summary['fell_in']} | {summary['lifted_again']} | "
-        f"{summary['recovered']} [{lo:.0%}, {hi:.0%}] | {summary.get('estimate_on_the_hand_after_drop_median', '-')} | "
+        f"{summary['recovered']} [{lo:.0%}, {hi:.0%}] | {summary.get('fingers_closed_after_drop_median', '-')} | "
+        f"{summary.get('estimate_on_the_hand_after_drop_median', '-')} | "
         f"{summary.get('estimate_error_after_drop_cm_median', '-')} |\n"
     )
     note = (
         f"Pick & place, {a.split} subtasks (seed {a.seed}), {a.trials} trial(s) each: the grip forced open for "
         f"{a.open_steps} steps once the object is {a.lift_cm:g} cm up and {a.carry_cm:g} cm on from where it stood, then the policy alone for the evaluation's "
         f"budget (a success held {settle} steps). Recovered: the object grasped and lifted again after the drop, and "
-        "the pick succeeds; an object that fell into the receptacle and stayed is counted apart."
+        "the pick succeeds; an object that fell into the receptacle and stayed is counted apart, and left out of the "
+        "last three columns (medians over the other drops' trials)."
     )
     print(write_result(a.out, out, table, note))
 
