@@ -153,15 +153,14 @@ fi
 # composed TAG BODY FLAGS: four controllers trained 600 steps each on BODY's estimates (its
 # perception frozen; the DART oracles at seeds 0-3 as their starts, two at a time on one thread
 # each: runs/perception${TAG}_controller_s*), then BODY and the four composed into one checkpoint
-# (`ohil train ensemble`): checkpoints/perception$TAG.pt. The members train on $MEMBER_DATA
-# (default: $DATA128).
+# (`ohil train ensemble`): checkpoints/perception$TAG.pt.
 composed() {  # composed TAG BODY FLAGS [ORACLE_PREFIX]: the members start from ORACLE_PREFIX{,_s1,_s2,_s3}.pt
   local tag=$1 body=$2 flags=$3 oracle=${4:-checkpoints/oracle_state_dart} members s
   mkdir -p runs
   member() {  # member SEED ORACLE
     local run=runs/perception${tag}_controller_s$1
     # shellcheck disable=SC2086
-    finished $run || $OHIL train conditioned --data "${MEMBER_DATA:-$DATA128}" --preset default \
+    finished $run || $OHIL train conditioned --data $DATA128 --preset default \
       --validation-data $VAL_DATA128 --init "$body" --controller "$2" --controller-mode estimates --controller-start 0 \
       --freeze-perception $flags --steps 600 --lr-schedule cosine --eval-every 200 --threads 1 --seed "$1" \
       --out $run > $run.log 2>&1
