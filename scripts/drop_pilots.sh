@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Pilots of drop episodes (`ohil generate primitives --drop`), on validation textures only.
-# Usage: STAGE=data|baseline|oracle|oracle-probe|perception|perception-probe|controller|controller-probe|closed|closed-probe \
+# Usage: STAGE=data|baseline|oracle|oracle-probe|perception|perception-probe|controller|controller-probe|closed|closed-probe|state-probe \
 #   bash scripts/drop_pilots.sh
 #
 # The question, rung by rung: given the true positions, does a controller trained on demos that
@@ -151,4 +151,16 @@ if [[ $STAGE == all || $STAGE == closed-probe ]]; then
   [[ -f $OUT/primitives_perception_closed.json ]] || $OHIL evaluate primitives --policy $run --suite pick-place \
     --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
     --out $OUT/primitives_perception_closed.json
+fi
+
+# What the estimate reads (STAGE=state-probe): scripts/state_probe.py on stage 7 and the two body
+# pilots (open and closed fingers after their drops), on the validation store's reach frames: how
+# far the target's estimate moves when only the robot state changes (the hand moved, the fingers
+# closed).
+if [[ $STAGE == all || $STAGE == state-probe ]]; then
+  for pair in slot:checkpoints/perception_slot.pt open:runs/pilot_perception_drop/last.pt \
+    closed:runs/pilot_perception_closed/last.pt; do
+    [[ -f $OUT/state_probe_${pair%%:*}.json ]] || $PY scripts/state_probe.py "${pair#*:}" data/validation_dart_128.h5 \
+      --out $OUT/state_probe_${pair%%:*}.json > /dev/null
+  done
 fi
