@@ -82,6 +82,10 @@ TABLES = {
     "plain store: the matched comparison",
     "drop_pilots/drop_probe_perception_closed.md": "Stage 7's perception trained on drops whose fingers close "
     "again (--drop-grip closed), with one controller, as the open-grip body pilot (not kept)",
+    "drop_pilots/state_probe_slot.md": "What stage 7's target estimate reads: its shift when only the robot state "
+    "changes (validation reach frames)",
+    "drop_pilots/state_probe_open.md": "The same for the body pilot trained on open-grip drops",
+    "drop_pilots/state_probe_closed.md": "The same for the body pilot trained on closed-grip drops",
     "slot_probe_slot.md": "Stage 7's slot look, trained on 12,000 fresh bin scenes beside stage 6's body: the "
     "same 250 validation bins",
     "slot_probe_1000_release_validation.md": "Stage 6's slot head on 1,000 more validation bins (seed 4)",
