@@ -19,6 +19,15 @@ DROP=data/pilot_train_dart_drop_128.h5
 STEPS=${STEPS:-8000}
 OUT=results/drop_pilots
 mkdir -p runs $OUT
+# probe RUN NAME: the drop probe ($OUT/drop_probe_NAME) and the plain validation row
+# ($OUT/primitives_NAME) of the checkpoint RUN, each once.
+probe() {
+  [[ -f $OUT/drop_probe_$2.json ]] || $PY scripts/drop_probe.py --policy "$1" --split validation \
+    --tasks 20 --trials 2 --seed 1 --out "$OUT/drop_probe_$2.json"
+  [[ -f $OUT/primitives_$2.json ]] || $OHIL evaluate primitives --policy "$1" --suite pick-place \
+    --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
+    --out "$OUT/primitives_$2.json"
+}
 
 if [[ $STAGE == all || $STAGE == data ]]; then
   [[ -f $PLAIN ]] || $OHIL generate primitives --preset quickstart --split train --perturb 0.3 --image-size 128 \
@@ -46,14 +55,7 @@ if [[ $STAGE == all || $STAGE == oracle ]]; then
 fi
 
 if [[ $STAGE == all || $STAGE == oracle-probe ]]; then
-  for name in plain drop; do
-    run=runs/pilot_oracle_$name/best.pt
-    [[ -f $OUT/drop_probe_oracle_$name.json ]] || $PY scripts/drop_probe.py --policy $run --split validation \
-      --tasks 20 --trials 2 --seed 1 --out $OUT/drop_probe_oracle_$name.json
-    [[ -f $OUT/primitives_oracle_$name.json ]] || $OHIL evaluate primitives --policy $run --suite pick-place \
-      --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
-      --out $OUT/primitives_oracle_$name.json
-  done
+  for name in plain drop; do probe runs/pilot_oracle_$name/best.pt oracle_$name; done
 fi
 
 # The body (STAGE=perception, then STAGE=perception-probe): stage 7's perception
@@ -67,27 +69,28 @@ PSTEPS=${PSTEPS:-500}
 FLAGS="--trunk-size 64 --refine 12 --refine-scale 1 --refine-points 2 --point-weight 10 --position-loss l1
   --displaced-goal --hold goal,receptacle --release-point --slot-crop 10"
 finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }
-if [[ $STAGE == all || $STAGE == perception ]]; then
+# body_pilot TAG DATA: that perception on DATA (runs/pilot_perception_TAG), then its controller
+# (runs/pilot_perception_TAG_controller).
+body_pilot() {
+  local run=runs/pilot_perception_$1
   # shellcheck disable=SC2086
-  finished runs/pilot_perception_drop || $OHIL train conditioned --data $DROP --preset default \
+  finished $run || $OHIL train conditioned --data "$2" --preset default \
     --validation-data data/validation_dart_128.h5 --init checkpoints/perception_slot.pt \
     --controller checkpoints/oracle_release.pt --controller-mode frozen $FLAGS --keep slot_look,slot_look_head \
     --relabel 0.5 --goal-frames still --push-share 0.5 --steps "$PSTEPS" --lr-schedule cosine --eval-every 250 \
-    --out runs/pilot_perception_drop $([[ -f runs/pilot_perception_drop/last.pt ]] && echo --resume)
+    --out $run $([[ -f $run/last.pt ]] && echo --resume)
   # shellcheck disable=SC2086
-  finished runs/pilot_perception_drop_controller || $OHIL train conditioned --data $DROP --preset default \
-    --validation-data data/validation_dart_128.h5 --init runs/pilot_perception_drop/last.pt \
+  finished ${run}_controller || $OHIL train conditioned --data "$2" --preset default \
+    --validation-data data/validation_dart_128.h5 --init $run/last.pt \
     --controller checkpoints/oracle_release.pt --controller-mode estimates --controller-start 0 \
     --freeze-perception $FLAGS --steps 600 --lr-schedule cosine --eval-every 200 \
-    --out runs/pilot_perception_drop_controller $([[ -f runs/pilot_perception_drop_controller/last.pt ]] && echo --resume)
+    --out ${run}_controller $([[ -f ${run}_controller/last.pt ]] && echo --resume)
+}
+if [[ $STAGE == all || $STAGE == perception ]]; then
+  body_pilot drop $DROP
 fi
 if [[ $STAGE == all || $STAGE == perception-probe ]]; then
-  run=runs/pilot_perception_drop_controller/best.pt
-  [[ -f $OUT/drop_probe_perception_drop.json ]] || $PY scripts/drop_probe.py --policy $run --split validation \
-    --tasks 20 --trials 2 --seed 1 --out $OUT/drop_probe_perception_drop.json
-  [[ -f $OUT/primitives_perception_drop.json ]] || $OHIL evaluate primitives --policy $run --suite pick-place \
-    --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
-    --out $OUT/primitives_perception_drop.json
+  probe runs/pilot_perception_drop_controller/best.pt perception_drop
 fi
 
 # The controller alone (STAGE=controller, then STAGE=controller-probe): stage 7's perception as it is
@@ -110,14 +113,7 @@ if [[ $STAGE == all || $STAGE == controller ]]; then
   done
 fi
 if [[ $STAGE == all || $STAGE == controller-probe ]]; then
-  for name in drop plain; do
-    run=runs/pilot_slot_${name}_controller/best.pt
-    [[ -f $OUT/drop_probe_slot_${name}_controller.json ]] || $PY scripts/drop_probe.py --policy $run \
-      --split validation --tasks 20 --trials 2 --seed 1 --out $OUT/drop_probe_slot_${name}_controller.json
-    [[ -f $OUT/primitives_slot_${name}_controller.json ]] || $OHIL evaluate primitives --policy $run \
-      --suite pick-place --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 \
-      --preset default --out $OUT/primitives_slot_${name}_controller.json
-  done
+  for name in drop plain; do probe runs/pilot_slot_${name}_controller/best.pt slot_${name}_controller; done
 fi
 
 # The fingers closed again (STAGE=closed, then STAGE=closed-probe): the body pilot above, on a store
@@ -130,27 +126,10 @@ CLOSED=data/pilot_train_dart_drop_closed_128.h5
 if [[ $STAGE == all || $STAGE == closed ]]; then
   [[ -f $CLOSED ]] || $OHIL generate primitives --preset quickstart --split train --perturb 0.3 --drop 0.5 \
     --drop-grip closed --image-size 128 --out $CLOSED --workers 2
-  # shellcheck disable=SC2086
-  finished runs/pilot_perception_closed || $OHIL train conditioned --data $CLOSED --preset default \
-    --validation-data data/validation_dart_128.h5 --init checkpoints/perception_slot.pt \
-    --controller checkpoints/oracle_release.pt --controller-mode frozen $FLAGS --keep slot_look,slot_look_head \
-    --relabel 0.5 --goal-frames still --push-share 0.5 --steps "$PSTEPS" --lr-schedule cosine --eval-every 250 \
-    --out runs/pilot_perception_closed $([[ -f runs/pilot_perception_closed/last.pt ]] && echo --resume)
-  # shellcheck disable=SC2086
-  finished runs/pilot_perception_closed_controller || $OHIL train conditioned --data $CLOSED --preset default \
-    --validation-data data/validation_dart_128.h5 --init runs/pilot_perception_closed/last.pt \
-    --controller checkpoints/oracle_release.pt --controller-mode estimates --controller-start 0 \
-    --freeze-perception $FLAGS --steps 600 --lr-schedule cosine --eval-every 200 \
-    --out runs/pilot_perception_closed_controller \
-    $([[ -f runs/pilot_perception_closed_controller/last.pt ]] && echo --resume)
+  body_pilot closed $CLOSED
 fi
 if [[ $STAGE == all || $STAGE == closed-probe ]]; then
-  run=runs/pilot_perception_closed_controller/best.pt
-  [[ -f $OUT/drop_probe_perception_closed.json ]] || $PY scripts/drop_probe.py --policy $run --split validation \
-    --tasks 20 --trials 2 --seed 1 --out $OUT/drop_probe_perception_closed.json
-  [[ -f $OUT/primitives_perception_closed.json ]] || $OHIL evaluate primitives --policy $run --suite pick-place \
-    --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
-    --out $OUT/primitives_perception_closed.json
+  probe runs/pilot_perception_closed_controller/best.pt perception_closed
 fi
 
 # What the estimate reads (STAGE=state-probe): scripts/state_probe.py on stage 7 and the two body
