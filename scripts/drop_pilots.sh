@@ -133,13 +133,20 @@ if [[ $STAGE == all || $STAGE == closed-probe ]]; then
 fi
 
 # What the estimate reads (STAGE=state-probe): scripts/state_probe.py on stage 7 and the two body
-# pilots (open and closed fingers after their drops), on the validation store's reach frames: how
-# far the target's estimate moves when only the robot state changes (the hand moved, the fingers
-# closed).
+# pilots (open and closed fingers after their drops): how far the target's estimate moves when only
+# the robot state changes (the hand moved, the fingers closed), on the validation store's reach
+# frames, and on the frames after a drop of a validation-texture drop store ($VAL_DROP, open grip,
+# the validation store's counts), where the estimate's own error is scored too.
+VAL_DROP=data/validation_dart_drop_128.h5
 if [[ $STAGE == all || $STAGE == state-probe ]]; then
+  [[ -f $VAL_DROP ]] || $OHIL generate primitives --preset quickstart --split validation --perturb 0.3 --drop 0.5 \
+    --image-size 128 --out $VAL_DROP --workers 1
   for pair in slot:checkpoints/perception_slot.pt open:runs/pilot_perception_drop/last.pt \
     closed:runs/pilot_perception_closed/last.pt; do
-    [[ -f $OUT/state_probe_${pair%%:*}.json ]] || $PY scripts/state_probe.py "${pair#*:}" data/validation_dart_128.h5 \
-      --out $OUT/state_probe_${pair%%:*}.json > /dev/null
+    name=${pair%%:*} run=${pair#*:}
+    [[ -f $OUT/state_probe_$name.json ]] || $PY scripts/state_probe.py "$run" data/validation_dart_128.h5 \
+      --out $OUT/state_probe_$name.json > /dev/null
+    [[ -f $OUT/state_probe_after_drop_$name.json ]] || $PY scripts/state_probe.py "$run" $VAL_DROP \
+      --which after-drop --threads 1 --out $OUT/state_probe_after_drop_$name.json > /dev/null
   done
 fi

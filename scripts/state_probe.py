@@ -5,7 +5,10 @@ against the same frame with the state changed and the image not: the hand moved 
 along x or y, or the fingers closed (the grip opening a closed, empty hand reads). An estimate
 read from the image alone would not move. Per change: the median shift of the estimate per
 coordinate (signed and absolute, cm) and, for the hand moves, the median gain (the estimate's
-shift along the move over the move). Truth is not used.
+shift along the move over the move). With ``--frames after-drop`` (a store made with ``--drop``)
+the frames are instead those after a drop, before the object is lifted again, while the hand is
+more than 4 cm from it (the demo's view of what the drop probe scores in a rollout), and the
+estimate's own error there is reported too (truth used to score only).
 
     .venv/bin/python scripts/state_probe.py checkpoints/perception_slot.pt data/validation_dart_128.h5 \\
         --out results/state_probe_slot.json
@@ -24,6 +27,8 @@ from ohil.learners import load_learner
 from ohil.provenance import script_provenance, write_result
 from ohil.train.perception import perception_frames, tensors
 
+AWAY_M = 0.04
+"""after-drop frames: the hand this far from the object in the table plane (as the drop probe)."""
 CLOSED_OPENING = 0.3
 """The robot state's grip opening (1: open) of fingers closed on nothing (measured in the sim)."""
 
@@ -47,6 +52,43 @@ def changes(shift_m: float) -> dict:
     return {"hand +x": move(0), "hand +y": move(1), "fingers closed": close}
 
 
+def after_drop_frames(arr: dict) -> np.ndarray:
+    """Indices of pick frames after a drop (the object up 3 cm, then back within 1.2 cm of where it
+    rested), before it is lifted again, with the hand away from it."""
+    out = []
+    pick = arr["privileged"][:, 7] < 0.5
+    for d in np.unique(arr["demo"][pick]):
+        rows = np.nonzero((arr["demo"] == d) & pick)[0]
+        z = arr["privileged"][rows, 2]
+        up = np.nonzero(z > z[0] + 0.03)[0]
+        if not len(up):
+            continue
+        down = up[0] + np.nonzero(z[up[0] :] < z[0] + 0.012)[0]
+        again = np.nonzero(z > z[0] + 0.03)[0]
+        if not len(down) or not (again > down[0]).any():
+            continue  # no drop (a place), or never lifted again
+        window = np.arange(down[0], again[again > down[0]][0])
+        hand = arr["state"][rows[window], :2]
+        away = np.linalg.norm(hand - arr["privileged"][rows[window], :2], axis=1) > AWAY_M
+        out.append(rows[window[away]])
+    return np.concatenate(out) if out else np.zeros(0, int)
+
+
+@torch.no_grad()
+def estimate_errors(perception, frames, idx: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """(len(idx),) the target estimate's error in the table plane (cm) and whether it lies nearer
+    the hand than the object."""
+    err, near = [], []
+    for part in np.array_split(idx, max(1, len(idx) // chunk)):
+        batch = frames.take(part)
+        images, states, desc, priv, _ = tensors(batch)
+        est = perception(images, states, desc)["estimate"][:, :2].numpy()
+        miss = np.linalg.norm(est - batch["privileged"][:, :2], axis=1)
+        err.append(miss * 100)
+        near.append(np.linalg.norm(est - batch["state"][:, :2], axis=1) < miss)
+    return np.concatenate(err), np.concatenate(near)
+
+
 @torch.no_grad()
 def shifts(perception, frames, idx: np.ndarray, change, chunk: int = 256) -> np.ndarray:
     """(len(idx), 3) the target estimate's shift in cm when the states are changed by ``change``."""
@@ -66,7 +108,8 @@ def main() -> None:
     ap.add_argument("policy", help="a told perception checkpoint or run")
     ap.add_argument("store", type=Path, help="a primitive store (validation textures)")
     ap.add_argument("--shift-cm", type=float, default=5.0)
-    ap.add_argument("--frames", type=int, default=2000, help="reach frames drawn (evenly spaced)")
+    ap.add_argument("--frames", type=int, default=2000, help="frames drawn (evenly spaced)")
+    ap.add_argument("--which", choices=("reach", "after-drop"), default="reach", help="which frames (see above)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
@@ -74,7 +117,12 @@ def main() -> None:
     learner, _ = load_learner(a.policy)
     frames = perception_frames(PrimitiveDataset(a.store), ("train", "valid"))
     arr = frames.arrays
-    keep = np.nonzero((arr["privileged"][:, 7] < 0.5) & arr["pre_grasp"])[0]
+    if a.which == "reach":
+        keep = np.nonzero((arr["privileged"][:, 7] < 0.5) & arr["pre_grasp"])[0]
+    else:
+        keep = after_drop_frames(arr)
+        if not len(keep):
+            raise SystemExit(f"{a.store}: no frames after a drop (make the store with --drop)")
     keep = keep[np.linspace(0, len(keep) - 1, min(a.frames, len(keep))).astype(int)]
     rows = {}
     for name, change in changes(a.shift_cm / 100).items():
@@ -93,8 +141,13 @@ def main() -> None:
         "store": str(a.store),
         "frames": len(keep),
         "shift_cm": a.shift_cm,
+        "which": a.which,
         "changes": rows,
     }
+    if a.which == "after-drop":
+        err, near = estimate_errors(learner.perception, frames, keep)
+        out["estimate_error_cm_median"] = round(float(np.median(err)), 2)
+        out["estimate_nearer_the_hand"] = round(float(np.mean(near)), 3)
     table = "| change | shift x / y / z (median, cm) | abs shift x / y / z (median, cm) | gain along the move |\n"
     table += "| --- | --- | --- | --- |\n"
     for name, r in rows.items():
@@ -103,8 +156,18 @@ def main() -> None:
             " / ".join(f"{v:.2f}" for v in r["median_abs_shift_cm"]),
         ]
         table += f"| {name} | {cells[0]} | {cells[1]} | {r.get('median_gain', '-')} |\n"
+    where = (
+        "reach frames (before the first grasp)"
+        if a.which == "reach"
+        else "frames after a drop (before the object is lifted again, the hand away)"
+    )
+    if a.which == "after-drop":
+        table += (
+            f"\nOn those frames as they are, the target's estimate is {out['estimate_error_cm_median']} cm off (median, "
+            f"table plane), nearer the hand than the object on {out['estimate_nearer_the_hand']:.0%} of them.\n"
+        )
     note = (
-        f"{a.policy} on {len(keep)} reach frames (before the first grasp) of {a.store}'s robot pick demos: the "
+        f"{a.policy} on {len(keep)} {where} of {a.store}'s robot pick demos: the "
         f"target's estimate with the frame's robot state changed (the hand {a.shift_cm:g} cm on, or the fingers "
         f"closed: grip opening {CLOSED_OPENING}) and its image not. An estimate read from the image alone would not move."
     )
