@@ -86,6 +86,10 @@ TABLES = {
     "changes (validation reach frames)",
     "drop_pilots/state_probe_open.md": "The same for the body pilot trained on open-grip drops",
     "drop_pilots/state_probe_closed.md": "The same for the body pilot trained on closed-grip drops",
+    "drop_pilots/state_probe_after_drop_slot.md": "Stage 7 on a validation drop store's frames after a drop: "
+    "the same changes, and the estimate's own error",
+    "drop_pilots/state_probe_after_drop_open.md": "The same for the body pilot trained on open-grip drops",
+    "drop_pilots/state_probe_after_drop_closed.md": "The same for the body pilot trained on closed-grip drops",
     "slot_probe_slot.md": "Stage 7's slot look, trained on 12,000 fresh bin scenes beside stage 6's body: the "
     "same 250 validation bins",
     "slot_probe_1000_release_validation.md": "Stage 6's slot head on 1,000 more validation bins (seed 4)",
