@@ -71,7 +71,8 @@ def drop_trial(args) -> dict:
             else:
                 action = P.policy_action(learner, episode, obs, P._privileged(learner, env)).copy()
                 estimate = None
-        obj, hand = env.object_pos(primitive.obj), env.robot_state()[:3]
+        obj, robot = env.object_pos(primitive.obj), env.robot_state()
+        hand = robot[:3]
         if forced_from is None and obj[2] > rest_z + lift and np.linalg.norm(obj[:2] - start) > carry:
             forced_from = step
         if forced_from is not None and step < forced_from + open_steps:
@@ -82,7 +83,7 @@ def drop_trial(args) -> dict:
             if obj[2] > rest_z + 0.03:
                 relifted = True
             elif np.linalg.norm(hand[:2] - obj[:2]) > AWAY_M:  # what the policy sees before it is back
-                closed.append(bool(env.robot_state()[3] < CLOSED_BELOW))
+                closed.append(bool(robot[3] < CLOSED_BELOW))
                 if estimate is not None:
                     miss = np.linalg.norm(estimate[:2] - obj[:2])
                     on_hand.append(bool(np.linalg.norm(estimate[:2] - hand[:2]) < miss))
@@ -140,17 +141,17 @@ def main() -> None:
         for row in tqdm(pool.map(drop_trial, jobs), total=len(jobs), desc="drop trials", unit="trial"):
             rows.append(row)
     dropped = [r for r in rows if r["dropped"]]
+    fell_in = [r["success"] and not r["lifted_again"] for r in dropped]  # and stayed there
+    recovered = sum(r["success"] and r["lifted_again"] for r in dropped)
     summary = {
         "trials": len(rows),
         "dropped": len(dropped),
         "lifted_again": sum(r["lifted_again"] for r in dropped),
-        "fell_in": sum(r["success"] and not r["lifted_again"] for r in dropped),
-        "recovered": sum(r["success"] and r["lifted_again"] for r in dropped),
-        "recovered_wilson_95": P.wilson(sum(r["success"] and r["lifted_again"] for r in dropped), len(dropped))
-        if dropped
-        else None,
+        "fell_in": sum(fell_in),
+        "recovered": recovered,
+        "recovered_wilson_95": P.wilson(recovered, len(dropped)) if dropped else None,
     }
-    outside = [r for r in dropped if not (r["success"] and not r["lifted_again"])]  # not fallen in
+    outside = [r for r, inside in zip(dropped, fell_in, strict=True) if not inside]
 
     def median(key: str, digits: int) -> float | None:
         values = [r[key] for r in outside if r[key] is not None]

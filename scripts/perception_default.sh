@@ -160,8 +160,8 @@ composed() {  # composed TAG BODY FLAGS [ORACLE_PREFIX]: the members start from 
   member() {  # member SEED ORACLE
     local run=runs/perception${tag}_controller_s$1
     # shellcheck disable=SC2086
-    finished $run || $OHIL train conditioned --data $DATA128 --preset default \
-      --validation-data $VAL_DATA128 --init "$body" --controller "$2" --controller-mode estimates --controller-start 0 \
+    finished $run || $OHIL train conditioned --data $DATA128 --preset default --validation-data $VAL_DATA128 \
+      --init "$body" --controller "$2" --controller-mode estimates --controller-start 0 \
       --freeze-perception $flags --steps 600 --lr-schedule cosine --eval-every 200 --threads 1 --seed "$1" \
       --out $run > $run.log 2>&1
   }

@@ -5,7 +5,7 @@ against the same frame with the state changed and the image not: the hand moved 
 along x or y, or the fingers closed (the grip opening a closed, empty hand reads). An estimate
 read from the image alone would not move. Per change: the median shift of the estimate per
 coordinate (signed and absolute, cm) and, for the hand moves, the median gain (the estimate's
-shift along the move over the move). With ``--frames after-drop`` (a store made with ``--drop``)
+shift along the move over the move). With ``--which after-drop`` (a store made with ``--drop``)
 the frames are instead those after a drop, before the object is lifted again, while the hand is
 more than 4 cm from it (the demo's view of what the drop probe scores in a rollout), and the
 estimate's own error there is reported too (truth used to score only).
@@ -25,7 +25,7 @@ import torch
 from ohil.data.dataset import PrimitiveDataset
 from ohil.learners import load_learner
 from ohil.provenance import script_provenance, write_result
-from ohil.train.perception import perception_frames, tensors
+from ohil.train.perception import frame_estimates, perception_frames, tensors
 
 AWAY_M = 0.04
 """after-drop frames: the hand this far from the object in the table plane (as the drop probe)."""
@@ -75,31 +75,14 @@ def after_drop_frames(arr: dict) -> np.ndarray:
 
 
 @torch.no_grad()
-def estimate_errors(perception, frames, idx: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
-    """(len(idx),) the target estimate's error in the table plane (cm) and whether it lies nearer
-    the hand than the object."""
-    err, near = [], []
-    for part in np.array_split(idx, max(1, len(idx) // chunk)):
-        batch = frames.take(part)
-        images, states, desc, priv, _ = tensors(batch)
-        est = perception(images, states, desc)["estimate"][:, :2].numpy()
-        miss = np.linalg.norm(est - batch["privileged"][:, :2], axis=1)
-        err.append(miss * 100)
-        near.append(np.linalg.norm(est - batch["state"][:, :2], axis=1) < miss)
-    return np.concatenate(err), np.concatenate(near)
-
-
-@torch.no_grad()
-def shifts(perception, frames, idx: np.ndarray, change, chunk: int = 256) -> np.ndarray:
-    """(len(idx), 3) the target estimate's shift in cm when the states are changed by ``change``."""
+def changed_estimates(perception, frames, idx: np.ndarray, change, chunk: int = 256) -> np.ndarray:
+    """(len(idx), 3) the target's estimates with the frames' states changed by ``change``, in the
+    chunks of :func:`~ohil.train.perception.frame_estimates` (the unchanged ones)."""
     out = []
     for part in np.array_split(idx, max(1, len(idx) // chunk)):
         batch = frames.take(part)
-        images, states, desc, _, _ = tensors(batch)
-        changed = torch.as_tensor(change(batch["state"]))
-        base = perception(images, states, desc)["estimate"][:, :3]
-        moved = perception(images, changed, desc)["estimate"][:, :3]
-        out.append(((moved - base) * 100).numpy())
+        images, _, desc, _, _ = tensors(batch)
+        out.append(perception(images, torch.as_tensor(change(batch["state"])), desc)["estimate"][:, :3].numpy())
     return np.concatenate(out)
 
 
@@ -124,9 +107,11 @@ def main() -> None:
         if not len(keep):
             raise SystemExit(f"{a.store}: no frames after a drop (make the store with --drop)")
     keep = keep[np.linspace(0, len(keep) - 1, min(a.frames, len(keep))).astype(int)]
+    with torch.no_grad():
+        base = frame_estimates(learner.perception, frames, keep)[:, :3]
     rows = {}
     for name, change in changes(a.shift_cm / 100).items():
-        s = shifts(learner.perception, frames, keep, change)
+        s = (changed_estimates(learner.perception, frames, keep, change) - base) * 100
         row = {
             "median_shift_cm": np.median(s, 0).round(2).tolist(),
             "median_abs_shift_cm": np.median(np.abs(s), 0).round(2).tolist(),
@@ -144,9 +129,10 @@ def main() -> None:
         "which": a.which,
         "changes": rows,
     }
-    if a.which == "after-drop":
-        err, near = estimate_errors(learner.perception, frames, keep)
-        out["estimate_error_cm_median"] = round(float(np.median(err)), 2)
+    if a.which == "after-drop":  # the estimate's own error on those frames, in the table plane
+        miss = np.linalg.norm(base[:, :2] - arr["privileged"][keep, :2], axis=1)
+        near = np.linalg.norm(base[:, :2] - arr["state"][keep, :2], axis=1) < miss
+        out["estimate_error_cm_median"] = round(float(np.median(miss * 100)), 2)
         out["estimate_nearer_the_hand"] = round(float(np.mean(near)), 3)
     table = "| change | shift x / y / z (median, cm) | abs shift x / y / z (median, cm) | gain along the move |\n"
     table += "| --- | --- | --- | --- |\n"
