@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Pilots of drop episodes (`ohil generate primitives --drop`), on validation textures only.
-# Usage: STAGE=data|baseline|oracle|oracle-probe|perception|perception-probe|controller|controller-probe|closed|closed-probe|state-probe \
+# Usage: STAGE=data|baseline|oracle|oracle-probe|perception|perception-probe|controller|controller-probe|closed|closed-probe|\
+#   table|table-probe|state-probe \
 #   bash scripts/drop_pilots.sh
 #
 # The question, rung by rung: given the true positions, does a controller trained on demos that
@@ -69,16 +70,16 @@ PSTEPS=${PSTEPS:-500}
 FLAGS="--trunk-size 64 --refine 12 --refine-scale 1 --refine-points 2 --point-weight 10 --position-loss l1
   --displaced-goal --hold goal,receptacle --release-point --slot-crop 10"
 finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }
-# body_pilot TAG DATA: that perception on DATA (runs/pilot_perception_TAG), then its controller
-# (runs/pilot_perception_TAG_controller).
+# body_pilot TAG DATA [FLAG...]: that perception on DATA (runs/pilot_perception_TAG; the FLAGs added
+# to its training), then its controller (runs/pilot_perception_TAG_controller).
 body_pilot() {
-  local run=runs/pilot_perception_$1
+  local run=runs/pilot_perception_$1 extra=("${@:3}")
   # shellcheck disable=SC2086
   finished $run || $OHIL train conditioned --data "$2" --preset default \
     --validation-data data/validation_dart_128.h5 --init checkpoints/perception_slot.pt \
     --controller checkpoints/oracle_release.pt --controller-mode frozen $FLAGS --keep slot_look,slot_look_head \
     --relabel 0.5 --goal-frames still --push-share 0.5 --steps "$PSTEPS" --lr-schedule cosine --eval-every 250 \
-    --out $run $([[ -f $run/last.pt ]] && echo --resume)
+    "${extra[@]}" --out $run $([[ -f $run/last.pt ]] && echo --resume)
   # shellcheck disable=SC2086
   finished ${run}_controller || $OHIL train conditioned --data "$2" --preset default \
     --validation-data data/validation_dart_128.h5 --init $run/last.pt \
@@ -132,6 +133,18 @@ if [[ $STAGE == all || $STAGE == closed-probe ]]; then
   probe runs/pilot_perception_closed_controller/best.pt perception_closed
 fi
 
+# The state hidden where the object rests (STAGE=table, then STAGE=table-probe): the closed-grip
+# pilot above with --table-state 0.5 (on half the pick frames whose target rests on the table, the
+# perception reads another frame's robot state), so that neither a closed grip nor a hand above
+# the object says where the object is; the two differ by that flag alone. The state probe (below)
+# measures what it reads; this, what it does.
+if [[ $STAGE == all || $STAGE == table ]]; then
+  body_pilot table $CLOSED --table-state 0.5
+fi
+if [[ $STAGE == all || $STAGE == table-probe ]]; then
+  probe runs/pilot_perception_table_controller/best.pt perception_table
+fi
+
 # What the estimate reads (STAGE=state-probe): scripts/state_probe.py on stage 7 and the two body
 # pilots (open and closed fingers after their drops): how far the target's estimate moves when only
 # the robot state changes (the hand moved, the fingers closed), on the validation store's reach
@@ -142,7 +155,7 @@ if [[ $STAGE == all || $STAGE == state-probe ]]; then
   [[ -f $VAL_DROP ]] || $OHIL generate primitives --preset quickstart --split validation --perturb 0.3 --drop 0.5 \
     --image-size 128 --out $VAL_DROP --workers 1
   for pair in slot:checkpoints/perception_slot.pt open:runs/pilot_perception_drop/last.pt \
-    closed:runs/pilot_perception_closed/last.pt; do
+    closed:runs/pilot_perception_closed/last.pt table:runs/pilot_perception_table/last.pt; do
     name=${pair%%:*} run=${pair#*:}
     [[ -f $OUT/state_probe_$name.json ]] || $PY scripts/state_probe.py "$run" data/validation_dart_128.h5 \
       --out $OUT/state_probe_$name.json > /dev/null

@@ -984,6 +984,63 @@ def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, 
     assert torch.isfinite(loss)
 
 
+def test_table_states_are_other_frames_states_only_where_the_target_rests(tiny, tmp_path, monkeypatch):
+    """``--table-state``: at share 1 every pick frame whose target rests on the table (every frame
+    before the grasp among them) reads another frame's robot state of the same batch, the carry
+    (the target lifted) and pushes keep their own; at share 0 nothing changes. The perception
+    reads the changed states and the controller the true ones."""
+    from ohil.errors import UserError
+    from ohil.train.perception import (
+        RESTING_M,
+        PerceptionOptions,
+        PerceptionTrainable,
+        perception_frames,
+        shuffle_table_states,
+    )  # fmt: skip
+
+    data = PrimitiveDataset(tiny)
+    frames = perception_frames(data, ("train",))
+    batch = frames.take(np.arange(len(frames)))
+    out = shuffle_table_states(batch, 1.0, np.random.default_rng(0))
+    pick = batch["privileged"][:, 7] < 0.5
+    lifted = batch["privileged"][:, 2] > batch["descriptor"][:, 9] / 10 + RESTING_M
+    changed = out["table_state"]
+    assert changed[pick & batch["pre_grasp"].astype(bool)].all()
+    assert not changed[~pick].any() and not changed[lifted].any() and (pick & lifted).any()
+    assert (out["state"] == batch["state"]).all()  # the controller's, untouched
+    same = (out["perception_state"] == batch["state"]).all(1)
+    assert same[~changed].all() and not same[changed].all()  # a draw may pick a frame's own state
+    rows = {tuple(r) for r in batch["state"]}
+    assert all(tuple(r) in rows for r in out["perception_state"][changed])
+    none = shuffle_table_states(batch, 0.0, np.random.default_rng(0))
+    assert not none["table_state"].any() and (none["perception_state"] == batch["state"]).all()
+
+    with pytest.raises(UserError, match="table-state"):
+        PerceptionOptions(table_state=1.5, controller=str(_oracle_run(tiny, tmp_path)))
+    cfg = BCConfig(steps=1, batch_size=16, shift=0)
+    options = PerceptionOptions(table_state=1.0, controller=str(tmp_path / "oracle"), controller_mode="estimates")
+    task = PerceptionTrainable(data, cfg, 0, options)
+    a = task.sample_batch(3)
+    assert (a["perception_state"] == task.sample_batch(3)["perception_state"]).all()  # the same step, the same draw
+    seen = {}
+
+    def spy(name, method):
+        def call(states, *rest, **kw):
+            seen[name] = states
+            return method(states, *rest, **kw)
+
+        return call
+
+    forward = task.model.perception.forward
+    monkeypatch.setattr(task.model.perception, "forward", lambda images, states, *rest, **kw: spy(
+        "perception", lambda s, *r, **k: forward(images, s, *r, **k))(states, *rest, **kw))  # fmt: skip
+    monkeypatch.setattr(task.model.controller, "bc_loss", spy("controller", task.model.controller.bc_loss))
+    loss, _ = task.loss(task.model, a)
+    assert torch.isfinite(loss)
+    np.testing.assert_array_equal(seen["perception"].numpy(), a["perception_state"])
+    np.testing.assert_array_equal(seen["controller"].numpy(), a["state"])
+
+
 def test_relabelling_a_store_without_placements_names_the_problem(tmp_path):
     """A store whose demos record no task or placement (written outside the simulator) cannot be
     relabelled: a clear error that says so and what to do."""

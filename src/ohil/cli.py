@@ -650,6 +650,16 @@ def train_conditioned(
             "alike (needs a frozen controller).",
         ),
     ] = 0.0,
+    table_state: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="perception: share of pick frames whose target rests on the table (or in the receptacle) whose "
+            "robot state, as the perception reads it, is another frame's of the batch, so that the state alone "
+            "cannot put the target in the hand (the controller reads the true state).",
+        ),
+    ] = 0.0,
     release_point: Annotated[
         bool,
         typer.Option(
@@ -819,7 +829,7 @@ def train_conditioned(
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
                 refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
-                relabel=relabel, release_point=release_point, slot_crop=slot_crop, train_new=train_new,
+                relabel=relabel, table_state=table_state, release_point=release_point, slot_crop=slot_crop, train_new=train_new,
                 slot_share=slot_share, slot_window=slot_window, keep=tuple(k for k in keep.split(",") if k),
             )  # fmt: skip
         _train(

@@ -147,6 +147,13 @@ class PerceptionOptions:
     slot_share: float = 0.0
     """With ``release_point``: share of each batch drawn from the frames that train the slot head
     (bin picks before their grasp), the rest drawn as without it; 0: none apart."""
+    table_state: float = 0.0
+    """Share of the pick frames whose target object rests on the table (before the grasp, after
+    a drop, in the receptacle) whose robot state, as the perception reads it, is another frame's
+    of the same batch (hand xyz and grip opening; :func:`shuffle_table_states`): there the state
+    says nothing of where the object is, so that the correction cannot learn to put the target
+    in a closed hand, or under the hand, from the state alone. The controller reads the true
+    state; 0: every frame's own."""
     keep: tuple[str, ...] = ()
     """Parts of the ``--init`` perception (its submodules, by name: ``slot_look``, ``mlp``, ...)
     kept as they are while the rest trains."""
@@ -210,6 +217,8 @@ class PerceptionOptions:
             raise UserError("--slot-window sets the release point's slot head: add --release-point")
         if self.slot_crop and not self.release_point:
             raise UserError("--slot-crop sets the release point's slot head: add --release-point")
+        if not 0.0 <= self.table_state <= 1.0:
+            raise UserError(f"--table-state is a share of the pick frames, in [0, 1]; got {self.table_state}")
         if self.relabel and self.controller_mode != "frozen":
             raise UserError(
                 "--relabel trains the perception on targets the demo's actions were not for: keep the controller "
@@ -329,6 +338,25 @@ def relabel(batch: dict, table: RelabelTable, share: float, rng: np.random.Gener
         out["centre"] = batch["centre"].copy()
         out["centre"][rows, 0:2] = table.receptacle_position[demo[rows]]
     return out
+
+
+RESTING_M = 0.01
+"""A pick's target rests on the table (or a receptacle's floor) while its centre is within this
+of its half height above the table top (:attr:`PerceptionOptions.table_state`)."""
+
+
+def shuffle_table_states(batch: dict, share: float, rng: np.random.Generator) -> dict:
+    """``batch`` with ``perception_state``: its robot states, but on a ``share`` of the pick frames
+    whose target rests (its centre within :data:`RESTING_M` of its half height, the descriptor's)
+    the state of another frame of the batch, drawn at random. Adds ``table_state`` (N,) bool:
+    the frames changed."""
+    desc, priv = batch["descriptor"], batch["privileged"]
+    resting = (priv[:, 7] < 0.5) & (priv[:, 2] < desc[:, 9] / 10 + RESTING_M)
+    changed = resting & (rng.random(len(priv)) < share)
+    states = batch["state"].copy()
+    rows = np.nonzero(changed)[0]
+    states[rows] = batch["state"][rng.integers(0, len(priv), len(rows))]
+    return {**batch, "perception_state": states, "table_state": changed}
 
 
 COLOUR_SLOTS = (slice(0, 3), slice(3, 6), slice(10, 13), slice(13, 16))
@@ -521,6 +549,8 @@ class PerceptionTrainable:
         batch["on_estimates"] = np.full(self.cfg.batch_size, late)  # per row, so that DDP can shard it
         if self.options.relabel:
             batch = relabel(batch, self.relabel_table, self.options.relabel, rng)
+        if self.options.table_state:
+            batch = shuffle_table_states(batch, self.options.table_state, rng)
         if self.options.colour_augment:
             batch["image"], batch["descriptor"] = colour_augment(batch["image"], batch["descriptor"], rng)
         if self.error_bank is not None:
@@ -543,7 +573,8 @@ class PerceptionTrainable:
         images, states, desc, privileged, actions = tensors(batch)
         jitter = torch.as_tensor(batch["jitter"]) if "jitter" in batch else None
         displaced = torch.as_tensor(batch["displaced"])
-        out = model.perception(images, states, desc, jitter, displaced)  # the true goal kind chooses the goal
+        seen = torch.as_tensor(batch["perception_state"]) if "perception_state" in batch else states
+        out = model.perception(images, seen, desc, jitter, displaced)  # the true goal kind chooses the goal
         loss, parts = self._perception_loss(model, out, desc, privileged, batch)
         if self.options.controller_mode != "frozen":
             bc = model.controller.bc_loss(states, privileged, batch)
