@@ -1,7 +1,9 @@
 """Does a policy go back for an object it dropped? Each trial is a pick of an evaluation subtask
 (the same subtasks, demos and placements as `ohil evaluate primitives`) with one forced drop in
 the carry: once the target object is lifted ``--lift-cm`` above where it stood and carried
-``--carry-cm`` from there, the grip is held open for ``--open-steps`` steps whatever the policy says; then the policy acts alone again, for the
+``--carry-cm`` from there, the grip is held open for ``--open-steps`` steps whatever the policy says
+(and with ``--reclose-steps`` then held closed for that many more, so that the policy takes over
+with the fingers closed on nothing, as after a slip); then the policy acts alone again, for the
 evaluation's budget (three demo lengths, the success held for its settle steps). Per trial:
 whether the object was dropped (it came back down, onto the table or a receptacle's floor), whether it was grasped
 and lifted again, the pick's success; and on the frames that decide whether the policy goes back
@@ -32,7 +34,7 @@ from ohil.parallel import worker_pool
 from ohil.provenance import script_provenance, write_result
 from ohil.seeds import derive_seed
 
-OPEN = -1.0
+OPEN, CLOSE = -1.0, 1.0
 CLOSED_BELOW = 0.6
 """The fingers count as closed while the robot state's grip opening (1: open) is below this."""
 AWAY_M = 0.04
@@ -44,7 +46,7 @@ floor is 6 mm up)."""
 
 def drop_trial(args) -> dict:
     """One pick with a forced drop (see the module's doc)."""
-    seed, task, trial, lift, carry, open_steps, settle = args
+    seed, task, trial, lift, carry, open_steps, reclose_steps, settle = args
     ctx = P._WORKER
     learner, envs, suite, split = ctx["learner"], ctx["envs"], ctx["suite"], ctx["split"]
     env = envs["robot"]
@@ -77,6 +79,8 @@ def drop_trial(args) -> dict:
             forced_from = step
         if forced_from is not None and step < forced_from + open_steps:
             action[3] = OPEN  # the forced drop
+        elif forced_from is not None and step < forced_from + open_steps + reclose_steps:
+            action[3] = CLOSE  # the fingers closed again on nothing (a slip)
         if forced_from is not None and dropped_at is None and obj[2] < rest_z + DOWN_M:
             dropped_at = step
         if dropped_at is not None and not relifted:
@@ -123,6 +127,9 @@ def main() -> None:
     ap.add_argument("--lift-cm", type=float, default=5.0)
     ap.add_argument("--carry-cm", type=float, default=5.0)
     ap.add_argument("--open-steps", type=int, default=6)
+    ap.add_argument(
+        "--reclose-steps", type=int, default=0, help="then hold the grip closed this many steps (a slip); 0: not"
+    )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
@@ -130,7 +137,7 @@ def main() -> None:
         raise SystemExit("--split test: the probe steers a choice (what the data must teach); use validation")
     settle = P.SETTLE_STEPS
     jobs = [
-        (a.seed, i, k, a.lift_cm / 100, a.carry_cm / 100, a.open_steps, settle)
+        (a.seed, i, k, a.lift_cm / 100, a.carry_cm / 100, a.open_steps, a.reclose_steps, settle)
         for i in range(a.tasks)
         for k in range(a.trials)
     ]
@@ -173,6 +180,7 @@ def main() -> None:
         "lift_cm": a.lift_cm,
         "carry_cm": a.carry_cm,
         "open_steps": a.open_steps,
+        "reclose_steps": a.reclose_steps,
         "summary": summary,
         "per_trial": rows,
     }
@@ -190,7 +198,13 @@ def main() -> None:
     )
     note = (
         f"Pick & place, {a.split} subtasks (seed {a.seed}), {a.trials} trial(s) each: the grip forced open for "
-        f"{a.open_steps} steps once the object is {a.lift_cm:g} cm up and {a.carry_cm:g} cm on from where it stood, then the policy alone for the evaluation's "
+        f"{a.open_steps} steps once the object is {a.lift_cm:g} cm up and {a.carry_cm:g} cm on from where it stood, "
+        + (
+            f"then closed for {a.reclose_steps} steps (a slip: the fingers closed on nothing), "
+            if a.reclose_steps
+            else ""
+        )
+        + "then the policy alone for the evaluation's "
         f"budget (a success held {settle} steps). Recovered: the object grasped and lifted again after the drop, and "
         "the pick succeeds; an object that fell into the receptacle and stayed is counted apart, and left out of the "
         "last three columns (medians over the other drops' trials)."
