@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Pilots of drop episodes (`ohil generate primitives --drop`), on validation textures only.
 # Usage: STAGE=data|baseline|oracle|oracle-probe|perception|perception-probe|controller|controller-probe|closed|closed-probe|\
-#   table|table-probe|state-probe \
+#   table|table-probe|slip|state-probe \
 #   bash scripts/drop_pilots.sh
 #
 # The question, rung by rung: given the true positions, does a controller trained on demos that
@@ -143,6 +143,21 @@ if [[ $STAGE == all || $STAGE == table ]]; then
 fi
 if [[ $STAGE == all || $STAGE == table-probe ]]; then
   probe runs/pilot_perception_table_controller/best.pt perception_table
+fi
+
+# A slip (STAGE=slip): the drop probe with the fingers then held closed on nothing for
+# RECLOSE steps before the policy takes over (--reclose-steps), as after a grasp on the object's
+# edge, where the forced drop leaves them open: stage 7, the closed-grip body pilot and the same
+# with --table-state. A perception that reads a closed grip as "object in hand" keeps the target
+# on the hand; the question is whether the policy then opens and goes back.
+RECLOSE=${RECLOSE:-10}
+if [[ $STAGE == all || $STAGE == slip ]]; then
+  for pair in slot:checkpoints/perception_slot.pt closed:runs/pilot_perception_closed_controller/best.pt \
+    table:runs/pilot_perception_table_controller/best.pt; do
+    name=${pair%%:*} run=${pair#*:}
+    [[ -f $OUT/slip_probe_$name.json ]] || $PY scripts/drop_probe.py --policy "$run" --split validation \
+      --tasks 20 --trials 2 --seed 1 --reclose-steps "$RECLOSE" --out "$OUT/slip_probe_$name.json"
+  done
 fi
 
 # What the estimate reads (STAGE=state-probe): scripts/state_probe.py on stage 7 and the two body
