@@ -138,11 +138,15 @@ fi
 # perception reads another frame's robot state), so that neither a closed grip nor a hand above
 # the object says where the object is; the two differ by that flag alone. The state probe (below)
 # measures what it reads; this, what it does.
+# The same with the grip opening alone taken from the other frame (runs/pilot_perception_grip),
+# the hand kept: does the hand's position, hidden too, cost the grasp?
 if [[ $STAGE == all || $STAGE == table ]]; then
   body_pilot table $CLOSED --table-state 0.5
+  body_pilot grip $CLOSED --table-state 0.5 --table-state-of grip
 fi
 if [[ $STAGE == all || $STAGE == table-probe ]]; then
   probe runs/pilot_perception_table_controller/best.pt perception_table
+  probe runs/pilot_perception_grip_controller/best.pt perception_grip
 fi
 
 # A slip (STAGE=slip): the drop probe with the fingers then held closed on nothing for
@@ -153,7 +157,7 @@ fi
 RECLOSE=${RECLOSE:-10}
 if [[ $STAGE == all || $STAGE == slip ]]; then
   for pair in slot:checkpoints/perception_slot.pt closed:runs/pilot_perception_closed_controller/best.pt \
-    table:runs/pilot_perception_table_controller/best.pt; do
+    table:runs/pilot_perception_table_controller/best.pt grip:runs/pilot_perception_grip_controller/best.pt; do
     name=${pair%%:*} run=${pair#*:}
     [[ -f $OUT/slip_probe_$name.json ]] || $PY scripts/drop_probe.py --policy "$run" --split validation \
       --tasks 20 --trials 2 --seed 1 --reclose-steps "$RECLOSE" --out "$OUT/slip_probe_$name.json"
@@ -170,7 +174,8 @@ if [[ $STAGE == all || $STAGE == state-probe ]]; then
   [[ -f $VAL_DROP ]] || $OHIL generate primitives --preset quickstart --split validation --perturb 0.3 --drop 0.5 \
     --image-size 128 --out $VAL_DROP --workers 1
   for pair in slot:checkpoints/perception_slot.pt open:runs/pilot_perception_drop/last.pt \
-    closed:runs/pilot_perception_closed/last.pt table:runs/pilot_perception_table/last.pt; do
+    closed:runs/pilot_perception_closed/last.pt table:runs/pilot_perception_table/last.pt \
+    grip:runs/pilot_perception_grip/last.pt; do
     name=${pair%%:*} run=${pair#*:}
     [[ -f $OUT/state_probe_$name.json ]] || $PY scripts/state_probe.py "$run" data/validation_dart_128.h5 \
       --out $OUT/state_probe_$name.json > /dev/null

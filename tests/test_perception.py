@@ -1014,9 +1014,14 @@ def test_table_states_are_other_frames_states_only_where_the_target_rests(tiny, 
     assert all(tuple(r) in rows for r in out["perception_state"][changed])
     none = shuffle_table_states(batch, 0.0, np.random.default_rng(0))
     assert not none["table_state"].any() and (none["perception_state"] == batch["state"]).all()
+    grip = shuffle_table_states(batch, 1.0, np.random.default_rng(0), of="grip")
+    assert (grip["perception_state"][:, :3] == batch["state"][:, :3]).all()  # the hand stays
+    assert (grip["perception_state"][grip["table_state"], 3] != batch["state"][grip["table_state"], 3]).any()
 
     with pytest.raises(UserError, match="table-state"):
         PerceptionOptions(table_state=1.5, controller=str(_oracle_run(tiny, tmp_path)))
+    with pytest.raises(UserError, match="table-state-of"):
+        PerceptionOptions(table_state=0.5, table_state_of="hand", controller=str(tmp_path / "oracle"))
     cfg = BCConfig(steps=1, batch_size=16, shift=0)
     options = PerceptionOptions(table_state=1.0, controller=str(tmp_path / "oracle"), controller_mode="estimates")
     task = PerceptionTrainable(data, cfg, 0, options)

@@ -660,6 +660,10 @@ def train_conditioned(
             "cannot put the target in the hand (the controller reads the true state).",
         ),
     ] = 0.0,
+    table_state_of: Annotated[
+        str,
+        typer.Option(help="perception: what --table-state takes from the other frame: state (hand and grip) or grip."),
+    ] = "state",
     release_point: Annotated[
         bool,
         typer.Option(
@@ -829,7 +833,7 @@ def train_conditioned(
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
                 refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
-                relabel=relabel, table_state=table_state, release_point=release_point, slot_crop=slot_crop, train_new=train_new,
+                relabel=relabel, table_state=table_state, table_state_of=table_state_of, release_point=release_point, slot_crop=slot_crop, train_new=train_new,
                 slot_share=slot_share, slot_window=slot_window, keep=tuple(k for k in keep.split(",") if k),
             )  # fmt: skip
         _train(

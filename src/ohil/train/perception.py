@@ -154,6 +154,9 @@ class PerceptionOptions:
     says nothing of where the object is, so that the correction cannot learn to put the target
     in a closed hand, or under the hand, from the state alone. The controller reads the true
     state; 0: every frame's own."""
+    table_state_of: str = "state"
+    """What :attr:`table_state` takes from the other frame: ``state`` (hand xyz and grip opening)
+    or ``grip`` (the grip opening alone; the hand stays the frame's own)."""
     keep: tuple[str, ...] = ()
     """Parts of the ``--init`` perception (its submodules, by name: ``slot_look``, ``mlp``, ...)
     kept as they are while the rest trains."""
@@ -219,6 +222,8 @@ class PerceptionOptions:
             raise UserError("--slot-crop sets the release point's slot head: add --release-point")
         if not 0.0 <= self.table_state <= 1.0:
             raise UserError(f"--table-state is a share of the pick frames, in [0, 1]; got {self.table_state}")
+        if self.table_state_of not in TABLE_STATE_OF:
+            raise UserError(f"unknown --table-state-of {self.table_state_of!r}; choose from {TABLE_STATE_OF}")
         if self.relabel and self.controller_mode != "frozen":
             raise UserError(
                 "--relabel trains the perception on targets the demo's actions were not for: keep the controller "
@@ -345,17 +350,22 @@ RESTING_M = 0.01
 of its half height above the table top (:attr:`PerceptionOptions.table_state`)."""
 
 
-def shuffle_table_states(batch: dict, share: float, rng: np.random.Generator) -> dict:
+TABLE_STATE_OF = {"state": slice(None), "grip": slice(3, 4)}
+"""What a table frame takes of another frame's robot state (:attr:`PerceptionOptions.table_state_of`)."""
+
+
+def shuffle_table_states(batch: dict, share: float, rng: np.random.Generator, of: str = "state") -> dict:
     """``batch`` with ``perception_state``: its robot states, but on a ``share`` of the pick frames
     whose target rests (its centre within :data:`RESTING_M` of its half height, the descriptor's)
-    the state of another frame of the batch, drawn at random. Adds ``table_state`` (N,) bool:
-    the frames changed."""
+    the state (``of="grip"``: the grip opening alone) of another frame of the batch, drawn at
+    random. Adds ``table_state`` (N,) bool: the frames changed."""
     desc, priv = batch["descriptor"], batch["privileged"]
     resting = (priv[:, 7] < 0.5) & (priv[:, 2] < desc[:, 9] / 10 + RESTING_M)
     changed = resting & (rng.random(len(priv)) < share)
     states = batch["state"].copy()
     rows = np.nonzero(changed)[0]
-    states[rows] = batch["state"][rng.integers(0, len(priv), len(rows))]
+    cols = TABLE_STATE_OF[of]
+    states[rows, cols] = batch["state"][rng.integers(0, len(priv), len(rows)), cols]
     return {**batch, "perception_state": states, "table_state": changed}
 
 
@@ -550,7 +560,7 @@ class PerceptionTrainable:
         if self.options.relabel:
             batch = relabel(batch, self.relabel_table, self.options.relabel, rng)
         if self.options.table_state:
-            batch = shuffle_table_states(batch, self.options.table_state, rng)
+            batch = shuffle_table_states(batch, self.options.table_state, rng, self.options.table_state_of)
         if self.options.colour_augment:
             batch["image"], batch["descriptor"] = colour_augment(batch["image"], batch["descriptor"], rng)
         if self.error_bank is not None:
