@@ -90,6 +90,19 @@ TABLES = {
     "the same changes, and the estimate's own error",
     "drop_pilots/state_probe_after_drop_open.md": "The same for the body pilot trained on open-grip drops",
     "drop_pilots/state_probe_after_drop_closed.md": "The same for the body pilot trained on closed-grip drops",
+    "drop_pilots/drop_probe_perception_table.md": "The closed-grip body pilot with --table-state 0.5 (another "
+    "frame's robot state where the object rests), with one controller (not kept)",
+    "drop_pilots/drop_probe_perception_grip.md": "The same with the other frame's grip opening alone "
+    "(--table-state-of grip; not kept)",
+    "drop_pilots/state_probe_table.md": "What the --table-state body pilot's estimate reads (validation reach frames)",
+    "drop_pilots/state_probe_grip.md": "The same for the --table-state-of grip body pilot",
+    "drop_pilots/state_probe_after_drop_table.md": "The --table-state body pilot on the frames after a drop",
+    "drop_pilots/state_probe_after_drop_grip.md": "The --table-state-of grip body pilot on the frames after a drop",
+    "drop_pilots/slip_probe_slot.md": "A slip (validation): the forced drop, then the fingers held closed on "
+    "nothing for 10 steps before stage 7 takes over",
+    "drop_pilots/slip_probe_closed.md": "The same slip for the closed-grip body pilot",
+    "drop_pilots/slip_probe_table.md": "The same slip for the --table-state body pilot",
+    "drop_pilots/slip_probe_grip.md": "The same slip for the --table-state-of grip body pilot",
     "slot_probe_slot.md": "Stage 7's slot look, trained on 12,000 fresh bin scenes beside stage 6's body: the "
     "same 250 validation bins",
     "slot_probe_1000_release_validation.md": "Stage 6's slot head on 1,000 more validation bins (seed 4)",

@@ -833,7 +833,8 @@ def train_conditioned(
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
                 refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
-                relabel=relabel, table_state=table_state, table_state_of=table_state_of, release_point=release_point, slot_crop=slot_crop, train_new=train_new,
+                relabel=relabel, table_state=table_state, table_state_of=table_state_of,
+                release_point=release_point, slot_crop=slot_crop, train_new=train_new,
                 slot_share=slot_share, slot_window=slot_window, keep=tuple(k for k in keep.split(",") if k),
             )  # fmt: skip
         _train(
