@@ -353,6 +353,32 @@ def test_a_held_point_keeps_the_episodes_first_estimate_and_only_its_own_columns
     assert torch.equal(hold_estimate(moved, {"first": pick}, ("goal",)), moved)  # a pick's goal is its receptacle
 
 
+def test_a_point_held_from_several_frames_is_their_median():
+    """``hold_frames`` K: the held columns are the per-coordinate median of the first K
+    estimates (one bad first frame out of three is outvoted), updated while they come in and
+    fixed afterwards; K = 1 is the first frame alone. A count below 1 is refused."""
+    from ohil.errors import UserError
+    from ohil.learners.perception import check_hold_frames, hold_estimate
+
+    good = torch.tensor([[0.0, 0.0, 0.0, 0.1, 0.8, 0.0, 0.8, 1.0]])
+    bad = good + torch.tensor([[0.0, 0.0, 0.0, -0.19, -0.13, -0.19, -0.13, 0.0]])  # the other container
+    memory: dict = {}
+    out = hold_estimate(bad, memory, ("goal",), frames=3)
+    assert torch.equal(out[:, 5:7], bad[:, 5:7]) and memory["filling"]
+    hold_estimate(good, memory, ("goal",), frames=3)
+    out = hold_estimate(good + 0.001, memory, ("goal",), frames=3)
+    assert not memory["filling"]
+    torch.testing.assert_close(out[:, 5:7], good[:, 5:7])  # the median of bad, good, good + 1 mm
+    later = hold_estimate(bad, memory, ("goal",), frames=3)
+    torch.testing.assert_close(later[:, 5:7], good[:, 5:7])  # fixed once the K frames are in
+    assert torch.equal(later[:, 3:5], bad[:, 3:5])  # the receptacle: read every frame
+    one: dict = {}
+    hold_estimate(bad, one, ("goal",), frames=1)
+    assert torch.equal(hold_estimate(good, one, ("goal",), frames=1)[:, 5:7], bad[:, 5:7])
+    with pytest.raises(UserError, match="hold-frames"):
+        check_hold_frames(0)
+
+
 def test_holding_is_per_episode_and_set_by_the_evaluation(tiny, tmp_path):
     """Each rollout gets a fresh memory (`begin_episode`), so a held goal never leaks from one
     trial to the next; `--hold` reaches the learner and the result records it; an unknown
@@ -383,9 +409,21 @@ def test_holding_is_per_episode_and_set_by_the_evaluation(tiny, tmp_path):
     fresh = learner.explain(b, images[2:], states[2:])["estimate"]
     assert torch.equal(fresh, learner.explain(params, images[2:], states[2:])["estimate"])
     result = P.evaluate_primitives(tmp_path / "run", "push", 1, 1, videos=0, split="validation", hold=["goal"])
-    assert result["hold"] == ["goal"]
+    assert result["hold"] == ["goal"] and result["hold_frames"] == 1
+    learner.hold_frames = 3  # the scene heads run until the held frames are in
+    c = begin_episode(learner, params)
+    for k in range(3):
+        assert not learner._scene_held(c[MEMORY])
+        learner.explain(c, images[k : k + 1], states[k : k + 1])
+    assert learner._scene_held(c[MEMORY])
+    result = P.evaluate_primitives(
+        tmp_path / "run", "push", 1, 1, videos=0, split="validation", hold=["goal"], hold_frames=3
+    )
+    assert result["hold_frames"] == 3
     with pytest.raises(UserError, match="holds nothing"):
         P._worker_init(_oracle_run(tiny, tmp_path), "push", "validation", 1, envs=False, hold=["goal"])
+    with pytest.raises(UserError, match="hold-frames"):
+        P._worker_init(tmp_path / "oracle", "push", "validation", 1, envs=False, hold_frames=2)
 
 
 def _oracle_run(tiny, tmp_path):

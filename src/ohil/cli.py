@@ -1110,6 +1110,14 @@ def evaluate_primitives_cmd(
             "goal (a push's), receptacle (a pick's), or none; default: the checkpoint's own."
         ),
     ] = None,
+    hold_frames: Annotated[
+        Optional[int],
+        typer.Option(
+            min=1,
+            help="A perception body's held estimates are the median of the episode's first this-many frames' "
+            "(1: the first frame's); default: the checkpoint's own.",
+        ),
+    ] = None,
     track: Annotated[
         Optional[float],
         typer.Option(
@@ -1162,6 +1170,7 @@ def evaluate_primitives_cmd(
             track=track,
             settle=settle_steps,
             controller=controller,
+            hold_frames=hold_frames,
         )
     save_json(out, {**origin, **result})
     for row in result["rows"].values():

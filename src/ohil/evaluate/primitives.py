@@ -134,11 +134,13 @@ def _worker_init(
     hold=None,
     track: float | None = None,
     controller=None,
+    hold_frames: int | None = None,
 ) -> None:
     """Load the learner and (with ``envs``) make the envs, once per process; ``hold``
-    (a list of names, or None for the checkpoint's own) sets what a body holds per episode,
-    ``track`` (image pixels, or None for the checkpoint's own) how it follows its points,
-    ``controller`` (an oracle checkpoint, or None) replaces a body's controller."""
+    (a list of names, or None for the checkpoint's own) sets what a body holds per episode and
+    ``hold_frames`` from how many first frames, ``track`` (image pixels, or None for the
+    checkpoint's own) how it follows its points, ``controller`` (an oracle checkpoint, or None)
+    replaces a body's controller."""
     from ohil import sim
     from ohil.learners import load_learner
 
@@ -149,6 +151,10 @@ def _worker_init(
         if not hasattr(learner, "hold"):
             raise UserError(f"--hold applies to the perception body's learners; {learner.kind!r} holds nothing")
         learner.hold = hold
+    if hold_frames is not None:
+        if not hasattr(learner, "hold_frames"):
+            raise UserError(f"--hold-frames applies to the perception body's learners; {learner.kind!r} holds nothing")
+        learner.hold_frames = hold_frames
     if track is not None:
         if not hasattr(learner, "track_sd"):
             raise UserError(f"--track applies to the perception body's learners; {learner.kind!r} tracks nothing")
@@ -360,11 +366,12 @@ def evaluate_primitives(
     track: float | None = None,
     settle: int = SETTLE_STEPS,
     controller=None,
+    hold_frames: int | None = None,
 ) -> dict:
     """Every row's success over ``tasks`` held-out subtasks x ``trials`` placements; with
     ``workers > 1`` the subtasks are spread over processes (one torch thread each). ``hold``
-    overrides what a perception body holds for the episode and ``track`` how it follows its
-    points (None: the checkpoint's own); ``controller`` (an ``ohil train oracle`` checkpoint)
+    overrides what a perception body holds for the episode, ``hold_frames`` from how many first
+    frames, and ``track`` how it follows its points (None: the checkpoint's own); ``controller`` (an ``ohil train oracle`` checkpoint)
     acts in place of the body's own controller. A success must hold for ``settle`` steps
     after the primitive first counts as done."""
     if settle < 0:
@@ -375,15 +382,29 @@ def evaluate_primitives(
     outs: list[dict] = []
     bar = tqdm(total=tasks, desc=f"evaluate {suite}", unit="task")
     if workers <= 1:
-        _worker_init(policy_run, suite, split, torch.get_num_threads(), hold=hold, track=track, controller=controller)
+        _worker_init(
+            policy_run, suite, split, torch.get_num_threads(), hold=hold, track=track, controller=controller,
+            hold_frames=hold_frames,
+        )  # fmt: skip
         for job in jobs:
             outs.append(_task_job(job))
             bar.update()
     else:
         # the learner, for the summary, loaded here first: a bad checkpoint or --controller fails
         # in one line before any worker starts
-        _worker_init(policy_run, suite, split, 1, envs=False, hold=hold, track=track, controller=controller)
-        with worker_pool(workers, _worker_init, (policy_run, suite, split, 1, True, hold, track, controller)) as pool:
+        _worker_init(
+            policy_run,
+            suite,
+            split,
+            1,
+            envs=False,
+            hold=hold,
+            track=track,
+            controller=controller,
+            hold_frames=hold_frames,
+        )
+        init = (policy_run, suite, split, 1, True, hold, track, controller, hold_frames)
+        with worker_pool(workers, _worker_init, init) as pool:
             for out in pool.map(_task_job, jobs):  # in task order
                 outs.append(out)
                 bar.update()
@@ -433,6 +454,7 @@ def evaluate_primitives(
         **({"refine_steps": learner.config.refine_steps} if hasattr(learner.config, "refine_steps") else {}),
         "reads": sorted(learner.reads),
         **({"hold": list(learner.hold)} if hasattr(learner, "hold") else {}),
+        **({"hold_frames": learner.hold_frames} if hasattr(learner, "hold_frames") else {}),
         **({"track_sd": learner.track_sd} if hasattr(learner, "track_sd") else {}),
         **({"controller": _WORKER["controller"]} if _WORKER["controller"] is not None else {}),
         "env_config": options,

@@ -55,6 +55,10 @@ class PerceiveActConfig:
     points that do not move in a primitive, read while nothing covers them. Only a rollout
     holds (its parameters come from :func:`ohil.learners.begin_episode`); training and
     batched calls without an episode memory estimate every frame."""
+    hold_frames: int = 1
+    """The held points are the per-coordinate median of the episode's first this-many estimates
+    (:func:`hold_estimate`), so that one bad first frame (the other container found once) does
+    not stand for the whole episode; 1: the first frame's alone."""
     track_sd: float = 0.0
     """Follow the second look's points from frame to frame: each crop is centred on the peak
     of its first heat map times a Gaussian prior of this many image pixels around where the
@@ -73,6 +77,7 @@ class PerceiveActConfig:
         if self.perception.context_dim != DESCRIPTOR_DIM:
             raise UserError(f"the conditioned rung's context is the {DESCRIPTOR_DIM}-d descriptor")
         self.hold = check_hold(self.hold)
+        self.hold_frames = check_hold_frames(self.hold_frames)
         self.track_sd = check_track(self.track_sd, self.perception)
         self.controllers = int(self.controllers)
         if self.controllers < 1:
@@ -90,17 +95,30 @@ def check_track(sd, perception: PerceptionConfig) -> float:
     return sd
 
 
-def hold_estimate(estimate: torch.Tensor, memory: dict, hold: tuple[str, ...]) -> torch.Tensor:
-    """``estimate`` (N, 8) with the held points replaced by the episode's first estimate of them.
+def check_hold_frames(frames) -> int:
+    """``frames`` as a count of frames to hold from (>= 1); a one-line error otherwise."""
+    if int(frames) != frames or frames < 1:
+        raise UserError(f"--hold-frames {frames}: the held points need at least 1 frame (a whole number)")
+    return int(frames)
 
-    ``memory`` is the episode's (empty at its start): the first call stores its first row's
-    estimate there, and every row of every later call gets the held columns from it. The push
-    flag (column 7) says which points apply: a push's goal, or a pick's receptacle and goal.
+
+def hold_estimate(estimate: torch.Tensor, memory: dict, hold: tuple[str, ...], frames: int = 1) -> torch.Tensor:
+    """``estimate`` (N, 8) with the held points replaced by the episode's first estimates of them.
+
+    ``memory`` is the episode's (empty at its start): each of the first ``frames`` calls adds
+    its first row's estimate there, and every row of that call and of every later one gets the
+    held columns from the per-coordinate median of those so far (``memory["first"]``; with one
+    frame, that frame's estimate). ``memory["filling"]`` says whether more frames are to come.
+    The push flag (column 7) says which points apply: a push's goal, or a pick's receptacle and
+    goal.
     """
     if not hold:
         return estimate
-    if "first" not in memory:
-        memory["first"] = estimate[:1].clone()
+    if "first" not in memory or memory.get("filling"):
+        seen = memory.setdefault("seen", [])
+        seen.append(estimate[:1].clone())
+        memory["first"] = torch.cat(seen).median(0, keepdim=True).values if len(seen) > 1 else seen[0]
+        memory["filling"] = len(seen) < frames
     first = memory["first"]
     columns = held_columns(hold, bool(first[0, 7] > 0.5))
     if columns is None:
@@ -144,6 +162,16 @@ class PerceiveActPolicy(nn.Module):
     @hold.setter
     def hold(self, value) -> None:
         self.config.hold = check_hold(value)
+
+    @property
+    def hold_frames(self) -> int:
+        """How many first frames the held points come from (settable: ``ohil evaluate primitives
+        --hold-frames``)."""
+        return self.config.hold_frames
+
+    @hold_frames.setter
+    def hold_frames(self, value: int) -> None:
+        self.config.hold_frames = check_hold_frames(value)
 
     @property
     def track_sd(self) -> float:
@@ -191,7 +219,7 @@ class PerceiveActPolicy(nn.Module):
         if memory is not None and self.track_sd:
             memory["track"] = out["crop_uv"][-1:].detach().clone()
         if memory is not None:
-            out["estimate"] = hold_estimate(out["estimate"], memory, self.hold)
+            out["estimate"] = hold_estimate(out["estimate"], memory, self.hold, self.hold_frames)
         out["action"] = self.controller.control(state, out["estimate"], memory)
         return out
 
@@ -202,7 +230,7 @@ class PerceiveActPolicy(nn.Module):
         """Whether the episode already holds every column the perception's scene heads write
         (a pick's release point, a push's displaced goal): then they need not run, and the
         estimate the controller acts on is the same."""
-        if memory is None or "first" not in memory:
+        if memory is None or "first" not in memory or memory.get("filling"):
             return False
         push = bool(memory["first"][0, 7] > 0.5)
         columns, held = self.perception.scene_columns(push), held_columns(self.hold, push)
@@ -255,6 +283,14 @@ class OneShotOnBody(nn.Module):
     @hold.setter
     def hold(self, value) -> None:
         self.body.hold = value
+
+    @property
+    def hold_frames(self) -> int:
+        return self.body.hold_frames
+
+    @hold_frames.setter
+    def hold_frames(self, value: int) -> None:
+        self.body.hold_frames = value
 
     @property
     def track_sd(self) -> float:

@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Pilots of the held points' frames (`ohil evaluate primitives --hold-frames K`), on validation
+# textures only: stage 7 (checkpoints/perception_slot.pt, which holds a push's goal and a pick's
+# release point from the episode's first frame) with the held points the median of the first K
+# frames' estimates instead. Traced by hand, two of stage 6's four failed validation pushes
+# hold a goal from a first frame that found the other container (15-19 cm off; the receptacle's
+# estimate was right from the next frames on). Scored against stage 7's own validation rows
+# (20 x 3, seed 1, held 25 steps: results/primitives_perception_release_push_validation.json,
+# results/primitives_perception_slot_validation.json).
+# Usage: K=5 bash scripts/hold_pilots.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OHIL=${OHIL:-.venv/bin/ohil}
+K=${K:-5}
+OUT=results/hold_pilots
+mkdir -p $OUT
+for suite in push pick-place; do
+  name=$OUT/primitives_slot_hold${K}_${suite/pick-place/pick}_validation.json
+  [[ -f $name ]] || $OHIL evaluate primitives --policy checkpoints/perception_slot.pt --suite $suite \
+    --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
+    --hold-frames "$K" --out "$name"
+done
