@@ -7,7 +7,7 @@
 # estimate was right from the next frames on). Scored against stage 7's own validation rows
 # (20 x 3, seed 1, held 25 steps: results/primitives_perception_release_push_validation.json,
 # results/primitives_perception_slot_validation.json).
-# Usage: K=5 bash scripts/hold_pilots.sh
+# Usage: K=5 bash scripts/hold_pilots.sh; FIRST_LOOK=1 K=5 bash scripts/hold_pilots.sh (below)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OHIL=${OHIL:-.venv/bin/ohil}
@@ -20,3 +20,15 @@ for suite in push pick-place; do
     --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
     --hold-frames "$K" --out "$name"
 done
+
+# The receptacle from the first look (FIRST_LOOK=1): traced by hand, on the two failed bin pushes
+# the second look moves the bin's point 1-2.6 cm further off in x than the first look put it (the
+# correction adds nothing). Stage 7 with its receptacle read from the first look
+# (scripts/receptacle_first_look.py: the same weights, refine_points 1), push rows only.
+if [[ ${FIRST_LOOK:-0} == 1 ]]; then
+  body=runs/slot_receptacle_first_look.pt
+  [[ -f $body ]] || ${PY:-.venv/bin/python} scripts/receptacle_first_look.py checkpoints/perception_slot.pt $body
+  name=$OUT/primitives_slot_receptacle_first_look_push_validation.json
+  [[ -f $name ]] || $OHIL evaluate primitives --policy $body --suite push --split validation --seed 1 --tasks 20 \
+    --trials 3 --workers "${WORKERS:-2}" --video-tasks 0 --preset default --out "$name"
+fi
