@@ -7,7 +7,7 @@
 # estimate was right from the next frames on). Scored against stage 7's own validation rows
 # (20 x 3, seed 1, held 25 steps: results/primitives_perception_release_push_validation.json,
 # results/primitives_perception_slot_validation.json).
-# Usage: K=5 bash scripts/hold_pilots.sh; FIRST_LOOK=1 K=5 bash scripts/hold_pilots.sh (below)
+# Usage: K=5 bash scripts/hold_pilots.sh; FIRST_LOOK=1 or TRACK=SD beside it (below)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OHIL=${OHIL:-.venv/bin/ohil}
@@ -31,4 +31,14 @@ if [[ ${FIRST_LOOK:-0} == 1 ]]; then
   name=$OUT/primitives_slot_receptacle_first_look_push_validation.json
   [[ -f $name ]] || $OHIL evaluate primitives --policy $body --suite push --split validation --seed 1 --tasks 20 \
     --trials 3 --workers "${WORKERS:-2}" --video-tasks 0 --preset default --out "$name"
+fi
+
+# A track prior on pushes (TRACK=SD): each second look centred by a Gaussian prior of SD image
+# pixels around the last frame's point (`--track`, piloted before on picks only,
+# docs/perception.md), so that a pushed container is followed rather than found again; push rows.
+if [[ -n ${TRACK:-} ]]; then
+  name=$OUT/primitives_slot_track${TRACK}_push_validation.json
+  [[ -f $name ]] || $OHIL evaluate primitives --policy checkpoints/perception_slot.pt --suite push --split validation \
+    --seed 1 --tasks 20 --trials 3 --workers "${WORKERS:-2}" --video-tasks 0 --preset default --track "$TRACK" \
+    --out "$name"
 fi
