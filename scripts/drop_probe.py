@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from ohil import sim
 from ohil.evaluate import primitives as P
+from ohil.evaluate.drops import AWAY_M, CLOSED_BELOW, DOWN_M, LIFTED_M
 from ohil.evaluate.rollout import StageWatch, demo_tensors
 from ohil.learners import begin_episode
 from ohil.learners.conditioned import task_descriptor
@@ -35,13 +36,6 @@ from ohil.provenance import script_provenance, write_result
 from ohil.seeds import derive_seed
 
 OPEN, CLOSE = -1.0, 1.0
-CLOSED_BELOW = 0.6
-"""The fingers count as closed while the robot state's grip opening (1: open) is below this."""
-AWAY_M = 0.04
-"""The hand is away from the dropped object when farther than this (in the table plane)."""
-DOWN_M = 0.012
-"""The object is down (dropped) once its centre is this close to its resting height (the bin's
-floor is 6 mm up)."""
 
 
 def drop_trial(args) -> dict:
@@ -84,7 +78,7 @@ def drop_trial(args) -> dict:
         if forced_from is not None and dropped_at is None and obj[2] < rest_z + DOWN_M:
             dropped_at = step
         if dropped_at is not None and not relifted:
-            if obj[2] > rest_z + 0.03:
+            if obj[2] > rest_z + LIFTED_M:
                 relifted = True
             elif np.linalg.norm(hand[:2] - obj[:2]) > AWAY_M:  # what the policy sees before it is back
                 closed.append(bool(robot[3] < CLOSED_BELOW))

@@ -23,12 +23,11 @@ import numpy as np
 import torch
 
 from ohil.data.dataset import PrimitiveDataset
+from ohil.evaluate.drops import after_drop_frames
 from ohil.learners import load_learner
 from ohil.provenance import script_provenance, write_result
 from ohil.train.perception import frame_estimates, perception_frames, tensors
 
-AWAY_M = 0.04
-"""after-drop frames: the hand this far from the object in the table plane (as the drop probe)."""
 CLOSED_OPENING = 0.3
 """The robot state's grip opening (1: open) of fingers closed on nothing (measured in the sim)."""
 
@@ -50,28 +49,6 @@ def changes(shift_m: float) -> dict:
         return s
 
     return {"hand +x": move(0), "hand +y": move(1), "fingers closed": close}
-
-
-def after_drop_frames(arr: dict) -> np.ndarray:
-    """Indices of pick frames after a drop (the object up 3 cm, then back within 1.2 cm of where it
-    rested), before it is lifted again, with the hand away from it."""
-    out = []
-    pick = arr["privileged"][:, 7] < 0.5
-    for d in np.unique(arr["demo"][pick]):
-        rows = np.nonzero((arr["demo"] == d) & pick)[0]
-        z = arr["privileged"][rows, 2]
-        up = np.nonzero(z > z[0] + 0.03)[0]
-        if not len(up):
-            continue
-        down = up[0] + np.nonzero(z[up[0] :] < z[0] + 0.012)[0]
-        again = np.nonzero(z > z[0] + 0.03)[0]
-        if not len(down) or not (again > down[0]).any():
-            continue  # no drop (a place), or never lifted again
-        window = np.arange(down[0], again[again > down[0]][0])
-        hand = arr["state"][rows[window], :2]
-        away = np.linalg.norm(hand - arr["privileged"][rows[window], :2], axis=1) > AWAY_M
-        out.append(rows[window[away]])
-    return np.concatenate(out) if out else np.zeros(0, int)
 
 
 @torch.no_grad()
