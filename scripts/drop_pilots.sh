@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Pilots of drop episodes (`ohil generate primitives --drop`), on validation textures only.
 # Usage: STAGE=data|baseline|oracle|oracle-probe|perception|perception-probe|controller|controller-probe|closed|closed-probe|\
-#   table|table-probe|slip|state-probe \
+#   table|table-probe|slip|push-relabel|state-probe \
 #   bash scripts/drop_pilots.sh
 #
 # The question, rung by rung: given the true positions, does a controller trained on demos that
@@ -161,6 +161,21 @@ if [[ $STAGE == all || $STAGE == slip ]]; then
     name=${pair%%:*} run=${pair#*:}
     [[ -f $OUT/slip_probe_$name.json ]] || $PY scripts/drop_probe.py --policy "$run" --split validation \
       --tasks 20 --trials 2 --seed 1 --reclose-steps "$RECLOSE" --out "$OUT/slip_probe_$name.json"
+  done
+fi
+
+# Pushes relabelled (STAGE=push-relabel): traced by hand, stage 7's failed container pushes find the
+# other container, the one beside where the hand starts, on their first frames (in every push demo
+# the hand nears the container it pushes). The closed-grip body pilot with --relabel-push 0.5
+# (half the two-container push frames before the container moves relabelled as a push of the
+# other one) against the same without (runs/pilot_perception_closed_controller), validation push
+# rows of both.
+if [[ $STAGE == all || $STAGE == push-relabel ]]; then
+  body_pilot push_relabel $CLOSED --relabel-push 0.5
+  for name in closed push_relabel; do
+    [[ -f $OUT/primitives_perception_${name}_push.json ]] || $OHIL evaluate primitives \
+      --policy runs/pilot_perception_${name}_controller/best.pt --suite push --split validation --seed 1 --tasks 20 \
+      --trials 3 --workers 2 --video-tasks 0 --preset default --out "$OUT/primitives_perception_${name}_push.json"
   done
 fi
 

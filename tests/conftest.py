@@ -34,6 +34,27 @@ def tiny(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def tiny_container_push(tmp_path_factory):
+    """A tiny-preset store of one two-container push subtask (a scene the tiny store lacks) and
+    one bin push: the first such seeds, so that the store is the same every session."""
+    import numpy as np
+
+    from ohil import sim
+    from ohil.config import get_preset, to_dict
+    from ohil.data import generate as gen
+
+    p = get_preset("tiny")
+    layouts = {}
+    for seed in range(100):
+        layouts.setdefault(sim.ENVS["push"](np.random.default_rng(seed), "train").layout, seed)
+    units = [gen.Unit(j, "push", layouts[layout]) for j, layout in enumerate(("containers", "bin"))]
+    out = tmp_path_factory.mktemp("push") / "pushes.h5"
+    job = gen.Job("primitives", to_dict(p.env), p.data.demos_per_subtask, "train")
+    gen.generate(units, job, out, {"command": "test", "git_rev": "test", "seed": 0, "preset": "tiny"})
+    return out
+
+
+@pytest.fixture(scope="session")
 def tiny_compound(tmp_path_factory):
     """One order-fulfillment-1 compound task at the tiny preset, held-out textures."""
     from ohil.config import get_preset, to_dict

@@ -978,8 +978,16 @@ def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, 
         g = data.file["data"][name]
         task, placement = store.task_from_json(g.attrs["task"]), json.loads(g.attrs["placement"])
         p = task.primitives[0]
+        two = (
+            p.receptacle.startswith("container")
+            and len([r for r in placement["receptacles"] if r.startswith("container")]) > 1
+        )
+        assert table.has_receptacle[i] == two
+        if two:  # the other container, where it stands
+            other = next(r for r in ("container0", "container1") if r != p.receptacle)
+            np.testing.assert_allclose(table.receptacle_position[i], placement["receptacles"][other], atol=1e-6)
         if p.kind != "pick-place":
-            assert table.n_objects[i] == 0 and not table.has_receptacle[i]
+            assert table.n_objects[i] == 0
             continue
         picks += 1
         first = g["obs"]["privileged"][0]
@@ -992,9 +1000,6 @@ def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, 
             np.testing.assert_allclose(table.object_positions[i, k], env.object_pos(j), atol=3e-3)
         preplaced += len(task.preplaced)
         assert table.has_receptacle[i] == (task.layout == "containers")
-        if table.has_receptacle[i]:
-            other = next(r for r in ("container0", "container1") if r != p.receptacle)
-            np.testing.assert_allclose(table.receptacle_position[i], placement["receptacles"][other], atol=1e-6)
     env.close()
     assert picks and preplaced  # the tiny store has bin scenes with objects already in the bin
     idx = np.arange(len(frames))
@@ -1007,7 +1012,7 @@ def test_relabelled_targets_are_the_scenes_other_objects_where_they_stand(tiny, 
     changed = np.abs(out["privileged"] - batch["privileged"]).max(1) > 0
     assert not changed[push].any() and (out["privileged"][:, 5:] == batch["privileged"][:, 5:]).all()
     rec = table.has_receptacle[batch["demo"]] & ~push
-    assert (out["relabelled"][:, 1] == rec).all()
+    assert (out["relabelled"][:, 1] == rec).all()  # a push's receptacle is --relabel-push's
     assert (np.abs(out["privileged"][rec, 3:5] - batch["privileged"][rec, 3:5]).max(1) > 0.01).all()
     same = relabel(batch, table, 0.0, np.random.default_rng(0))
     assert (same["descriptor"] == batch["descriptor"]).all() and (same["privileged"] == batch["privileged"]).all()
@@ -1082,6 +1087,57 @@ def test_table_states_are_other_frames_states_only_where_the_target_rests(tiny, 
     assert torch.isfinite(loss)
     np.testing.assert_array_equal(seen["perception"].numpy(), a["perception_state"])
     np.testing.assert_array_equal(seen["controller"].numpy(), a["state"])
+
+
+def test_relabelled_pushes_push_the_other_container_to_its_own_goal(tiny_container_push, tiny, tmp_path):
+    """``--relabel-push``: at share 1 every two-container push frame before the container moves
+    reads the other container's descriptor part and position, its goal moved with it (the same
+    displacement); the moving frames, bin pushes and picks are left alone. Needs a frozen
+    controller, and a relabelled step runs."""
+    from ohil.data import store
+    from ohil.errors import UserError
+    from ohil.train.perception import (
+        PerceptionOptions,
+        PerceptionTrainable,
+        perception_frames,
+        relabel_pushes,
+        relabel_table,
+    )  # fmt: skip
+
+    data = PrimitiveDataset(tiny_container_push)
+    frames = perception_frames(data, ("train", "valid"), release=True)  # the store puts one subtask in each
+    table = relabel_table(data, frames.names)
+    for i, name in enumerate(frames.names):  # the other container, where it stands
+        placement = json.loads(data.file["data"][name].attrs["placement"])
+        others = [r for r in placement["receptacles"] if r.startswith("container")]
+        assert table.has_receptacle[i] == (len(others) == 2)
+        if len(others) == 2:
+            task = store.task_from_json(data.file["data"][name].attrs["task"])
+            other = next(r for r in others if r != task.primitives[0].receptacle)
+            np.testing.assert_allclose(table.receptacle_position[i], placement["receptacles"][other], atol=1e-6)
+    assert table.has_receptacle.any() and not table.has_receptacle.all()
+    batch = frames.take(np.arange(len(frames)))
+    out = relabel_pushes(batch, table, 1.0, np.random.default_rng(0))
+    push = batch["privileged"][:, 7] > 0.5
+    want = push & batch["still"].astype(bool) & table.has_receptacle[batch["demo"]]
+    assert want.any() and (push & ~batch["still"].astype(bool)).any()
+    assert (out["relabelled_push"] == want).all()
+    np.testing.assert_allclose(out["privileged"][want, 3:5], table.receptacle_position[batch["demo"][want]])
+    moved = out["privileged"][want, 5:7] - out["privileged"][want, 3:5]
+    np.testing.assert_allclose(moved, batch["privileged"][want, 5:7] - batch["privileged"][want, 3:5], atol=1e-6)
+    assert (out["descriptor"][want, 10:16] == table.receptacle[batch["demo"][want]]).all()
+    assert (out["privileged"][~want] == batch["privileged"][~want]).all()
+    assert (out["descriptor"][~want] == batch["descriptor"][~want]).all()
+    np.testing.assert_allclose(out["centre"][want], out["privileged"][want, 3:7])
+    assert (out["centre"][~want] == batch["centre"][~want]).all()
+
+    with pytest.raises(UserError, match="frozen"):
+        PerceptionOptions(relabel_push=0.5, controller_mode="estimates", controller=str(_oracle_run(tiny, tmp_path)))
+    cfg = BCConfig(steps=1, batch_size=8, shift=0)
+    options = PerceptionOptions(relabel_push=1.0, controller=str(tmp_path / "oracle"))
+    task = PerceptionTrainable(PrimitiveDataset(tiny), cfg, 0, options)  # the wiring (tiny has no two-container push)
+    loss, _ = task.loss(task.model, task.sample_batch(3))
+    assert torch.isfinite(loss)
 
 
 def test_relabelling_a_store_without_placements_names_the_problem(tmp_path):

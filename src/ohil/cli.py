@@ -650,6 +650,15 @@ def train_conditioned(
             "alike (needs a frozen controller).",
         ),
     ] = 0.0,
+    relabel_push: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="perception: share of two-container push frames (before the container moves) relabelled as a "
+            "push of the other container, its goal moved with it (needs a frozen controller).",
+        ),
+    ] = 0.0,
     table_state: Annotated[
         float,
         typer.Option(
@@ -833,7 +842,7 @@ def train_conditioned(
                 error_data=None if error_data is None else str(error_data), freeze_perception=freeze_perception,
                 point_weight=point_weight, position_loss=position_loss, refine_jitter=refine_jitter,
                 refine_coords=refine_coords, correction_keypoints=correction_keypoints, film=film,
-                relabel=relabel, table_state=table_state, table_state_of=table_state_of,
+                relabel=relabel, relabel_push=relabel_push, table_state=table_state, table_state_of=table_state_of,
                 release_point=release_point, slot_crop=slot_crop, train_new=train_new,
                 slot_share=slot_share, slot_window=slot_window, keep=tuple(k for k in keep.split(",") if k),
             )  # fmt: skip

@@ -157,6 +157,10 @@ class PerceptionOptions:
     table_state_of: str = "state"
     """What :attr:`table_state` takes from the other frame: ``state`` (hand xyz and grip opening)
     or ``grip`` (the grip opening alone; the hand stays the frame's own)."""
+    relabel_push: float = 0.0
+    """Share of the two-container push frames before the pushed container moves whose receptacle
+    (and goal with it) is relabelled as the other container (:func:`relabel_pushes`). Needs a
+    frozen controller (the frame's action is the true container's)."""
     keep: tuple[str, ...] = ()
     """Parts of the ``--init`` perception (its submodules, by name: ``slot_look``, ``mlp``, ...)
     kept as they are while the rest trains."""
@@ -224,6 +228,13 @@ class PerceptionOptions:
             raise UserError(f"--table-state is a share of the pick frames, in [0, 1]; got {self.table_state}")
         if self.table_state_of not in TABLE_STATE_OF:
             raise UserError(f"unknown --table-state-of {self.table_state_of!r}; choose from {TABLE_STATE_OF}")
+        if not 0.0 <= self.relabel_push <= 1.0:
+            raise UserError(f"--relabel-push is a share of the push frames, in [0, 1]; got {self.relabel_push}")
+        if self.relabel_push and self.controller_mode != "frozen":
+            raise UserError(
+                "--relabel-push trains the perception on containers the demo's actions were not for: keep the "
+                "controller frozen (--controller-mode frozen) and train it apart"
+            )
         if self.relabel and self.controller_mode != "frozen":
             raise UserError(
                 "--relabel trains the perception on targets the demo's actions were not for: keep the controller "
@@ -259,7 +270,7 @@ class RelabelTable:
     receptacle_position: np.ndarray
     """(demos, 2) its x, y."""
     has_receptacle: np.ndarray
-    """(demos,) bool: a pick in a two-container scene."""
+    """(demos,) bool: a pick or a push in a two-container scene."""
 
 
 def relabel_table(dataset: PrimitiveDataset, names: list[str]) -> RelabelTable:
@@ -291,9 +302,9 @@ def relabel_table(dataset: PrimitiveDataset, names: list[str]) -> RelabelTable:
             for j, o in enumerate(task.objects):
                 if j != p.obj and j not in task.preplaced:  # pre-placed ones stand in the bin
                     objs.append((object_descriptor(o), resting_position(task, placement, j)))
-            others = [r for r in placement["receptacles"] if r != p.receptacle and r.startswith("container")]
-            if p.receptacle.startswith("container") and others:
-                rec = (receptacle_descriptor(task, others[0]), placement["receptacles"][others[0]][:2])
+        others = [r for r in placement["receptacles"] if r != p.receptacle and r.startswith("container")]
+        if p.receptacle.startswith("container") and others:
+            rec = (receptacle_descriptor(task, others[0]), placement["receptacles"][others[0]][:2])
         k = max(k, len(objs))
         rows.append((objs, rec))
     n = len(names)
@@ -329,7 +340,8 @@ def relabel(batch: dict, table: RelabelTable, share: float, rng: np.random.Gener
     demo = batch["demo"]
     n_obj = table.n_objects[demo]
     obj = (rng.random(len(demo)) < share) & (n_obj > 0) & batch["pre_grasp"].astype(bool)
-    rec = (rng.random(len(demo)) < share) & table.has_receptacle[demo]
+    pick = batch["privileged"][:, 7] < 0.5
+    rec = (rng.random(len(demo)) < share) & table.has_receptacle[demo] & pick
     which = (rng.random(len(demo)) * np.maximum(n_obj, 1)).astype(np.int64)
     desc, priv = batch["descriptor"].copy(), batch["privileged"].copy()
     rows = np.nonzero(obj)[0]
@@ -367,6 +379,30 @@ def shuffle_table_states(batch: dict, share: float, rng: np.random.Generator, of
     cols = TABLE_STATE_OF[of]
     states[rows, cols] = batch["state"][rng.integers(0, len(priv), len(rows)), cols]
     return {**batch, "perception_state": states, "table_state": changed}
+
+
+def relabel_pushes(batch: dict, table: RelabelTable, share: float, rng: np.random.Generator) -> dict:
+    """``batch`` with a ``share`` of its two-container push frames before the pushed container
+    moves (``still``) relabelled as a push of the *other* container: its descriptor part and
+    position in place of the true ones, and the goal moved with it (the same displacement from
+    the receptacle), so that the receptacle map must find the container the descriptor names
+    wherever the hand is (in a push demo the hand always nears the true one). Adds
+    ``relabelled_push`` (N,) bool."""
+    demo = batch["demo"]
+    push = batch["privileged"][:, 7] > 0.5
+    rows = np.nonzero(
+        (rng.random(len(demo)) < share) & push & batch["still"].astype(bool) & table.has_receptacle[demo]
+    )[0]
+    desc, priv = batch["descriptor"].copy(), batch["privileged"].copy()
+    other = table.receptacle_position[demo[rows]]
+    desc[rows, 10:16] = table.receptacle[demo[rows]]
+    priv[rows, 5:7] = other + (priv[rows, 5:7] - priv[rows, 3:5])
+    priv[rows, 3:5] = other
+    out = {**batch, "descriptor": desc, "privileged": priv, "relabelled_push": np.isin(np.arange(len(demo)), rows)}
+    if "centre" in batch:  # a push's receptacle and goal, as the perception is trained on them
+        out["centre"] = batch["centre"].copy()
+        out["centre"][rows] = priv[rows, 3:7]
+    return out
 
 
 COLOUR_SLOTS = (slice(0, 3), slice(3, 6), slice(10, 13), slice(13, 16))
@@ -423,7 +459,8 @@ class PerceptionTrainable:
         camera = camera_model(env.get("camera", "far"))
         release = options.release_point
         self.train_frames = perception_frames(dataset, ("train",), release)
-        self.relabel_table = relabel_table(dataset, self.train_frames.names) if options.relabel else None
+        relabels = options.relabel or options.relabel_push
+        self.relabel_table = relabel_table(dataset, self.train_frames.names) if relabels else None
         if options.validation_data is not None:
             val = PrimitiveDataset(options.validation_data)
             if val.image_shape != dataset.image_shape or (val.attrs.get("env_config") or {}).get("camera") != env.get(
@@ -559,6 +596,8 @@ class PerceptionTrainable:
         batch["on_estimates"] = np.full(self.cfg.batch_size, late)  # per row, so that DDP can shard it
         if self.options.relabel:
             batch = relabel(batch, self.relabel_table, self.options.relabel, rng)
+        if self.options.relabel_push:
+            batch = relabel_pushes(batch, self.relabel_table, self.options.relabel_push, rng)
         if self.options.table_state:
             batch = shuffle_table_states(batch, self.options.table_state, rng, self.options.table_state_of)
         if self.options.colour_augment:
