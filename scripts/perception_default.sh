@@ -8,7 +8,7 @@
 #                                                       # | ensemble-trained | ensemble-trained-rows
 #                                                       # | data128 | sharp | sharp-rows | ceiling
 #                                                       # | relabel | relabel-rows | release | release-rows
-#                                                       # | slot | slot-rows
+#                                                       # | slot | slot-rows | push-relabel | push-relabel-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -314,7 +314,32 @@ if [[ $STAGE == slot-rows ]]; then
   done
 fi
 
-# Drops: no stage 8. Most of stage 7's failed picks are drops (results/drop_probe_*.md), but at pilot
+# Stage 8 (STAGE=push-relabel, then STAGE=push-relabel-rows): pushes relabelled. Stage 7's failed
+# container pushes find the container beside where the hand starts (in every push demo the hand
+# nears the container it pushes); the body pilot with --relabel-push 0.5 made 1 such reach of 60
+# validation pushes where its control made 4 (results/drop_pilots/primitives_perception_*_push.json).
+# Stage 7's perception trained PUSH_RELABEL_STEPS more steps as stage 6's was (its slot look kept),
+# with --relabel-push 0.5 added; then four controllers on its estimates and the composition, as
+# stage 6's: checkpoints/perception_push_relabel.pt. The validation rows first; the test rows only
+# if they do not lose to stage 7's.
+PUSH_RELABEL_STEPS=${PUSH_RELABEL_STEPS:-1500}
+if [[ $STAGE == push-relabel ]]; then
+  # shellcheck disable=SC2086
+  finished runs/perception_push_relabel || timed train_perception_push_relabel $OHIL train conditioned \
+    --data $DATA128 --preset default --validation-data $VAL_DATA128 --init checkpoints/perception_slot.pt \
+    --controller checkpoints/oracle_release.pt --controller-mode frozen $RELEASE --slot-crop "$SLOT_CROP" \
+    --keep slot_look,slot_look_head --relabel 0.5 --relabel-push 0.5 --goal-frames still --push-share 0.5 \
+    --steps "$PUSH_RELABEL_STEPS" --lr-schedule cosine --eval-every 500 --out runs/perception_push_relabel \
+    $([[ -f runs/perception_push_relabel/last.pt ]] && echo --resume)
+  composed _push_relabel runs/perception_push_relabel/last.pt "$RELEASE --slot-crop $SLOT_CROP" checkpoints/oracle_release
+  POLICY=checkpoints/perception_push_relabel.pt validation_row _push_relabel push
+  POLICY=checkpoints/perception_push_relabel.pt validation_row _push_relabel pick-place
+fi
+if [[ $STAGE == push-relabel-rows ]]; then
+  POLICY=checkpoints/perception_push_relabel.pt test_rows _push_relabel
+fi
+
+# Drops: no drop stage. Most of stage 7's failed picks are drops (results/drop_probe_*.md), but at pilot
 # scale neither half of drop data helps the pixel policy (scripts/drop_pilots.sh,
 # results/drop_pilots/, docs/perception.md "Drops"): on stage 7's body a controller trained on drops
 # recovers as often as one trained without (17 and 16 of 29), and the body trained on drops, with
