@@ -1072,17 +1072,15 @@ def test_table_states_are_other_frames_states_only_where_the_target_rests(tiny, 
     assert (a["perception_state"] == task.sample_batch(3)["perception_state"]).all()  # the same step, the same draw
     seen = {}
 
-    def spy(name, method):
-        def call(states, *rest, **kw):
-            seen[name] = states
-            return method(states, *rest, **kw)
+    def spy(name, method, at):  # records the states, argument ``at`` of ``method``
+        def call(*args, **kw):
+            seen[name] = args[at]
+            return method(*args, **kw)
 
         return call
 
-    forward = task.model.perception.forward
-    monkeypatch.setattr(task.model.perception, "forward", lambda images, states, *rest, **kw: spy(
-        "perception", lambda s, *r, **k: forward(images, s, *r, **k))(states, *rest, **kw))  # fmt: skip
-    monkeypatch.setattr(task.model.controller, "bc_loss", spy("controller", task.model.controller.bc_loss))
+    monkeypatch.setattr(task.model.perception, "forward", spy("perception", task.model.perception.forward, 1))
+    monkeypatch.setattr(task.model.controller, "bc_loss", spy("controller", task.model.controller.bc_loss, 0))
     loss, _ = task.loss(task.model, a)
     assert torch.isfinite(loss)
     np.testing.assert_array_equal(seen["perception"].numpy(), a["perception_state"])

@@ -390,15 +390,14 @@ def relabel_pushes(batch: dict, table: RelabelTable, share: float, rng: np.rando
     ``relabelled_push`` (N,) bool."""
     demo = batch["demo"]
     push = batch["privileged"][:, 7] > 0.5
-    rows = np.nonzero(
-        (rng.random(len(demo)) < share) & push & batch["still"].astype(bool) & table.has_receptacle[demo]
-    )[0]
+    changed = (rng.random(len(demo)) < share) & push & batch["still"].astype(bool) & table.has_receptacle[demo]
+    rows = np.nonzero(changed)[0]
     desc, priv = batch["descriptor"].copy(), batch["privileged"].copy()
     other = table.receptacle_position[demo[rows]]
     desc[rows, 10:16] = table.receptacle[demo[rows]]
     priv[rows, 5:7] = other + (priv[rows, 5:7] - priv[rows, 3:5])
     priv[rows, 3:5] = other
-    out = {**batch, "descriptor": desc, "privileged": priv, "relabelled_push": np.isin(np.arange(len(demo)), rows)}
+    out = {**batch, "descriptor": desc, "privileged": priv, "relabelled_push": changed}
     if "centre" in batch:  # a push's receptacle and goal, as the perception is trained on them
         out["centre"] = batch["centre"].copy()
         out["centre"][rows] = priv[rows, 3:7]
