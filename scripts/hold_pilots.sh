@@ -14,11 +14,14 @@ OHIL=${OHIL:-.venv/bin/ohil}
 K=${K:-5}
 OUT=results/hold_pilots
 mkdir -p $OUT
+# row SUITE POLICY OUT [ARGS...]: the validation row (20 x 3, seed 1) of POLICY into OUT, once.
+row() {
+  [[ -f $3 ]] || $OHIL evaluate primitives --policy "$2" --suite "$1" --split validation --seed 1 --tasks 20 \
+    --trials 3 --workers "${WORKERS:-2}" --video-tasks 0 --preset default "${@:4}" --out "$3"
+}
 for suite in push pick-place; do
-  name=$OUT/primitives_slot_hold${K}_${suite/pick-place/pick}_validation.json
-  [[ -f $name ]] || $OHIL evaluate primitives --policy checkpoints/perception_slot.pt --suite $suite \
-    --split validation --seed 1 --tasks 20 --trials 3 --workers 2 --video-tasks 0 --preset default \
-    --hold-frames "$K" --out "$name"
+  row $suite checkpoints/perception_slot.pt $OUT/primitives_slot_hold${K}_${suite/pick-place/pick}_validation.json \
+    --hold-frames "$K"
 done
 
 # The receptacle from the first look (FIRST_LOOK=1): traced by hand, on the two failed bin pushes
@@ -28,17 +31,12 @@ done
 if [[ ${FIRST_LOOK:-0} == 1 ]]; then
   body=runs/slot_receptacle_first_look.pt
   [[ -f $body ]] || ${PY:-.venv/bin/python} scripts/receptacle_first_look.py checkpoints/perception_slot.pt $body
-  name=$OUT/primitives_slot_receptacle_first_look_push_validation.json
-  [[ -f $name ]] || $OHIL evaluate primitives --policy $body --suite push --split validation --seed 1 --tasks 20 \
-    --trials 3 --workers "${WORKERS:-2}" --video-tasks 0 --preset default --out "$name"
+  row push $body $OUT/primitives_slot_receptacle_first_look_push_validation.json
 fi
 
 # A track prior on pushes (TRACK=SD): each second look centred by a Gaussian prior of SD image
 # pixels around the last frame's point (`--track`, piloted before on picks only,
 # docs/perception.md), so that a pushed container is followed rather than found again; push rows.
 if [[ -n ${TRACK:-} ]]; then
-  name=$OUT/primitives_slot_track${TRACK}_push_validation.json
-  [[ -f $name ]] || $OHIL evaluate primitives --policy checkpoints/perception_slot.pt --suite push --split validation \
-    --seed 1 --tasks 20 --trials 3 --workers "${WORKERS:-2}" --video-tasks 0 --preset default --track "$TRACK" \
-    --out "$name"
+  row push checkpoints/perception_slot.pt $OUT/primitives_slot_track${TRACK}_push_validation.json --track "$TRACK"
 fi
