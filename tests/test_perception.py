@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -379,6 +380,53 @@ def test_a_point_held_from_several_frames_is_their_median():
         check_hold_frames(0)
 
 
+def test_a_push_margin_moves_the_goal_on_along_the_push_only():
+    """``push_past``: a push's goal moves ``cm`` further from where the receptacle was first
+    estimated (the direction fixed by the episode's first call, the receptacle read every
+    frame otherwise); a pick's estimate and a zero margin are left as they are; a negative
+    margin is refused."""
+    from ohil.errors import UserError
+    from ohil.learners.perception import check_push_margin, push_past
+
+    # a container at x 0.1 pushed 10 cm toward -x, its goal at x 0.0
+    push = torch.tensor([[0.0, 0.0, 0.0, 0.1, 0.7, 0.0, 0.7, 1.0]])
+    memory: dict = {}
+    out = push_past(push, memory, 3.0)
+    torch.testing.assert_close(out[:, 5:7], torch.tensor([[-0.03, 0.7]]))
+    assert torch.equal(out[:, :5], push[:, :5]) and torch.equal(push[:, 5:7], torch.tensor([[0.0, 0.7]]))
+    moved = push.clone()
+    moved[:, 3] = 0.02  # the receptacle pushed on: the direction is still from where it started
+    torch.testing.assert_close(push_past(moved, memory, 3.0)[:, 5:7], torch.tensor([[-0.03, 0.7]]))
+    diagonal = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.7, 0.06, 0.78, 1.0]])  # a bin pushed 10 cm on a slant
+    torch.testing.assert_close(push_past(diagonal, {}, 5.0)[:, 5:7], torch.tensor([[0.09, 0.82]]))
+    pick = torch.tensor([[0.1, 0.5, 0.02, 0.1, 0.7, 0.1, 0.7, 0.0]])
+    assert torch.equal(push_past(pick, {}, 3.0), pick)
+    assert torch.equal(push_past(push, {}, 0.0), push)
+    with pytest.raises(UserError, match="push-margin"):
+        check_push_margin(-1)
+
+
+def test_the_lead_sweep_and_the_push_margin_share_the_direction_of_the_push():
+    """``scripts/offset_curve.py --lead-cm`` moves the receptacle along the direction that
+    ``push_past`` moves the goal (receptacle to goal), so a lead of L cm and a margin of L cm
+    cancel in the receptacle-to-goal vector the controller reads; a pick has no direction."""
+    import importlib.util
+
+    from ohil.learners.perception import push_past
+
+    spec = importlib.util.spec_from_file_location("offset_curve", Path(__file__).parents[1] / "scripts/offset_curve.py")
+    curve = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(curve)
+    push = np.array([0, 0, 0, 0.02, 0.7, 0.08, 0.62, 1.0], np.float32)
+    along = curve.push_direction(push)
+    np.testing.assert_allclose(along, np.array([0.6, -0.8]), atol=1e-6)
+    led = push.copy()
+    led[3:5] += along * 0.02
+    moved = push_past(torch.as_tensor(led)[None], {"push_from": torch.as_tensor(push[None, 3:5])}, 2.0)[0].numpy()
+    np.testing.assert_allclose(moved[5:7] - moved[3:5], push[5:7] - push[3:5], atol=1e-6)
+    assert not curve.push_direction(np.r_[push[:7], 0.0]).any()
+
+
 def test_holding_is_per_episode_and_set_by_the_evaluation(tiny, tmp_path):
     """Each rollout gets a fresh memory (`begin_episode`), so a held goal never leaks from one
     trial to the next; `--hold` reaches the learner and the result records it; an unknown
@@ -424,6 +472,21 @@ def test_holding_is_per_episode_and_set_by_the_evaluation(tiny, tmp_path):
         P._worker_init(_oracle_run(tiny, tmp_path), "push", "validation", 1, envs=False, hold=["goal"])
     with pytest.raises(UserError, match="hold-frames"):
         P._worker_init(tmp_path / "oracle", "push", "validation", 1, envs=False, hold_frames=2)
+    with pytest.raises(UserError, match="push-margin"):
+        P._worker_init(tmp_path / "oracle", "push", "validation", 1, envs=False, push_margin=3.0)
+    assert "push_margin_cm" not in result  # 0 (the default) is not recorded
+    as_estimated = learner.explain(begin_episode(learner, params), images[:1], states[:1])["estimate"]
+    batched = learner.explain(params, images, states)["estimate"]
+    learner.push_margin_cm = 3.0  # a rollout's goal: moved on past the held one
+    moved = learner.explain(begin_episode(learner, params), images[:1], states[:1])["estimate"]
+    along = as_estimated[:, 5:7] - as_estimated[:, 3:5]
+    torch.testing.assert_close(moved[:, 5:7] - as_estimated[:, 5:7], 0.03 * along / along.norm())
+    assert torch.equal(moved[:, :5], as_estimated[:, :5])
+    assert torch.equal(learner.explain(params, images, states)["estimate"], batched)  # no episode: no margin
+    result = P.evaluate_primitives(
+        tmp_path / "run", "push", 1, 1, videos=0, split="validation", hold=["goal"], push_margin=3.0
+    )
+    assert result["push_margin_cm"] == 3.0
 
 
 def _oracle_run(tiny, tmp_path):

@@ -1136,6 +1136,14 @@ def evaluate_primitives_cmd(
             "default: the checkpoint's own.",
         ),
     ] = None,
+    push_margin: Annotated[
+        Optional[float],
+        typer.Option(
+            min=0.0,
+            help="A perception body aims a push this many cm past its estimated goal, along the push (its "
+            "controllers stop where the receptacle's estimate meets the goal); default: the checkpoint's own.",
+        ),
+    ] = None,
     settle_steps: Annotated[
         int,
         typer.Option(
@@ -1180,6 +1188,7 @@ def evaluate_primitives_cmd(
             settle=settle_steps,
             controller=controller,
             hold_frames=hold_frames,
+            push_margin=push_margin,
         )
     save_json(out, {**origin, **result})
     for row in result["rows"].values():

@@ -125,6 +125,28 @@ def swap_controller(learner, path) -> dict:
     return sources[0] if len(sources) == 1 and len(members) == 1 else {"ensemble": sources}
 
 
+BODY_OPTIONS = {
+    "hold": ("--hold", "holds nothing"),
+    "hold_frames": ("--hold-frames", "holds nothing"),
+    "track_sd": ("--track", "tracks nothing"),
+    "push_margin_cm": ("--push-margin", "has no push goal to move"),
+}
+"""The perception body's rollout settings an evaluation may override: the learner's attribute,
+the option that sets it and what a learner without it lacks (for the error)."""
+
+
+def set_body_options(learner, options: dict) -> None:
+    """Set each of ``options`` (attribute names of :data:`BODY_OPTIONS`; a None value keeps the
+    checkpoint's own) on ``learner``; refused in one line for a learner that has no such setting."""
+    for name, value in options.items():
+        if value is None:
+            continue
+        flag, lacks = BODY_OPTIONS[name]
+        if not hasattr(learner, name):
+            raise UserError(f"{flag} applies to the perception body's learners; {learner.kind!r} {lacks}")
+        setattr(learner, name, value)
+
+
 def _worker_init(
     policy_run,
     suite: str,
@@ -135,30 +157,22 @@ def _worker_init(
     track: float | None = None,
     controller=None,
     hold_frames: int | None = None,
+    push_margin: float | None = None,
 ) -> None:
     """Load the learner and (with ``envs``) make the envs, once per process; ``hold``
     (a list of names, or None for the checkpoint's own) sets what a body holds per episode and
     ``hold_frames`` from how many first frames, ``track`` (image pixels, or None for the
-    checkpoint's own) how it follows its points, ``controller`` (an oracle checkpoint, or None)
-    replaces a body's controller."""
+    checkpoint's own) how it follows its points, ``push_margin`` (cm, or None) how far past its
+    goal a push aims, ``controller`` (an oracle checkpoint, or None) replaces a body's controller."""
     from ohil import sim
     from ohil.learners import load_learner
 
     torch.set_num_threads(threads)
     learner, ckpt = load_learner(policy_run)
     swapped = swap_controller(learner, controller) if controller is not None else None
-    if hold is not None:
-        if not hasattr(learner, "hold"):
-            raise UserError(f"--hold applies to the perception body's learners; {learner.kind!r} holds nothing")
-        learner.hold = hold
-    if hold_frames is not None:
-        if not hasattr(learner, "hold_frames"):
-            raise UserError(f"--hold-frames applies to the perception body's learners; {learner.kind!r} holds nothing")
-        learner.hold_frames = hold_frames
-    if track is not None:
-        if not hasattr(learner, "track_sd"):
-            raise UserError(f"--track applies to the perception body's learners; {learner.kind!r} tracks nothing")
-        learner.track_sd = track
+    set_body_options(
+        learner, {"hold": hold, "hold_frames": hold_frames, "track_sd": track, "push_margin_cm": push_margin}
+    )
     options = env_options(ckpt, split)
     made = {e: sim.make(suite, embodiment=e, **options) for e in ("robot", "demonstrator")} if envs else {}
     _WORKER.update(learner=learner, ckpt=ckpt, options=options, envs=made, suite=suite, split=split, controller=swapped)
@@ -367,11 +381,13 @@ def evaluate_primitives(
     settle: int = SETTLE_STEPS,
     controller=None,
     hold_frames: int | None = None,
+    push_margin: float | None = None,
 ) -> dict:
     """Every row's success over ``tasks`` held-out subtasks x ``trials`` placements; with
     ``workers > 1`` the subtasks are spread over processes (one torch thread each). ``hold``
     overrides what a perception body holds for the episode, ``hold_frames`` from how many first
-    frames, and ``track`` how it follows its points (None: the checkpoint's own); ``controller`` (an ``ohil train oracle`` checkpoint)
+    frames, ``track`` how it follows its points and ``push_margin`` how far past its goal a push
+    aims, in cm (None: the checkpoint's own); ``controller`` (an ``ohil train oracle`` checkpoint)
     acts in place of the body's own controller. A success must hold for ``settle`` steps
     after the primitive first counts as done."""
     if settle < 0:
@@ -384,7 +400,7 @@ def evaluate_primitives(
     if workers <= 1:
         _worker_init(
             policy_run, suite, split, torch.get_num_threads(), hold=hold, track=track, controller=controller,
-            hold_frames=hold_frames,
+            hold_frames=hold_frames, push_margin=push_margin,
         )  # fmt: skip
         for job in jobs:
             outs.append(_task_job(job))
@@ -402,8 +418,9 @@ def evaluate_primitives(
             track=track,
             controller=controller,
             hold_frames=hold_frames,
+            push_margin=push_margin,
         )
-        init = (policy_run, suite, split, 1, True, hold, track, controller, hold_frames)
+        init = (policy_run, suite, split, 1, True, hold, track, controller, hold_frames, push_margin)
         with worker_pool(workers, _worker_init, init) as pool:
             for out in pool.map(_task_job, jobs):  # in task order
                 outs.append(out)
@@ -456,6 +473,7 @@ def evaluate_primitives(
         **({"hold": list(learner.hold)} if hasattr(learner, "hold") else {}),
         **({"hold_frames": learner.hold_frames} if hasattr(learner, "hold_frames") else {}),
         **({"track_sd": learner.track_sd} if hasattr(learner, "track_sd") else {}),
+        **({"push_margin_cm": learner.push_margin_cm} if getattr(learner, "push_margin_cm", 0) else {}),
         **({"controller": _WORKER["controller"]} if _WORKER["controller"] is not None else {}),
         "env_config": options,
         "training_step": ckpt["step"],

@@ -64,6 +64,13 @@ class PerceiveActConfig:
     of its first heat map times a Gaussian prior of this many image pixels around where the
     point was found a frame ago (:func:`~ohil.models.perception.track_prior`); 0: every
     frame on its own. Like ``hold``, only a rollout with an episode memory tracks."""
+    push_margin_cm: float = 0.0
+    """A push's goal moved this many cm on past where it is estimated, along the push (from the
+    receptacle's first estimate toward the goal; :func:`push_past`). The controllers stop a push
+    where the receptacle's estimate meets the goal, with no margin of their own: on the true
+    positions, a receptacle that reads 2 cm ahead along the push fails most pushes
+    (``scripts/offset_curve.py --lead-cm``). 0: the goal as estimated. Like ``hold``, only a
+    rollout with an episode memory moves it."""
     controllers: int = 1
     """How many controllers (of ``controller``'s config, trained apart) act as one, the mean of
     their actions (:class:`~ohil.learners.oracle.ControllerEnsemble`): ``ohil train ensemble``
@@ -79,6 +86,7 @@ class PerceiveActConfig:
         self.hold = check_hold(self.hold)
         self.hold_frames = check_hold_frames(self.hold_frames)
         self.track_sd = check_track(self.track_sd, self.perception)
+        self.push_margin_cm = check_push_margin(self.push_margin_cm)
         self.controllers = int(self.controllers)
         if self.controllers < 1:
             raise UserError(f"controllers must be at least 1, got {self.controllers}")
@@ -100,6 +108,28 @@ def check_hold_frames(frames) -> int:
     if int(frames) != frames or frames < 1:
         raise UserError(f"--hold-frames {frames}: the held points need at least 1 frame (a whole number)")
     return int(frames)
+
+
+def check_push_margin(cm) -> float:
+    """``cm`` as a push margin (cm, >= 0); a one-line error otherwise."""
+    cm = float(cm)
+    if not cm >= 0:
+        raise UserError(f"--push-margin {cm:g}: the margin is a distance past the goal, in cm (>= 0)")
+    return cm
+
+
+def push_past(estimate: torch.Tensor, memory: dict, cm: float) -> torch.Tensor:
+    """``estimate`` (N, 8) with a push's goal moved ``cm`` further along the push: away from
+    where the receptacle was first estimated (the episode's first call keeps it in
+    ``memory["push_from"]``), the push flag (column 7) saying whether it is a push. A pick's
+    estimate, or ``cm`` 0, comes back as it was."""
+    if not cm or not bool(estimate[0, 7] > 0.5):
+        return estimate
+    start = memory.setdefault("push_from", estimate[:1, 3:5].clone())
+    along = estimate[:, 5:7] - start
+    estimate = estimate.clone()
+    estimate[:, 5:7] += cm / 100 * along / along.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    return estimate
 
 
 def hold_estimate(estimate: torch.Tensor, memory: dict, hold: tuple[str, ...], frames: int = 1) -> torch.Tensor:
@@ -183,6 +213,16 @@ class PerceiveActPolicy(nn.Module):
         self.config.track_sd = check_track(value, self.config.perception)
 
     @property
+    def push_margin_cm(self) -> float:
+        """How far past its estimated goal a push aims, cm (settable: ``ohil evaluate primitives
+        --push-margin``)."""
+        return self.config.push_margin_cm
+
+    @push_margin_cm.setter
+    def push_margin_cm(self, value: float) -> None:
+        self.config.push_margin_cm = check_push_margin(value)
+
+    @property
     def image_size(self) -> tuple[int, int]:
         return self.config.perception.image_size
 
@@ -220,6 +260,7 @@ class PerceiveActPolicy(nn.Module):
             memory["track"] = out["crop_uv"][-1:].detach().clone()
         if memory is not None:
             out["estimate"] = hold_estimate(out["estimate"], memory, self.hold, self.hold_frames)
+            out["estimate"] = push_past(out["estimate"], memory, self.push_margin_cm)
         out["action"] = self.controller.control(state, out["estimate"], memory)
         return out
 
@@ -299,6 +340,14 @@ class OneShotOnBody(nn.Module):
     @track_sd.setter
     def track_sd(self, value: float) -> None:
         self.body.track_sd = value
+
+    @property
+    def push_margin_cm(self) -> float:
+        return self.body.push_margin_cm
+
+    @push_margin_cm.setter
+    def push_margin_cm(self, value: float) -> None:
+        self.body.push_margin_cm = value
 
     def begin(self, params: Params) -> Params:
         return self.body.begin(params)
