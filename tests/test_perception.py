@@ -383,8 +383,8 @@ def test_a_point_held_from_several_frames_is_their_median():
 def test_a_push_margin_moves_the_goal_on_along_the_push_only():
     """``push_past``: a push's goal moves ``cm`` further from where the receptacle was first
     estimated (the direction fixed by the episode's first call, the receptacle read every
-    frame otherwise); a pick's estimate and a zero margin are left as they are; a negative
-    margin is refused."""
+    frame otherwise); a pick's estimate, a zero margin and a goal the first call's goal-kind
+    logit calls a bin's marker are left as they are; a negative margin is refused."""
     from ohil.errors import UserError
     from ohil.learners.perception import check_push_margin, push_past
 
@@ -402,6 +402,11 @@ def test_a_push_margin_moves_the_goal_on_along_the_push_only():
     pick = torch.tensor([[0.1, 0.5, 0.02, 0.1, 0.7, 0.1, 0.7, 0.0]])
     assert torch.equal(push_past(pick, {}, 3.0), pick)
     assert torch.equal(push_past(push, {}, 0.0), push)
+    bin_push: dict = {}  # the goal-kind head says a marker (logit < 0): the goal stays, all episode
+    assert torch.equal(push_past(push, bin_push, 3.0, torch.tensor([-2.0])), push)
+    assert torch.equal(push_past(push, bin_push, 3.0, torch.tensor([2.0])), push)
+    displaced = push_past(push, {}, 3.0, torch.tensor([2.0]))
+    torch.testing.assert_close(displaced[:, 5:7], torch.tensor([[-0.03, 0.7]]))
     with pytest.raises(UserError, match="push-margin"):
         check_push_margin(-1)
 
@@ -422,7 +427,9 @@ def test_the_lead_sweep_and_the_push_margin_share_the_direction_of_the_push():
     np.testing.assert_allclose(along, np.array([0.6, -0.8]), atol=1e-6)
     led = push.copy()
     led[3:5] += along * 0.02
-    moved = push_past(torch.as_tensor(led)[None], {"push_from": torch.as_tensor(push[None, 3:5])}, 2.0)[0].numpy()
+    memory: dict = {}
+    push_past(torch.as_tensor(push)[None], memory, 2.0)  # the episode's first frame: where the push starts
+    moved = push_past(torch.as_tensor(led)[None], memory, 2.0)[0].numpy()
     np.testing.assert_allclose(moved[5:7] - moved[3:5], push[5:7] - push[3:5], atol=1e-6)
     assert not curve.push_direction(np.r_[push[:7], 0.0]).any()
 

@@ -65,8 +65,9 @@ class PerceiveActConfig:
     point was found a frame ago (:func:`~ohil.models.perception.track_prior`); 0: every
     frame on its own. Like ``hold``, only a rollout with an episode memory tracks."""
     push_margin_cm: float = 0.0
-    """A push's goal moved this many cm on past where it is estimated, along the push (from the
-    receptacle's first estimate toward the goal; :func:`push_past`). The controllers stop a push
+    """A push's displaced goal (a container's) moved this many cm on past where it is estimated,
+    along the push (from the receptacle's first estimate toward the goal; :func:`push_past`; a
+    bin's marker stays where it is seen). The controllers stop a push
     where the receptacle's estimate meets the goal, with no margin of their own: on the true
     positions, a receptacle that reads 2 cm ahead along the push fails most pushes
     (``scripts/offset_curve.py --lead-cm``). 0: the goal as estimated. Like ``hold``, only a
@@ -118,14 +119,24 @@ def check_push_margin(cm) -> float:
     return cm
 
 
-def push_past(estimate: torch.Tensor, memory: dict, cm: float) -> torch.Tensor:
+def push_past(estimate: torch.Tensor, memory: dict, cm: float, displaced: torch.Tensor | None = None) -> torch.Tensor:
     """``estimate`` (N, 8) with a push's goal moved ``cm`` further along the push: away from
     where the receptacle was first estimated (the episode's first call keeps it in
-    ``memory["push_from"]``), the push flag (column 7) saying whether it is a push. A pick's
-    estimate, or ``cm`` 0, comes back as it was."""
+    ``memory["push_from"]``), the push flag (column 7) saying whether it is a push.
+
+    Only a displaced goal moves (a container's bare spot, done once the container has moved at
+    least that far); a bin must end within reach of its marker, so a goal moved past the marker
+    would be a miss. ``displaced`` is the perception's goal-kind logit (> 0: displaced) on the
+    first call, whose verdict the episode keeps; None (a perception without that head): every
+    push moves. A pick's estimate, or ``cm`` 0, comes back as it was."""
     if not cm or not bool(estimate[0, 7] > 0.5):
         return estimate
-    start = memory.setdefault("push_from", estimate[:1, 3:5].clone())
+    if "push_from" not in memory:
+        memory["push_from"] = estimate[:1, 3:5].clone()
+        memory["push_past"] = displaced is None or bool(displaced.reshape(-1)[0] > 0)
+    if not memory["push_past"]:
+        return estimate
+    start = memory["push_from"]
     along = estimate[:, 5:7] - start
     estimate = estimate.clone()
     estimate[:, 5:7] += cm / 100 * along / along.norm(dim=-1, keepdim=True).clamp_min(1e-6)
@@ -260,7 +271,8 @@ class PerceiveActPolicy(nn.Module):
             memory["track"] = out["crop_uv"][-1:].detach().clone()
         if memory is not None:
             out["estimate"] = hold_estimate(out["estimate"], memory, self.hold, self.hold_frames)
-            out["estimate"] = push_past(out["estimate"], memory, self.push_margin_cm)
+            kind = out.get("goal_kind_logit")
+            out["estimate"] = push_past(out["estimate"], memory, self.push_margin_cm, kind)
         out["action"] = self.controller.control(state, out["estimate"], memory)
         return out
 
