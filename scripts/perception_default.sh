@@ -9,6 +9,7 @@
 #                                                       # | data128 | sharp | sharp-rows | ceiling
 #                                                       # | relabel | relabel-rows | release | release-rows
 #                                                       # | slot | slot-rows | push-relabel | push-relabel-rows
+#                                                       # | push-margin
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -337,6 +338,24 @@ if [[ $STAGE == push-relabel ]]; then
 fi
 if [[ $STAGE == push-relabel-rows ]]; then
   POLICY=checkpoints/perception_push_relabel.pt test_rows _push_relabel
+fi
+
+# Stage 7 aiming past a container's goal (STAGE=push-margin): the controllers stop a push where
+# the receptacle's estimate meets the goal, with no margin of their own; on the true positions a
+# container read 2 cm ahead along the push is pushed far enough in 4 of 36 validation trials, and
+# with the goal moved 3 cm past it in 36 of 36 (results/push_lead_curve_margin*.md). A bin's marker
+# is a target to land within: a margin on every push lost bins (results/push_margin/), so
+# --push-margin moves a container's goal only. Stage 7's weights with --push-margin PUSH_MARGIN:
+# the validation push row, then the test push rows (a pick reads no push goal: its rows are stage 7's).
+PUSH_MARGIN=${PUSH_MARGIN:-3}
+if [[ $STAGE == push-margin ]]; then
+  POLICY=checkpoints/perception_slot.pt validation_row _slot_margin push --push-margin "$PUSH_MARGIN"
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    [[ -f results/primitives_perception_slot_margin_push$suffix.json ]] || POLICY=checkpoints/perception_slot.pt \
+      timed "evaluate_slot_margin_push_seed$seed" evaluate "perception_slot_margin_push$suffix" push test $seed \
+      --push-margin "$PUSH_MARGIN"
+  done
 fi
 
 # Drops: no drop stage. Most of stage 7's failed picks are drops (results/drop_probe_*.md), but at pilot
