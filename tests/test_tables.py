@@ -59,3 +59,16 @@ def test_rows_with_another_controller_are_named_and_not_pooled_with_the_bodys_ow
     table = _table(tmp_path, rows)
     assert "| p.pt + o.pt |" in table and "| p.pt + the mean of x.pt, y.pt |" in table
     assert table.count("pooled") == 1 and "| **p.pt** |" in table  # only the body's own two seeds pool
+
+
+def test_rows_with_other_rollout_settings_are_named_and_pooled_apart(tmp_path):
+    """`--push-margin`, `--hold-frames`, `--track`: a row names the settings it changed and pools
+    only with rows of the same settings; a row at the defaults is named as before."""
+    margin = {"push_margin_cm": 3.0, "hold_frames": 1, "track_sd": 0.0}
+    rows = [_evaluation(0, 100, 5), _evaluation(2, 100, 6), {**_evaluation(0, 100, 9), **margin},
+            {**_evaluation(2, 100, 8), **margin}, {**_evaluation(0, 100, 4), "hold_frames": 5, "track_sd": 4.0}]  # fmt: skip
+    table = _table(tmp_path, rows)
+    assert "| **p.pt** |" in table and "11/20" in table  # the defaults' two seeds
+    assert "| **p.pt (--push-margin 3)** |" in table and "17/20" in table
+    assert "| p.pt (--hold-frames 5, --track 4) |" in table
+    assert table.count("pooled") == 2

@@ -529,6 +529,19 @@ def controller_label(result: dict) -> str:
     return " + " + Path(c["path"]).name
 
 
+def options_label(result: dict) -> str:
+    """What a row's rollout settings changed from a body's defaults ('' for none): the held
+    frames, the track prior, the push margin, as their ``ohil evaluate primitives`` options."""
+    parts = []
+    if result.get("hold_frames", 1) != 1:
+        parts.append(f"--hold-frames {result['hold_frames']}")
+    if result.get("track_sd"):
+        parts.append(f"--track {result['track_sd']:g}")
+    if result.get("push_margin_cm"):
+        parts.append(f"--push-margin {result['push_margin_cm']:g}")
+    return f" ({', '.join(parts)})" if parts else ""
+
+
 def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
     """One row per evaluation: success [95% Wilson] of each adaptation source, and failure
     stages; where one checkpoint was evaluated on one suite and split at several seeds, a
@@ -566,7 +579,7 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
     for i, r in enumerate(results):
         key = (
             r["checkpoint"], r.get("training_step"), r.get("suite"), r.get("split"), r.get("settle_steps", 0),
-            controller_label(r),
+            controller_label(r), options_label(r),
         )  # fmt: skip
         groups.setdefault(key, []).append(i)
 
@@ -587,11 +600,13 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
     for members in groups.values():
         for i in members:
             r = results[i]
-            label = labels[i] if labels else Path(r["checkpoint"]).name + controller_label(r)
+            label = labels[i] if labels else Path(r["checkpoint"]).name + controller_label(r) + options_label(r)
             lines.append(line(label, r, r["rows"], f"{r.get('split', '?')}, {r.get('seed', '?')}, {rule(r)}"))
         if len(members) > 1:
             r = results[members[0]]
-            label = labels[members[0]] if labels else Path(r["checkpoint"]).name + controller_label(r)
+            label = (
+                labels[members[0]] if labels else Path(r["checkpoint"]).name + controller_label(r) + options_label(r)
+            )
             rows = {k: pooled([results[i]["rows"][k] for i in members]) for k in ROWS}
             for k in ROWS:
                 rows[k].setdefault("open_loop_mse_per_action_dim", None)
