@@ -7,11 +7,9 @@ The step is timed as a rollout takes it: within one episode (``begin_episode``),
 first frame, so a body that holds points from the first frame (``--hold``) does what it does
 at every later step; the first frame of a fresh episode is timed apart (``first_frame``), and
 so is a call without an episode memory, which estimates everything every frame
-(``every_frame_no_memory``: what this benchmark timed before it took the episode's view). For a
-perception body, ``constant_channels_kept`` is the step of the same body with
-``keep_constant_channels`` on (the first convs' part from the context and coordinates computed
-once per episode; off by default). All of them and the references are timed in turns, a call of
-each per round, so that a machine whose speed drifts during the run moves them alike.
+(``every_frame_no_memory``: what this benchmark timed before it took the episode's view). All
+of them and the references are timed in turns, a call of each per round, so that a machine
+whose speed drifts during the run moves them alike.
 
 Usage: ``python benchmarks/control_step.py --policy checkpoints/perception.pt --out results/control_step.json``
 
@@ -61,20 +59,10 @@ def main() -> None:
         env.step(rng.uniform(-1, 1, 4))
 
     episode = begin_episode(learner, params)
-    calls = {}
-    body = getattr(learner, "body", learner)  # a one-shot learner's body
-    if hasattr(getattr(body, "config", None), "keep_constant_channels"):
-        kept, _ = load_learner(a.policy)
-        getattr(kept, "body", kept).config.keep_constant_channels = True
-        kept_episode = begin_episode(kept, params)
-        calls["kept"] = lambda: kept.act(kept_episode, image, state)
     with torch.no_grad():
         learner.act(episode, image, state)  # the episode's first frame: what it holds, it holds from here
-        if "kept" in calls:
-            calls["kept"]()
         t = times_interleaved(
             {
-                **calls,
                 "ours": lambda: learner.act(episode, image, state),
                 "first": lambda: learner.act(begin_episode(learner, params), image, state),
                 "every_frame": lambda: learner.act(params, image, state),
@@ -98,14 +86,6 @@ def main() -> None:
         "perception_and_controller": summary(ours),
         "first_frame": summary(first),
         "every_frame_no_memory": summary(t["every_frame"]),
-        **(
-            {
-                "constant_channels_kept": summary(t["kept"]),
-                "constant_channels_kept_ratio_to_step": round(float(np.median(t["kept"]) / np.median(ours)), 3),
-            }
-            if "kept" in t
-            else {}
-        ),
         "holds": list(getattr(learner, "hold", ())),
         "end_to_end_conditioned": summary(end_to_end),
         "simulator_step_with_render": summary(stepped),

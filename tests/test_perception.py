@@ -1515,32 +1515,6 @@ def test_an_episodes_constant_channels_are_convolved_once_to_the_same_numbers():
         assert memo["trunk"][2] is conv.weight
 
 
-def test_a_body_keeps_the_constant_channels_only_when_told():
-    """``keep_constant_channels``: off by default (a rollout's numbers are then the committed rows'
-    own); on, an episode's memory keeps the first convs' parts and the actions agree up to rounding."""
-    from ohil.learners import MEMORY, begin_episode
-    from ohil.learners.oracle import OracleConfig
-    from ohil.learners.perception import PerceiveActConfig, PerceiveActPolicy
-
-    cfg = PerceptionConfig(image_size=(32, 32), filters=8, conv_layers=2, hidden=16, camera=camera_model("far").to_dict(),
-                           trunk_size=(16, 16), refine=4)  # fmt: skip
-    torch.manual_seed(0)
-    model = PerceiveActPolicy(
-        PerceiveActConfig(cfg, OracleConfig(state_dim=4, privileged_dim=8, action_dim=4, hidden=16))
-    )
-    params = model.adapt_to(None, np.zeros(17, np.float32))
-    images, states = torch.rand(3, 1, 3, 32, 32), torch.rand(3, 1, 4)
-    plain, kept = begin_episode(model, params), begin_episode(model, params)
-    for image, state in zip(images, states, strict=True):
-        a = model.act(plain, image, state)
-        model.config.keep_constant_channels = True
-        b = model.act(kept, image, state)
-        model.config.keep_constant_channels = False
-        torch.testing.assert_close(a, b, rtol=0, atol=1e-5)
-    assert "constant channels" not in plain[MEMORY] and sorted(kept[MEMORY]["constant channels"]) == [
-        "second look", "trunk"]  # fmt: skip
-
-
 def test_area_resize_is_interpolate_area():
     """The first look's resize: the average pool for whole-number factors, bit for bit
     ``F.interpolate(mode="area")``; other sizes go through interpolate."""

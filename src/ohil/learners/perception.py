@@ -72,12 +72,6 @@ class PerceiveActConfig:
     positions, a receptacle that reads 2 cm ahead along the push fails most pushes
     (``scripts/offset_curve.py --lead-cm``). 0: the goal as estimated. Like ``hold``, only a
     rollout with an episode memory moves it."""
-    keep_constant_channels: bool = False
-    """Keep, for the episode, the first convs' part from the channels that do not change in it (the
-    context and the coordinates; :func:`~ohil.models.perception.conv_with_constant`): about a
-    sixth off the control step, the same estimates up to rounding (~1e-7 m). Rounding is enough to
-    move a contact-rich push's later frames a little, so the committed rows, made without it,
-    reproduce exactly only with it off (the default). Only a rollout with an episode memory keeps them."""
     controllers: int = 1
     """How many controllers (of ``controller``'s config, trained apart) act as one, the mean of
     their actions (:class:`~ohil.learners.oracle.ControllerEnsemble`): ``ohil train ensemble``
@@ -269,7 +263,7 @@ class PerceiveActPolicy(nn.Module):
         if track is not None and len(track) != len(image):
             track = track[:1].expand(len(image), -1, -1)
         kwargs = {"track": track, "track_sd": self.track_sd, "scene": not self._scene_held(memory)}
-        if memory is not None and self.config.keep_constant_channels:  # the context is the episode's
+        if memory is not None:  # the context is the episode's: its channels' conv parts are kept
             kwargs["memo"] = memory.setdefault("constant channels", {})
         if perception:
             out = functional_call(self.perception, perception, (image, state, context), kwargs)
