@@ -1481,40 +1481,6 @@ def test_a_held_scene_is_not_estimated_again_and_the_actions_are_the_same(push):
     assert calls
 
 
-def test_an_episodes_constant_channels_are_convolved_once_to_the_same_numbers():
-    """With a memo (a rollout's), the first convs of the trunk and the second look keep their
-    part from the context and coordinate channels: every frame's estimate is the one without a
-    memo up to rounding, the kept parts are not recomputed on later frames, and a batch of
-    another size or new weights (a functional call's) gets its own."""
-    from torch import nn
-
-    from ohil.models.perception import conv_with_constant
-
-    cfg = PerceptionConfig(image_size=(32, 32), filters=8, conv_layers=2, hidden=16, camera=camera_model("far").to_dict(),
-                           trunk_size=(16, 16), refine=4, refine_points=2)  # fmt: skip
-    torch.manual_seed(0)
-    model = Perception(cfg).eval()
-    context, memo = torch.rand(17), {}
-    with torch.no_grad():
-        for t in range(3):
-            images, states = torch.rand(1, 3, 32, 32), torch.rand(1, 4)
-            kept = dict(memo)
-            a = model(images, states, context, memo=memo)
-            b = model(images, states, context)
-            for key in ("estimate", "logits", "crop_logits"):
-                torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-5)
-            assert sorted(memo) == ["second look", "trunk"]
-            assert t == 0 or all(memo[k] is kept[k] for k in memo), t  # computed on the first frame only
-        conv = model.convs[0]
-        x, c = torch.rand(2, 3, 16, 16), torch.rand(2, 19, 16, 16)
-        full = conv(torch.cat([x, c], 1))
-        torch.testing.assert_close(conv_with_constant(conv, x, lambda: c, memo, "trunk"), full, rtol=0, atol=1e-5)
-        assert memo["trunk"][0].shape[0] == 2  # another batch size: recomputed
-        conv.weight = nn.Parameter(conv.weight.detach().clone())  # new weights (the same values)
-        torch.testing.assert_close(conv_with_constant(conv, x, lambda: c, memo, "trunk"), full, rtol=0, atol=1e-5)
-        assert memo["trunk"][2] is conv.weight
-
-
 def test_area_resize_is_interpolate_area():
     """The first look's resize: the average pool for whole-number factors, bit for bit
     ``F.interpolate(mode="area")``; other sizes go through interpolate."""

@@ -263,8 +263,6 @@ class PerceiveActPolicy(nn.Module):
         if track is not None and len(track) != len(image):
             track = track[:1].expand(len(image), -1, -1)
         kwargs = {"track": track, "track_sd": self.track_sd, "scene": not self._scene_held(memory)}
-        if memory is not None:  # the context is the episode's: its channels' conv parts are kept
-            kwargs["memo"] = memory.setdefault("constant channels", {})
         if perception:
             out = functional_call(self.perception, perception, (image, state, context), kwargs)
         else:

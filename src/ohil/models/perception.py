@@ -293,23 +293,6 @@ def crop(images: torch.Tensor, centres: torch.Tensor, half: float, side: int) ->
     return out.reshape(n, -1, k, side, side).transpose(1, 2).reshape(n * k, -1, side, side)
 
 
-def conv_with_constant(conv: nn.Conv2d, varying: torch.Tensor, constant, memo: dict | None, key: str) -> torch.Tensor:
-    """``conv`` over ``varying`` (N, C, H, W) and the channels ``constant()`` gives after it (N,
-    C', H, W), as the sum of the two parts, the linear map split by input channel. With a
-    ``memo`` (an episode's: the constant channels, the context and the coordinates, are the same
-    at every frame) the constant part and the weights' split are computed once and kept under
-    ``key``; without one, the one convolution over both."""
-    if memo is None:
-        return conv._conv_forward(torch.cat([varying, constant()], 1), conv.weight, conv.bias)
-    c = varying.shape[1]
-    kept = memo.get(key)
-    if kept is None or kept[0].shape[0] != len(varying) or kept[2] is not conv.weight:
-        weight = conv.weight
-        part = F.conv2d(constant(), weight[:, c:], conv.bias, conv.stride, conv.padding)
-        kept = memo[key] = (part, weight[:, :c].contiguous(), weight)
-    return F.conv2d(varying, kept[1], None, conv.stride, conv.padding) + kept[0]
-
-
 def logit_head(width: int) -> nn.Sequential:
     """The scene heads' MLP: ``width`` features -> 64 -> one logit (goal kind, bin, slots)."""
     return nn.Sequential(nn.Linear(width, 64), nn.ReLU(), nn.Linear(64, 1))
@@ -401,27 +384,18 @@ class Perception(nn.Module):
         t = (z - self.cam_pos[2]) / ray[..., 2]
         return self.cam_pos + t[..., None] * ray
 
-    def trunk(self, images: torch.Tensor, context: torch.Tensor, memo: dict | None = None) -> torch.Tensor:
+    def trunk(self, images: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) images and (N, D) contexts -> the trunk's (N, filters, h, w) maps (the
         image, the context as constant channels and two coordinate channels, through the convs),
-        the images first area-resized to :attr:`PerceptionConfig.trunk_size`. ``memo``: an
-        episode's, which keeps the first conv's part from the context and coordinates
-        (:func:`conv_with_constant`)."""
+        the images first area-resized to :attr:`PerceptionConfig.trunk_size`."""
         if tuple(images.shape[-2:]) != self.config.trunk_size:
             images = area_resize(images, self.config.trunk_size)
         n, _, h, w = images.shape
-
-        def constant():
-            ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
-            xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
-            return torch.cat([context[:, :, None, None].expand(-1, -1, h, w), xs, ys], 1)
-
-        x = images
+        ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
+        xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
+        x = torch.cat([images, context[:, :, None, None].expand(-1, -1, h, w), xs, ys], 1)
         for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
-            if i == 0:
-                x = run_layers((norm,), conv_with_constant(conv, x, constant, memo, "trunk"))
-            else:
-                x = run_layers((conv, norm), x)
+            x = run_layers((conv, norm), x)
             if self.config.film:
                 gamma, beta = self.film[i](context)[:, :, None, None].chunk(2, 1)
                 x = x * (1 + gamma) + beta
@@ -452,30 +426,25 @@ class Perception(nn.Module):
 
     # ------------------------------------------------------------------ passes
     def second_look(
-        self, images: torch.Tensor, context: torch.Tensor, centres: torch.Tensor, memo: dict | None = None
+        self, images: torch.Tensor, context: torch.Tensor, centres: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Crops around ``centres`` (N, K, 2) of the first K heat maps -> their heat-map
-        ``logits`` (N, K, s, s) and the expected positions (N, K, 2) in image pixels. ``memo``:
-        as :meth:`trunk`'s, for the refiner's first conv."""
+        ``logits`` (N, K, s, s) and the expected positions (N, K, 2) in image pixels."""
         c = self.config
         n, k = centres.shape[:2]
         side = c.crop_size
         crops = crop(images, centres, float(c.refine), side)  # (N * K, 3, s, s)
-
-        def constant():
-            which = torch.eye(len(HEATMAPS), dtype=images.dtype)[:k].repeat(n, 1)  # (N * K, 3)
-            ctx = context.repeat_interleave(k, 0)
-            lin = torch.linspace(-1.0, 1.0, side)
-            coords = torch.stack([lin.view(1, side).expand(side, side), lin.view(side, 1).expand(side, side)])
-            if not c.refine_coords:
-                coords = torch.zeros_like(coords)
-            return torch.cat(
-                [torch.cat([ctx, which], -1)[:, :, None, None].expand(-1, -1, side, side),
-                 coords.expand(n * k, -1, -1, -1)], 1,
-            )  # fmt: skip
-
-        x = conv_with_constant(self.refiner[0], crops, constant, memo, "second look")
-        logits = run_layers(self.refiner[1:], x).reshape(n, k, side, side)
+        which = torch.eye(len(HEATMAPS), dtype=images.dtype)[:k].repeat(n, 1)  # (N * K, 3)
+        ctx = context.repeat_interleave(k, 0)
+        lin = torch.linspace(-1.0, 1.0, side)
+        coords = torch.stack([lin.view(1, side).expand(side, side), lin.view(side, 1).expand(side, side)])
+        if not c.refine_coords:
+            coords = torch.zeros_like(coords)
+        x = torch.cat(
+            [crops, torch.cat([ctx, which], -1)[:, :, None, None].expand(-1, -1, side, side),
+             coords.expand(n * k, -1, -1, -1)], 1,
+        )  # fmt: skip
+        logits = run_layers(self.refiner, x).reshape(n, k, side, side)
         local = soft_argmax_pixels(logits, (2 * c.refine, 2 * c.refine))  # pixels from the crop's corner
         return logits, centres - c.refine + local
 
@@ -489,7 +458,6 @@ class Perception(nn.Module):
         track: torch.Tensor | None = None,
         track_sd: float = 0.0,
         scene: bool = True,
-        memo: dict | None = None,
     ) -> dict[str, torch.Tensor]:
         """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
         (N, 8): object xyz, receptacle xy, goal xy and the push flag. With a second look, also
@@ -504,16 +472,14 @@ class Perception(nn.Module):
         the one being followed (a rollout's memory; see :mod:`ohil.learners.perception`).
         ``scene=False`` skips the scene heads (the goal kind, the bin and its spots): the
         columns of :meth:`scene_columns` are then the positions' own, for a caller that holds
-        them from an earlier frame; every other column is unchanged. ``memo`` (a rollout's, fresh
-        for each episode, whose context does not change): where the first convs keep their parts
-        from the constant channels (:func:`conv_with_constant`); the same numbers up to rounding."""
+        them from an earlier frame; every other column is unchanged."""
         c = self.config
         n, _, h, w = images.shape
         if (h, w) != c.image_size:
             raise UserError(f"images are {h}x{w} but this perception was built for {c.image_size[0]}x{c.image_size[1]}")
         if context.dim() == 1:
             context = context.expand(n, -1)
-        x = self.trunk(images, context, memo)
+        x = self.trunk(images, context)
         logits = self.heads(x)
         if c.window:
             uv = local_soft_argmax_pixels(logits, c.image_size, c.window)
@@ -532,7 +498,7 @@ class Perception(nn.Module):
             if jitter is not None:
                 centres = centres + jitter[:, :k]
             out["crop_centres"] = centres
-            out["crop_logits"], out["crop_uv"] = self.second_look(images, context, centres, memo)
+            out["crop_logits"], out["crop_uv"] = self.second_look(images, context, centres)
             point = torch.cat([out["crop_uv"], uv[:, k:]], 1)
         plane = self.back_project(point, self.plane_heights(context))  # (N, 3, 3)
         geometric = torch.cat([plane[:, 0], plane[:, 1, :2], plane[:, 2, :2]], -1)  # (N, 7)
