@@ -41,6 +41,10 @@ TABLES = {
     "superseded_perception_refine.md": "Stage 2 of the perception (perception_refine.pt): its rows, replaced by stage 3",
     "offset_curve.md": "How precise must perception be? The controller against a constant offset",
     "offset_curve_release.md": "The release-point controller against a constant offset",
+    "push_lead_curve_margin0.md": "A push's receptacle read ahead along the push: stage 7's controllers on the "
+    "true positions",
+    "push_lead_curve_margin3.md": "The same with the goal moved 3 cm past it",
+    "push_lead_curve_margin5.md": "The same with the goal moved 5 cm past it",
     "control_step.md": "The control step",
     "descriptor_tolerance.md": "How precise must a one-shot context be? The body against noise on the descriptor",
     "one_shot_pilots.md": "The one-shot learners' pilots (validation textures)",
