@@ -5,7 +5,7 @@
 # wall time in results/one_shot_times.json. Needs the data of scripts/perception_default.sh.
 #
 #   bash scripts/one_shot_default.sh                      # every stage (each skips what is done)
-#   STAGE=pilot bash scripts/one_shot_default.sh          # pilot | train | evaluate | table
+#   STAGE=pilot bash scripts/one_shot_default.sh          # pilot | train | evaluate | push-margin | table
 #   LEARNERS="encoder daml lstm" STEPS=1000 PRE_STEPS=3000 bash scripts/one_shot_default.sh
 #
 # Pilots (8 minutes each) and choices are judged on validation textures (seed 1); the test rows
@@ -59,10 +59,10 @@ train() {  # train NAME RUN STEPS: its pre-training stage (RUN_pre, PRE_STEPS) f
     run_train "$2" "$3" ${FLAGS[$1]}
   fi
 }
-evaluate() {  # evaluate POLICY NAME SUITE SPLIT SEED
+evaluate() {  # evaluate POLICY NAME SUITE SPLIT SEED [ARGS...]
   $OHIL evaluate primitives --policy "$1" --suite "$3" --split "$4" --seed "$5" --tasks 20 --trials 3 \
     --workers 2 --videos "results/primitive_videos/$2" --video-tasks 1 --out "results/primitives_$2.json" \
-    --preset default
+    --preset default "${@:6}"
 }
 
 for learner in $LEARNERS; do
@@ -92,6 +92,23 @@ for learner in $LEARNERS; do
       timed "evaluate_${learner}_push_seed$seed" evaluate "checkpoints/one_shot_$learner.pt" \
         "one_shot_${learner}_push$suffix" push test "$seed"
     done
+  fi
+  # A container's goal aimed PUSH_MARGIN cm past its spot (STAGE=push-margin, off in every other
+  # stage): most of the one-shot push failures are container pushes that stop short, as stage 7's
+  # were (docs/perception.md, "A push aimed past its goal"). The validation push row first; the test
+  # push rows only with TEST=1, once the validation row is read.
+  if [[ $STAGE == push-margin ]]; then
+    margin=(--push-margin "${PUSH_MARGIN:-3}")
+    name="one_shot_${learner}_margin_push"
+    [[ -f results/primitives_${name}_validation.json ]] || timed "evaluate_${learner}_margin_push_validation" \
+      evaluate "checkpoints/one_shot_$learner.pt" "${name}_validation" push validation 1 "${margin[@]}"
+    if [[ ${TEST:-0} == 1 ]]; then
+      for seed in $SEEDS; do
+        suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+        [[ -f results/primitives_$name$suffix.json ]] || timed "evaluate_${learner}_margin_push_seed$seed" \
+          evaluate "checkpoints/one_shot_$learner.pt" "$name$suffix" push test "$seed" "${margin[@]}"
+      done
+    fi
   fi
 done
 
