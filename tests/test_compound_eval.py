@@ -123,6 +123,32 @@ def test_rollouts_do_not_read_the_true_segments(tiny_compound, tiny_models, monk
     assert [r["true_segments"] for r in garbage] == [[(0, 1), (1, 2), (2, 3)]] * 4
 
 
+def test_a_push_margin_reaches_each_learner_of_the_composition(tiny_compound, tiny_models, monkeypatch):
+    """`ohil evaluate compound --push-margin`: set on every learner before a trial acts, and
+    refused in one line for a learner with no perception body (the tiny DAML policy)."""
+    from ohil.errors import UserError
+    from ohil.evaluate import compound
+
+    ctx = compound._Context(tiny_models, str(tiny_compound), threads=1)
+    with pytest.raises(UserError, match="push-margin"):
+        compound.run_trial(ctx, "task_000000", 0, "composition", 0, compound.Settings(push_margin=3.0), None)
+
+    class Body:
+        kind, push_margin_cm = "perception", 0.0
+
+    class Acted(Exception):
+        pass
+
+    def entry(*_):
+        raise Acted
+
+    ctx.learners = {"daml": Body(), "lstm": Body()}
+    monkeypatch.setattr(ctx, "entry", entry)
+    with pytest.raises(Acted):
+        compound.run_trial(ctx, "task_000000", 0, "composition", 0, compound.Settings(push_margin=3.0), None)
+    assert [b.push_margin_cm for b in ctx.learners.values()] == [3.0, 3.0]
+
+
 def test_open_loop_error_is_the_mse_to_the_demo():
     import torch
 

@@ -1267,6 +1267,14 @@ def evaluate_compound_cmd(
     budget_multiple: Annotated[
         float, typer.Option(min=0.1, help="Step budget per segment: this x predicted length x speed ratio.")
     ] = 3.0,
+    push_margin: Annotated[
+        Optional[float],
+        typer.Option(
+            min=0.0,
+            help="A perception body aims a container push this many cm past its estimated goal (as `evaluate "
+            "primitives --push-margin`); default: each learner's own.",
+        ),
+    ] = None,
     window: Annotated[int, typer.Option(help="Sliding-window length, unless --validation chooses it.")] = 20,
     validation: Annotated[
         Optional[Path], typer.Option(help="Validation compound store (validation textures): choose the window on it.")
@@ -1299,7 +1307,7 @@ def evaluate_compound_cmd(
         str(lstm_policy) if lstm_policy else None,
         str(told_policy) if told_policy else None,
     )  # fmt: skip
-    settings = Settings(demo_embodiment, eps, window, seed, budget_multiple)
+    settings = Settings(demo_embodiment, eps, window, seed, budget_multiple, push_margin)
     with _user_errors():
         result = run_evaluation(
             data,

@@ -65,6 +65,9 @@ class Settings:
     budget_multiple: float = 3.0
     """Per-segment step budget: this many times the predicted segment's length, scaled by
     the embodiments' speed ratio (:class:`ohil.compose.BudgetRule`)."""
+    push_margin: float | None = None
+    """A perception body's push margin, cm (``ohil evaluate primitives --push-margin``: a
+    container's goal aimed past its spot); None: each learner's own."""
 
 
 class _Watched:
@@ -190,8 +193,11 @@ def _init(models: ModelPaths, data: str, threads: int) -> None:
 
 def run_trial(ctx: _Context, name: str, ti: int, method: str, k: int, s: Settings, video: str | None) -> dict:
     """One trial of one method on one task; returns its record (and writes its GIF if asked)."""
+    from ohil.evaluate.primitives import set_body_options
     from ohil.video import write_frames
 
+    for learner in ctx.learners.values():
+        set_body_options(learner, {"push_margin_cm": s.push_margin})
     spec, demo = ctx.entry(name, s.demo_embodiment)
     budget = ctx.budget(s.demo_embodiment, s.budget_multiple)
     env = ctx.env
@@ -432,7 +438,7 @@ def replay_showcase(results_dir: Path) -> tuple[list[dict], dict]:
     try:
         result = json.loads(results_path.read_text())
         models = ModelPaths(**result["models"])
-        settings = Settings(**{f.name: result[f.name] for f in dataclasses.fields(Settings)})
+        settings = Settings(**{f.name: result.get(f.name, f.default) for f in dataclasses.fields(Settings)})
         rows, data = result["methods"], Path(result["data"])
         threads = result["threads"] if "threads" in result else _threads_of(result["command"])
     except FileNotFoundError:
