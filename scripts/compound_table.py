@@ -56,6 +56,8 @@ def main() -> None:
             learner = Path(
                 {"lstm": models.get("lstm"), "told": models.get("told")}.get(method) or models["policy"]
             ).name
+            if r.get("push_margin"):  # a setting of the rollouts: its own cell
+                learner += f" --push-margin {r['push_margin']:g}"
             cells.setdefault((r["suite"], r["demo_embodiment"], method, learner), []).append((path, r, row))
     rows = []
     for (suite, embodiment, method, learner), runs in sorted(

@@ -12,6 +12,9 @@
 #   SEEDS=0 SUITES_ROBOT=order-fulfillment-1 SUITES_VIDEO= bash scripts/one_shot_compound.sh   # one cell
 #   METHODS=composition bash scripts/one_shot_compound.sh   # composition | sliding-window | both (default)
 #   METHODS="daml lstm" bash scripts/one_shot_compound.sh   # the paper's pairing and its LSTM baseline
+#   METHODS=composition-margin SUITES_ROBOT= SUITES_VIDEO="serving-same serving-different" \
+#     bash scripts/one_shot_compound.sh              # composition, a container's goal aimed PUSH_MARGIN cm past
+#   STAGE=margin-validation bash scripts/one_shot_compound.sh   # that against composition, validation tasks
 #
 # Each method of a cell is its own evaluation (composition in results/compound_one_shot/,
 # the sliding window in results/compound_sliding_window/, composition with DAML,
@@ -31,6 +34,8 @@ OUT=results/compound_one_shot
 OUT_SW=results/compound_sliding_window
 OUT_DAML=results/compound_daml
 OUT_LSTM=results/compound_lstm
+OUT_MARGIN=results/compound_one_shot_margin
+PUSH_MARGIN=${PUSH_MARGIN:-3}
 DAML_POLICY=${DAML_POLICY:-checkpoints/one_shot_daml.pt}
 LSTM_POLICY=${LSTM_POLICY:-checkpoints/one_shot_lstm.pt}
 TIMES=${TIMES:-results/one_shot_compound_times.json}
@@ -72,6 +77,11 @@ cell() {  # cell SUITE EMBODIMENT SEED
     [[ -f $out/results.json ]] || timed "one_shot_$1_$2_seed$3" $OHIL evaluate compound "${common[@]}" \
       --methods composition --out "$out"
   fi
+  if [[ " $METHODS " == *" composition-margin "* ]]; then
+    out=$OUT_MARGIN/$1_$2_seed$3
+    [[ -f $out/results.json ]] || timed "one_shot_margin_$1_$2_seed$3" $OHIL evaluate compound "${common[@]}" \
+      --methods composition --push-margin "$PUSH_MARGIN" --out "$out"
+  fi
   if [[ " $METHODS " == *" sliding-window "* ]]; then
     out=$OUT_SW/$1_$2_seed$3
     [[ -f $out/results.json ]] || timed "sliding_window_$1_$2_seed$3" $OHIL evaluate compound "${common[@]}" \
@@ -86,5 +96,20 @@ fi
 if [[ $STAGE == all || $STAGE == table ]]; then
   # shellcheck disable=SC2046
   $PY scripts/compound_table.py --out results/one_shot_compound.json "$OUT"/*/results.json \
-    $(ls "$OUT_SW"/*/results.json "$OUT_DAML"/*/results.json "$OUT_LSTM"/*/results.json 2>/dev/null) > /dev/null
+    $(ls "$OUT_SW"/*/results.json "$OUT_DAML"/*/results.json "$OUT_LSTM"/*/results.json \
+      "$OUT_MARGIN"/*/results.json 2>/dev/null) > /dev/null
+fi
+
+# The margin on validation tasks (STAGE=margin-validation): composition with and without
+# --push-margin on each video suite's 10 validation tasks x 3 trials (seed 1), before its test cells.
+if [[ $STAGE == margin-validation ]]; then
+  for s in $SUITES_VIDEO; do
+    for margin in 0 "$PUSH_MARGIN"; do
+      out=results/compound_one_shot_margin_validation/${s}_demonstrator_margin$margin
+      [[ -f $out/results.json ]] || timed "one_shot_margin${margin}_${s}_validation" $OHIL evaluate compound \
+        --data "data/${s}_val.h5" --demonstrator-phase checkpoints/phase_demonstrator.pt \
+        --robot-phase checkpoints/phase_robot.pt --demo-embodiment demonstrator --tasks 10 --trials 3 --workers 2 \
+        --seed 1 --preset default --policy "$POLICY" --methods composition --push-margin "$margin" --out "$out"
+    done
+  done
 fi
