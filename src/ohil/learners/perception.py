@@ -67,9 +67,9 @@ class PerceiveActConfig:
     push_margin_cm: float = 0.0
     """A push's displaced goal (a container's) moved this many cm on past where it is estimated,
     along the push (from the receptacle's first estimate toward the goal; :func:`push_past`; a
-    bin's marker stays where it is seen). The controllers stop a push
-    where the receptacle's estimate meets the goal, with no margin of their own: on the true
-    positions, a receptacle that reads 2 cm ahead along the push fails most pushes
+    bin's marker stays where it is seen). The controllers stop a push where the receptacle's
+    estimate meets the goal, with no margin of their own: on the true positions, a container
+    read 2 cm ahead along the push is pushed far enough in 4 of 36 validation trials
     (``scripts/offset_curve.py --lead-cm``). 0: the goal as estimated. Like ``hold``, only a
     rollout with an episode memory moves it."""
     controllers: int = 1
