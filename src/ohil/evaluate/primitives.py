@@ -597,16 +597,17 @@ def markdown_table(results: list[dict], labels: list[str] | None = None) -> str:
             f"| {mse(rows['robot'])} / {mse(rows['none'])} |"
         )
 
+    def label_of(i: int) -> str:
+        r = results[i]
+        return labels[i] if labels else Path(r["checkpoint"]).name + controller_label(r) + options_label(r)
+
     for members in groups.values():
         for i in members:
             r = results[i]
-            label = labels[i] if labels else Path(r["checkpoint"]).name + controller_label(r) + options_label(r)
-            lines.append(line(label, r, r["rows"], f"{r.get('split', '?')}, {r.get('seed', '?')}, {rule(r)}"))
+            lines.append(line(label_of(i), r, r["rows"], f"{r.get('split', '?')}, {r.get('seed', '?')}, {rule(r)}"))
         if len(members) > 1:
             r = results[members[0]]
-            label = (
-                labels[members[0]] if labels else Path(r["checkpoint"]).name + controller_label(r) + options_label(r)
-            )
+            label = label_of(members[0])
             rows = {k: pooled([results[i]["rows"][k] for i in members]) for k in ROWS}
             for k in ROWS:
                 rows[k].setdefault("open_loop_mse_per_action_dim", None)

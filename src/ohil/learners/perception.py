@@ -292,6 +292,11 @@ class PerceiveActPolicy(nn.Module):
         return held is not None and held.start <= columns.start and columns.stop <= held.stop
 
 
+def _body_setting(name: str) -> property:
+    """A property that reads and sets ``self.body``'s attribute ``name`` (its checks apply)."""
+    return property(lambda self: getattr(self.body, name), lambda self, value: setattr(self.body, name, value))
+
+
 class OneShotOnBody(nn.Module):
     """What the one-shot learners on this body share: the body (perception and controller,
     whose ``explain`` acts on a context in ``params``), the mean training context and the
@@ -329,37 +334,11 @@ class OneShotOnBody(nn.Module):
     def release_point(self) -> bool:
         return self.body.release_point
 
-    @property
-    def hold(self) -> tuple[str, ...]:
-        return self.body.hold
-
-    @hold.setter
-    def hold(self, value) -> None:
-        self.body.hold = value
-
-    @property
-    def hold_frames(self) -> int:
-        return self.body.hold_frames
-
-    @hold_frames.setter
-    def hold_frames(self, value: int) -> None:
-        self.body.hold_frames = value
-
-    @property
-    def track_sd(self) -> float:
-        return self.body.track_sd
-
-    @track_sd.setter
-    def track_sd(self, value: float) -> None:
-        self.body.track_sd = value
-
-    @property
-    def push_margin_cm(self) -> float:
-        return self.body.push_margin_cm
-
-    @push_margin_cm.setter
-    def push_margin_cm(self, value: float) -> None:
-        self.body.push_margin_cm = value
+    # The body's rollout settings (``ohil evaluate primitives --hold`` and the like), its own.
+    hold = _body_setting("hold")
+    hold_frames = _body_setting("hold_frames")
+    track_sd = _body_setting("track_sd")
+    push_margin_cm = _body_setting("push_margin_cm")
 
     def begin(self, params: Params) -> Params:
         return self.body.begin(params)
