@@ -9,7 +9,7 @@
 #                                                       # | data128 | sharp | sharp-rows | ceiling
 #                                                       # | relabel | relabel-rows | release | release-rows
 #                                                       # | slot | slot-rows | push-relabel | push-relabel-rows
-#                                                       # | push-margin
+#                                                       # | push-margin | push-relabel-margin
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -356,6 +356,22 @@ if [[ $STAGE == push-margin ]]; then
       timed "evaluate_slot_margin_push_seed$seed" evaluate "perception_slot_margin_push$suffix" push test $seed \
       --push-margin "$PUSH_MARGIN"
   done
+fi
+
+# Stage 8 aiming past a container's goal (STAGE=push-relabel-margin): stage 8's relabelled pushes cut
+# test's wrong-container reaches (5 -> 3) but stopped more pushes short (push 7 against 5), the
+# failure --push-margin fixes on stage 7's body. Stage 8's weights with --push-margin PUSH_MARGIN:
+# the validation push row first; the test push rows only if it does not lose to stage 7's (56/60).
+if [[ $STAGE == push-relabel-margin ]]; then
+  POLICY=checkpoints/perception_push_relabel.pt validation_row _push_relabel_margin push --push-margin "$PUSH_MARGIN"
+  if [[ ${TEST:-0} == 1 ]]; then
+    for seed in 0 2; do
+      suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+      [[ -f results/primitives_perception_push_relabel_margin_push$suffix.json ]] || \
+        POLICY=checkpoints/perception_push_relabel.pt timed "evaluate_push_relabel_margin_push_seed$seed" \
+        evaluate "perception_push_relabel_margin_push$suffix" push test $seed --push-margin "$PUSH_MARGIN"
+    done
+  fi
 fi
 
 # Drops: no drop stage. Most of stage 7's failed picks are drops (results/drop_probe_*.md), but at pilot
