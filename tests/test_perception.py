@@ -476,11 +476,11 @@ def test_holding_is_per_episode_and_set_by_the_evaluation(tiny, tmp_path):
     )
     assert result["hold_frames"] == 3
     with pytest.raises(UserError, match="holds nothing"):
-        P._worker_init(_oracle_run(tiny, tmp_path), "push", "validation", 1, envs=False, hold=["goal"])
+        P._worker_init(_oracle_run(tiny, tmp_path), "push", "validation", 1, envs=False, body={"hold": ["goal"]})
     with pytest.raises(UserError, match="hold-frames"):
-        P._worker_init(tmp_path / "oracle", "push", "validation", 1, envs=False, hold_frames=2)
+        P._worker_init(tmp_path / "oracle", "push", "validation", 1, envs=False, body={"hold_frames": 2})
     with pytest.raises(UserError, match="push-margin"):
-        P._worker_init(tmp_path / "oracle", "push", "validation", 1, envs=False, push_margin=3.0)
+        P._worker_init(tmp_path / "oracle", "push", "validation", 1, envs=False, body={"push_margin_cm": 3.0})
     assert "push_margin_cm" not in result  # 0 (the default) is not recorded
     as_estimated = learner.explain(begin_episode(learner, params), images[:1], states[:1])["estimate"]
     batched = learner.explain(params, images, states)["estimate"]

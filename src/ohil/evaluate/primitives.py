@@ -148,31 +148,18 @@ def set_body_options(learner, options: dict) -> None:
 
 
 def _worker_init(
-    policy_run,
-    suite: str,
-    split: str,
-    threads: int,
-    envs: bool = True,
-    hold=None,
-    track: float | None = None,
-    controller=None,
-    hold_frames: int | None = None,
-    push_margin: float | None = None,
+    policy_run, suite: str, split: str, threads: int, envs: bool = True, controller=None, body: dict | None = None
 ) -> None:
-    """Load the learner and (with ``envs``) make the envs, once per process; ``hold``
-    (a list of names, or None for the checkpoint's own) sets what a body holds per episode and
-    ``hold_frames`` from how many first frames, ``track`` (image pixels, or None for the
-    checkpoint's own) how it follows its points, ``push_margin`` (cm, or None) how far past its
-    goal a push aims, ``controller`` (an oracle checkpoint, or None) replaces a body's controller."""
+    """Load the learner and (with ``envs``) make the envs, once per process; ``controller`` (an
+    oracle checkpoint, or None) replaces a body's controller, and ``body`` (names of
+    :data:`BODY_OPTIONS` to values, None for the checkpoint's own) sets its rollout settings."""
     from ohil import sim
     from ohil.learners import load_learner
 
     torch.set_num_threads(threads)
     learner, ckpt = load_learner(policy_run)
     swapped = swap_controller(learner, controller) if controller is not None else None
-    set_body_options(
-        learner, {"hold": hold, "hold_frames": hold_frames, "track_sd": track, "push_margin_cm": push_margin}
-    )
+    set_body_options(learner, body or {})
     options = env_options(ckpt, split)
     made = {e: sim.make(suite, embodiment=e, **options) for e in ("robot", "demonstrator")} if envs else {}
     _WORKER.update(learner=learner, ckpt=ckpt, options=options, envs=made, suite=suite, split=split, controller=swapped)
@@ -397,30 +384,17 @@ def evaluate_primitives(
     jobs = [(i, seed, trials, video_dir, videos, settle) for i in range(tasks)]
     outs: list[dict] = []
     bar = tqdm(total=tasks, desc=f"evaluate {suite}", unit="task")
+    body = {"hold": hold, "hold_frames": hold_frames, "track_sd": track, "push_margin_cm": push_margin}
     if workers <= 1:
-        _worker_init(
-            policy_run, suite, split, torch.get_num_threads(), hold=hold, track=track, controller=controller,
-            hold_frames=hold_frames, push_margin=push_margin,
-        )  # fmt: skip
+        _worker_init(policy_run, suite, split, torch.get_num_threads(), controller=controller, body=body)
         for job in jobs:
             outs.append(_task_job(job))
             bar.update()
     else:
         # the learner, for the summary, loaded here first: a bad checkpoint or --controller fails
         # in one line before any worker starts
-        _worker_init(
-            policy_run,
-            suite,
-            split,
-            1,
-            envs=False,
-            hold=hold,
-            track=track,
-            controller=controller,
-            hold_frames=hold_frames,
-            push_margin=push_margin,
-        )
-        init = (policy_run, suite, split, 1, True, hold, track, controller, hold_frames, push_margin)
+        _worker_init(policy_run, suite, split, 1, envs=False, controller=controller, body=body)
+        init = (policy_run, suite, split, 1, True, controller, body)
         with worker_pool(workers, _worker_init, init) as pool:
             for out in pool.map(_task_job, jobs):  # in task order
                 outs.append(out)
