@@ -363,7 +363,8 @@ fi
 # failure --push-margin fixes on stage 7's body. Stage 8's weights with --push-margin PUSH_MARGIN:
 # the validation push row first; the test push rows only if it does not lose to stage 7's (56/60).
 if [[ $STAGE == push-relabel-margin ]]; then
-  POLICY=checkpoints/perception_push_relabel.pt validation_row _push_relabel_margin push --push-margin "$PUSH_MARGIN"
+  [[ -f results/primitives_perception_push_relabel_margin_push_validation.json ]] || \
+    POLICY=checkpoints/perception_push_relabel.pt validation_row _push_relabel_margin push --push-margin "$PUSH_MARGIN"
   if [[ ${TEST:-0} == 1 ]]; then
     for seed in 0 2; do
       suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
