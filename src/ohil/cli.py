@@ -290,7 +290,7 @@ def generate_compound(
 @generate_app.command("scenes")
 def generate_scenes(
     out: Annotated[Path, typer.Option(help="HDF5 file to write.")],
-    scenes: Annotated[int, typer.Option(min=1, help="Bin pick & place scenes in all shards.")] = 6000,
+    scenes: Annotated[int, typer.Option(min=1, help="Scenes in all shards.")] = 6000,
     preset: Annotated[str, typer.Option(help="Preset whose camera and image size render the scenes.")] = "default",
     split: Annotated[str, typer.Option(help="train, validation or test textures.")] = "train",
     seed: Annotated[int, typer.Option(min=0, help="Base seed.")] = 0,
@@ -301,9 +301,15 @@ def generate_scenes(
         Optional[int],
         typer.Option(min=16, max=640, help="Square frames of this many pixels in place of the preset's."),
     ] = None,
+    layout: Annotated[
+        str,
+        typer.Option(help="bin: pick & place scenes with a bin (`ohil train slot`); containers: push and pick & "
+                     "place scenes with two containers (`ohil train verifier`)."),
+    ] = "bin",
 ) -> None:
-    """First frames of fresh bin pick & place scenes and which spots hold objects (no expert):
-    what `ohil train slot` trains a release-point body's slot head on."""
+    """First frames of fresh scenes (no expert): with a bin and which of its spots hold objects,
+    what `ohil train slot` trains a release-point body's slot head on; or with two containers and
+    where both stand, what `ohil train verifier` trains the receptacle verifier on."""
     from ohil.config import get_preset, to_dict
     from ohil.data.generate import Job
     from ohil.data.scenes import SCENES_PER_UNIT, scene_units
@@ -315,7 +321,8 @@ def generate_scenes(
         if image_size is not None:
             p.env.image_size = (image_size, image_size)
         job = Job("scenes", to_dict(p.env), SCENES_PER_UNIT, split)
-        _run_generation(scene_units(scenes, split, seed), job, out, preset, seed, workers, shard, num_shards)
+        units = scene_units(scenes, split, seed, layout)
+        _run_generation(units, job, out, preset, seed, workers, shard, num_shards)
 
 
 @data_app.command("info")
@@ -902,6 +909,54 @@ def _slot_report(summary: dict) -> str:
     )
 
 
+@train_app.command("verifier")
+def train_verifier(
+    body: Annotated[Path, typer.Option(help="A told perception body (`train conditioned`), kept frozen.")],
+    scenes: Annotated[
+        Path, typer.Option(help="Training-texture two-container scenes (`ohil generate scenes --layout containers`).")
+    ],
+    out: RunOption,
+    val_scenes: Annotated[
+        Optional[Path],
+        typer.Option(help="Validation-texture two-container scenes that choose best.pt (default: the last tenth "
+                     "of --scenes)."),
+    ] = None,
+    beta: Annotated[float, typer.Option(min=0.0, help="Weight of the map's own logit beside the verifier's.")] = 2.0,
+    candidates: Annotated[int, typer.Option(min=1, help="How many receptacle map peaks compete.")] = 3,
+    steps: Annotated[int, typer.Option(min=1, help="Optimiser steps.")] = 3000,
+    batch_size: Annotated[int, typer.Option(min=1, help="Scenes per step.")] = 64,
+    lr: Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")] = 1e-3,
+    eval_every: Annotated[int, typer.Option(min=1, help="Validate and checkpoint every this many steps.")] = 500,
+    resume: ResumeOption = False,
+    max_minutes: MinutesOption = None,
+    seed: SeedOption = 0,
+    threads: ThreadsOption = 2,
+) -> None:
+    """A perception body's receptacle verifier, trained on fresh two-container scenes' first frames
+    beside the frozen body; writes the whole body with its verifier (evaluate it as any perception run)."""
+    from ohil.models.verifier import VerifierConfig
+    from ohil.train.loop import LoopConfig
+    from ohil.train.verifier import VerifierTrainConfig
+    from ohil.train.verifier import train_verifier as run
+
+    with _user_errors():
+        cfg = VerifierTrainConfig(
+            str(body), str(scenes), None if val_scenes is None else str(val_scenes),
+            VerifierConfig(candidates=candidates, beta=beta), batch_size,
+        )  # fmt: skip
+    loop = LoopConfig.capped(steps, lr, eval_every, seed)
+    _train(lambda: run(cfg, loop, out, resume, max_minutes), steps, threads, out, _verifier_report)
+
+
+def _verifier_report(summary: dict) -> str:
+    last = summary["last"] or {}
+    return (
+        f"validation: named container told apart at the true centres {last.get('val_true_right', float('nan')):.3f}; "
+        f"first frames whose receptacle is the named container: map's peak {last.get('val_map_right', float('nan')):.3f}, "
+        f"verifier's choice {last.get('val_choice_right', float('nan')):.3f}"
+    )
+
+
 @train_app.command("encoder")
 @config_options(BCConfig, BC_OPTIONS)
 def train_encoder(
@@ -1144,6 +1199,14 @@ def evaluate_primitives_cmd(
             "controllers stop where the receptacle's estimate meets the goal); default: the checkpoint's own.",
         ),
     ] = None,
+    verify: Annotated[
+        Optional[bool],
+        typer.Option(
+            "--verify/--no-verify",
+            help="A perception body with a receptacle verifier (`ohil train verifier`) uses it, or not; default: "
+            "the checkpoint's own.",
+        ),
+    ] = None,
     settle_steps: Annotated[
         int,
         typer.Option(
@@ -1189,6 +1252,7 @@ def evaluate_primitives_cmd(
             controller=controller,
             hold_frames=hold_frames,
             push_margin=push_margin,
+            verify=verify,
         )
     save_json(out, {**origin, **result})
     for row in result["rows"].values():

@@ -1,4 +1,5 @@
-"""Scenes: the first frames of fresh pick & place scenes with a bin, for the slot head.
+"""Scenes: the first frames of fresh scenes, with a bin for the slot head or with two containers
+for the receptacle verifier.
 
 A release-point body's slot head says which of the bin's four spots already hold an object,
 on an episode's first frame alone (the body holds the release point from then on). Which spots
@@ -22,6 +23,11 @@ Layout (``kind = "scenes"``)::
 
 Every bin scene is kept, an empty bin too (all spots free), in the proportions the task
 sampler draws them.
+
+``--layout containers`` (root attr ``layout``; a store without it is a bin store) draws scenes
+with two containers instead, push and pick & place in turn, for ``ohil train verifier``: there
+``centre`` is the named container's true centre, ``/data/other`` (N, 2) the other's, and
+``occupied`` is all False (no bin). A bin store's ``other`` is NaN.
 """
 
 from __future__ import annotations
@@ -39,25 +45,34 @@ SCENES_PER_UNIT = 100
 """Scenes per unit of work (one part file each)."""
 SCENE_STREAMS = {"train": 10, "validation": 11, "test": 12}
 """Seed streams of the scenes' units, apart from the demonstrations' (:data:`ohil.data.generate.SEED_RANGES`)."""
-FIELDS = ("image", "state", "descriptor", "occupied", "centre", "task", "placement", "seed")
+CONTAINER_STREAM_OFFSET = 10
+"""Container scenes' streams: :data:`SCENE_STREAMS` plus this (apart from the bin scenes')."""
+LAYOUTS = {"bin": "pick-place", "containers": "containers"}
+"""A store's layout -> the prefix of its units' ``env`` (a bin unit's is its suite, as before)."""
+FIELDS = ("image", "state", "descriptor", "occupied", "centre", "other", "task", "placement", "seed")
 
 
-def scene_units(count: int, split: str, seed: int) -> list:
+def scene_units(count: int, split: str, seed: int, layout: str = "bin") -> list:
     """Units of ``count`` scenes in all (the last block may be short): ``Unit.env`` is the
-    block's size, encoded in the unit so that the job stays the same for every unit."""
+    layout's prefix (:data:`LAYOUTS`) and the block's size, encoded in the unit so that the job
+    stays the same for every unit."""
     from ohil.data.generate import Unit
 
     if count < 1:
         raise DataError(f"--scenes must be at least 1, got {count}")
+    if layout not in LAYOUTS:
+        raise DataError(f"--layout must be one of {sorted(LAYOUTS)}, got {layout!r}")
+    stream = SCENE_STREAMS[split] + (CONTAINER_STREAM_OFFSET if layout == "containers" else 0)
     blocks = -(-count // SCENES_PER_UNIT)
     return [
-        Unit(
-            j,
-            f"pick-place:{min(SCENES_PER_UNIT, count - j * SCENES_PER_UNIT)}",
-            derive_seed(seed, SCENE_STREAMS[split], j),
-        )
+        Unit(j, f"{LAYOUTS[layout]}:{min(SCENES_PER_UNIT, count - j * SCENES_PER_UNIT)}", derive_seed(seed, stream, j))
         for j in range(blocks)
     ]
+
+
+def unit_layout(unit) -> str:
+    """The layout a unit's scenes have (from its ``env``)."""
+    return "containers" if unit.env.split(":")[0] == LAYOUTS["containers"] else "bin"
 
 
 def bin_scene(unit_seed: int, k: int, split: str):
@@ -72,24 +87,50 @@ def bin_scene(unit_seed: int, k: int, split: str):
     raise RuntimeError("the pick & place sampler drew no bin scene in 1000 tries")  # pragma: no cover
 
 
+def container_scene(unit_seed: int, k: int, split: str):
+    """Scene ``k`` of a containers unit: its suite (push for even ``k``, pick & place for odd),
+    the first two-container task that suite's stream draws for it, and the reset seed."""
+    from ohil import sim
+
+    suite = ("push", "pick-place")[k % 2]
+    for attempt in range(1000):
+        spec = sim.ENVS[suite](np.random.default_rng(derive_seed(unit_seed, k, attempt)), split)
+        if spec.layout == "containers":
+            return suite, spec, derive_seed(unit_seed, k, attempt, 1)
+    raise RuntimeError(f"the {suite} sampler drew no two-container scene in 1000 tries")  # pragma: no cover
+
+
+def other_container(receptacle: str) -> str:
+    """The container a two-container scene's primitive does not name."""
+    return "container1" if receptacle == "container0" else "container0"
+
+
 def run_unit(unit, job, path: Path) -> tuple[int, int]:
     """Render ``unit``'s scenes into the part file ``path``; return (frames, 0)."""
     from ohil.data.generate import _env
     from ohil.learners.conditioned import task_descriptor
     from ohil.train.bc import occupied_slots
 
-    env = _env("pick-place", job, "robot")
+    layout = unit_layout(unit)
+    envs = {}
     count = int(unit.env.split(":")[1])
     rows = {k: [] for k in FIELDS}
     for k in range(count):
-        spec, seed = bin_scene(unit.seed, k, job.texture_split)
+        if layout == "bin":
+            suite, (spec, seed) = "pick-place", bin_scene(unit.seed, k, job.texture_split)
+        else:
+            suite, spec, seed = container_scene(unit.seed, k, job.texture_split)
+        env = envs[suite] if suite in envs else envs.setdefault(suite, _env(suite, job, "robot"))
         obs, _ = env.reset(seed=seed, options={"task": spec})
         placement = store.placement_to_json(env.placement)
+        named = spec.primitives[0].receptacle
         rows["image"].append(obs["image"])
         rows["state"].append(np.asarray(obs["state"], np.float32))
         rows["descriptor"].append(task_descriptor(spec))
-        rows["occupied"].append(occupied_slots(spec, placement))
-        rows["centre"].append(np.asarray(env.receptacle_xy(spec.primitives[0].receptacle), np.float32))
+        rows["occupied"].append(occupied_slots(spec, placement) if layout == "bin" else np.zeros(4, bool))
+        rows["centre"].append(np.asarray(env.receptacle_xy(named), np.float32))
+        other = env.receptacle_xy(other_container(named)) if layout == "containers" else (np.nan, np.nan)
+        rows["other"].append(np.asarray(other, np.float32))
         rows["task"].append(store.task_to_json(spec))
         rows["placement"].append(placement)
         rows["seed"].append(seed)
@@ -134,6 +175,7 @@ def merge(units: list, job, parts: Path, out: Path, root_attrs: dict) -> None:
             "env_config": job.env_config,
             "image_shape": list(rows["image"][0].shape),
             "scenes": len(rows["seed"]),
+            "layout": unit_layout(units[0]),
             **root_attrs,
         }
         store.write_root_attrs(f, {k: v for k, v in root.items() if v is not None})
@@ -141,22 +183,25 @@ def merge(units: list, job, parts: Path, out: Path, root_attrs: dict) -> None:
 
 
 def read_scenes(path: str | Path) -> dict:
-    """A scene store in memory: ``{field: array}`` plus ``texture_split``, ``env_config`` and
-    ``path``; a clear :class:`DataError` if the file is not one."""
+    """A scene store in memory: ``{field: array}`` plus ``texture_split``, ``layout``,
+    ``env_config`` and ``path``; a clear :class:`DataError` if the file is not one. A bin store
+    written before ``other`` existed gets it as NaN."""
     path = Path(path)
     with store.open_store(path, "scenes") as f:
-        missing = [k for k in FIELDS if k not in f["data"]]
+        missing = [k for k in FIELDS if k not in f["data"] and k != "other"]
         if missing:
             raise DataError(f"{path}: a scene store without {missing}; regenerate it with `ohil generate scenes`")
-        out = {k: f["data"][k][()] for k in FIELDS if k not in ("task", "placement")}
+        out = {k: f["data"][k][()] for k in FIELDS if k not in ("task", "placement") and k in f["data"]}
         out.update(
             texture_split=str(f.attrs["texture_split"]),
+            layout=str(f.attrs.get("layout", "bin")),
             env_config=store.root_attr(f, "env_config"),
             path=str(path),
         )
     n = len(out["image"])
-    if any(len(out[k]) != n for k in ("state", "descriptor", "occupied", "centre")) or out["occupied"].shape[1:] != (
-        4,
-    ):
+    out.setdefault("other", np.full((n, 2), np.nan, np.float32))
+    if any(len(out[k]) != n for k in ("state", "descriptor", "occupied", "centre", "other")) or out["occupied"].shape[
+        1:
+    ] != (4,):
         raise DataError(f"{path}: its arrays disagree in length or shape; regenerate it with `ohil generate scenes`")
     return out

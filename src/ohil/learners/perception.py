@@ -26,6 +26,7 @@ from ohil.learners import MEMORY, Params, register
 from ohil.learners.conditioned import DESCRIPTOR_DIM, told_descriptor
 from ohil.learners.oracle import ControllerEnsemble, OracleConfig, OracleStatePolicy
 from ohil.models.perception import Perception, PerceptionConfig
+from ohil.models.verifier import ReceptacleVerifier, VerifierConfig, choose
 
 HOLDABLE = {
     "goal": "a push's goal (the estimate's columns 5:7), which does not move and which the "
@@ -72,6 +73,13 @@ class PerceiveActConfig:
     read 2 cm ahead along the push is pushed far enough in 4 of 36 validation trials
     (``scripts/offset_curve.py --lead-cm``). 0: the goal as estimated. Like ``hold``, only a
     rollout with an episode memory moves it."""
+    verifier: VerifierConfig | None = None
+    """A receptacle verifier (``ohil train verifier``; :mod:`ohil.models.verifier`): on a
+    rollout's first frame, when the scene heads call the receptacle a container, it chooses
+    among the receptacle map's peaks the one that shows the container the descriptor names, and
+    the second look follows that one for the episode. None: no verifier."""
+    verify: bool = True
+    """Whether a body with a verifier uses it (``ohil evaluate primitives --no-verify``: off)."""
     controllers: int = 1
     """How many controllers (of ``controller``'s config, trained apart) act as one, the mean of
     their actions (:class:`~ohil.learners.oracle.ControllerEnsemble`): ``ohil train ensemble``
@@ -82,6 +90,11 @@ class PerceiveActConfig:
             self.perception = PerceptionConfig(**self.perception)
         if isinstance(self.controller, dict):
             self.controller = OracleConfig(**self.controller)
+        if isinstance(self.verifier, dict):
+            self.verifier = VerifierConfig(**self.verifier)
+        if self.verifier is not None and (not self.perception.refine or self.perception.refine_points < 2):
+            raise UserError("a receptacle verifier needs a second look on the receptacle (--refine, --refine-points 2)")
+        self.verify = bool(self.verify)
         if self.perception.context_dim != DESCRIPTOR_DIM:
             raise UserError(f"the conditioned rung's context is the {DESCRIPTOR_DIM}-d descriptor")
         self.hold = check_hold(self.hold)
@@ -194,6 +207,7 @@ class PerceiveActPolicy(nn.Module):
         self.perception = Perception(config.perception)
         members = [OracleStatePolicy(config.controller) for _ in range(config.controllers)]
         self.controller = members[0] if len(members) == 1 else ControllerEnsemble(members)
+        self.verifier = ReceptacleVerifier(config.verifier) if config.verifier is not None else None
 
     @property
     def hold(self) -> tuple[str, ...]:
@@ -234,6 +248,18 @@ class PerceiveActPolicy(nn.Module):
         self.config.push_margin_cm = check_push_margin(value)
 
     @property
+    def verify(self) -> bool:
+        """Whether a rollout uses the receptacle verifier (settable: ``ohil evaluate primitives
+        --no-verify``); a body without one has nothing to set."""
+        return self.verifier is not None and self.config.verify
+
+    @verify.setter
+    def verify(self, value: bool) -> None:
+        if self.verifier is None and value:
+            raise UserError("--verify: this body has no receptacle verifier (`ohil train verifier` adds one)")
+        self.config.verify = bool(value)
+
+    @property
     def image_size(self) -> tuple[int, int]:
         return self.config.perception.image_size
 
@@ -263,10 +289,33 @@ class PerceiveActPolicy(nn.Module):
         if track is not None and len(track) != len(image):
             track = track[:1].expand(len(image), -1, -1)
         kwargs = {"track": track, "track_sd": self.track_sd, "scene": not self._scene_held(memory)}
-        if perception:
-            out = functional_call(self.perception, perception, (image, state, context), kwargs)
-        else:
-            out = self.perception(image, state, context, **kwargs)
+        verifying = memory is not None and self.verify
+        if verifying and memory.get("look_at") is not None:
+            kwargs.update(look_at=memory["look_at"].expand(len(image), -1, -1), look_within=self.verifier.config.window)
+
+        def perceive():
+            if perception:
+                return functional_call(self.perception, perception, (image, state, context), kwargs)
+            return self.perception(image, state, context, **kwargs)
+
+        out = perceive()
+        if verifying and "look_at" not in memory:  # the episode's first frame
+            memory["look_at"] = None
+            if _container(out):
+                size = self.perception.config.image_size
+                ctx = context.reshape(-1, context.shape[-1])[-1:]
+                picked, why = choose(self.verifier, image[-1:], out["logits"][-1:, 1], ctx, size)
+                look = torch.full((1, self.perception.config.refine_points, 2), float("nan"))
+                look[:, 1] = picked
+                memory["look_at"] = look
+                out_why = {k: v.clone() for k, v in why.items()}
+                if int(why["chosen"][0]) != 0:  # not the map's own peak: look again, there
+                    kwargs.update(look_at=look.expand(len(image), -1, -1), look_within=self.verifier.config.window)
+                    out = perceive()
+                out["verifier"] = out_why
+        if verifying and memory.get("look_at") is not None:
+            memory["look_at"] = memory["look_at"].clone()
+            memory["look_at"][:, 1] = out["crop_uv"][-1:, 1].detach()
         if memory is not None and self.track_sd:
             memory["track"] = out["crop_uv"][-1:].detach().clone()
         if memory is not None:
@@ -290,6 +339,17 @@ class PerceiveActPolicy(nn.Module):
         if columns is None:
             return True
         return held is not None and held.start <= columns.start and columns.stop <= held.stop
+
+
+def _container(out: dict) -> bool:
+    """Whether a first frame's scene heads call the receptacle a container: a push's goal kind
+    says displaced (a container's bare spot), a pick's bin head says no bin (first row; a head
+    the body lacks counts as yes)."""
+    push = bool(out["estimate"][0, 7] > 0.5)
+    head = out.get("goal_kind_logit") if push else out.get("bin_logit")
+    if head is None:
+        return True
+    return bool(head.reshape(-1)[0] > 0) if push else bool(head.reshape(-1)[0] <= 0)
 
 
 def _body_setting(name: str) -> property:
@@ -339,6 +399,7 @@ class OneShotOnBody(nn.Module):
     hold_frames = _body_setting("hold_frames")
     track_sd = _body_setting("track_sd")
     push_margin_cm = _body_setting("push_margin_cm")
+    verify = _body_setting("verify")
 
     def begin(self, params: Params) -> Params:
         return self.body.begin(params)

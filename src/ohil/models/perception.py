@@ -458,6 +458,8 @@ class Perception(nn.Module):
         track: torch.Tensor | None = None,
         track_sd: float = 0.0,
         scene: bool = True,
+        look_at: torch.Tensor | None = None,
+        look_within: float = 0.0,
     ) -> dict[str, torch.Tensor]:
         """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
         (N, 8): object xyz, receptacle xy, goal xy and the push flag. With a second look, also
@@ -472,7 +474,10 @@ class Perception(nn.Module):
         the one being followed (a rollout's memory; see :mod:`ohil.learners.perception`).
         ``scene=False`` skips the scene heads (the goal kind, the bin and its spots): the
         columns of :meth:`scene_columns` are then the positions' own, for a caller that holds
-        them from an earlier frame; every other column is unchanged."""
+        them from an earlier frame; every other column is unchanged. ``look_at`` (N, K, 2): the
+        second look's crops centre on a peak within ``look_within`` image pixels of these points
+        (NaN: anywhere; :func:`ohil.models.verifier.window_mask`), where a rollout's verifier
+        found the receptacle."""
         c = self.config
         n, _, h, w = images.shape
         if (h, w) != c.image_size:
@@ -494,6 +499,10 @@ class Perception(nn.Module):
             first = logits[:, :k].detach()
             if track is not None and track_sd > 0:
                 first = track_prior(first, c.image_size, track, track_sd)
+            if look_at is not None:
+                from ohil.models.verifier import window_mask
+
+                first = window_mask(first, c.image_size, look_at, look_within)
             centres = local_soft_argmax_pixels(first, c.image_size, 2)
             if jitter is not None:
                 centres = centres + jitter[:, :k]

@@ -94,6 +94,12 @@ class SlotTrainable:
                 "test textures report"
             )
         val = read_scenes(cfg.val_scenes) if cfg.val_scenes else None
+        for store in (s for s in (train, val) if s is not None):
+            if store["layout"] != "bin":
+                raise DataError(
+                    f"{store['path']}: {store['layout']} scenes; the slot head trains on bin scenes "
+                    "(`ohil generate scenes --layout bin`)"
+                )
         if val is not None and val["texture_split"] != "validation":
             raise DataError(
                 f"{cfg.val_scenes}: scenes on the {val['texture_split']!r} textures; --val-scenes takes the "
