@@ -9,7 +9,8 @@
 #                                                       # | data128 | sharp | sharp-rows | ceiling
 #                                                       # | relabel | relabel-rows | release | release-rows
 #                                                       # | slot | slot-rows | push-relabel | push-relabel-rows
-#                                                       # | push-margin | push-relabel-margin
+#                                                       # | push-margin | push-relabel-margin | verifier
+#                                                       # | verifier-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -373,6 +374,47 @@ if [[ $STAGE == push-relabel-margin ]]; then
         evaluate "perception_push_relabel_margin_push$suffix" push test $seed --push-margin "$PUSH_MARGIN"
     done
   fi
+fi
+
+# The receptacle verifier (STAGE=verifier, then STAGE=verifier-rows): what is left of stage 7's
+# failed test pushes with --push-margin 3 is mostly the wrong container (4 of 7): its receptacle
+# map peaks on the other container, and its second peak is mostly on the named one. A small net
+# on a crop of the frame around each of the map's three highest peaks and the descriptor's
+# receptacle part says which shows the named container (`ohil train verifier`, on fresh
+# two-container scenes' first frames, the body frozen); the body looks there from the first frame
+# on (docs/perception.md). Stage 7's body with it: checkpoints/perception_verifier.pt. Validation
+# rows at seed 1 (push with --push-margin, pick & place) and a push pilot at seed 3 (stage 7 with
+# the margin: 52/60 there, 5 of its 8 failures the wrong container) first; the test rows after.
+CONTAINERS128=data/container_scenes_train_128.h5
+VAL_CONTAINERS128=data/container_scenes_validation_128.h5
+if [[ $STAGE == verifier ]]; then
+  [[ -f $CONTAINERS128 ]] || timed container_scenes_train $OHIL generate scenes --preset default --image-size 128 \
+    --split train --layout containers --scenes 3000 --workers 2 --out $CONTAINERS128
+  [[ -f $VAL_CONTAINERS128 ]] || timed container_scenes_validation $OHIL generate scenes --preset default \
+    --image-size 128 --split validation --layout containers --scenes 400 --workers 2 --out $VAL_CONTAINERS128
+  finished runs/verifier || timed train_verifier $OHIL train verifier --body checkpoints/perception_slot.pt \
+    --scenes $CONTAINERS128 --val-scenes $VAL_CONTAINERS128 --steps 3000 --eval-every 500 --out runs/verifier \
+    $([[ -f runs/verifier/last.pt ]] && echo --resume)
+  cp runs/verifier/best.pt checkpoints/perception_verifier.pt
+  [[ -f results/primitives_perception_verifier_margin_push_validation.json ]] || \
+    POLICY=checkpoints/perception_verifier.pt validation_row _verifier_margin push --push-margin "$PUSH_MARGIN"
+  [[ -f results/primitives_perception_verifier_validation.json ]] || \
+    POLICY=checkpoints/perception_verifier.pt validation_row _verifier pick-place
+  mkdir -p results/verifier_pilots
+  pilot=results/verifier_pilots/primitives_verifier_margin3_push_validation_seed3.json
+  [[ -f $pilot ]] || timed evaluate_verifier_push_validation_seed3 $OHIL evaluate primitives \
+    --policy checkpoints/perception_verifier.pt --suite push --split validation --seed 3 --tasks 20 --trials 3 \
+    --workers 2 --video-tasks 0 --preset default --push-margin "$PUSH_MARGIN" --out $pilot
+fi
+if [[ $STAGE == verifier-rows ]]; then
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    [[ -f results/primitives_perception_verifier_margin_push$suffix.json ]] || POLICY=checkpoints/perception_verifier.pt \
+      timed "evaluate_verifier_margin_push_seed$seed" evaluate "perception_verifier_margin_push$suffix" push test $seed \
+      --push-margin "$PUSH_MARGIN"
+    [[ -f results/primitives_perception_verifier$suffix.json ]] || POLICY=checkpoints/perception_verifier.pt \
+      timed "evaluate_verifier_pick_place_seed$seed" evaluate "perception_verifier$suffix" pick-place test $seed
+  done
 fi
 
 # Drops: no drop stage. Most of stage 7's failed picks are drops (results/drop_probe_*.md), but at pilot

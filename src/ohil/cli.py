@@ -303,8 +303,10 @@ def generate_scenes(
     ] = None,
     layout: Annotated[
         str,
-        typer.Option(help="bin: pick & place scenes with a bin (`ohil train slot`); containers: push and pick & "
-                     "place scenes with two containers (`ohil train verifier`)."),
+        typer.Option(
+            help="bin: pick & place scenes with a bin (`ohil train slot`); containers: push and pick & "
+            "place scenes with two containers (`ohil train verifier`)."
+        ),
     ] = "bin",
 ) -> None:
     """First frames of fresh scenes (no expert): with a bin and which of its spots hold objects,
@@ -918,8 +920,9 @@ def train_verifier(
     out: RunOption,
     val_scenes: Annotated[
         Optional[Path],
-        typer.Option(help="Validation-texture two-container scenes that choose best.pt (default: the last tenth "
-                     "of --scenes)."),
+        typer.Option(
+            help="Validation-texture two-container scenes that choose best.pt (default: the last tenth of --scenes)."
+        ),
     ] = None,
     beta: Annotated[float, typer.Option(min=0.0, help="Weight of the map's own logit beside the verifier's.")] = 2.0,
     candidates: Annotated[int, typer.Option(min=1, help="How many receptacle map peaks compete.")] = 3,

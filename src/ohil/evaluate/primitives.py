@@ -392,7 +392,13 @@ def evaluate_primitives(
     jobs = [(i, seed, trials, video_dir, videos, settle) for i in range(tasks)]
     outs: list[dict] = []
     bar = tqdm(total=tasks, desc=f"evaluate {suite}", unit="task")
-    body = {"hold": hold, "hold_frames": hold_frames, "track_sd": track, "push_margin_cm": push_margin, "verify": verify}
+    body = {
+        "hold": hold,
+        "hold_frames": hold_frames,
+        "track_sd": track,
+        "push_margin_cm": push_margin,
+        "verify": verify,
+    }
     if workers <= 1:
         _worker_init(policy_run, suite, split, torch.get_num_threads(), controller=controller, body=body)
         for job in jobs:

@@ -87,7 +87,9 @@ class ReceptacleVerifier(nn.Module):
         return self(crops, context[:, RECEPTACLE_PART].repeat_interleave(k, 0)).reshape(n, k)
 
 
-def map_peaks(logits: torch.Tensor, size: tuple[int, int], count: int, separation: int) -> tuple[torch.Tensor, torch.Tensor]:
+def map_peaks(
+    logits: torch.Tensor, size: tuple[int, int], count: int, separation: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(N, h, w) one heat map per row -> its ``count`` highest peaks, each at least
     ``separation`` map pixels from a higher one: (N, count, 2) image points of an image of
     ``size`` (the peaks' pixel centres) and (N, count) their logits."""

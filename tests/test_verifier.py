@@ -1,0 +1,189 @@
+"""The receptacle verifier (`ohil train verifier`, :mod:`ohil.models.verifier`): its map peaks and
+window, two-container scene stores (`ohil generate scenes --layout containers`), the trainer's
+refusals and that only the verifier learns, and the body's first-frame choice in a rollout."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from ohil.data.store import DataError
+from ohil.errors import UserError
+
+
+def test_map_peaks_are_the_highest_apart_and_the_window_masks_only_its_map():
+    from ohil.models.verifier import map_peaks, window_mask
+
+    logits = torch.zeros(1, 16, 16)
+    logits[0, 3, 4], logits[0, 3, 5], logits[0, 12, 10] = 5.0, 4.0, 3.0  # (3, 5) is beside the first
+    points, values = map_peaks(logits, (64, 64), 2, separation=2)
+    # pixel centres of a 16-map over a 64-image: (index + 0.5) * 4
+    torch.testing.assert_close(points[0], torch.tensor([[18.0, 14.0], [42.0, 50.0]]))
+    torch.testing.assert_close(values[0], torch.tensor([5.0, 3.0]))
+    maps = torch.randn(1, 2, 16, 16)
+    centres = torch.tensor([[[float("nan"), float("nan")], [42.0, 50.0]]])
+    masked = window_mask(maps, (64, 64), centres, half=6.0)
+    assert torch.equal(masked[0, 0], maps[0, 0])  # NaN: the whole map
+    kept = torch.isfinite(masked[0, 1])
+    assert kept.sum() == 9 and kept[12, 10] and not kept[3, 4]  # 3 x 3 map pixels within 6 image pixels
+
+
+def _container_scenes(out, count, split="train", layout="containers"):
+    from ohil.config import get_preset, to_dict
+    from ohil.data import generate as gen
+    from ohil.data.scenes import SCENES_PER_UNIT, scene_units
+
+    job = gen.Job("scenes", to_dict(get_preset("tiny").env), SCENES_PER_UNIT, split)
+    attrs = {"command": "test", "git_rev": "test", "seed": 0, "preset": "tiny"}
+    return gen.generate(scene_units(count, split, 0, layout), job, out, attrs)
+
+
+@pytest.fixture(scope="module")
+def container_scenes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("container_scenes")
+    assert _container_scenes(root / "train.h5", 12)["merged"]
+    assert _container_scenes(root / "validation.h5", 4, split="validation")["merged"]
+    return root
+
+
+def test_a_container_scene_store_holds_both_containers_of_push_and_pick_scenes(container_scenes, sim):
+    from ohil.data.scenes import read_scenes
+
+    scenes = read_scenes(container_scenes / "train.h5")
+    assert scenes["layout"] == "containers" and scenes["texture_split"] == "train"
+    assert len(scenes["image"]) == 12 and not scenes["occupied"].any()
+    assert np.isfinite(scenes["other"]).all()
+    assert (np.linalg.norm(scenes["centre"] - scenes["other"], axis=1) > 0.1).all()  # two containers apart
+    assert set(scenes["descriptor"][:, 16].tolist()) == {0.0, 1.0}  # pushes and picks in turn
+    again = read_scenes(container_scenes / "train.h5")
+    assert np.array_equal(again["image"], scenes["image"])  # a pure function of the seed
+
+
+def test_the_trainers_take_only_their_own_layout(container_scenes, tmp_path):
+    from ohil.train.slot import SlotConfig, SlotTrainable
+    from ohil.train.verifier import VerifierTrainable, VerifierTrainConfig
+
+    assert _container_scenes(tmp_path / "bin.h5", 3, layout="bin")["merged"]
+    with pytest.raises(DataError, match="--layout containers"):
+        VerifierTrainable(VerifierTrainConfig("checkpoints/perception_slot.pt", str(tmp_path / "bin.h5")))
+    with pytest.raises(DataError, match="--layout bin"):
+        SlotTrainable(SlotConfig("checkpoints/perception_slot.pt", str(container_scenes / "train.h5")))
+    with pytest.raises(DataError, match="train textures"):
+        VerifierTrainable(
+            VerifierTrainConfig("checkpoints/perception_slot.pt", str(container_scenes / "validation.h5"))
+        )
+
+
+@pytest.fixture(scope="module")
+def refined_body(tiny, tmp_path_factory):
+    """A tiny perception body with a second look on the target and receptacle (2 steps)."""
+    from ohil.config import BCConfig
+    from ohil.data.dataset import PrimitiveDataset
+    from ohil.train.bc import OracleTrainable
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    root = tmp_path_factory.mktemp("refined")
+    dataset = PrimitiveDataset(tiny)
+    train(OracleTrainable(dataset, BCConfig(steps=2, batch_size=16, eval_every=2), 0), LoopConfig(2, eval_every=2),
+          root / "oracle")  # fmt: skip
+    options = PerceptionOptions(controller=str(root / "oracle"), refine=4, refine_points=2, displaced_goal=True)
+    task = PerceptionTrainable(dataset, BCConfig(steps=2, batch_size=8, shift=0), 0, options)
+    train(task, LoopConfig(steps=2, eval_every=2), root / "body")
+    return root / "body"
+
+
+def test_only_the_verifier_learns_and_the_body_with_it_loads(refined_body, container_scenes, tmp_path):
+    from ohil.learners import load_learner
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.verifier import VerifierTrainable, VerifierTrainConfig
+
+    cfg = VerifierTrainConfig(str(refined_body), str(container_scenes / "train.h5"),
+                              str(container_scenes / "validation.h5"), batch_size=4)  # fmt: skip
+    task = VerifierTrainable(cfg, 0)
+    before = {k: v.clone() for k, v in task.model.state_dict().items()}
+    summary = train(task, LoopConfig(steps=3, eval_every=3), tmp_path / "run")
+    assert {"val_true_right", "val_map_right", "val_choice_right"} <= set(summary["last"])
+    after = task.model.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in after if not k.startswith("verifier."))
+    assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith("verifier."))
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.verifier is not None and learner.verify
+    body, _ = load_learner(refined_body)
+    assert body.verifier is None and not body.verify
+    with pytest.raises(UserError, match="no receptacle verifier"):
+        body.verify = True
+    body.verify = False  # nothing to turn off: allowed
+
+
+def test_the_verifier_learns_to_tell_the_named_container(refined_body, container_scenes):
+    """Overfit: a few steps on the store's own scenes tell the named container from the other."""
+    from ohil.train.verifier import VerifierTrainable, VerifierTrainConfig
+
+    cfg = VerifierTrainConfig(str(refined_body), str(container_scenes / "train.h5"), batch_size=11)
+    task = VerifierTrainable(cfg, 0)
+    opt = torch.optim.Adam(task.model.verifier.parameters(), 3e-3)
+    batch = task.sample_batch(0)
+    first = None
+    for _ in range(60):
+        loss, _ = task.loss(task.model, batch)
+        first = float(loss.detach()) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss) < 0.5 * first
+
+
+def _episode_estimates(learner, context, frames, states):
+    from ohil.learners import begin_episode
+
+    params = begin_episode(learner, {"context": context})
+    return [learner.explain(params, f[None], s[None]) for f, s in zip(frames, states, strict=True)], params
+
+
+def test_the_first_frame_choice_moves_the_receptacle_and_the_window_follows_it(refined_body, monkeypatch):
+    """A verifier that prefers the map's second peak: the body looks there from the first frame on;
+    without it (--no-verify) the actions are the plain body's; a bin pick never asks it."""
+    from ohil.learners import MEMORY, load_learner
+    from ohil.learners.perception import PerceiveActPolicy
+    from ohil.models.verifier import VerifierConfig, map_peaks
+
+    body, _ = load_learner(refined_body)
+    learner = PerceiveActPolicy(dataclasses.replace(body.config, verifier=VerifierConfig(beta=0.0, window=8.0)))
+    learner.load_state_dict(body.state_dict(), strict=False)
+    learner.eval()
+    torch.manual_seed(0)
+    h, w = body.image_size
+    frames, states = torch.rand(3, 3, h, w), torch.zeros(3, body.config.controller.state_dim)
+    monkeypatch.setattr("ohil.learners.perception._container", lambda out: True)
+    context = torch.zeros(17)
+    context[16] = 1.0  # a push
+    maps = body.perception.heatmap_logits(frames[:1], context[None])[:, 1]
+    peaks, _ = map_peaks(maps, (h, w), 3, 2)
+    second = peaks[0, 1]
+
+    def prefer_second(images, points, ctx):  # highest score at the map's second peak
+        return -(points - second).norm(dim=-1)
+
+    learner.verifier.score = prefer_second
+    plain, _ = _episode_estimates(body, context, frames, states)
+    outs, params = _episode_estimates(learner, context, frames, states)
+    memory = params[MEMORY]
+    assert int(outs[0]["verifier"]["chosen"][0]) == 1
+    for out in outs:  # every frame's receptacle crop within the window around the chosen point
+        assert (out["crop_centres"][0, 1] - second).abs().max() <= 8.0 + 1e-4
+    assert memory["look_at"] is not None
+    assert not torch.allclose(outs[0]["estimate"][:, 3:5], plain[0]["estimate"][:, 3:5])
+    learner.verify = False
+    off, _ = _episode_estimates(learner, context, frames, states)
+    for a, b in zip(off, plain, strict=True):
+        torch.testing.assert_close(a["action"], b["action"])
+    monkeypatch.setattr("ohil.learners.perception._container", lambda out: False)  # a bin: never asked
+    learner.verify = True
+    learner.verifier.score = None  # would fail if called
+    untouched, _ = _episode_estimates(learner, context, frames, states)
+    for a, b in zip(untouched, plain, strict=True):
+        torch.testing.assert_close(a["action"], b["action"])
