@@ -37,14 +37,32 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policy", required=True, help="a `train conditioned` (perception) run or checkpoint")
     ap.add_argument("--repeats", type=int, default=300)
+    ap.add_argument(
+        "--scene",
+        choices=("any", "container-push"),
+        default="any",
+        help="any: a pick & place reset told a zero descriptor (the timings so far); container-push: the first "
+        "two-container push task of the training textures, told its descriptor (where a receptacle verifier acts)",
+    )
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     torch.set_num_threads(1)
     learner, _ = load_learner(a.policy)
     h, w = learner.image_size
-    env = sim.make("pick-place", image_size=(h, w))
-    obs, _ = env.reset(seed=0)
-    params = learner.adapt_to(None, np.zeros(17, np.float32))
+    if a.scene == "any":
+        env = sim.make("pick-place", image_size=(h, w))
+        obs, _ = env.reset(seed=0)
+        params = learner.adapt_to(None, np.zeros(17, np.float32))
+    else:
+        from ohil.learners.conditioned import task_descriptor
+
+        spec = next(
+            s for s in (sim.ENVS["push"](np.random.default_rng(k), "train") for k in range(1000))
+            if s.layout == "containers"
+        )  # fmt: skip
+        env = sim.make("push", image_size=(h, w))
+        obs, _ = env.reset(seed=0, options={"task": spec})
+        params = learner.adapt_to(None, task_descriptor(spec))
     image = torch.as_tensor(obs["image"]).movedim(-1, 0)[None].float() / 255
     state = torch.as_tensor(obs["state"])[None]
     e2e = ConditionedPolicy(
@@ -78,11 +96,13 @@ def main() -> None:
             0,
             "default",
             f"python benchmarks/control_step.py --policy {a.policy} --out {a.out}"
-            + (f" --repeats {a.repeats}" if a.repeats != 300 else ""),
+            + (f" --repeats {a.repeats}" if a.repeats != 300 else "")
+            + (f" --scene {a.scene}" if a.scene != "any" else ""),
         ),
         "threads": 1,
         "batch": 1,
         "image_size": [h, w],
+        "scene": a.scene,
         "perception_and_controller": summary(ours),
         "first_frame": summary(first),
         "every_frame_no_memory": summary(t["every_frame"]),
