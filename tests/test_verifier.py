@@ -112,6 +112,10 @@ def test_only_the_verifier_learns_and_the_body_with_it_loads(refined_body, conta
     assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith("verifier."))
     learner, _ = load_learner(tmp_path / "run")
     assert learner.verifier is not None and learner.verify
+    from ohil.evaluate import primitives as P
+
+    result = P.evaluate_primitives(tmp_path / "run", "push", 1, 1, videos=0, split="validation", verify=False)
+    assert result["verify"] is False and "--no-verify" in P.options_label(result)
     body, _ = load_learner(refined_body)
     assert body.verifier is None and not body.verify
     with pytest.raises(UserError, match="no receptacle verifier"):
