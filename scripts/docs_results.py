@@ -114,6 +114,8 @@ TABLES = {
     "slot_probe_1000_release_test.md": "Stage 6's slot head on 1,000 test bins (final checkpoints, once)",
     "slot_probe_1000_slot_test.md": "Stage 7's slot look on the same 1,000 test bins",
     "perception_table_slot.md": "What stage 7's perception (stage 6 with the slot look) sees: errors per coordinate",
+    "verifier_probe.md": "The receptacle verifier's rule settings on 1,000 fresh two-container first frames "
+    "(validation textures, seed 3)",
     "perception_table_verifier.md": "What stage 7 with the receptacle verifier sees: errors per coordinate (its "
     "push rows aim 3 cm past a container's goal, and the goal columns carry that margin)",
     "ceiling_failures_slot.md": "Stage 7's failed trials against the release-point oracle's on the same trials",
