@@ -62,6 +62,26 @@ def _env_differences(a: dict, b: dict) -> list[str]:
     return sorted(k for k in keys if a.get(k) != b.get(k))
 
 
+def check_rendered_like(stores, env: dict, body: str) -> None:
+    """A clear :class:`DataError` for a scene store (of ``stores``; None entries skipped) rendered
+    with another camera or image size than the body ``body``'s data (its env config ``env``)."""
+    for store in (s for s in stores if s is not None):
+        differ = _env_differences(store["env_config"], env)
+        if differ:
+            raise DataError(
+                f"{store['path']}: rendered with another camera or image size than {body}'s data "
+                f"({', '.join(differ)}); regenerate it with the body's settings (e.g. `--image-size "
+                f"{env.get('image_size', ['?'])[0]}`)"
+            )
+
+
+def split_off_validation(data: dict, key: str) -> tuple[dict, dict]:
+    """``data`` (arrays of one length, that of ``data[key]``) as training and validation parts,
+    the last :data:`VAL_SHARE` of its rows (at least one) validating."""
+    n_val = max(1, int(round(VAL_SHARE * len(data[key]))))
+    return {k: v[:-n_val] for k, v in data.items()}, {k: v[-n_val:] for k, v in data.items()}
+
+
 class SlotTrainable:
     """:class:`~ohil.train.loop.Trainable` of a slot look beside a frozen release-point body."""
 
@@ -105,14 +125,7 @@ class SlotTrainable:
                 f"{cfg.val_scenes}: scenes on the {val['texture_split']!r} textures; --val-scenes takes the "
                 "validation textures (`ohil generate scenes --split validation`)"
             )
-        for store in (s for s in (train, val) if s is not None):
-            differ = _env_differences(store["env_config"], env)
-            if differ:
-                raise DataError(
-                    f"{store['path']}: rendered with another camera or image size than {cfg.body}'s data "
-                    f"({', '.join(differ)}); regenerate it with the body's settings (e.g. `--image-size "
-                    f"{env.get('image_size', ['?'])[0]}`)"
-                )
+        check_rendered_like((train, val), env, cfg.body)
         torch.manual_seed(seed)  # the new head's initialisation
         pcfg = dataclasses.replace(perception.config, slot_crop=cfg.crop, slot_window=0)
         self.model = PerceiveActPolicy(dataclasses.replace(learner.config, perception=pcfg))
@@ -123,9 +136,7 @@ class SlotTrainable:
         body = learner.perception.eval()
         self.train_data = self._prepare(train, body)
         if val is None:
-            n_val = max(1, int(round(VAL_SHARE * len(self.train_data["occupied"]))))
-            self.val_data = {k: v[-n_val:] for k, v in self.train_data.items()}
-            self.train_data = {k: v[:-n_val] for k, v in self.train_data.items()}
+            self.train_data, self.val_data = split_off_validation(self.train_data, "occupied")
         else:
             self.val_data = self._prepare(val, body)
         if not len(self.train_data["occupied"]):

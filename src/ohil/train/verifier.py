@@ -32,8 +32,6 @@ from ohil.errors import UserError
 from ohil.models.verifier import VerifierConfig, map_peaks, verifier_loss
 from ohil.seeds import derive_seed
 
-VAL_SHARE = 0.1
-"""Without ``--val-scenes``: the last tenth of the training scenes validates."""
 NEAR_PX = 8.0
 """A map peak this near the named container's centre (image pixels of a 128-pixel frame,
 scaled with the frame) shows it."""
@@ -53,7 +51,7 @@ class VerifierTrainConfig:
     """A two-container scene store on the training textures (``ohil generate scenes --layout containers``)."""
     val_scenes: str | None = None
     """The same on the validation textures, which chooses ``best.pt``; none: the last
-    :data:`VAL_SHARE` of ``scenes``."""
+    :data:`ohil.train.slot.VAL_SHARE` of ``scenes``."""
     verifier: VerifierConfig = field(default_factory=VerifierConfig)
     batch_size: int = 64
     """Scenes per step (each gives two true crops and one crop per candidate)."""
@@ -84,7 +82,7 @@ class VerifierTrainable:
         from ohil.data.scenes import read_scenes
         from ohil.learners import env_config_of, load_learner
         from ohil.learners.perception import PerceiveActPolicy
-        from ohil.train.slot import _env_differences
+        from ohil.train.slot import check_rendered_like, split_off_validation
 
         if cfg.batch_size < 1:
             raise UserError(f"--batch-size must be at least 1, got {cfg.batch_size}")
@@ -103,14 +101,7 @@ class VerifierTrainable:
         val = read_scenes(cfg.val_scenes) if cfg.val_scenes else None
         if val is not None:
             _check_store(val, "validation", "--val-scenes")
-        for store in (s for s in (train, val) if s is not None):
-            differ = _env_differences(store["env_config"], env)
-            if differ:
-                raise DataError(
-                    f"{store['path']}: rendered with another camera or image size than {cfg.body}'s data "
-                    f"({', '.join(differ)}); regenerate it with the body's settings (e.g. `--image-size "
-                    f"{env.get('image_size', ['?'])[0]}`)"
-                )
+        check_rendered_like((train, val), env, cfg.body)
         torch.manual_seed(seed)  # the verifier's initialisation
         self.model = PerceiveActPolicy(dataclasses.replace(learner.config, verifier=cfg.verifier))
         new = load_weights(self.model, {**ckpt, "model": learner.state_dict()}, new_ok=True)
@@ -122,9 +113,7 @@ class VerifierTrainable:
         self.scale = body.config.image_size[0] / 128
         self.train_data = self._prepare(train, body)
         if val is None:
-            n_val = max(1, int(round(VAL_SHARE * len(self.train_data["centre"]))))
-            self.val_data = {k: v[-n_val:] for k, v in self.train_data.items()}
-            self.train_data = {k: v[:-n_val] for k, v in self.train_data.items()}
+            self.train_data, self.val_data = split_off_validation(self.train_data, "centre")
         else:
             self.val_data = self._prepare(val, body)
         if not len(self.train_data["centre"]):
