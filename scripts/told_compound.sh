@@ -8,7 +8,7 @@
 # trials, at seeds 0 and 2, each seed with its own freshly generated test tasks.
 #
 #   bash scripts/told_compound.sh                  # data, then every cell (each skips what is done)
-#   STAGE=table bash scripts/told_compound.sh      # data | evaluate | table | verifier
+#   STAGE=table bash scripts/told_compound.sh      # data | evaluate | table
 #
 # Each stage's wall time goes to results/told_compound_times.json.
 set -euo pipefail
@@ -47,30 +47,4 @@ fi
 
 if [[ $STAGE == all || $STAGE == table ]]; then
   $PY scripts/compound_table.py --out results/told_compound.json "$OUT"/*/results.json > /dev/null
-fi
-
-# The told rung's final body (STAGE=verifier): stage 7 with the receptacle verifier
-# (checkpoints/perception_verifier.pt) and a container's goal aimed PUSH_MARGIN cm past its spot
-# (`--push-margin`), on the serving suites (each ends with a container push), from a video: its
-# 10 validation tasks x 3 first (seed 1), then the test cells; their own table,
-# results/told_compound_verifier.md.
-PUSH_MARGIN=${PUSH_MARGIN:-3}
-OUT_VERIFIER=results/compound_told_verifier
-if [[ $STAGE == verifier ]]; then
-  told_verifier() {  # told_verifier OUT DATA TASKS SEED
-    [[ -f $1/results.json ]] || timed "told_verifier_$(basename "$1")" $OHIL evaluate compound --data "$2" \
-      --told-policy checkpoints/perception_verifier.pt --demonstrator-phase checkpoints/phase_demonstrator.pt \
-      --robot-phase checkpoints/phase_robot.pt --methods told --demo-embodiment demonstrator --tasks "$3" \
-      --trials 3 --workers 2 --seed "$4" --preset default --push-margin "$PUSH_MARGIN" --out "$1"
-  }
-  for s in serving-same serving-different; do
-    told_verifier "$OUT_VERIFIER/validation/${s}_demonstrator" "data/${s}_val.h5" 10 1
-  done
-  for seed in $SEEDS; do
-    for s in serving-same serving-different; do
-      told_verifier "$OUT_VERIFIER/${s}_demonstrator_seed$seed" "$(store "$s" "$seed")" 20 "$seed"
-    done
-  done
-  $PY scripts/compound_table.py --out results/told_compound_verifier.json "$OUT_VERIFIER"/*_seed*/results.json \
-    > /dev/null
 fi
