@@ -149,6 +149,19 @@ def test_a_push_margin_reaches_each_learner_of_the_composition(tiny_compound, ti
     assert [b.push_margin_cm for b in ctx.learners.values()] == [3.0, 3.0]
 
 
+def test_a_bad_checkpoint_fails_in_one_line_before_any_worker_starts(tiny_compound, tmp_path, monkeypatch):
+    from ohil.checkpoints import CheckpointError
+    from ohil.evaluate import compound
+
+    def no_pool(*_):  # pragma: no cover - reached only if the check comes too late
+        raise AssertionError("a worker pool started before the models were checked")
+
+    monkeypatch.setattr(compound, "worker_pool", no_pool)
+    missing = str(tmp_path / "missing.pt")
+    with pytest.raises(CheckpointError):
+        compound._run_all(tiny_compound, ModelPaths(missing, missing, missing), [], 2, "test", 1)
+
+
 def test_open_loop_error_is_the_mse_to_the_demo():
     import torch
 

@@ -262,6 +262,9 @@ def _run_all(data: Path, models: ModelPaths, items: list, workers: int, desc: st
             out[i] = rec
             bar.update()
     else:
+        # loaded here first, so that a bad checkpoint or store fails in one line before any
+        # worker starts (an error in a worker's initializer only breaks the pool)
+        _init(models, str(data), 1)
         _CTX = None  # the trials ran in the workers: this process holds no context of theirs
         with worker_pool(workers, _init, (models, str(data), 1)) as pool:
             for fut in as_completed([pool.submit(_trial, item) for item in items]):
