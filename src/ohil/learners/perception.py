@@ -300,19 +300,14 @@ class PerceiveActPolicy(nn.Module):
 
         out = perceive()
         if verifying and "look_at" not in memory:  # the episode's first frame
-            memory["look_at"] = None
-            if _container(out):
-                size = self.perception.config.image_size
-                ctx = context.reshape(-1, context.shape[-1])[-1:]
-                picked, why = choose(self.verifier, image[-1:], out["logits"][-1:, 1], ctx, size)
-                look = torch.full((1, self.perception.config.refine_points, 2), float("nan"))
-                look[:, 1] = picked
-                memory["look_at"] = look
-                out_why = {k: v.clone() for k, v in why.items()}
-                if int(why["chosen"][0]) != 0:  # not the map's own peak: look again, there
-                    kwargs.update(look_at=look.expand(len(image), -1, -1), look_within=self.verifier.config.window)
-                    out = perceive()
-                out["verifier"] = out_why
+            why = self._choose_receptacle(out, image, context, memory)
+            if why is not None and int(why["chosen"][0]) != 0:  # not the map's own peak: look again, there
+                kwargs.update(
+                    look_at=memory["look_at"].expand(len(image), -1, -1), look_within=self.verifier.config.window
+                )
+                out = perceive()
+            if why is not None:
+                out["verifier"] = why
         if verifying and memory.get("look_at") is not None:
             memory["look_at"] = memory["look_at"].clone()
             memory["look_at"][:, 1] = out["crop_uv"][-1:, 1].detach()
@@ -327,6 +322,21 @@ class PerceiveActPolicy(nn.Module):
 
     def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:
         return self.explain(params, image, state)["action"]
+
+    def _choose_receptacle(self, out: dict, image, context, memory: dict) -> dict | None:
+        """On an episode's first frame (``out`` its perception): where the receptacle is to be
+        looked for from now on (``memory["look_at"]``, NaN for the other points), the verifier's
+        pick among the receptacle map's peaks when the scene heads call it a container, and what
+        decided (:func:`~ohil.models.verifier.choose`); None (and no window) for a bin."""
+        memory["look_at"] = None
+        if not _container(out):
+            return None
+        ctx = context.reshape(-1, context.shape[-1])[-1:]
+        picked, why = choose(self.verifier, image[-1:], out["logits"][-1:, 1], ctx, self.perception.config.image_size)
+        look = torch.full((1, self.perception.config.refine_points, 2), float("nan"))
+        look[:, 1] = picked
+        memory["look_at"] = look
+        return why
 
     def _scene_held(self, memory: dict | None) -> bool:
         """Whether the episode already holds every column the perception's scene heads write
