@@ -100,19 +100,14 @@ def container_scene(unit_seed: int, k: int, split: str):
     raise RuntimeError(f"the {suite} sampler drew no two-container scene in 1000 tries")  # pragma: no cover
 
 
-def other_container(receptacle: str) -> str:
-    """The container a two-container scene's primitive does not name."""
-    return "container1" if receptacle == "container0" else "container0"
-
-
 def run_unit(unit, job, path: Path) -> tuple[int, int]:
     """Render ``unit``'s scenes into the part file ``path``; return (frames, 0)."""
     from ohil.data.generate import _env
     from ohil.learners.conditioned import task_descriptor
+    from ohil.sim.tasks import other_container
     from ohil.train.bc import occupied_slots
 
     layout = unit_layout(unit)
-    envs = {}
     count = int(unit.env.split(":")[1])
     rows = {k: [] for k in FIELDS}
     for k in range(count):
@@ -120,7 +115,7 @@ def run_unit(unit, job, path: Path) -> tuple[int, int]:
             suite, (spec, seed) = "pick-place", bin_scene(unit.seed, k, job.texture_split)
         else:
             suite, spec, seed = container_scene(unit.seed, k, job.texture_split)
-        env = envs[suite] if suite in envs else envs.setdefault(suite, _env(suite, job, "robot"))
+        env = _env(suite, job, "robot")  # one per suite and process (sim.cached_make)
         obs, _ = env.reset(seed=seed, options={"task": spec})
         placement = store.placement_to_json(env.placement)
         named = spec.primitives[0].receptacle

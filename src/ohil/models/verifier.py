@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ohil.errors import UserError
@@ -129,7 +128,3 @@ def choose(verifier: ReceptacleVerifier, images, logits_map, context, size) -> t
     chosen = (verdict + c.beta * values).argmax(-1)
     picked = points[torch.arange(len(points)), chosen]
     return picked, {"points": points, "verifier": verdict, "map": values, "chosen": chosen}
-
-
-def verifier_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    return F.binary_cross_entropy_with_logits(logits, labels)

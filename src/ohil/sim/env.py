@@ -386,7 +386,7 @@ class TabletopEnv(gym.Env):
             return False
         for p in task.primitives:
             if p.kind == "push" and p.receptacle != "bin":
-                other = "container1" if p.receptacle == "container0" else "container0"
+                other = tasks.other_container(p.receptacle)
                 moved = np.linalg.norm(self.receptacle_xy(other) - self._start[other])
                 if moved >= tasks.CONTAINER_UNMOVED:
                     return False

@@ -230,6 +230,11 @@ INSIDE_SLOTS = np.array([[-1, -1], [1, 1], [-1, 1], [1, -1]], dtype=float)
 """Quadrant spots inside a receptacle, in units of :func:`slot_offset`."""
 
 
+def other_container(receptacle: str) -> str:
+    """The container of a two-container scene that ``receptacle`` (``container0`` or ``container1``) is not."""
+    return "container1" if receptacle == "container0" else "container0"
+
+
 def slot_offset(receptacle: str) -> float:
     """Distance along x and y from a receptacle's centre to its quadrant spots."""
     r = scene.BIN if receptacle == "bin" else scene.CONTAINER

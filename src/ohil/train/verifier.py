@@ -24,12 +24,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from ohil.checkpoints import CheckpointError
 from ohil.config import to_dict
 from ohil.data.store import DataError
 from ohil.errors import UserError
-from ohil.models.verifier import VerifierConfig, map_peaks, verifier_loss
+from ohil.models.verifier import VerifierConfig, map_peaks
 from ohil.seeds import derive_seed
 
 NEAR_PX = 8.0
@@ -171,7 +172,7 @@ class VerifierTrainable:
 
     def loss(self, model, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
         logits = model.verifier.score(batch["images"], batch["points"], batch["context"])
-        return verifier_loss(logits, batch["labels"]), {}
+        return F.binary_cross_entropy_with_logits(logits, batch["labels"]), {}
 
     @torch.no_grad()
     def validate(self, model) -> dict[str, float]:
@@ -187,7 +188,7 @@ class VerifierTrainable:
         chosen = (logits[:, 2:] + beta * self.val_data["peak_logits"]).argmax(-1)
         rows = torch.arange(n)
         return {
-            "val_loss": float(verifier_loss(logits, labels)),
+            "val_loss": float(F.binary_cross_entropy_with_logits(logits, labels)),
             "val_true_right": float((logits[:, 0] > logits[:, 1]).float().mean()),
             "val_map_right": float(peaks[:, 0].float().mean()),
             "val_choice_right": float(peaks[rows, chosen].float().mean()),
