@@ -268,6 +268,15 @@ def generate_compound(
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 1,
     shard: Annotated[int, typer.Option(help="This shard's index.")] = 0,
     num_shards: Annotated[int, typer.Option(help="Number of shards.")] = 1,
+    image_size: Annotated[
+        Optional[int],
+        typer.Option(
+            min=16,
+            max=640,
+            help="Square frames of this many pixels in place of the preset's (the same tasks, seed for seed: "
+            "only the render differs). The phase predictors area-resize them to their own input.",
+        ),
+    ] = None,
 ) -> None:
     """Compound demonstrations for evaluation: one continuous episode per embodiment per task."""
     from ohil import sim
@@ -283,6 +292,8 @@ def generate_compound(
         n = count if count is not None else p.data.compound_tasks
         if n < 1:
             _fail("--count must be at least 1")
+        if image_size is not None:
+            p.env.image_size = (image_size, image_size)
         job = Job("compound", to_dict(p.env), 1, split)
         _run_generation(compound_units(suite, n, split, seed), job, out, preset, seed, workers, shard, num_shards)
 
