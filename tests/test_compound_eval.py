@@ -253,3 +253,46 @@ def test_an_object_still_falling_into_the_bin_is_not_another_object_lifted():
     for fake.t in range(6):
         watch.update(fake, prim)
     assert watch.others_lifted
+
+
+def test_render_once_and_resize_policy_at_the_render_phase_predictors_smaller(tiny_models, tmp_path):
+    """A policy trained at 64x64 composes on a 64x64 store and env with the 32x32 phase
+    predictors, which read the same frames area-resized; a policy at another size is refused."""
+    import dataclasses
+
+    from ohil.config import get_preset, to_dict
+    from ohil.data import generate as gen
+    from ohil.data.dataset import PrimitiveDataset
+    from ohil.errors import UserError
+    from ohil.evaluate import compound
+    from ohil.segment import segment
+    from ohil.train.daml import DAMLTrainable
+    from ohil.train.loop import LoopConfig, train
+
+    p = get_preset("tiny")
+    p.env.image_size = (64, 64)
+    attrs = {"command": "test", "git_rev": "test", "seed": 0, "preset": "tiny"}
+    prims, store64 = tmp_path / "prims64.h5", tmp_path / "of1_64.h5"
+    units = gen.primitive_units(p, "train", seed=0)[:2]
+    gen.generate(units, gen.Job("primitives", to_dict(p.env), p.data.demos_per_subtask, "train"), prims, attrs)
+    job = gen.Job("compound", to_dict(p.env), 1, "test")
+    gen.generate(gen.compound_units("order-fulfillment-1", 1, "test", 0), job, store64, attrs)
+    cfg = dataclasses.replace(p.daml, steps=1)
+    train(DAMLTrainable(PrimitiveDataset(prims), "demonstrator", cfg, 0), LoopConfig(steps=1), tmp_path / "daml64")
+
+    with pytest.raises(
+        UserError, match=r"daml.* image_size = \[32, 32\] but .*of1_64.h5 was made with image_size = \[64, 64\]"
+    ):
+        compound._Context(tiny_models, str(store64), threads=1)
+    models = dataclasses.replace(tiny_models, policy=str(tmp_path / "daml64"))
+    ctx = compound._Context(models, str(store64), threads=1)
+    assert ctx.env.config.image_size == (64, 64)
+    assert {p.config.image_size for p in ctx.phases.values()} == {(32, 32)}
+    rec = compound.run_trial(ctx, "task_000000", 0, "composition", 0, Settings(eps=0.3, budget_multiple=1.0), None)
+    assert rec["steps"] > 0
+    _, demo = ctx.entry("task_000000", "demonstrator")
+    assert demo["image"].shape[1:3] == (64, 64)
+    phase = ctx.phases["demonstrator"]
+    resized = segment(phase, phase.fit(demo["image"]), 0.3, min_tail=int(phase.min_tail))
+    assert rec["segments"] == resized.segments
+    np.testing.assert_allclose(rec["demo_phases"], np.round(resized.phases, 4), atol=1e-4)

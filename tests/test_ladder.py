@@ -301,6 +301,15 @@ def test_evaluations_take_the_env_from_the_records_and_refuse_a_mismatch():
     with pytest.raises(ValueError, match="camera = front but data.h5 was made with camera = far"):
         matching_env_options(far, {"run/best.pt": ckpt["config"]["task"]["env_config"]}, "data.h5")
     assert matching_env_options(far, {"a": dict(far)}, "data.h5")["camera"] == "far"
+    # Render once and resize: a phase predictor (named in `resized`) may read a larger render of the
+    # same aspect; a policy may not, nor may anything read a smaller or a differently shaped one.
+    big = {**far, "image_size": [128, 128]}
+    assert matching_env_options(big, {"phase.pt": dict(far)}, "d.h5", resized={"phase.pt"})["image_size"] == [128, 128]
+    with pytest.raises(ValueError, match=r"image_size = \[64, 64\] but d.h5 was made with image_size = \[128, 128\]"):
+        matching_env_options(big, {"policy.pt": dict(far), "phase.pt": dict(far)}, "d.h5", resized={"phase.pt"})
+    for render in ([32, 32], [128, 96]):
+        with pytest.raises(ValueError, match="image_size"):
+            matching_env_options({**far, "image_size": render}, {"phase.pt": dict(far)}, "d.h5", resized={"phase.pt"})
     with pytest.raises(CheckpointError, match="records no env config"):
         env_options({"path": "old.pt", "config": {"task": {}}}, "test")
 

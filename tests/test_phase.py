@@ -63,9 +63,29 @@ def test_masked_mse_ignores_padding():
 def test_bad_frames_are_refused():
     net = PhasePredictor(PhaseNetConfig(image_size=(32, 32)))
     with pytest.raises(ValueError, match="48x48 but this phase predictor was built for 32x32"):
-        net.step(_frames(1, 48)[0])
+        net.encode(images_to_tensor(_frames(1, 48))[None])
+    with pytest.raises(ValueError, match=r"\(16, 16, 3\) for this phase predictor, which reads 32x32: render at 32x32"):
+        net.step(_frames(1, 16)[0])
     with pytest.raises(ValueError, match="uint8"):
         images_to_tensor(np.zeros((4, 32, 32, 3), np.float32))
+
+
+def test_larger_frames_are_area_resized_to_the_input():
+    """Render once and resize: frames of twice the input size give the phases of their
+    area-resized copies, streamed and cached alike."""
+    from ohil.video import fit_frames
+
+    torch.manual_seed(0)
+    net = PhasePredictor(PhaseNetConfig(image_size=(32, 32))).eval()
+    big = _frames(6, 64)
+    small = fit_frames(big, (32, 32))
+    assert small.shape == (6, 32, 32, 3) and not np.array_equal(small, big[:, ::2, ::2])
+    torch.testing.assert_close(net.frame_features(big), net.frame_features(small))
+    streams = []
+    for frames in (big, small):
+        net.reset()
+        streams.append([net.step(f) for f in frames])
+    assert streams[0] == streams[1]
 
 
 def test_vgg16_first_layer_from_a_local_file(tmp_path):

@@ -131,8 +131,9 @@ class _Context:
             split = str(store.root_attr(f, "texture_split"))
             data_env = store.root_attr(f, "env_config")
         trained = {str(ckpt["path"]): ckpt["config"]["task"].get("env_config") for _, ckpt in loaded.values()}
-        trained.update({str(p.checkpoint_path): p.env_config for p in self.phases.values()})
-        options = matching_env_options(data_env, trained, data)
+        phases = {str(p.checkpoint_path): p.env_config for p in self.phases.values()}
+        # Render once, at the data's (the policy's) size; the phase predictors read it area-resized.
+        options = matching_env_options(data_env, {**trained, **phases}, data, resized=phases)
         self.env = sim.make(self.suite, texture_split=split, **options)
         self.entries: dict[str, tuple] = {}
         self.adapted: dict[tuple, object] = {}

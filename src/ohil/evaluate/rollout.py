@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,13 +14,20 @@ from ohil.models.images import images_to_tensor
 
 ENV_KEYS = ("image_size", "camera", "frame_skip", "action_scale")
 """What a model and the data it is evaluated on must share: what the camera shows and how
-an action moves the arm."""
+an action moves the arm (a phase predictor may read a larger render, area-resized:
+:func:`matching_env_options`)."""
 
 
-def matching_env_options(data_env: dict, models: dict[str, dict | None], where: str) -> dict:
+def matching_env_options(
+    data_env: dict, models: dict[str, dict | None], where: str, resized: Collection[str] = ()
+) -> dict:
     """The env options of ``data_env`` (a data file's recorded env config), after checking
     that every model (name -> the env config its checkpoint records) was trained on the same
-    camera, image size and control; a one-line ValueError names the first difference."""
+    camera, image size and control; a one-line ValueError names the first difference.
+
+    The models named in ``resized`` (the phase predictors, which area-resize what they read)
+    may have been trained at a smaller image size of the same aspect: the env renders once,
+    at the data's size, and they read it resized."""
     for name, env in models.items():
         if env is None:
             raise UserError(
@@ -27,12 +35,22 @@ def matching_env_options(data_env: dict, models: dict[str, dict | None], where: 
             )
         for key in ENV_KEYS:
             a, b = _norm(env.get(key)), _norm(data_env.get(key))
+            if key == "image_size" and name in resized and _downsizes(b, a):
+                continue
             if a != b:
                 raise UserError(
                     f"{name} was trained with {key} = {a} but {where} was made with {key} = {b}; evaluate it on "
                     "data made with the same preset and camera (or retrain it on such data)"
                 )
     return {k: data_env[k] for k in ENV_KEYS if k in data_env}
+
+
+def _downsizes(render, model) -> bool:
+    """Whether frames of size ``render`` (h, w) area-resize to ``model`` without a crop."""
+    if render is None or model is None:
+        return False
+    (rh, rw), (mh, mw) = render, model
+    return rh >= mh and rw >= mw and rh * mw == rw * mh
 
 
 def _norm(v):

@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -144,12 +145,8 @@ class PhasePredictor(nn.Module):
     def _check(self, x: torch.Tensor) -> None:
         if tuple(x.shape[-2:]) != self.config.image_size:
             h, w = self.config.image_size
-            if hasattr(self, "checkpoint_path"):  # loaded: name which one, and its file
-                which = f"the {getattr(self, 'embodiment', '?')} phase predictor {self.checkpoint_path}"
-            else:
-                which = "this phase predictor"
             raise UserError(
-                f"frames are {x.shape[-2]}x{x.shape[-1]} but {which} was built for {h}x{w}: use data made at "
+                f"frames are {x.shape[-2]}x{x.shape[-1]} but {self._name()} was built for {h}x{w}: use data made at "
                 f"{h}x{w} (the preset it was trained at) or retrain the predictor on this data"
             )
 
@@ -197,18 +194,43 @@ class PhasePredictor(nn.Module):
         self._t += 1
         return float(self.phase_of(raw, torch.tensor(float(self._t)))[0, 0])
 
+    def fit(self, frames) -> np.ndarray:
+        """uint8 frames (T, H, W, 3) at this predictor's input size: larger renders (a 128x128
+        policy's env) are centre-cropped to its aspect and area-resized, as ``ohil segment``
+        fits a phone video; smaller ones are refused (upsampling invents no detail)."""
+        from ohil.video import fit_frames
+
+        frames = np.asarray(frames)
+        h, w = self.config.image_size
+        if frames.shape[1:3] == (h, w):
+            return frames
+        if frames.ndim != 4 or frames.shape[1] < h or frames.shape[2] < w:
+            raise UserError(
+                f"frames of shape {frames.shape[1:]} for {self._name()}, which reads {h}x{w}: render at "
+                f"{h}x{w} or larger (larger frames are area-resized), or retrain the predictor at this size"
+            )
+        return fit_frames(frames, (h, w))
+
+    def _name(self) -> str:
+        if hasattr(self, "checkpoint_path"):  # loaded: name which one, and its file
+            return f"the {getattr(self, 'embodiment', '?')} phase predictor {self.checkpoint_path}"
+        return "this phase predictor"
+
     @torch.no_grad()
     def step(self, frame) -> float:
-        """Feed one uint8 (H, W, 3) frame; return the phase of everything since ``reset``."""
+        """Feed one uint8 (H, W, 3) frame, at the predictor's size or larger (:meth:`fit`);
+        return the phase of everything since ``reset``."""
+        frame = self.fit(np.asarray(frame)[None])[0]
         x = images_to_tensor(frame)[None, None].to(next(self.parameters()).device)
         return self.step_features(self.encode(x)[0, 0])
 
     @torch.no_grad()
     def frame_features(self, frames, batch: int = 512) -> torch.Tensor:
-        """Per-frame features (T, features) of uint8 frames (T, H, W, 3), in eval mode."""
+        """Per-frame features (T, features) of uint8 frames (T, H, W, 3) at the predictor's size
+        or larger (:meth:`fit`), in eval mode."""
         out = []
         for i in range(0, len(frames), batch):
-            out.append(self.encode(images_to_tensor(frames[i : i + batch])[None])[0])
+            out.append(self.encode(images_to_tensor(self.fit(frames[i : i + batch]))[None])[0])
         return torch.cat(out) if out else torch.zeros(0, self.features)
 
     def load_vgg16_first_layer(self, path: str | Path) -> None:
