@@ -2,8 +2,10 @@
 # time under NAME in $TIMES (a results JSON with the script's own command, revision and
 # preset). The revision is the one the stage started at (the code that ran), so that edits
 # made while a long stage runs do not mark its record. Needs OHIL-side Python in $PY and the
-# calling script's name in $SCRIPT. Its locals carry a prefix of their own: bash scoping is dynamic,
-# so a plain `name` here would be the `name` that CMD (a shell function) reads.
+# calling script's name in $SCRIPT (and in $SCRIPT_ENV any variables it was run with, e.g.
+# "BODY=verifier ", so that the recorded command reproduces the run). Its locals carry a
+# prefix of their own: bash scoping is dynamic, so a plain `name` here would be the `name`
+# that CMD (a shell function) reads.
 timed() {
   local _timed_name=$1
   shift
@@ -11,7 +13,7 @@ timed() {
   local _timed_rev
   _timed_rev=$($PY -c 'from ohil.provenance import git_rev; print(git_rev())')
   "$@"
-  $PY - "$TIMES" "$_timed_name" "$((SECONDS - _timed_start))" "$*" "$SCRIPT" "$_timed_rev" <<'PYEOF'
+  $PY - "$TIMES" "$_timed_name" "$((SECONDS - _timed_start))" "$*" "${SCRIPT_ENV:-}bash $SCRIPT" "$_timed_rev" <<'PYEOF'
 import fcntl, json, sys
 from pathlib import Path
 from ohil.config import save_json
@@ -20,7 +22,7 @@ path, name, seconds, command, script, rev = sys.argv[1], sys.argv[2], int(sys.ar
 with open(f"{path}.lock", "w") as lock:  # stages may finish side by side
     fcntl.flock(lock, fcntl.LOCK_EX)
     old = json.loads(Path(path).read_text()) if Path(path).exists() else {"stages": {}}
-    out = {**provenance(None, "default", f"bash {script} --out {path}"), "stages": old["stages"]}
+    out = {**provenance(None, "default", f"{script} --out {path}"), "stages": old["stages"]}
     out["stages"][name] = {"seconds": seconds, "command": command, "git_rev": rev}
     out["git_rev"] = rev
     save_json(path, out)
