@@ -51,7 +51,7 @@ def main() -> None:
     suites = list(next(iter(loaded[0][2]["embodiments"].values()))["suites"])
     rows = []
     for embodiment in ("demonstrator", "robot"):
-        for method, name in METHODS.items():
+        for method in METHODS:
             for label, path, r in loaded:
                 e = r["embodiments"].get(embodiment)
                 if e is None or any(s not in e["suites"] for s in suites):
