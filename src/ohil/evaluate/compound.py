@@ -99,9 +99,10 @@ def failure_stage(env, watched: _Watched, result, n_true: int) -> str | None:
 
 # ------------------------------------------------------------------ per-process context
 class _Context:
-    """ModelPaths, env and demos of one process, loaded once."""
+    """ModelPaths, env and demos of one process, loaded once. ``make_env=False`` loads and
+    checks the models and the store only (what the main process does before its workers)."""
 
-    def __init__(self, models: ModelPaths, data: str, threads: int):
+    def __init__(self, models: ModelPaths, data: str, threads: int, make_env: bool = True):
         from ohil import sim
         from ohil.learners import load_learner
         from ohil.models.phase import load_phase_predictor
@@ -134,7 +135,7 @@ class _Context:
         phases = {str(p.checkpoint_path): p.env_config for p in self.phases.values()}
         # Render once, at the data's (the policy's) size; the phase predictors read it area-resized.
         options = matching_env_options(data_env, {**trained, **phases}, data, resized=phases)
-        self.env = sim.make(self.suite, texture_split=split, **options)
+        self.env = sim.make(self.suite, texture_split=split, **options) if make_env else None
         self.entries: dict[str, tuple] = {}
         self.adapted: dict[tuple, object] = {}
 
@@ -253,7 +254,6 @@ def _trial(args) -> tuple[int, dict]:
 
 
 def _run_all(data: Path, models: ModelPaths, items: list, workers: int, desc: str, threads: int) -> list[dict]:
-    global _CTX
     out: list[dict | None] = [None] * len(items)
     bar = tqdm(total=len(items), desc=desc, unit="trial")
     if workers <= 1:
@@ -265,8 +265,7 @@ def _run_all(data: Path, models: ModelPaths, items: list, workers: int, desc: st
     else:
         # loaded here first, so that a bad checkpoint or store fails in one line before any
         # worker starts (an error in a worker's initializer only breaks the pool)
-        _init(models, str(data), 1)
-        _CTX = None  # the trials ran in the workers: this process holds no context of theirs
+        _Context(models, str(data), 1, make_env=False)
         with worker_pool(workers, _init, (models, str(data), 1)) as pool:
             for fut in as_completed([pool.submit(_trial, item) for item in items]):
                 i, rec = fut.result()
