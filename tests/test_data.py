@@ -383,3 +383,26 @@ def test_a_larger_render_keeps_the_episodes_seed_for_seed(tiny, tmp_path):
     shrunk = F.interpolate(torch.as_tensor(b["image"]).permute(0, 3, 1, 2).float(), size=(32, 32), mode="area")
     diff = (shrunk - torch.as_tensor(a["image"]).permute(0, 3, 1, 2).float()).abs().mean()
     assert diff < 12, f"the large frames are not the same scene (mean |difference| {diff:.1f} of 255)"
+
+
+def test_a_larger_compound_render_keeps_the_tasks_seed_for_seed(tiny_compound, tmp_path):
+    """`ohil generate compound --image-size` renders the same tasks larger (what a policy of that
+    size composes on, its phase predictors reading the frames area-resized): every episode's
+    boundaries, phases and actions equal the preset's store's; only the frames' size differs."""
+    import json
+
+    out = tmp_path / "of1_64.h5"
+    cmd = [sys.executable, "-m", "ohil.cli", "generate", "compound", "--suite", "order-fulfillment-1", "--count", "1"]
+    r = subprocess.run(
+        [*cmd, "--preset", "tiny", "--image-size", "64", "--out", str(out)], capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr
+    with h5py.File(tiny_compound) as f, h5py.File(out) as g:
+        assert json.loads(g.attrs["env_config"])["image_size"] == [64, 64]
+        for embodiment in ("robot", "demonstrator"):
+            a, b = f["data/task_000000"][embodiment], g["data/task_000000"][embodiment]
+            assert a.attrs["boundaries"] == b.attrs["boundaries"]
+            for key in ("phase", "primitive", "actions"):
+                if key in a:
+                    np.testing.assert_array_equal(a[key][()], b[key][()], err_msg=f"{embodiment} {key}")
+            assert a["obs/image"].shape[1:3] == (32, 32) and b["obs/image"].shape[1:3] == (64, 64)

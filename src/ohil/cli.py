@@ -34,6 +34,17 @@ app.add_typer(import_app, name="import")
 export_app = typer.Typer(no_args_is_help=True, help="Write our data in other formats (LeRobot v3).")
 app.add_typer(export_app, name="export")
 
+ImageSizeOption = Annotated[
+    Optional[int],
+    typer.Option(
+        min=16,
+        max=640,
+        help="Square frames of this many pixels in place of the preset's (the same episodes, seed for seed: only "
+        "the render differs).",
+    ),
+]
+"""``ohil generate primitives | compound | scenes --image-size``."""
+
 
 _fail = fail
 
@@ -230,15 +241,7 @@ def generate_primitives(
             "close again on nothing, as after a slip).",
         ),
     ] = "open",
-    image_size: Annotated[
-        Optional[int],
-        typer.Option(
-            min=16,
-            max=640,
-            help="Square frames of this many pixels in place of the preset's (the same episodes, seed for "
-            "seed: only the render differs).",
-        ),
-    ] = None,
+    image_size: ImageSizeOption = None,
 ) -> None:
     """Primitive demonstrations: K by the robot and K by the demonstrator per subtask."""
     from ohil.config import get_preset, to_dict
@@ -268,17 +271,11 @@ def generate_compound(
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 1,
     shard: Annotated[int, typer.Option(help="This shard's index.")] = 0,
     num_shards: Annotated[int, typer.Option(help="Number of shards.")] = 1,
-    image_size: Annotated[
-        Optional[int],
-        typer.Option(
-            min=16,
-            max=640,
-            help="Square frames of this many pixels in place of the preset's (the same tasks, seed for seed: "
-            "only the render differs). The phase predictors area-resize them to their own input.",
-        ),
-    ] = None,
+    image_size: ImageSizeOption = None,
 ) -> None:
-    """Compound demonstrations for evaluation: one continuous episode per embodiment per task."""
+    """Compound demonstrations for evaluation: one continuous episode per embodiment per task.
+    Rendered larger than the phase predictors' input (--image-size), they are area-resized
+    for them (render once and resize)."""
     from ohil import sim
     from ohil.config import get_preset, to_dict
     from ohil.data.generate import Job, compound_units
@@ -308,10 +305,7 @@ def generate_scenes(
     workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 1,
     shard: Annotated[int, typer.Option(help="This shard's index (for cluster schedulers).")] = 0,
     num_shards: Annotated[int, typer.Option(help="Number of shards.")] = 1,
-    image_size: Annotated[
-        Optional[int],
-        typer.Option(min=16, max=640, help="Square frames of this many pixels in place of the preset's."),
-    ] = None,
+    image_size: ImageSizeOption = None,
     layout: Annotated[
         str,
         typer.Option(
