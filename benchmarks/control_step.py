@@ -7,7 +7,10 @@ The step is timed as a rollout takes it: within one episode (``begin_episode``),
 first frame, so a body that holds points from the first frame (``--hold``) does what it does
 at every later step; the first frame of a fresh episode is timed apart (``first_frame``), and
 so is a call without an episode memory, which estimates everything every frame
-(``every_frame_no_memory``: what this benchmark timed before it took the episode's view). All
+(``every_frame_no_memory``: what this benchmark timed before it took the episode's view), and
+so is the episode's step without its constants (``without_episode_constants``: the first
+convs read the context and coordinate channels at every frame, as before
+:meth:`~ohil.models.perception.Perception.episode_constants`). All
 of them and the references are timed in turns, a call of each per round, so that a machine
 whose speed drifts during the run moves them alike.
 
@@ -30,7 +33,7 @@ from timing import summary, times_interleaved
 
 
 def main() -> None:
-    from ohil.learners import begin_episode, load_learner
+    from ohil.learners import MEMORY, begin_episode, load_learner
     from ohil.learners.conditioned import ConditionedConfig, ConditionedPolicy
     from ohil.models.policy import PolicyConfig
 
@@ -76,12 +79,18 @@ def main() -> None:
     def sim_step():
         env.step(rng.uniform(-1, 1, 4))
 
-    episode = begin_episode(learner, params)
+    episode, plain = begin_episode(learner, params), begin_episode(learner, params)
+    if MEMORY in plain:
+        from ohil.learners.perception import CONSTANTS
+
+        plain[MEMORY][CONSTANTS] = None
     with torch.no_grad():
         learner.act(episode, image, state)  # the episode's first frame: what it holds, it holds from here
+        learner.act(plain, image, state)
         t = times_interleaved(
             {
                 "ours": lambda: learner.act(episode, image, state),
+                "plain": lambda: learner.act(plain, image, state),
                 "first": lambda: learner.act(begin_episode(learner, params), image, state),
                 "every_frame": lambda: learner.act(params, image, state),
                 "end_to_end": lambda: e2e.act(e2e_params, image, state),
@@ -104,11 +113,13 @@ def main() -> None:
         "image_size": [h, w],
         "scene": a.scene,
         "perception_and_controller": summary(ours),
+        "without_episode_constants": summary(t["plain"]),
         "first_frame": summary(first),
         "every_frame_no_memory": summary(t["every_frame"]),
         "holds": list(getattr(learner, "hold", ())),
         "end_to_end_conditioned": summary(end_to_end),
         "simulator_step_with_render": summary(stepped),
+        "ratio_to_without_episode_constants_median": round(float(np.median(ours) / np.median(t["plain"])), 3),
         "ratio_to_end_to_end_median": round(float(np.median(ours) / np.median(end_to_end)), 3),
         "ratio_to_simulator_step_median": round(float(np.median(ours) / np.median(stepped)), 3),
     }

@@ -461,8 +461,9 @@ def test_holding_is_per_episode_and_set_by_the_evaluation(tiny, tmp_path):
     first = learner.explain(a, images[:1], states[:1])["estimate"]
     later = learner.explain(a, images[2:], states[2:])["estimate"]
     assert torch.equal(later[:, 5:7], first[:, 5:7])
-    fresh = learner.explain(b, images[2:], states[2:])["estimate"]
-    assert torch.equal(fresh, learner.explain(params, images[2:], states[2:])["estimate"])
+    fresh = learner.explain(b, images[2:], states[2:])["estimate"]  # the first frame of its own episode
+    unheld = learner.explain(params, images[2:], states[2:])["estimate"]  # (its first convs rounded apart)
+    torch.testing.assert_close(fresh, unheld, rtol=1e-5, atol=1e-6)
     result = P.evaluate_primitives(tmp_path / "run", "push", 1, 1, videos=0, split="validation", hold=["goal"])
     assert result["hold"] == ["goal"] and result["hold_frames"] == 1
     learner.hold_frames = 3  # the scene heads run until the held frames are in
@@ -1492,3 +1493,30 @@ def test_area_resize_is_interpolate_area():
     for size, to in [((128, 128), (64, 64)), ((128, 128), (32, 32)), ((96, 96), (64, 64)), ((64, 128), (32, 64))]:
         x = torch.rand(2, 3, *size)
         assert torch.equal(area_resize(x, to), F.interpolate(x, size=to, mode="area")), (size, to)
+
+
+def test_a_rollouts_constants_give_the_first_convs_output_and_follow_the_context():
+    """``forward(..., constants={})``: the trunk's and the second look's first convs read the
+    image's channels alone and add what the episode's constant channels give; the outputs are
+    the uncached pass's up to float rounding, on every frame, and a new context (or a new batch
+    size) recomputes the constants rather than reusing the old ones."""
+    cfg = PerceptionConfig(image_size=(32, 32), filters=8, conv_layers=3, hidden=16, camera=camera_model("far").to_dict(),
+                           trunk_size=(16, 16), refine=4, refine_points=2)  # fmt: skip
+    torch.manual_seed(0)
+    model = Perception(cfg).eval()
+    for p in model.parameters():  # no zero-initialised parts: every channel counts
+        torch.nn.init.normal_(p, std=0.3)
+    constants: dict = {}
+    made, contexts = [], [torch.randn(17)] * 2 + [torch.randn(17)] * 2
+    with torch.no_grad():
+        for t, context in enumerate(contexts):
+            n = 2 if t == 3 else 1
+            images, states = torch.rand(n, 3, 32, 32), torch.rand(n, 4)
+            cached = model(images, states, context, constants=constants)
+            plain = model(images, states, context)
+            for key in ("logits", "crop_logits", "crop_uv", "estimate"):
+                assert torch.allclose(cached[key], plain[key], atol=1e-4, rtol=1e-4), (t, key)
+            assert torch.equal(constants["context"], context.expand(n, -1))
+            made.append(constants["trunk"])
+    assert made[1] is made[0] and made[2] is not made[1] and made[3] is not made[2]
+    assert constants["trunk"].shape == (2, 8, 8, 8) and constants["crop"].shape == (4, 8, 16, 16)

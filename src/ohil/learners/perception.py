@@ -28,6 +28,11 @@ from ohil.learners.oracle import ControllerEnsemble, OracleConfig, OracleStatePo
 from ohil.models.perception import Perception, PerceptionConfig
 from ohil.models.verifier import ReceptacleVerifier, VerifierConfig, choose
 
+CONSTANTS = "perception constants"
+"""The episode memory's key for :meth:`ohil.models.perception.Perception.episode_constants`
+(set to None, the episode convolves every channel at every frame, as a step did before them;
+``benchmarks/control_step.py`` times both)."""
+
 HOLDABLE = {
     "goal": "a push's goal (the estimate's columns 5:7), which does not move and which the "
     "pushed receptacle covers or leaves",
@@ -289,6 +294,8 @@ class PerceiveActPolicy(nn.Module):
         if track is not None and len(track) != len(image):
             track = track[:1].expand(len(image), -1, -1)
         kwargs = {"track": track, "track_sd": self.track_sd, "scene": not self._scene_held(memory)}
+        if memory is not None:  # the episode's context through the first convs once (None: every frame)
+            kwargs["constants"] = memory.setdefault(CONSTANTS, {})
         verifying = memory is not None and self.verify
         if verifying and memory.get("look_at") is not None:
             kwargs.update(look_at=memory["look_at"].expand(len(image), -1, -1), look_within=self.verifier.config.window)

@@ -26,11 +26,19 @@ the others; the second places it within a fraction of an image pixel.
 
 Every pass works under :func:`torch.func.functional_call` (nothing is stored on the module
 during a pass; no BatchNorm), so an inner step can adapt the context.
+
+A rollout's frames share their context, so the first convs of the trunk and of the second look
+see the same context, coordinate and which-point channels at every step: ``forward(...,
+constants={})`` computes what those channels give through the first convs once (the bias
+included), and each later call with the same dict convolves only the image's three channels
+and adds it (:meth:`Perception.episode_constants`). The convs are linear, so the outputs are
+the same up to float rounding (tested); the step is cheaper by the channels left out.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import torch
 from torch import nn
@@ -183,11 +191,38 @@ POSITION_LOSSES = ("mse", "l1")
 
 def map_pixel_centres(logits: torch.Tensor, size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
     """The (w,) u and (h,) v of the centres of an (N, C, h, w) map's pixels, in pixels of an image
-    of ``size`` that the map covers whole (image pixel centres at half-integers)."""
+    of ``size`` that the map covers whole (image pixel centres at half-integers). Shared between
+    calls: read them, never write into them."""
     h, w = logits.shape[-2:]
-    us = (torch.arange(w, dtype=logits.dtype) + 0.5) * (size[1] / w)
-    vs = (torch.arange(h, dtype=logits.dtype) + 0.5) * (size[0] / h)
+    return _pixel_centres(h, w, tuple(size), logits.dtype)
+
+
+@lru_cache(maxsize=64)
+def _pixel_centres(h: int, w: int, size: tuple[int, int], dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    with torch.inference_mode(False):  # a plain tensor, whichever mode the first call ran in
+        return _centres(h, w, size, dtype)
+
+
+def _centres(h: int, w: int, size: tuple[int, int], dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    us = (torch.arange(w, dtype=dtype) + 0.5) * (size[1] / w)
+    vs = (torch.arange(h, dtype=dtype) + 0.5) * (size[0] / h)
     return us, vs
+
+
+@lru_cache(maxsize=64)
+def _indices(n: int) -> torch.Tensor:
+    """``torch.arange(n)``, shared between calls (read only)."""
+    with torch.inference_mode(False):
+        return torch.arange(n)
+
+
+@lru_cache(maxsize=64)
+def _coordinate_grid(h: int, w: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The (1, 1, h, w) x and y coordinate channels, each from -1 to 1 (read only)."""
+    with torch.inference_mode(False):
+        ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(1, 1, h, w)
+        xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(1, 1, h, w)
+        return xs, ys
 
 
 def area_resize(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -215,7 +250,7 @@ def local_soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int], window
     flat = logits.flatten(2)
     peak = flat.argmax(-1)  # (N, C)
     py, px = peak // w, peak % w
-    ys, xs = torch.arange(h), torch.arange(w)
+    ys, xs = _indices(h), _indices(w)
     near_y = (ys.view(1, 1, h) - py[..., None]).abs() <= window  # (N, C, h)
     near_x = (xs.view(1, 1, w) - px[..., None]).abs() <= window
     near = (near_y[..., :, None] & near_x[..., None, :]).flatten(2)
@@ -384,23 +419,83 @@ class Perception(nn.Module):
         t = (z - self.cam_pos[2]) / ray[..., 2]
         return self.cam_pos + t[..., None] * ray
 
-    def trunk(self, images: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+    def trunk(
+        self, images: torch.Tensor, context: torch.Tensor, constants: dict[str, torch.Tensor] | None = None
+    ) -> torch.Tensor:
         """(N, 3, H, W) images and (N, D) contexts -> the trunk's (N, filters, h, w) maps (the
         image, the context as constant channels and two coordinate channels, through the convs),
-        the images first area-resized to :attr:`PerceptionConfig.trunk_size`."""
+        the images first area-resized to :attr:`PerceptionConfig.trunk_size`. ``constants``
+        (from :meth:`episode_constants` for this context): the first conv reads the image's
+        channels alone and adds what the others give."""
         if tuple(images.shape[-2:]) != self.config.trunk_size:
             images = area_resize(images, self.config.trunk_size)
-        n, _, h, w = images.shape
-        ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
-        xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
-        x = torch.cat([images, context[:, :, None, None].expand(-1, -1, h, w), xs, ys], 1)
         for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
-            x = run_layers((conv, norm), x)
+            if i == 0 and constants is not None:
+                x = F.conv2d(images, constants["trunk_weight"], None, conv.stride, conv.padding) + constants["trunk"]
+                x = run_layers((norm,), x)
+            else:
+                if i == 0:
+                    x = torch.cat([images, self._constant_channels(context, *images.shape[-2:])], 1)
+                x = run_layers((conv, norm), x)
             if self.config.film:
                 gamma, beta = self.film[i](context)[:, :, None, None].chunk(2, 1)
                 x = x * (1 + gamma) + beta
             x = F.relu(x)
         return x
+
+    def _constant_channels(self, context: torch.Tensor, h: int, w: int) -> torch.Tensor:
+        """(N, D + 2, h, w): the trunk's input channels after the image's (the context, x, y)."""
+        n = len(context)
+        xs, ys = _coordinate_grid(h, w)
+        return torch.cat([context[:, :, None, None].expand(-1, -1, h, w), xs.expand(n, -1, -1, -1),
+                          ys.expand(n, -1, -1, -1)], 1)  # fmt: skip
+
+    def _crop_constant_channels(self, context: torch.Tensor, k: int) -> torch.Tensor:
+        """(N * K, D + 3 + 2, s, s): the second look's input channels after the crop's (the
+        context, which point, the crop's x and y) for the first K points of N contexts."""
+        c = self.config
+        n, side = len(context), c.crop_size
+        which = torch.eye(len(HEATMAPS), dtype=context.dtype)[:k].repeat(n, 1)  # (N * K, 3)
+        ctx = context.repeat_interleave(k, 0)
+        xs, ys = _coordinate_grid(side, side)
+        coords = torch.cat([xs, ys], 1)
+        if not c.refine_coords:
+            coords = torch.zeros_like(coords)
+        return torch.cat(
+            [
+                torch.cat([ctx, which], -1)[:, :, None, None].expand(-1, -1, side, side),
+                coords.expand(n * k, -1, -1, -1),
+            ],
+            1,
+        )
+
+    def episode_constants(self, context: torch.Tensor) -> dict[str, torch.Tensor]:
+        """What the first convs compute from the channels that stay the same while ``context``
+        (N, D) does: the trunk's context and coordinate channels, and the second look's context,
+        which-point and crop-coordinate channels, through their first conv's weights, bias
+        included. :meth:`forward` with ``constants`` set then convolves only the image's (and the
+        crop's) three channels and adds these. For a rollout, whose every frame has the same
+        context; the weights are read now, so a change to them needs a new dict."""
+        c = self.config
+        conv = self.convs[0]
+        h, w = c.trunk_size
+        out = {
+            "context": context,
+            "trunk_weight": conv.weight[:, :3].contiguous(),
+            "trunk": F.conv2d(self._constant_channels(context, h, w), conv.weight[:, 3:], conv.bias, conv.stride,
+                              conv.padding),
+        }  # fmt: skip
+        if c.refine:
+            first = self.refiner[0]
+            out["crop_weight"] = first.weight[:, :3].contiguous()
+            out["crop"] = F.conv2d(
+                self._crop_constant_channels(context, c.refine_points),
+                first.weight[:, 3:],
+                first.bias,
+                first.stride,
+                first.padding,
+            )
+        return out
 
     def heatmap_logits(self, images: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """(N, 3, h, w) the first look's heat-map logits alone (they read the image and the
@@ -426,25 +521,26 @@ class Perception(nn.Module):
 
     # ------------------------------------------------------------------ passes
     def second_look(
-        self, images: torch.Tensor, context: torch.Tensor, centres: torch.Tensor
+        self,
+        images: torch.Tensor,
+        context: torch.Tensor,
+        centres: torch.Tensor,
+        constants: dict[str, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Crops around ``centres`` (N, K, 2) of the first K heat maps -> their heat-map
-        ``logits`` (N, K, s, s) and the expected positions (N, K, 2) in image pixels."""
+        ``logits`` (N, K, s, s) and the expected positions (N, K, 2) in image pixels
+        (``constants``: as in :meth:`trunk`, for K = ``refine_points``)."""
         c = self.config
         n, k = centres.shape[:2]
         side = c.crop_size
         crops = crop(images, centres, float(c.refine), side)  # (N * K, 3, s, s)
-        which = torch.eye(len(HEATMAPS), dtype=images.dtype)[:k].repeat(n, 1)  # (N * K, 3)
-        ctx = context.repeat_interleave(k, 0)
-        lin = torch.linspace(-1.0, 1.0, side)
-        coords = torch.stack([lin.view(1, side).expand(side, side), lin.view(side, 1).expand(side, side)])
-        if not c.refine_coords:
-            coords = torch.zeros_like(coords)
-        x = torch.cat(
-            [crops, torch.cat([ctx, which], -1)[:, :, None, None].expand(-1, -1, side, side),
-             coords.expand(n * k, -1, -1, -1)], 1,
-        )  # fmt: skip
-        logits = run_layers(self.refiner, x).reshape(n, k, side, side)
+        if constants is not None and k == c.refine_points:
+            first = self.refiner[0]
+            x = F.conv2d(crops, constants["crop_weight"], None, first.stride, first.padding) + constants["crop"]
+            logits = run_layers(tuple(self.refiner)[1:], x)
+        else:
+            logits = run_layers(self.refiner, torch.cat([crops, self._crop_constant_channels(context, k)], 1))
+        logits = logits.reshape(n, k, side, side)
         local = soft_argmax_pixels(logits, (2 * c.refine, 2 * c.refine))  # pixels from the crop's corner
         return logits, centres - c.refine + local
 
@@ -460,6 +556,7 @@ class Perception(nn.Module):
         scene: bool = True,
         look_at: torch.Tensor | None = None,
         look_within: float = 0.0,
+        constants: dict[str, torch.Tensor] | None = None,
     ) -> dict[str, torch.Tensor]:
         """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
         (N, 8): object xyz, receptacle xy, goal xy and the push flag. With a second look, also
@@ -477,14 +574,21 @@ class Perception(nn.Module):
         them from an earlier frame; every other column is unchanged. ``look_at`` (N, K, 2): the
         second look's crops centre on a peak within ``look_within`` image pixels of these points
         (NaN: anywhere; :func:`ohil.models.verifier.window_mask`), where a rollout's verifier
-        found the receptacle."""
+        found the receptacle. ``constants``: a rollout's dict, empty on its first frame, which
+        this call fills with :meth:`episode_constants` (again if the context changed) and later
+        calls read, so that the first convs see only the image's channels."""
         c = self.config
         n, _, h, w = images.shape
         if (h, w) != c.image_size:
             raise UserError(f"images are {h}x{w} but this perception was built for {c.image_size[0]}x{c.image_size[1]}")
         if context.dim() == 1:
             context = context.expand(n, -1)
-        x = self.trunk(images, context)
+        if constants is not None:
+            held = constants.get("context")
+            if held is None or held.shape != context.shape or not torch.equal(held, context):
+                constants.clear()
+                constants.update(self.episode_constants(context))
+        x = self.trunk(images, context, constants)
         logits = self.heads(x)
         if c.window:
             uv = local_soft_argmax_pixels(logits, c.image_size, c.window)
@@ -507,7 +611,7 @@ class Perception(nn.Module):
             if jitter is not None:
                 centres = centres + jitter[:, :k]
             out["crop_centres"] = centres
-            out["crop_logits"], out["crop_uv"] = self.second_look(images, context, centres)
+            out["crop_logits"], out["crop_uv"] = self.second_look(images, context, centres, constants)
             point = torch.cat([out["crop_uv"], uv[:, k:]], 1)
         plane = self.back_project(point, self.plane_heights(context))  # (N, 3, 3)
         geometric = torch.cat([plane[:, 0], plane[:, 1, :2], plane[:, 2, :2]], -1)  # (N, 7)
