@@ -12,9 +12,13 @@ so is the episode's step without its constants (``without_episode_constants``: t
 convs read the context and coordinate channels at every frame, as before
 :meth:`~ohil.models.perception.Perception.episode_constants`). All
 of them and the references are timed in turns, a call of each per round, so that a machine
-whose speed drifts during the run moves them alike.
+whose speed drifts during the run moves them alike, and each call follows a simulator step,
+as in a rollout (the step leaves the caches cold; a call that follows another policy's finds
+them warm, which made the first call of each round look dearer than the others).
 
 Usage: ``python benchmarks/control_step.py --policy checkpoints/perception.pt --out results/control_step.json``
+(with ``PYTHONPATH=OLD/src``, the step of an older checkout's code under the same protocol; before
+the episode constants existed, ``without_episode_constants`` is the step itself).
 
 Reports the median and 95th percentile in ms, and each as a ratio to the references.
 """
@@ -22,6 +26,8 @@ Reports the median and 95th percentile in ms, and each as a ratio to the referen
 from __future__ import annotations
 
 import argparse
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -80,9 +86,11 @@ def main() -> None:
         env.step(rng.uniform(-1, 1, 4))
 
     episode, plain = begin_episode(learner, params), begin_episode(learner, params)
-    if MEMORY in plain:
+    try:
         from ohil.learners.perception import CONSTANTS
-
+    except ImportError:  # an older revision's ohil on the path (PYTHONPATH=OLD/src), timed the same way
+        CONSTANTS = None
+    if MEMORY in plain and CONSTANTS is not None:
         plain[MEMORY][CONSTANTS] = None
     with torch.no_grad():
         learner.act(episode, image, state)  # the episode's first frame: what it holds, it holds from here
@@ -97,17 +105,25 @@ def main() -> None:
                 "sim": sim_step,
             },
             a.repeats,
+            before=sim_step,
         )
     env.close()
     ours, first, end_to_end, stepped = t["ours"], t["first"], t["end_to_end"], t["sim"]
+    import ohil
+
+    here = Path(__file__).resolve().parents[1]
+    source = Path(ohil.__file__).resolve().parents[1]  # the ohil timed: this checkout's, or PYTHONPATH's
+    elsewhere = source != here / "src"
     result = {
         **provenance(
             0,
             "default",
-            f"python benchmarks/control_step.py --policy {a.policy} --out {a.out}"
+            (f"PYTHONPATH={source} " if elsewhere else "")
+            + f"python benchmarks/control_step.py --policy {a.policy} --out {a.out}"
             + (f" --repeats {a.repeats}" if a.repeats != 300 else "")
             + (f" --scene {a.scene}" if a.scene != "any" else ""),
         ),
+        **({"benchmark_git_rev": _rev(here)} if elsewhere else {}),
         "threads": 1,
         "batch": 1,
         "image_size": [h, w],
@@ -125,6 +141,12 @@ def main() -> None:
     }
     save_json(a.out, result)
     print(result)
+
+
+def _rev(root: Path) -> str:
+    """This benchmark's own checkout's commit (git_rev is the timed code's)."""
+    out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True)
+    return out.stdout.strip() or "unknown"
 
 
 if __name__ == "__main__":

@@ -19,16 +19,21 @@ def times(fn, repeats: int, warmup: int = 10) -> np.ndarray:
     return np.asarray(out) * 1000
 
 
-def times_interleaved(fns: dict, repeats: int, warmup: int = 10) -> dict[str, np.ndarray]:
+def times_interleaved(fns: dict, repeats: int, warmup: int = 10, before=None) -> dict[str, np.ndarray]:
     """As :func:`times` for each of ``fns`` (name -> callable), taken in turns (one call of each
     per round), so that a machine that slows down or speeds up during the run moves them all
-    alike and their ratios hold."""
+    alike and their ratios hold. ``before`` (a callable, untimed) runs before every timed call:
+    a rollout's simulator step before each policy call, so that each call meets the caches a
+    step leaves (a call timed right after another policy's finds them warm, one after the
+    simulator's step cold, and the order would decide between them)."""
     for _ in range(warmup):
         for fn in fns.values():
             fn()
     out = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
+            if before is not None:
+                before()
             t = time.perf_counter()
             fn()
             out[name].append(time.perf_counter() - t)

@@ -1520,3 +1520,22 @@ def test_a_rollouts_constants_give_the_first_convs_output_and_follow_the_context
             made.append(constants["trunk"])
     assert made[1] is made[0] and made[2] is not made[1] and made[3] is not made[2]
     assert constants["trunk"].shape == (2, 8, 8, 8) and constants["crop"].shape == (4, 8, 16, 16)
+
+
+def test_an_ensembles_stacked_step_is_its_members_mean_and_follows_their_weights():
+    """Without gradients the ensemble runs its members' layers stacked (one batched product a
+    layer): the members' mean action, as the loop over them gives it (with gradients), and
+    made again when a member's weights change."""
+    from ohil.learners.oracle import ControllerEnsemble, OracleConfig, OracleStatePolicy
+
+    torch.manual_seed(0)
+    cfg = OracleConfig(state_dim=4, privileged_dim=8, action_dim=4, hidden=16, relative=True)
+    ensemble = ControllerEnsemble([OracleStatePolicy(cfg) for _ in range(3)])
+    state, privileged = torch.rand(5, 4), torch.rand(5, 8)
+    for _ in range(2):
+        with torch.no_grad():
+            stacked = ensemble(state, privileged)
+        looped = torch.stack([m(state, privileged) for m in ensemble.members]).mean(0)
+        torch.testing.assert_close(stacked, looped, rtol=1e-5, atol=1e-6)
+        with torch.no_grad():
+            ensemble.members[1].net[0].weight.add_(0.5)  # the next pass must see it

@@ -270,8 +270,29 @@ class ControllerEnsemble(nn.Module):
     def forward(self, state: torch.Tensor, privileged: torch.Tensor, clock=None) -> torch.Tensor:
         if len({m.config.relative for m in self.members}) == 1:  # one input for all (the same numbers)
             x = self.members[0].inputs(state, privileged)
+            if not torch.is_grad_enabled() and len({(m.config.layers, m.config.hidden) for m in self.members}) == 1:
+                return self._batched(x)
             return torch.stack([m.head(x)[:, 0] for m in self.members]).mean(0)
         return torch.stack([m(state, privileged) for m in self.members]).mean(0)
+
+    def _batched(self, x: torch.Tensor) -> torch.Tensor:
+        """The members' mean action with their layers stacked (one batched matrix product a
+        layer for all of them, in place of one per member: a rollout's step, without gradients).
+        The stack is made again whenever a member's weights change."""
+        layers = [[m for m in member.net if isinstance(m, nn.Linear)] for member in self.members]
+        key = tuple((lin.weight.data_ptr(), lin.weight._version, lin.bias._version) for ls in layers for lin in ls)
+        if getattr(self, "_stack_key", None) != key:
+            self._stack = [
+                (torch.stack([ls[i].weight.T for ls in layers]), torch.stack([ls[i].bias for ls in layers])[:, None])
+                for i in range(len(layers[0]))
+            ]  # (M, in, out) and (M, 1, out) per layer
+            self._stack_key = key
+        h = x.expand(len(self.members), -1, -1)
+        for i, (weight, bias) in enumerate(self._stack):
+            h = torch.baddbmm(bias, h, weight)
+            if i < len(self._stack) - 1:
+                h = torch.relu(h)
+        return h.mean(0)
 
     def control(self, state: torch.Tensor, privileged: torch.Tensor, memory: dict | None) -> torch.Tensor:
         return self(state, privileged).clamp(-1.0, 1.0)

@@ -238,10 +238,16 @@ def area_resize(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
 def soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """(N, C, h, w) logits -> (N, C, 2) expected (u, v) in pixels of an image of ``size``
     (pixel centres at half-integers), each map covering the whole image."""
-    n, c, h, w = logits.shape
-    probs = F.softmax(logits.flatten(2), -1).reshape(n, c, h, w)
-    us, vs = map_pixel_centres(logits, size)
-    return torch.stack([(probs.sum(2) * us).sum(-1), (probs.sum(3) * vs).sum(-1)], -1)
+    h, w = logits.shape[-2:]
+    return F.softmax(logits.flatten(2), -1) @ _pixel_grid(h, w, tuple(size), logits.dtype)
+
+
+@lru_cache(maxsize=64)
+def _pixel_grid(h: int, w: int, size: tuple[int, int], dtype: torch.dtype) -> torch.Tensor:
+    """(h * w, 2): the (u, v) of each map pixel's centre, row by row (read only)."""
+    with torch.inference_mode(False):
+        us, vs = _centres(h, w, size, dtype)
+        return torch.stack([us.expand(h, w), vs[:, None].expand(h, w)], -1).reshape(h * w, 2)
 
 
 def local_soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int], window: int) -> torch.Tensor:
