@@ -26,8 +26,9 @@ ROW = "robot"
 
 
 def _numbers(tree) -> list[float]:
+    """The perception errors of a trial's record, in cm, in a fixed order (not its frame counts)."""
     if isinstance(tree, dict):
-        return [v for k in sorted(tree) for v in _numbers(tree[k])]
+        return [v for k in sorted(tree) if k != "frames" for v in _numbers(tree[k])]
     if isinstance(tree, list):
         return [v for x in tree for v in _numbers(x)]
     return [float(tree)] if isinstance(tree, (int, float)) and not isinstance(tree, bool) else []
@@ -54,8 +55,8 @@ def compare(old: list[dict], new: list[dict]) -> dict:
         "same_outcome": sum(a["success"] == b["success"] for a, b in zip(old, new, strict=True)),
         "same_success_failure_and_steps": len(old) - len(differ),
         "differing_trials": differ,
-        "max_perception_error_difference": float(np.max(gaps)) if gaps else 0.0,
-        "median_perception_error_difference": float(np.median(gaps)) if gaps else 0.0,
+        "max_perception_error_difference_cm": float(np.max(gaps)) if gaps else 0.0,
+        "median_perception_error_difference_cm": float(np.median(gaps)) if gaps else 0.0,
     }
 
 
@@ -100,20 +101,22 @@ def main() -> None:
         lines.append(
             f"| `{path.name}` | {r['suite']} | {r['split']}, {r['seed']} | {c['successes_committed']}/{c['trials']} | "
             f"{c['successes_rerun']}/{c['trials']} | {c['same_outcome']}/{c['trials']} | "
-            f"{c['same_success_failure_and_steps']}/{c['trials']} | {c['max_perception_error_difference']:.2g} |"
+            f"{c['same_success_failure_and_steps']}/{c['trials']} | {c['max_perception_error_difference_cm']:.2g} / "
+            f"{c['median_perception_error_difference_cm']:.2g} |"
         )
     table = "\n".join(
         [
             "| committed result | suite | split, seed | committed | rerun | same outcome | same outcome, failure and "
-            "steps | largest perception-error difference |",
+            "steps | perception-error difference, largest / median (cm) |",
             "| --- | --- | --- | --- | --- | --- | --- | --- |",
             *lines,
         ]
     )
     note = (
         f"Each committed evaluation run again with the code of this revision (its checkpoint unchanged), the {ROW}-"
-        "demo row trial by trial; the last column is the largest difference between any per-trial perception "
-        "error the two runs record (metres, or pixels for the image-space ones)."
+        "demo row trial by trial: success, failure stage and steps, and the largest and the median over trials of "
+        "a trial's largest difference in the perception errors the two runs record (the median |error| and the "
+        "bias per coordinate, cm). A trial that succeeds a step earlier or later sees other frames from there."
     )
     print(write_result(a.out, {**script_provenance(None), "rows": rows}, table, note))
 
