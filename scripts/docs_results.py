@@ -36,6 +36,10 @@ TABLES = {
     "goal_pilots.md": "The push goal, held from the first frame: pilots by bin and container (validation textures)",
     "one_shot_compound.md": "The paper's Tables 1 and 2 on our benchmark: one-shot composition and the sliding window",
     "told_compound.md": "Compound tasks, told each primitive's task: composition's upper bound (not one-shot)",
+    "rerun_check_verifier.md": "The verifier body's validation rows rerun with the episode constants and the "
+    "stacked ensemble, trial by trial",
+    "told_compound_verifier.md": "The same upper bound with the verifier body (`perception_verifier.pt`, pushes "
+    "--push-margin 3) on the same tasks rendered at 128x128",
     "segmentation_resized.md": "Render once and resize: the phase predictors on 64x64 renders and on 128x128 "
     "renders area-resized",
     "superseded_perception_goal_map.md": "The first stage 3 (the goal map for every push): its rows, replaced by the "
