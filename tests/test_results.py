@@ -103,3 +103,28 @@ def test_a_script_result_is_saved_with_its_table_signed_by_its_command(tmp_path,
     assert (tmp_path / "r.md").read_text() == text
     assert text.startswith("| a |\n| --- |\n\nTwo rows. Written by `.venv/bin/python scripts/made_up.py")
     assert text.endswith(f"(revision {origin['git_rev']}).\n")
+
+
+def test_a_rerun_is_compared_trial_by_trial_and_refused_for_other_trials():
+    """``scripts/rerun_check.py``: the same outcomes with a step moved count as the same outcome
+    and not the same steps; the perception errors are compared in cm, not their frame counts;
+    two evaluations of different trials are refused."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("rerun_check", Path(__file__).parents[1] / "scripts/rerun_check.py")
+    rerun = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rerun)
+
+    def trial(i, success, steps, bias, frames=30):
+        seen = {"object": {"frames": frames, "median_abs_cm": [0.1, 0.2, 0.1], "bias_cm": bias}}
+        return {"task": i, "trial": 0, "success": success, "failure": None if success else "grasp",
+                "steps": steps, "perception": seen}  # fmt: skip
+
+    old = [trial(0, True, 80, [0.1, 0.2, 0.0]), trial(1, False, 120, [0.5, 0.1, 0.0]), trial(2, True, 60, [0, 0, 0])]
+    new = [trial(0, True, 81, [0.1, 0.25, 0.0], frames=31), trial(1, True, 90, [0.5, 0.1, 0.0]), old[2]]
+    c = rerun.compare(old, new)
+    assert (c["same_outcome"], c["same_success_failure_and_steps"], c["successes_rerun"]) == (2, 1, 3)
+    assert [list(t["task"]) for t in c["differing_trials"]] == [[0, 0], [1, 1]]
+    assert c["max_perception_error_difference_cm"] == pytest.approx(0.05)  # not the frame count's 1
+    with pytest.raises(ValueError, match="different trials"):
+        rerun.compare(old, new[:2])
