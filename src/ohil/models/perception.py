@@ -425,19 +425,23 @@ class Perception(nn.Module):
         t = (z - self.cam_pos[2]) / ray[..., 2]
         return self.cam_pos + t[..., None] * ray
 
-    def trunk(
-        self, images: torch.Tensor, context: torch.Tensor, constants: dict[str, torch.Tensor] | None = None
-    ) -> torch.Tensor:
+    def trunk(self, images: torch.Tensor, context: torch.Tensor, constants: dict | None = None) -> torch.Tensor:
         """(N, 3, H, W) images and (N, D) contexts -> the trunk's (N, filters, h, w) maps (the
         image, the context as constant channels and two coordinate channels, through the convs),
         the images first area-resized to :attr:`PerceptionConfig.trunk_size`. ``constants``
         (from :meth:`episode_constants` for this context): the first conv reads the image's
-        channels alone and adds what the others give."""
+        channels alone and adds what the others give, every conv in channels-last memory."""
         if tuple(images.shape[-2:]) != self.config.trunk_size:
             images = area_resize(images, self.config.trunk_size)
+        if constants is not None:  # channels-last, as the constants are (the convs are faster so)
+            images = images.contiguous(memory_format=torch.channels_last)
         for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
-            if i == 0 and constants is not None:
-                x = F.conv2d(images, constants["trunk_weight"], None, conv.stride, conv.padding) + constants["trunk"]
+            if constants is not None:
+                if i == 0:
+                    x = F.conv2d(images, constants["trunk_weight"], None, conv.stride, conv.padding)
+                    x = x + constants["trunk"]
+                else:
+                    x = F.conv2d(x, constants["trunk_weights"][i - 1], conv.bias, conv.stride, conv.padding)
                 x = run_layers((norm,), x)
             else:
                 if i == 0:
@@ -475,7 +479,7 @@ class Perception(nn.Module):
             1,
         )
 
-    def episode_constants(self, context: torch.Tensor) -> dict[str, torch.Tensor]:
+    def episode_constants(self, context: torch.Tensor) -> dict:
         """What the first convs compute from the channels that stay the same while ``context``
         (N, D) does: the trunk's context and coordinate channels, and the second look's context,
         which-point and crop-coordinate channels, through their first conv's weights, bias
@@ -485,22 +489,30 @@ class Perception(nn.Module):
         c = self.config
         conv = self.convs[0]
         h, w = c.trunk_size
+
+        def last(t: torch.Tensor) -> torch.Tensor:
+            return t.contiguous(memory_format=torch.channels_last)
+
         out = {
             "context": context,
-            "trunk_weight": conv.weight[:, :3].contiguous(),
-            "trunk": F.conv2d(self._constant_channels(context, h, w), conv.weight[:, 3:], conv.bias, conv.stride,
-                              conv.padding),
+            "trunk_weight": last(conv.weight[:, :3]),
+            "trunk": last(F.conv2d(self._constant_channels(context, h, w), conv.weight[:, 3:], conv.bias,
+                                   conv.stride, conv.padding)),
+            "trunk_weights": [last(later.weight) for later in self.convs[1:]],
         }  # fmt: skip
         if c.refine:
             first = self.refiner[0]
-            out["crop_weight"] = first.weight[:, :3].contiguous()
-            out["crop"] = F.conv2d(
-                self._crop_constant_channels(context, c.refine_points),
-                first.weight[:, 3:],
-                first.bias,
-                first.stride,
-                first.padding,
+            out["crop_weight"] = last(first.weight[:, :3])
+            out["crop"] = last(
+                F.conv2d(
+                    self._crop_constant_channels(context, c.refine_points),
+                    first.weight[:, 3:],
+                    first.bias,
+                    first.stride,
+                    first.padding,
+                )
             )
+            out["crop_weights"] = [last(m.weight) for m in tuple(self.refiner)[1:] if isinstance(m, nn.Conv2d)]
         return out
 
     def heatmap_logits(self, images: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
@@ -531,7 +543,7 @@ class Perception(nn.Module):
         images: torch.Tensor,
         context: torch.Tensor,
         centres: torch.Tensor,
-        constants: dict[str, torch.Tensor] | None = None,
+        constants: dict | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Crops around ``centres`` (N, K, 2) of the first K heat maps -> their heat-map
         ``logits`` (N, K, s, s) and the expected positions (N, K, 2) in image pixels
@@ -541,9 +553,15 @@ class Perception(nn.Module):
         side = c.crop_size
         crops = crop(images, centres, float(c.refine), side)  # (N * K, 3, s, s)
         if constants is not None and k == c.refine_points:
-            first = self.refiner[0]
+            first, later = self.refiner[0], iter(constants["crop_weights"])
+            crops = crops.contiguous(memory_format=torch.channels_last)
             x = F.conv2d(crops, constants["crop_weight"], None, first.stride, first.padding) + constants["crop"]
-            logits = run_layers(tuple(self.refiner)[1:], x)
+            for m in tuple(self.refiner)[1:]:
+                if type(m) is nn.Conv2d:
+                    x = F.conv2d(x, next(later), m.bias, m.stride, m.padding)
+                else:
+                    x = run_layers((m,), x)
+            logits = x
         else:
             logits = run_layers(self.refiner, torch.cat([crops, self._crop_constant_channels(context, k)], 1))
         logits = logits.reshape(n, k, side, side)
@@ -562,7 +580,7 @@ class Perception(nn.Module):
         scene: bool = True,
         look_at: torch.Tensor | None = None,
         look_within: float = 0.0,
-        constants: dict[str, torch.Tensor] | None = None,
+        constants: dict | None = None,
     ) -> dict[str, torch.Tensor]:
         """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
         (N, 8): object xyz, receptacle xy, goal xy and the push flag. With a second look, also
