@@ -13,8 +13,9 @@ convs read the context and coordinate channels at every frame, as before
 :meth:`~ohil.models.perception.Perception.episode_constants`). All
 of them and the references are timed in turns, a call of each per round, so that a machine
 whose speed drifts during the run moves them alike, and each call follows a simulator step,
-as in a rollout (the step leaves the caches cold; a call that follows another policy's finds
-them warm, which made the first call of each round look dearer than the others).
+as in a rollout (after the step, whose render the caller waits for, the core wakes slowly; a
+call that follows another policy's finds it running, which made the first call of each round
+look dearer than the others).
 
 Usage: ``python benchmarks/control_step.py --policy checkpoints/perception.pt --out results/control_step.json``
 (with ``PYTHONPATH=OLD/src``, the step of an older checkout's code under the same protocol; before

@@ -23,9 +23,10 @@ def times_interleaved(fns: dict, repeats: int, warmup: int = 10, before=None) ->
     """As :func:`times` for each of ``fns`` (name -> callable), taken in turns (one call of each
     per round), so that a machine that slows down or speeds up during the run moves them all
     alike and their ratios hold. ``before`` (a callable, untimed) runs before every timed call:
-    a rollout's simulator step before each policy call, so that each call meets the caches a
-    step leaves (a call timed right after another policy's finds them warm, one after the
-    simulator's step cold, and the order would decide between them)."""
+    a rollout's simulator step before each policy call, so that each call meets the machine as a
+    step leaves it (a call timed right after another policy's finds a running core, one after the
+    simulator's step, whose render the caller waits for, a core just woken; the order would
+    decide between them)."""
     for _ in range(warmup):
         for fn in fns.values():
             fn()
