@@ -197,32 +197,31 @@ def map_pixel_centres(logits: torch.Tensor, size: tuple[int, int]) -> tuple[torc
     return _pixel_centres(h, w, tuple(size), logits.dtype)
 
 
-@lru_cache(maxsize=64)
+def _shared(make):
+    """``make``'s tensors made once per argument and shared between calls (read only), as plain
+    tensors whichever autograd mode the first call ran in."""
+    return lru_cache(maxsize=64)(torch.inference_mode(False)(make))
+
+
+@_shared
 def _pixel_centres(h: int, w: int, size: tuple[int, int], dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-    with torch.inference_mode(False):  # a plain tensor, whichever mode the first call ran in
-        return _centres(h, w, size, dtype)
-
-
-def _centres(h: int, w: int, size: tuple[int, int], dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
     us = (torch.arange(w, dtype=dtype) + 0.5) * (size[1] / w)
     vs = (torch.arange(h, dtype=dtype) + 0.5) * (size[0] / h)
     return us, vs
 
 
-@lru_cache(maxsize=64)
+@_shared
 def _indices(n: int) -> torch.Tensor:
-    """``torch.arange(n)``, shared between calls (read only)."""
-    with torch.inference_mode(False):
-        return torch.arange(n)
+    """``torch.arange(n)``."""
+    return torch.arange(n)
 
 
-@lru_cache(maxsize=64)
+@_shared
 def _coordinate_grid(h: int, w: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The (1, 1, h, w) x and y coordinate channels, each from -1 to 1 (read only)."""
-    with torch.inference_mode(False):
-        ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(1, 1, h, w)
-        xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(1, 1, h, w)
-        return xs, ys
+    """The (1, 1, h, w) x and y coordinate channels, each from -1 to 1."""
+    ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(1, 1, h, w)
+    xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(1, 1, h, w)
+    return xs, ys
 
 
 def area_resize(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -242,12 +241,11 @@ def soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int]) -> torch.Ten
     return F.softmax(logits.flatten(2), -1) @ _pixel_grid(h, w, tuple(size), logits.dtype)
 
 
-@lru_cache(maxsize=64)
+@_shared
 def _pixel_grid(h: int, w: int, size: tuple[int, int], dtype: torch.dtype) -> torch.Tensor:
-    """(h * w, 2): the (u, v) of each map pixel's centre, row by row (read only)."""
-    with torch.inference_mode(False):
-        us, vs = _centres(h, w, size, dtype)
-        return torch.stack([us.expand(h, w), vs[:, None].expand(h, w)], -1).reshape(h * w, 2)
+    """(h * w, 2): the (u, v) of each map pixel's centre, row by row."""
+    us, vs = _pixel_centres(h, w, size, dtype)
+    return torch.stack([us.expand(h, w), vs[:, None].expand(h, w)], -1).reshape(h * w, 2)
 
 
 def local_soft_argmax_pixels(logits: torch.Tensor, size: tuple[int, int], window: int) -> torch.Tensor:
