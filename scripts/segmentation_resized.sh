@@ -21,22 +21,22 @@ SCRIPT=scripts/segmentation_resized.sh
 SUITES="order-fulfillment-1 order-fulfillment-2 order-fulfillment-3 serving-same serving-different"
 # shellcheck source=scripts/timed.sh
 source scripts/timed.sh
+# shellcheck source=scripts/compound_stores.sh
+source scripts/compound_stores.sh  # the test stores: `store SUITE 0`, made by `make_test_stores`
 
 if [[ $STAGE == all || $STAGE == data ]]; then
   for s in $SUITES; do
-    for split in val test; do
-      name=validation
-      [[ $split == test ]] && name=test
-      out=data/${s}_${split}_$SIZE.h5
-      [[ -f $out ]] || timed "data_${s}_${split}_$SIZE" $OHIL generate compound --suite "$s" --split $name \
-        --preset default --image-size "$SIZE" --workers 2 --out "$out"
-    done
+    out=data/${s}_val_$SIZE.h5
+    [[ -f $out ]] || timed "data_${s}_val_$SIZE" $OHIL generate compound --suite "$s" --split validation \
+      --preset default --image-size "$SIZE" --workers 2 --out "$out"
   done
+  # shellcheck disable=SC2086
+  make_test_stores 0 $SUITES
 fi
 
 if [[ $STAGE == all || $STAGE == evaluate ]]; then
   args=()
-  for s in $SUITES; do args+=(--data "data/${s}_test_$SIZE.h5"); done
+  for s in $SUITES; do args+=(--data "$(store "$s" 0)"); done
   for s in $SUITES; do args+=(--validation "data/${s}_val_$SIZE.h5"); done
   timed evaluate $OHIL evaluate segmentation --demonstrator-phase checkpoints/phase_demonstrator.pt \
     --robot-phase checkpoints/phase_robot.pt "${args[@]}" --preset default --threads 2 \
