@@ -115,11 +115,12 @@ def main() -> None:
     here = Path(__file__).resolve().parents[1]
     source = Path(ohil.__file__).resolve().parents[1]  # the ohil timed: this checkout's, or PYTHONPATH's
     elsewhere = source != here / "src"
+    origin = provenance(0, "default")  # git_rev: the timed code's
     result = {
         **provenance(
             0,
             "default",
-            (f"PYTHONPATH={source} " if elsewhere else "")
+            (f"PYTHONPATH=<a checkout of {origin['git_rev'][:7]}>/src " if elsewhere else "")
             + f"python benchmarks/control_step.py --policy {a.policy} --out {a.out}"
             + (f" --repeats {a.repeats}" if a.repeats != 300 else "")
             + (f" --scene {a.scene}" if a.scene != "any" else ""),
