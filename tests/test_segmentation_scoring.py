@@ -90,3 +90,21 @@ def test_uvd_min_interval_and_smoothing_ignore_small_wiggles():
     noisy = emb + np.random.default_rng(2).normal(0, 0.3, emb.shape)
     assert len(uvd_boundaries(noisy)) > 2  # noise makes spurious local maxima
     assert uvd_boundaries(noisy, smooth=3, min_interval=8) == [15]
+
+
+def test_the_feature_memo_never_hands_a_new_video_a_freed_ones_features():
+    """Suites are loaded one after another: a video freed with its suite may leave its id to the
+    next one loaded. The memo keeps every video it has seen, so each new video gets its own
+    features (before, one serving-same video was segmented on another suite's features)."""
+    from ohil.evaluate.segmentation import FeatureMemo
+
+    class Lengths:  # a stand-in predictor: a video's "features" are its length
+        def frame_features(self, frames):
+            return np.full(len(frames), len(frames))
+
+    memo = FeatureMemo(Lengths())
+    for n in range(10, 60):  # each video dropped before the next is made, as the suites are
+        video = _video([(0, n)])
+        assert memo(video)[0] == n
+        assert memo(video) is memo(video)  # computed once
+        del video

@@ -187,17 +187,20 @@ def choose(
 
 # ------------------------------------------------------------------ the segmenters
 class FeatureMemo:
-    """Per-frame features of each video under one predictor, computed once."""
+    """Per-frame features of each video under one predictor, computed once. Keyed by the
+    video object's id, it keeps each video it has seen alive: a freed video's id may be reused
+    by the next one loaded (one suite's videos after another's), which would otherwise be handed
+    the freed video's features."""
 
     def __init__(self, predictor):
         self.predictor = predictor
-        self._memo: dict[int, torch.Tensor] = {}
+        self._memo: dict[int, tuple[Video, torch.Tensor]] = {}
 
     def __call__(self, video: Video) -> torch.Tensor:
         key = id(video)
         if key not in self._memo:
-            self._memo[key] = self.predictor.frame_features(video.frames)
-        return self._memo[key]
+            self._memo[key] = (video, self.predictor.frame_features(video.frames))
+        return self._memo[key][1]
 
 
 def phase_segmenter(predictor, memo: FeatureMemo | None = None) -> Callable[..., Segmenter]:
@@ -208,7 +211,7 @@ def phase_segmenter(predictor, memo: FeatureMemo | None = None) -> Callable[...,
 
     def make(eps: float, min_tail: int = 1) -> Segmenter:
         def run(video: Video) -> list[int]:
-            key = (id(video), eps)
+            key = (id(video), eps)  # unique: the memo keeps every video it has seen alive
             if key not in streams:  # the stream depends on eps only; min_tail just merges a tail
                 feats = memo(video)
                 with torch.no_grad():
