@@ -166,3 +166,48 @@ def run_torchrun(script, nproc: int, *args, timeout: int = 600):
     cmd = [torchrun, "--standalone", f"--nproc_per_node={nproc}", str(script), *map(str, args)]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
     assert r.returncode == 0, r.stderr[-3000:]
+
+
+def _scenes(out, count, split="train", layout="containers"):
+    """A tiny-preset scene store of ``count`` scenes (``ohil generate scenes``' runner)."""
+    from ohil.config import get_preset, to_dict
+    from ohil.data import generate as gen
+    from ohil.data.scenes import SCENES_PER_UNIT, scene_units
+
+    job = gen.Job("scenes", to_dict(get_preset("tiny").env), SCENES_PER_UNIT, split)
+    attrs = {"command": "test", "git_rev": "test", "seed": 0, "preset": "tiny"}
+    return gen.generate(scene_units(count, split, 0, layout), job, out, attrs)
+
+
+@pytest.fixture(scope="session")
+def make_scenes():
+    """``make_scenes(out, count, split="train", layout="containers")``: a tiny scene store."""
+    return _scenes
+
+
+@pytest.fixture(scope="session")
+def container_scenes(tmp_path_factory):
+    """Two-container scene stores: ``train.h5`` (12 scenes) and ``validation.h5`` (4)."""
+    root = tmp_path_factory.mktemp("container_scenes")
+    assert _scenes(root / "train.h5", 12)["merged"]
+    assert _scenes(root / "validation.h5", 4, split="validation")["merged"]
+    return root
+
+
+@pytest.fixture(scope="session")
+def refined_body(tiny, tmp_path_factory):
+    """A tiny perception body with a second look on the target and receptacle (2 steps)."""
+    from ohil.config import BCConfig
+    from ohil.data.dataset import PrimitiveDataset
+    from ohil.train.bc import OracleTrainable
+    from ohil.train.loop import LoopConfig, train
+    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
+
+    root = tmp_path_factory.mktemp("refined")
+    dataset = PrimitiveDataset(tiny)
+    train(OracleTrainable(dataset, BCConfig(steps=2, batch_size=16, eval_every=2), 0), LoopConfig(2, eval_every=2),
+          root / "oracle")  # fmt: skip
+    options = PerceptionOptions(controller=str(root / "oracle"), refine=4, refine_points=2, displaced_goal=True)
+    task = PerceptionTrainable(dataset, BCConfig(steps=2, batch_size=8, shift=0), 0, options)
+    train(task, LoopConfig(steps=2, eval_every=2), root / "body")
+    return root / "body"

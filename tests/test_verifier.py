@@ -31,24 +31,6 @@ def test_map_peaks_are_the_highest_apart_and_the_window_masks_only_its_map():
     assert kept.sum() == 9 and kept[12, 10] and not kept[3, 4]  # 3 x 3 map pixels within 6 image pixels
 
 
-def _container_scenes(out, count, split="train", layout="containers"):
-    from ohil.config import get_preset, to_dict
-    from ohil.data import generate as gen
-    from ohil.data.scenes import SCENES_PER_UNIT, scene_units
-
-    job = gen.Job("scenes", to_dict(get_preset("tiny").env), SCENES_PER_UNIT, split)
-    attrs = {"command": "test", "git_rev": "test", "seed": 0, "preset": "tiny"}
-    return gen.generate(scene_units(count, split, 0, layout), job, out, attrs)
-
-
-@pytest.fixture(scope="module")
-def container_scenes(tmp_path_factory):
-    root = tmp_path_factory.mktemp("container_scenes")
-    assert _container_scenes(root / "train.h5", 12)["merged"]
-    assert _container_scenes(root / "validation.h5", 4, split="validation")["merged"]
-    return root
-
-
 def test_a_container_scene_store_holds_both_containers_of_push_and_pick_scenes(container_scenes, sim):
     from ohil.data.scenes import read_scenes
 
@@ -62,11 +44,11 @@ def test_a_container_scene_store_holds_both_containers_of_push_and_pick_scenes(c
     assert np.array_equal(again["image"], scenes["image"])  # a pure function of the seed
 
 
-def test_the_trainers_take_only_their_own_layout(container_scenes, tmp_path):
+def test_the_trainers_take_only_their_own_layout(container_scenes, make_scenes, tmp_path):
     from ohil.train.slot import SlotConfig, SlotTrainable
     from ohil.train.verifier import VerifierTrainable, VerifierTrainConfig
 
-    assert _container_scenes(tmp_path / "bin.h5", 3, layout="bin")["merged"]
+    assert make_scenes(tmp_path / "bin.h5", 3, layout="bin")["merged"]
     with pytest.raises(DataError, match="--layout containers"):
         VerifierTrainable(VerifierTrainConfig("checkpoints/perception_slot.pt", str(tmp_path / "bin.h5")))
     with pytest.raises(DataError, match="--layout bin"):
@@ -75,25 +57,6 @@ def test_the_trainers_take_only_their_own_layout(container_scenes, tmp_path):
         VerifierTrainable(
             VerifierTrainConfig("checkpoints/perception_slot.pt", str(container_scenes / "validation.h5"))
         )
-
-
-@pytest.fixture(scope="module")
-def refined_body(tiny, tmp_path_factory):
-    """A tiny perception body with a second look on the target and receptacle (2 steps)."""
-    from ohil.config import BCConfig
-    from ohil.data.dataset import PrimitiveDataset
-    from ohil.train.bc import OracleTrainable
-    from ohil.train.loop import LoopConfig, train
-    from ohil.train.perception import PerceptionOptions, PerceptionTrainable
-
-    root = tmp_path_factory.mktemp("refined")
-    dataset = PrimitiveDataset(tiny)
-    train(OracleTrainable(dataset, BCConfig(steps=2, batch_size=16, eval_every=2), 0), LoopConfig(2, eval_every=2),
-          root / "oracle")  # fmt: skip
-    options = PerceptionOptions(controller=str(root / "oracle"), refine=4, refine_points=2, displaced_goal=True)
-    task = PerceptionTrainable(dataset, BCConfig(steps=2, batch_size=8, shift=0), 0, options)
-    train(task, LoopConfig(steps=2, eval_every=2), root / "body")
-    return root / "body"
 
 
 def test_only_the_verifier_learns_and_the_body_with_it_loads(refined_body, container_scenes, tmp_path):

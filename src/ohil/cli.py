@@ -965,6 +965,61 @@ def _verifier_report(summary: dict) -> str:
     )
 
 
+@train_app.command("locator")
+def train_locator(
+    body: Annotated[Path, typer.Option(help="A told perception body (`train conditioned`), kept frozen.")],
+    scenes: Annotated[
+        list[Path],
+        typer.Option(help="Training-texture scene stores (`ohil generate scenes`, bin or containers); repeat it."),
+    ],
+    out: RunOption,
+    val_scenes: Annotated[
+        Optional[list[Path]],
+        typer.Option(help="Validation-texture scene stores that choose best.pt (default: the last tenth of --scenes)."),
+    ] = None,
+    crop: Annotated[int, typer.Option(min=2, help="Half width of the locator's crop, image pixels.")] = 24,
+    passes: Annotated[int, typer.Option(min=1, help="Looks at a first frame, each from the last one's answer.")] = 2,
+    steps: Annotated[int, typer.Option(min=1, help="Optimiser steps.")] = 3000,
+    batch_size: Annotated[int, typer.Option(min=1, help="Scenes per step.")] = 64,
+    lr: Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")] = 1e-3,
+    eval_every: Annotated[int, typer.Option(min=1, help="Validate and checkpoint every this many steps.")] = 500,
+    resume: ResumeOption = False,
+    max_minutes: MinutesOption = None,
+    seed: SeedOption = 0,
+    threads: ThreadsOption = 2,
+) -> None:
+    """A perception body's receptacle locator, trained on fresh scenes' first frames beside the frozen
+    body; writes the whole body with its locator (evaluate it as any perception run)."""
+    from ohil.models.locator import LocatorConfig
+    from ohil.train.locator import LocatorTrainConfig
+    from ohil.train.locator import train_locator as run
+    from ohil.train.loop import LoopConfig
+
+    with _user_errors():
+        cfg = LocatorTrainConfig(
+            str(body), [str(s) for s in scenes], [str(s) for s in val_scenes] if val_scenes else None,
+            LocatorConfig(crop=crop, side=_locator_side(crop), passes=passes), batch_size,
+        )  # fmt: skip
+    loop = LoopConfig.capped(steps, lr, eval_every, seed)
+    _train(lambda: run(cfg, loop, out, resume, max_minutes), steps, threads, out, _locator_report)
+
+
+def _locator_side(crop: int) -> int:
+    """The locator's crop resampled to about one crop pixel an image pixel (a multiple of 8)."""
+    return max(16, 8 * round(2 * crop / 8))
+
+
+def _locator_report(summary: dict) -> str:
+    last = summary["last"] or {}
+    nan = float("nan")
+    return (
+        "validation, the receptacle's median error from the body's own first-frame estimate, cm: "
+        f"x {last.get('val_x_before_cm', nan):.2f} -> {last.get('val_x_after_cm', nan):.2f}, "
+        f"y {last.get('val_y_before_cm', nan):.2f} -> {last.get('val_y_after_cm', nan):.2f} "
+        f"(scenes whose estimate is near it: {last.get('val_near', nan):.3f})"
+    )
+
+
 @train_app.command("encoder")
 @config_options(BCConfig, BC_OPTIONS)
 def train_encoder(
@@ -1215,6 +1270,14 @@ def evaluate_primitives_cmd(
             "the checkpoint's own.",
         ),
     ] = None,
+    locate: Annotated[
+        Optional[bool],
+        typer.Option(
+            "--locate/--no-locate",
+            help="A perception body with a receptacle locator (`ohil train locator`) uses it, or not; default: "
+            "the checkpoint's own.",
+        ),
+    ] = None,
     settle_steps: Annotated[
         int,
         typer.Option(
@@ -1261,6 +1324,7 @@ def evaluate_primitives_cmd(
             hold_frames=hold_frames,
             push_margin=push_margin,
             verify=verify,
+            locate=locate,
         )
     save_json(out, {**origin, **result})
     for row in result["rows"].values():

@@ -131,6 +131,7 @@ BODY_OPTIONS = {
     "track_sd": ("--track", "tracks nothing"),
     "push_margin_cm": ("--push-margin", "has no push goal to move"),
     "verify": ("--verify/--no-verify", "has no receptacle verifier"),
+    "locate": ("--locate/--no-locate", "has no receptacle locator"),
 }
 """The perception body's rollout settings an evaluation may override: the learner's attribute,
 the option that sets it and what a learner without it lacks (for the error)."""
@@ -139,6 +140,11 @@ the option that sets it and what a learner without it lacks (for the error)."""
 def has_verifier(learner) -> bool:
     """Whether a learner's perception body carries a receptacle verifier (``ohil train verifier``)."""
     return getattr(getattr(learner, "body", learner), "verifier", None) is not None
+
+
+def has_locator(learner) -> bool:
+    """Whether a learner's perception body carries a receptacle locator (``ohil train locator``)."""
+    return getattr(getattr(learner, "body", learner), "locator", None) is not None
 
 
 def set_body_options(learner, options: dict) -> None:
@@ -376,13 +382,14 @@ def evaluate_primitives(
     hold_frames: int | None = None,
     push_margin: float | None = None,
     verify: bool | None = None,
+    locate: bool | None = None,
 ) -> dict:
     """Every row's success over ``tasks`` held-out subtasks x ``trials`` placements; with
     ``workers > 1`` the subtasks are spread over processes (one torch thread each). ``hold``
     overrides what a perception body holds for the episode, ``hold_frames`` from how many first
     frames, ``track`` how it follows its points and ``push_margin`` how far past its goal a push
-    aims, in cm, ``verify`` whether a body's receptacle verifier is used (None: the checkpoint's
-    own); ``controller`` (an ``ohil train oracle`` checkpoint)
+    aims, in cm, ``verify`` and ``locate`` whether a body's receptacle verifier and locator are
+    used (None: the checkpoint's own); ``controller`` (an ``ohil train oracle`` checkpoint)
     acts in place of the body's own controller. A success must hold for ``settle`` steps
     after the primitive first counts as done."""
     if settle < 0:
@@ -398,6 +405,7 @@ def evaluate_primitives(
         "track_sd": track,
         "push_margin_cm": push_margin,
         "verify": verify,
+        "locate": locate,
     }
     if workers <= 1:
         _worker_init(policy_run, suite, split, torch.get_num_threads(), controller=controller, body=body)
@@ -463,6 +471,7 @@ def evaluate_primitives(
         **({"track_sd": learner.track_sd} if hasattr(learner, "track_sd") else {}),
         **({"push_margin_cm": learner.push_margin_cm} if getattr(learner, "push_margin_cm", 0) else {}),
         **({"verify": learner.verify} if has_verifier(learner) else {}),
+        **({"locate": learner.locate} if has_locator(learner) else {}),
         **({"controller": _WORKER["controller"]} if _WORKER["controller"] is not None else {}),
         "env_config": options,
         "training_step": ckpt["step"],
@@ -530,6 +539,8 @@ def options_label(result: dict) -> str:
         parts.append(f"--push-margin {result['push_margin_cm']:g}")
     if result.get("verify") is False:
         parts.append("--no-verify")
+    if result.get("locate") is False:
+        parts.append("--no-locate")
     return f" ({', '.join(parts)})" if parts else ""
 
 

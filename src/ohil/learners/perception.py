@@ -25,6 +25,7 @@ from ohil.errors import UserError
 from ohil.learners import MEMORY, Params, register
 from ohil.learners.conditioned import DESCRIPTOR_DIM, told_descriptor
 from ohil.learners.oracle import ControllerEnsemble, OracleConfig, OracleStatePolicy
+from ohil.models.locator import LocatorConfig, ReceptacleLocator
 from ohil.models.perception import Perception, PerceptionConfig
 from ohil.models.verifier import ReceptacleVerifier, VerifierConfig, choose
 
@@ -85,6 +86,13 @@ class PerceiveActConfig:
     the second look follows that one for the episode. None: no verifier."""
     verify: bool = True
     """Whether a body with a verifier uses it (``ohil evaluate primitives --no-verify``: off)."""
+    locator: LocatorConfig | None = None
+    """A receptacle locator (``ohil train locator``; :mod:`ohil.models.locator`): on a pick's
+    first frame (whenever the scene heads run), it moves the receptacle's estimate to where a
+    crop of the frame's own pixels around it puts the receptacle's centre, before the release
+    rule reads it. None: no locator."""
+    locate: bool = True
+    """Whether a body with a locator uses it (``ohil evaluate primitives --no-locate``: off)."""
     controllers: int = 1
     """How many controllers (of ``controller``'s config, trained apart) act as one, the mean of
     their actions (:class:`~ohil.learners.oracle.ControllerEnsemble`): ``ohil train ensemble``
@@ -97,6 +105,9 @@ class PerceiveActConfig:
             self.controller = OracleConfig(**self.controller)
         if isinstance(self.verifier, dict):
             self.verifier = VerifierConfig(**self.verifier)
+        if isinstance(self.locator, dict):
+            self.locator = LocatorConfig(**self.locator)
+        self.locate = bool(self.locate)
         if self.verifier is not None and (not self.perception.refine or self.perception.refine_points < 2):
             raise UserError("a receptacle verifier needs a second look on the receptacle (--refine, --refine-points 2)")
         self.verify = bool(self.verify)
@@ -213,6 +224,7 @@ class PerceiveActPolicy(nn.Module):
         members = [OracleStatePolicy(config.controller) for _ in range(config.controllers)]
         self.controller = members[0] if len(members) == 1 else ControllerEnsemble(members)
         self.verifier = ReceptacleVerifier(config.verifier) if config.verifier is not None else None
+        self.locator = ReceptacleLocator(config.locator) if config.locator is not None else None
 
     @property
     def hold(self) -> tuple[str, ...]:
@@ -265,6 +277,18 @@ class PerceiveActPolicy(nn.Module):
         self.config.verify = bool(value)
 
     @property
+    def locate(self) -> bool:
+        """Whether a rollout uses the receptacle locator (settable: ``ohil evaluate primitives
+        --no-locate``); a body without one has nothing to set."""
+        return self.locator is not None and self.config.locate
+
+    @locate.setter
+    def locate(self, value: bool) -> None:
+        if self.locator is None and value:
+            raise UserError("--locate: this body has no receptacle locator (`ohil train locator` adds one)")
+        self.config.locate = bool(value)
+
+    @property
     def image_size(self) -> tuple[int, int]:
         return self.config.perception.image_size
 
@@ -315,6 +339,8 @@ class PerceiveActPolicy(nn.Module):
                 out = perceive()
             if why is not None:
                 out["verifier"] = why
+        if memory is not None and self.locate and kwargs["scene"] and not bool(out["estimate"][-1, 7] > 0.5):
+            out = self._locate_receptacle(out, image, context, perceive, kwargs)
         if verifying and memory.get("look_at") is not None:
             memory["look_at"] = memory["look_at"].clone()
             memory["look_at"][:, 1] = out["crop_uv"][-1:, 1].detach()
@@ -344,6 +370,22 @@ class PerceiveActPolicy(nn.Module):
         look[:, 1] = picked
         memory["look_at"] = look
         return why
+
+    def _locate_receptacle(self, out: dict, image, context, perceive, kwargs: dict) -> dict:
+        """A pick's frame perceived again with its receptacle where the locator finds it, from
+        the receptacle's estimate before the release rule (``centre``), and where it was
+        (``located``: ``from`` and ``to``, image pixels) for a caller that records it."""
+        p = self.perception
+        before = out.get("centre", out["estimate"])[:, 3:5]
+        z = torch.full_like(before[:, :1], p.config.receptacle_z)
+        start = p.project(torch.cat([before, z], -1))
+        ctx = context.expand(len(image), -1) if context.dim() == 1 else context
+        found = self.locator.locate(image, start, ctx)
+        kwargs["receptacle_at"] = p.back_project(found, z[:, 0])[:, :2]
+        out = perceive()
+        del kwargs["receptacle_at"]
+        out["located"] = {"from": start, "to": found}
+        return out
 
     def _scene_held(self, memory: dict | None) -> bool:
         """Whether the episode already holds every column the perception's scene heads write
@@ -417,6 +459,7 @@ class OneShotOnBody(nn.Module):
     track_sd = _body_setting("track_sd")
     push_margin_cm = _body_setting("push_margin_cm")
     verify = _body_setting("verify")
+    locate = _body_setting("locate")
 
     def begin(self, params: Params) -> Params:
         return self.body.begin(params)

@@ -579,6 +579,7 @@ class Perception(nn.Module):
         look_at: torch.Tensor | None = None,
         look_within: float = 0.0,
         constants: dict | None = None,
+        receptacle_at: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """``logits`` (N, 3, h, w) of the heat maps, their ``uv`` (N, 3, 2), and ``estimate``
         (N, 8): object xyz, receptacle xy, goal xy and the push flag. With a second look, also
@@ -598,7 +599,10 @@ class Perception(nn.Module):
         (NaN: anywhere; :func:`ohil.models.verifier.window_mask`), where a rollout's verifier
         found the receptacle. ``constants``: a rollout's dict, empty on its first frame, which
         this call fills with :meth:`episode_constants` (again if the context changed) and later
-        calls read, so that the first convs see only the image's channels."""
+        calls read, so that the first convs see only the image's channels. ``receptacle_at``
+        (N, 2): the receptacle's table position, in metres, in place of the estimated one before
+        the scene heads read it (where a rollout's receptacle locator found it; NaN rows keep
+        theirs)."""
         c = self.config
         n, _, h, w = images.shape
         if (h, w) != c.image_size:
@@ -643,6 +647,9 @@ class Perception(nn.Module):
         if not c.correction_keypoints:
             inputs = torch.cat([torch.zeros_like(keypoints), features[:, keypoints.shape[1] :]], -1)
         positions = geometric + run_layers(self.mlp, inputs) / DM
+        if receptacle_at is not None:
+            given = torch.where(torch.isnan(receptacle_at), positions[:, 3:5], receptacle_at.to(positions))
+            positions = torch.cat([positions[:, :3], given, positions[:, 5:]], -1)
         push = context[:, c.push_index : c.push_index + 1] if c.push_index is not None else torch.zeros(n, 1)
         scene_goal = c.displaced_goal and scene
         scene_release = c.release_slots and scene

@@ -1,0 +1,90 @@
+"""The receptacle locator: where, within a pixel, does the receptacle's centre lie?
+
+A pick holds its receptacle (its release point) from the episode's first frame, so that frame's
+estimate stands for the whole episode, and its error is a bias the controller cannot average
+away: 0.4-0.7 cm median in depth on the verifier body's test rows (``results/
+perception_table_verifier.md``), where the controller's budget is about 0.3. The body finds the
+receptacle with a heat map at a quarter of the frame's resolution and a second look whose crop
+is smaller than a container, trained on demo frames whose crops were centred within a pixel of
+the truth; it learned to return its crop's centre (docs/perception.md, "Where the depth error
+came from").
+
+The locator is a small conv net that looks at a crop of the frame's own pixels around the
+body's estimate, wide enough to hold the whole bin or container, beside the descriptor's
+receptacle part (colour mean and std), and says how far the receptacle's true centre (projected
+onto the image at the table top) lies from the crop's centre, in image pixels. It is trained on
+fresh scenes' first frames (``ohil generate scenes``, ``ohil train locator``), with crops
+centred anywhere within a few pixels of the truth, so that it cannot learn the centre; at a
+rollout's first frame it runs :attr:`LocatorConfig.passes` times, each crop centred where the
+last one put the receptacle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from ohil.errors import UserError
+from ohil.models.layers import run_layers
+from ohil.models.perception import crop
+from ohil.models.verifier import RECEPTACLE_PART
+
+
+@dataclass
+class LocatorConfig:
+    """The locator's network and how a rollout uses it."""
+
+    crop: int = 24
+    """Half width of its crop, in image pixels (of the body's frames)."""
+    side: int = 48
+    """The crop is resampled to ``side`` x ``side`` (1:1 at the defaults)."""
+    filters: int = 32
+    hidden: int = 128
+    passes: int = 2
+    """Looks at a rollout's first frame, each centred on the last one's answer."""
+
+    def __post_init__(self) -> None:
+        if self.crop < 2 or self.side < 16 or self.side % 8 or self.filters < 1 or self.hidden < 1 or self.passes < 1:
+            raise UserError(
+                "a locator needs crop >= 2, side >= 16 and a multiple of 8, filters, hidden and passes >= 1; got "
+                f"crop {self.crop}, side {self.side}, filters {self.filters}, hidden {self.hidden}, passes {self.passes}"
+            )
+
+
+class ReceptacleLocator(nn.Module):
+    """(N, 3, side, side) crops and (N, 6) receptacle descriptors -> (N, 2) offsets of the
+    receptacle's centre from each crop's centre, in image pixels."""
+
+    def __init__(self, config: LocatorConfig):
+        super().__init__()
+        self.config = c = config
+        f, d = c.filters, RECEPTACLE_PART.stop - RECEPTACLE_PART.start
+        self.convs = nn.Sequential(
+            nn.Conv2d(3 + d + 2, f, 3, 1, 1), nn.ReLU(), nn.Conv2d(f, f, 3, 2, 1), nn.ReLU(),
+            nn.Conv2d(f, 2 * f, 3, 2, 1), nn.ReLU(), nn.Conv2d(2 * f, 2 * f, 3, 2, 1), nn.ReLU(),
+        )  # fmt: skip
+        cells = (c.side // 8) ** 2
+        self.head = nn.Sequential(nn.Linear(2 * f * cells + d, c.hidden), nn.ReLU(), nn.Linear(c.hidden, 2))
+        ramp = (torch.arange(c.side, dtype=torch.float32) + 0.5) / c.side * 2 - 1
+        grid = torch.stack([ramp.expand(c.side, c.side), ramp[:, None].expand(c.side, c.side)])
+        self.register_buffer("grid", grid, persistent=False)  # u, v from -1 to 1 across the crop
+
+    def forward(self, crops: torch.Tensor, receptacle: torch.Tensor) -> torch.Tensor:
+        n, s = len(crops), crops.shape[-1]
+        x = torch.cat([crops, receptacle[:, :, None, None].expand(-1, -1, s, s), self.grid.expand(n, -1, -1, -1)], 1)
+        x = run_layers(self.convs, x)
+        return run_layers(self.head, torch.cat([x.flatten(1), receptacle], -1)) * self.config.crop
+
+    def offsets(self, images: torch.Tensor, points: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) images, (N, 2) image points, (N, D) descriptors -> (N, 2) offsets, pixels."""
+        c = self.config
+        crops = crop(images, points[:, None], float(c.crop), c.side)
+        return self(crops, context[:, RECEPTACLE_PART])
+
+    def locate(self, images: torch.Tensor, points: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """Where the receptacle is: (N, 2) image points, from ``points`` through :attr:`passes` looks."""
+        for _ in range(self.config.passes):
+            points = points + self.offsets(images, points, context)
+        return points

@@ -1,0 +1,165 @@
+"""The receptacle locator (`ohil train locator`, :mod:`ohil.models.locator`): its looks, the
+perception's receptacle override, the trainer's refusals and that only the locator learns, that it
+learns to find a point off its crop's centre, and the body's first-frame use of it in a rollout."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from ohil.data.store import DataError
+from ohil.errors import UserError
+
+
+def _constant(offset):
+    """A stand-in for the locator's network: the same offset for every crop."""
+    offset = torch.as_tensor(offset, dtype=torch.float32)
+    return lambda crops, receptacle: offset.expand(len(crops), 2)
+
+
+def test_each_look_starts_where_the_last_one_put_the_receptacle():
+    from ohil.models.locator import LocatorConfig, ReceptacleLocator
+
+    locator = ReceptacleLocator(LocatorConfig(crop=8, side=16, passes=3))
+    images, context = torch.rand(2, 3, 32, 32), torch.rand(2, 17)
+    out = locator.offsets(images, torch.full((2, 2), 16.0), context)
+    assert out.shape == (2, 2) and torch.isfinite(out).all()
+    locator.forward = _constant([1.0, -0.5])
+    found = locator.locate(images, torch.tensor([[10.0, 10.0], [20.0, 5.0]]), context)
+    torch.testing.assert_close(found, torch.tensor([[13.0, 8.5], [23.0, 3.5]]))
+    with pytest.raises(UserError, match="multiple of 8"):
+        LocatorConfig(side=20)
+
+
+def test_the_locator_learns_a_point_off_its_crops_centre():
+    """A bright square anywhere within 4 pixels of the crop's centre: a few hundred steps find it
+    to well under the 2.3 pixels' mean error of answering the crop's centre."""
+    from ohil.models.locator import LocatorConfig, ReceptacleLocator
+
+    torch.manual_seed(0)
+    locator = ReceptacleLocator(LocatorConfig(crop=8, side=16, filters=8, hidden=32))
+    opt = torch.optim.Adam(locator.parameters(), 3e-3)
+
+    def batch(n):
+        where = torch.randint(4, 12, (n, 2))
+        crops = torch.zeros(n, 3, 16, 16)
+        for i, (u, v) in enumerate(where.tolist()):
+            crops[i, :, v - 1 : v + 2, u - 1 : u + 2] = 1.0
+        return crops, where.float() + 0.5 - 8.0  # the square's centre from the crop's, pixels
+
+    for _ in range(300):
+        crops, target = batch(32)
+        loss = (locator(crops, torch.zeros(32, 6)) - target).abs().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    crops, target = batch(256)
+    with torch.no_grad():
+        err = (locator(crops, torch.zeros(256, 6)) - target).abs().mean()
+    assert target.abs().mean() > 1.5 and err < 0.5 * target.abs().mean()
+
+
+def test_the_perception_takes_a_given_receptacle_before_its_scene_heads(refined_body):
+    from ohil.learners import load_learner
+
+    body, _ = load_learner(refined_body)
+    p = body.perception.eval()
+    h, w = body.image_size
+    torch.manual_seed(0)
+    images, states = torch.rand(2, 3, h, w), torch.zeros(2, body.config.controller.state_dim)
+    context = torch.zeros(2, 17)
+    plain = p(images, states, context)
+    given = torch.tensor([[0.05, 0.6], [float("nan"), float("nan")]])
+    out = p(images, states, context, receptacle_at=given)
+    torch.testing.assert_close(out["estimate"][0, 3:5], given[0])
+    torch.testing.assert_close(out["estimate"][1], plain["estimate"][1])  # NaN: its own
+    torch.testing.assert_close(out["estimate"][:, :3], plain["estimate"][:, :3])
+
+
+def test_the_trainer_takes_training_scenes_and_only_the_locator_learns(
+    refined_body, container_scenes, make_scenes, tmp_path
+):
+    from ohil.evaluate import primitives as P
+    from ohil.learners import load_learner
+    from ohil.models.locator import LocatorConfig
+    from ohil.train.locator import LocatorTrainable, LocatorTrainConfig
+    from ohil.train.loop import LoopConfig, train
+
+    small = LocatorConfig(crop=8, side=16, filters=8, hidden=16)
+    with pytest.raises(DataError, match="train textures"):
+        LocatorTrainable(
+            LocatorTrainConfig(str(refined_body), [str(container_scenes / "validation.h5")], locator=small)
+        )
+    assert make_scenes(tmp_path / "bin.h5", 3, layout="bin")["merged"]
+    cfg = LocatorTrainConfig(
+        str(refined_body), [str(container_scenes / "train.h5"), str(tmp_path / "bin.h5")],
+        [str(container_scenes / "validation.h5")], small, batch_size=4,
+    )  # fmt: skip
+    task = LocatorTrainable(cfg, 0)
+    assert task.scene_counts == {"train": 15, "validation": 4}
+    first = task.sample_batch(0)
+    assert torch.equal(first["points"], task.sample_batch(0)["points"])  # a pure function of the step
+    before = {k: v.clone() for k, v in task.model.state_dict().items()}
+    summary = train(task, LoopConfig(steps=3, eval_every=3), tmp_path / "run")
+    assert {"val_x_before_cm", "val_y_after_cm", "val_y_after_p90_cm", "val_near"} <= set(summary["last"])
+    after = task.model.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in after if not k.startswith("locator."))
+    assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith("locator."))
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.locator is not None and learner.locate
+    result = P.evaluate_primitives(tmp_path / "run", "pick-place", 1, 1, videos=0, split="validation", locate=False)
+    assert result["locate"] is False and "--no-locate" in P.options_label(result)
+    body, _ = load_learner(refined_body)
+    assert body.locator is None and not body.locate
+    with pytest.raises(UserError, match="no receptacle locator"):
+        body.locate = True
+
+
+def _episode(learner, context, frames, states):
+    from ohil.learners import begin_episode
+
+    params = begin_episode(learner, {"context": context})
+    return [learner.explain(params, f[None], s[None]) for f, s in zip(frames, states, strict=True)]
+
+
+def test_a_pick_holds_the_receptacle_where_the_locator_found_it(refined_body):
+    """On a pick's first frame the held receptacle is the locator's point put back on the table;
+    a push, --no-locate and a call without an episode memory leave the body's own estimate."""
+    from ohil.learners import load_learner
+    from ohil.learners.perception import PerceiveActPolicy
+    from ohil.models.locator import LocatorConfig
+
+    body, _ = load_learner(refined_body)
+    config = dataclasses.replace(body.config, locator=LocatorConfig(crop=8, side=16, passes=1), hold=("receptacle",))
+    learner = PerceiveActPolicy(config)
+    learner.load_state_dict(body.state_dict(), strict=False)
+    learner.eval()
+    body.hold = ("receptacle",)
+    learner.locator.forward = _constant([3.0, -2.0])
+    torch.manual_seed(0)
+    h, w = body.image_size
+    frames, states = torch.rand(3, 3, h, w), torch.zeros(3, body.config.controller.state_dim)
+    pick = torch.zeros(17)
+    plain = _episode(body, pick, frames, states)
+    outs = _episode(learner, pick, frames, states)
+    located = outs[0]["located"]
+    torch.testing.assert_close(located["to"], located["from"] + torch.tensor([[3.0, -2.0]]))
+    p = learner.perception
+    xy = p.back_project(located["to"], torch.zeros(1))[:, :2]
+    for out in outs:  # held from the first frame
+        torch.testing.assert_close(out["estimate"][:, 3:5], xy)
+    assert all("located" not in out for out in outs[1:])
+    assert not torch.allclose(outs[0]["action"], plain[0]["action"])
+    push = torch.zeros(17)
+    push[16] = 1.0
+    for a, b in zip(_episode(learner, push, frames, states), _episode(body, push, frames, states), strict=True):
+        assert "located" not in a
+        torch.testing.assert_close(a["action"], b["action"])
+    learner.locate = False
+    for a, b in zip(_episode(learner, pick, frames, states), plain, strict=True):
+        torch.testing.assert_close(a["action"], b["action"])
+    learner.locate = True
+    batched = learner.explain({"context": pick}, frames, states)  # no memory: every frame its own
+    torch.testing.assert_close(batched["action"], body.explain({"context": pick}, frames, states)["action"])
