@@ -10,7 +10,7 @@
 #                                                       # | relabel | relabel-rows | release | release-rows
 #                                                       # | slot | slot-rows | push-relabel | push-relabel-rows
 #                                                       # | push-margin | push-relabel-margin | verifier
-#                                                       # | verifier-rows
+#                                                       # | verifier-rows | locator | locator-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -414,6 +414,48 @@ if [[ $STAGE == verifier-rows ]]; then
       --push-margin "$PUSH_MARGIN"
     [[ -f results/primitives_perception_verifier$suffix.json ]] || POLICY=checkpoints/perception_verifier.pt \
       timed "evaluate_verifier_pick_place_seed$seed" evaluate "perception_verifier$suffix" pick-place test $seed
+  done
+fi
+
+# The receptacle locator (STAGE=locator, then STAGE=locator-rows): a pick holds its receptacle (the
+# release point) from the episode's first frame, and on the verifier body's test rows that frame's
+# error is a bias of 0.4-0.7 cm median in depth. A small net on a 48-pixel crop of the frame's own
+# pixels around the body's estimate says where the receptacle's centre lies; trained on fresh bin and
+# two-container scenes with crops off the true centre, the body frozen (`ohil train locator`,
+# docs/perception.md). Picks only: a push's receptacle moves, and a located first frame would shift
+# its held goal away from the later frames' estimates. The verifier body with it:
+# checkpoints/perception_locator.pt. Its rows, validation (seed 1) first, then test; its pushes
+# (--push-margin 3) should be the verifier body's trial for trial (the locator never runs on a push:
+# tests/test_locator.py), and are run to show it.
+BINS128=data/bin_scenes_train_128.h5
+VAL_BINS128=data/bin_scenes_validation_128.h5
+LOCATOR_CONTAINERS128=data/containers_scenes_train_128.h5
+VAL_LOCATOR_CONTAINERS128=data/containers_scenes_validation_128.h5
+if [[ $STAGE == locator ]]; then
+  for layout in containers bin; do
+    [[ -f data/${layout}_scenes_train_128.h5 ]] || timed "${layout}_scenes_train" $OHIL generate scenes --preset default \
+      --image-size 128 --split train --layout $layout --scenes 5000 --workers 2 --out data/${layout}_scenes_train_128.h5
+    [[ -f data/${layout}_scenes_validation_128.h5 ]] || timed "${layout}_scenes_validation" $OHIL generate scenes \
+      --preset default --image-size 128 --split validation --layout $layout --scenes 500 --workers 2 \
+      --out data/${layout}_scenes_validation_128.h5
+  done
+  finished runs/locator || timed train_locator $OHIL train locator --body checkpoints/perception_verifier.pt \
+    --scenes $LOCATOR_CONTAINERS128 --scenes $BINS128 --val-scenes $VAL_LOCATOR_CONTAINERS128 --val-scenes $VAL_BINS128 \
+    --steps 3000 --eval-every 500 --out runs/locator $([[ -f runs/locator/last.pt ]] && echo --resume)
+  cp runs/locator/best.pt checkpoints/perception_locator.pt
+  [[ -f results/primitives_perception_locator_validation.json ]] || \
+    POLICY=checkpoints/perception_locator.pt validation_row _locator pick-place
+  [[ -f results/primitives_perception_locator_margin_push_validation.json ]] || \
+    POLICY=checkpoints/perception_locator.pt validation_row _locator_margin push --push-margin "$PUSH_MARGIN"
+fi
+if [[ $STAGE == locator-rows ]]; then
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    [[ -f results/primitives_perception_locator$suffix.json ]] || POLICY=checkpoints/perception_locator.pt \
+      timed "evaluate_locator_pick_place_seed$seed" evaluate "perception_locator$suffix" pick-place test $seed
+    [[ -f results/primitives_perception_locator_margin_push$suffix.json ]] || POLICY=checkpoints/perception_locator.pt \
+      timed "evaluate_locator_margin_push_seed$seed" evaluate "perception_locator_margin_push$suffix" push test $seed \
+      --push-margin "$PUSH_MARGIN"
   done
 fi
 
