@@ -126,7 +126,8 @@ def _episode(learner, context, frames, states):
 
 def test_a_pick_holds_the_receptacle_where_the_locator_found_it(refined_body):
     """On a pick's first frame the held receptacle is the locator's point put back on the table;
-    a push, --no-locate and a call without an episode memory leave the body's own estimate."""
+    a push (unless --locate-push: then every frame's), --no-locate and a call without an episode
+    memory leave the body's own estimate."""
     from ohil.learners import load_learner
     from ohil.learners.perception import PerceiveActPolicy
     from ohil.models.locator import LocatorConfig
@@ -157,7 +158,17 @@ def test_a_pick_holds_the_receptacle_where_the_locator_found_it(refined_body):
     for a, b in zip(_episode(learner, push, frames, states), _episode(body, push, frames, states), strict=True):
         assert "located" not in a
         torch.testing.assert_close(a["action"], b["action"])
+    learner.locate_push = True  # now every push frame's receptacle is located
+    assert learner.locate_push
+    for out in _episode(learner, push, frames, states):
+        located = out["located"]
+        torch.testing.assert_close(located["to"], located["from"] + torch.tensor([[3.0, -2.0]]))
+        torch.testing.assert_close(out["estimate"][:, 3:5], p.back_project(located["to"], torch.zeros(1))[:, :2])
+    learner.locate_push = False
     learner.locate = False
+    assert not learner.locate_push
+    with pytest.raises(UserError, match="no receptacle locator"):
+        body.locate_push = True
     for a, b in zip(_episode(learner, pick, frames, states), plain, strict=True):
         torch.testing.assert_close(a["action"], b["action"])
     learner.locate = True

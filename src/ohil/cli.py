@@ -1278,6 +1278,14 @@ def evaluate_primitives_cmd(
             "the checkpoint's own.",
         ),
     ] = None,
+    locate_push: Annotated[
+        Optional[bool],
+        typer.Option(
+            "--locate-push/--no-locate-push",
+            help="A body's receptacle locator also moves a push's receptacle, on every frame (default: the "
+            "checkpoint's own, off).",
+        ),
+    ] = None,
     settle_steps: Annotated[
         int,
         typer.Option(
@@ -1325,6 +1333,7 @@ def evaluate_primitives_cmd(
             push_margin=push_margin,
             verify=verify,
             locate=locate,
+            locate_push=locate_push,
         )
     save_json(out, {**origin, **result})
     for row in result["rows"].values():

@@ -132,6 +132,7 @@ BODY_OPTIONS = {
     "push_margin_cm": ("--push-margin", "has no push goal to move"),
     "verify": ("--verify/--no-verify", "has no receptacle verifier"),
     "locate": ("--locate/--no-locate", "has no receptacle locator"),
+    "locate_push": ("--locate-push/--no-locate-push", "has no receptacle locator"),
 }
 """The perception body's rollout settings an evaluation may override: the learner's attribute,
 the option that sets it and what a learner without it lacks (for the error)."""
@@ -383,13 +384,15 @@ def evaluate_primitives(
     push_margin: float | None = None,
     verify: bool | None = None,
     locate: bool | None = None,
+    locate_push: bool | None = None,
 ) -> dict:
     """Every row's success over ``tasks`` held-out subtasks x ``trials`` placements; with
     ``workers > 1`` the subtasks are spread over processes (one torch thread each). ``hold``
     overrides what a perception body holds for the episode, ``hold_frames`` from how many first
     frames, ``track`` how it follows its points and ``push_margin`` how far past its goal a push
     aims, in cm, ``verify`` and ``locate`` whether a body's receptacle verifier and locator are
-    used (None: the checkpoint's own); ``controller`` (an ``ohil train oracle`` checkpoint)
+    used, ``locate_push`` whether the locator moves a push's receptacle too (None: the
+    checkpoint's own); ``controller`` (an ``ohil train oracle`` checkpoint)
     acts in place of the body's own controller. A success must hold for ``settle`` steps
     after the primitive first counts as done."""
     if settle < 0:
@@ -406,6 +409,7 @@ def evaluate_primitives(
         "push_margin_cm": push_margin,
         "verify": verify,
         "locate": locate,
+        "locate_push": locate_push,
     }
     if workers <= 1:
         _worker_init(policy_run, suite, split, torch.get_num_threads(), controller=controller, body=body)
@@ -471,7 +475,7 @@ def evaluate_primitives(
         **({"track_sd": learner.track_sd} if hasattr(learner, "track_sd") else {}),
         **({"push_margin_cm": learner.push_margin_cm} if getattr(learner, "push_margin_cm", 0) else {}),
         **({"verify": learner.verify} if has_verifier(learner) else {}),
-        **({"locate": learner.locate} if has_locator(learner) else {}),
+        **({"locate": learner.locate, "locate_push": learner.locate_push} if has_locator(learner) else {}),
         **({"controller": _WORKER["controller"]} if _WORKER["controller"] is not None else {}),
         "env_config": options,
         "training_step": ckpt["step"],
@@ -541,6 +545,8 @@ def options_label(result: dict) -> str:
         parts.append("--no-verify")
     if result.get("locate") is False:
         parts.append("--no-locate")
+    if result.get("locate_push"):
+        parts.append("--locate-push")
     return f" ({', '.join(parts)})" if parts else ""
 
 

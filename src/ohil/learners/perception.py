@@ -93,6 +93,10 @@ class PerceiveActConfig:
     rule reads it. None: no locator."""
     locate: bool = True
     """Whether a body with a locator uses it (``ohil evaluate primitives --no-locate``: off)."""
+    locate_push: bool = False
+    """Whether the locator also moves a push's receptacle, on every frame (the first frame perceived
+    again, so that a displaced goal reads it; ``ohil evaluate primitives --locate-push``). Off: a
+    push's receptacle is the body's own."""
     controllers: int = 1
     """How many controllers (of ``controller``'s config, trained apart) act as one, the mean of
     their actions (:class:`~ohil.learners.oracle.ControllerEnsemble`): ``ohil train ensemble``
@@ -108,6 +112,7 @@ class PerceiveActConfig:
         if isinstance(self.locator, dict):
             self.locator = LocatorConfig(**self.locator)
         self.locate = bool(self.locate)
+        self.locate_push = bool(self.locate_push)
         if self.verifier is not None and (not self.perception.refine or self.perception.refine_points < 2):
             raise UserError("a receptacle verifier needs a second look on the receptacle (--refine, --refine-points 2)")
         self.verify = bool(self.verify)
@@ -289,6 +294,18 @@ class PerceiveActPolicy(nn.Module):
         self.config.locate = bool(value)
 
     @property
+    def locate_push(self) -> bool:
+        """Whether a rollout's locator also moves a push's receptacle (settable: ``ohil evaluate
+        primitives --locate-push``)."""
+        return self.locate and self.config.locate_push
+
+    @locate_push.setter
+    def locate_push(self, value: bool) -> None:
+        if self.locator is None and value:
+            raise UserError("--locate-push: this body has no receptacle locator (`ohil train locator` adds one)")
+        self.config.locate_push = bool(value)
+
+    @property
     def image_size(self) -> tuple[int, int]:
         return self.config.perception.image_size
 
@@ -339,8 +356,12 @@ class PerceiveActPolicy(nn.Module):
                 out = perceive()
             if why is not None:
                 out["verifier"] = why
-        if memory is not None and self.locate and kwargs["scene"] and not bool(out["estimate"][-1, 7] > 0.5):
-            out = self._locate_receptacle(out, image, context, perceive, kwargs)
+        if memory is not None and self.locate:
+            push = bool(out["estimate"][-1, 7] > 0.5)
+            # a pick on the frames that run its scene heads (its release point, then held); a
+            # push, with locate_push, on every frame (the first perceived again for its goal)
+            if (kwargs["scene"] and not push) or (push and self.config.locate_push):
+                out = self._locate_receptacle(out, image, context, perceive if kwargs["scene"] else None, kwargs)
         if verifying and memory.get("look_at") is not None:
             memory["look_at"] = memory["look_at"].clone()
             memory["look_at"][:, 1] = out["crop_uv"][-1:, 1].detach()
@@ -372,18 +393,24 @@ class PerceiveActPolicy(nn.Module):
         return why
 
     def _locate_receptacle(self, out: dict, image, context, perceive, kwargs: dict) -> dict:
-        """A pick's frame perceived again with its receptacle where the locator finds it, from
-        the receptacle's estimate before the release rule (``centre``), and where it was
-        (``located``: ``from`` and ``to``, image pixels) for a caller that records it."""
+        """``out`` with its receptacle where the locator finds it, from the receptacle's estimate
+        before the release rule (``centre``), and where it was (``located``: ``from`` and ``to``,
+        image pixels) for a caller that records it. With ``perceive`` the frame is perceived again
+        with that receptacle, so that the scene heads read it (a pick's release point, a push's
+        displaced goal); without, only the estimate's receptacle columns move."""
         p = self.perception
         before = out.get("centre", out["estimate"])[:, 3:5]
         z = torch.full_like(before[:, :1], p.config.receptacle_z)
         start = p.project(torch.cat([before, z], -1))
         ctx = context.expand(len(image), -1) if context.dim() == 1 else context
         found = self.locator.locate(image, start, ctx)
-        kwargs["receptacle_at"] = p.back_project(found, z[:, 0])[:, :2]
-        out = perceive()
-        del kwargs["receptacle_at"]
+        xy = p.back_project(found, z[:, 0])[:, :2]
+        if perceive is not None:
+            kwargs["receptacle_at"] = xy
+            out = perceive()
+            del kwargs["receptacle_at"]
+        else:
+            out["estimate"] = torch.cat([out["estimate"][:, :3], xy, out["estimate"][:, 5:]], -1)
         out["located"] = {"from": start, "to": found}
         return out
 
@@ -460,6 +487,7 @@ class OneShotOnBody(nn.Module):
     push_margin_cm = _body_setting("push_margin_cm")
     verify = _body_setting("verify")
     locate = _body_setting("locate")
+    locate_push = _body_setting("locate_push")
 
     def begin(self, params: Params) -> Params:
         return self.body.begin(params)
