@@ -20,9 +20,9 @@ def _constant(offset):
 
 
 def test_each_look_starts_where_the_last_one_put_the_receptacle():
-    from ohil.models.locator import LocatorConfig, ReceptacleLocator
+    from ohil.models.locator import Locator, LocatorConfig
 
-    locator = ReceptacleLocator(LocatorConfig(crop=8, side=16, passes=3))
+    locator = Locator(LocatorConfig(crop=8, side=16, passes=3))
     images, context = torch.rand(2, 3, 32, 32), torch.rand(2, 17)
     out = locator.offsets(images, torch.full((2, 2), 16.0), context)
     assert out.shape == (2, 2) and torch.isfinite(out).all()
@@ -36,10 +36,10 @@ def test_each_look_starts_where_the_last_one_put_the_receptacle():
 def test_the_locator_learns_a_point_off_its_crops_centre():
     """A bright square anywhere within 4 pixels of the crop's centre: a few hundred steps find it
     to well under the 2.3 pixels' mean error of answering the crop's centre."""
-    from ohil.models.locator import LocatorConfig, ReceptacleLocator
+    from ohil.models.locator import Locator, LocatorConfig
 
     torch.manual_seed(0)
-    locator = ReceptacleLocator(LocatorConfig(crop=8, side=16, filters=8, hidden=32))
+    locator = Locator(LocatorConfig(crop=8, side=16, filters=8, hidden=32))
     opt = torch.optim.Adam(locator.parameters(), 3e-3)
 
     def batch(n):

@@ -979,6 +979,13 @@ def train_locator(
     ] = None,
     crop: Annotated[int, typer.Option(min=2, help="Half width of the locator's crop, image pixels.")] = 24,
     passes: Annotated[int, typer.Option(min=1, help="Looks at a first frame, each from the last one's answer.")] = 2,
+    point: Annotated[
+        str,
+        typer.Option(
+            help="What it finds: receptacle (a pick's receptacle, before its release rule) or target (a pick's "
+            "target object, held from the first frame until the fingers first close)."
+        ),
+    ] = "receptacle",
     steps: Annotated[int, typer.Option(min=1, help="Optimiser steps.")] = 3000,
     batch_size: Annotated[int, typer.Option(min=1, help="Scenes per step.")] = 64,
     lr: Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")] = 1e-3,
@@ -998,7 +1005,7 @@ def train_locator(
     with _user_errors():
         cfg = LocatorTrainConfig(
             str(body), [str(s) for s in scenes], [str(s) for s in val_scenes] if val_scenes else None,
-            LocatorConfig(crop=crop, side=_locator_side(crop), passes=passes), batch_size,
+            LocatorConfig(crop=crop, side=_locator_side(crop), passes=passes, point=point), batch_size,
         )  # fmt: skip
     loop = LoopConfig.capped(steps, lr, eval_every, seed)
     _train(lambda: run(cfg, loop, out, resume, max_minutes), steps, threads, out, _locator_report)
@@ -1013,7 +1020,7 @@ def _locator_report(summary: dict) -> str:
     last = summary["last"] or {}
     nan = float("nan")
     return (
-        "validation, the receptacle's median error from the body's own first-frame estimate, cm: "
+        "validation, the point's median error from the body's own first-frame estimate, cm: "
         f"x {last.get('val_x_before_cm', nan):.2f} -> {last.get('val_x_after_cm', nan):.2f}, "
         f"y {last.get('val_y_before_cm', nan):.2f} -> {last.get('val_y_after_cm', nan):.2f} "
         f"(scenes whose estimate is near it: {last.get('val_near', nan):.3f})"

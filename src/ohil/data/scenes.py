@@ -200,3 +200,20 @@ def read_scenes(path: str | Path) -> dict:
     ] != (4,):
         raise DataError(f"{path}: its arrays disagree in length or shape; regenerate it with `ohil generate scenes`")
     return out
+
+
+def scene_targets(path: str | Path) -> np.ndarray:
+    """(N, 3) each scene's pick target, where it stands: the object's x and y as placed, and its
+    half height (its centre, on the table top); NaN rows for a push (no target). From the
+    store's own task specs and placements, so any scene store has them."""
+    with store.open_store(Path(path), "scenes") as f:
+        tasks, placements = f["data"]["task"][()], f["data"]["placement"][()]
+    out = np.full((len(tasks), 3), np.nan, np.float32)
+    for i, (t, p) in enumerate(zip(tasks, placements, strict=True)):
+        spec = store.task_from_json(t.decode() if isinstance(t, bytes) else t)
+        obj = spec.primitives[0].obj
+        if spec.primitives[0].kind == "push" or obj is None:
+            continue
+        placed = store.placement_from_json(p.decode() if isinstance(p, bytes) else p)
+        out[i] = (*placed.objects[obj][:2], spec.objects[obj].half_size[2])
+    return out

@@ -145,7 +145,8 @@ def has_verifier(learner) -> bool:
 
 def has_locator(learner) -> bool:
     """Whether a learner's perception body carries a receptacle locator (``ohil train locator``)."""
-    return getattr(getattr(learner, "body", learner), "locator", None) is not None
+    body = getattr(learner, "body", learner)
+    return getattr(body, "locator", None) is not None or getattr(body, "target_locator", None) is not None
 
 
 def set_body_options(learner, options: dict) -> None:

@@ -25,11 +25,15 @@ from ohil.errors import UserError
 from ohil.learners import MEMORY, Params, register
 from ohil.learners.conditioned import DESCRIPTOR_DIM, told_descriptor
 from ohil.learners.oracle import ControllerEnsemble, OracleConfig, OracleStatePolicy
-from ohil.models.locator import LocatorConfig, ReceptacleLocator
+from ohil.models.locator import Locator, LocatorConfig
 from ohil.models.perception import Perception, PerceptionConfig
 from ohil.models.verifier import ReceptacleVerifier, VerifierConfig, choose
 
 CONSTANTS = "perception constants"
+TARGET, GRIPPED = "located target", "gripped"
+"""The episode memory's keys for a pick's target as the target locator found it on the first
+frame, and whether the controller has closed the fingers since (then the target is the
+perception's own again, as it moves with the hand)."""
 """The episode memory's key for :meth:`ohil.models.perception.Perception.episode_constants`
 (set to None, the episode convolves every channel at every frame, as a step did before them;
 ``benchmarks/control_step.py`` times both)."""
@@ -93,6 +97,11 @@ class PerceiveActConfig:
     rule reads it. None: no locator."""
     locate: bool = True
     """Whether a body with a locator uses it (``ohil evaluate primitives --no-locate``: off)."""
+    target_locator: LocatorConfig | None = None
+    """A target locator (``ohil train locator --point target``): on a pick's first frame it finds the
+    target object's centre in a crop around the body's estimate, and the body holds that point
+    until the controller first closes the fingers (the object stands still until then). None: no
+    target locator."""
     locate_push: bool = False
     """Whether the locator also moves a push's receptacle, on every frame (the first frame perceived
     again, so that a displaced goal reads it; ``ohil evaluate primitives --locate-push``). Off: a
@@ -111,6 +120,12 @@ class PerceiveActConfig:
             self.verifier = VerifierConfig(**self.verifier)
         if isinstance(self.locator, dict):
             self.locator = LocatorConfig(**self.locator)
+        if isinstance(self.target_locator, dict):
+            self.target_locator = LocatorConfig(**self.target_locator)
+        for name, want in (("locator", "receptacle"), ("target_locator", "target")):
+            got = getattr(self, name)
+            if got is not None and got.point != want:
+                raise UserError(f"{name} must find the {want}, got a locator of the {got.point}")
         self.locate = bool(self.locate)
         self.locate_push = bool(self.locate_push)
         if self.verifier is not None and (not self.perception.refine or self.perception.refine_points < 2):
@@ -229,7 +244,8 @@ class PerceiveActPolicy(nn.Module):
         members = [OracleStatePolicy(config.controller) for _ in range(config.controllers)]
         self.controller = members[0] if len(members) == 1 else ControllerEnsemble(members)
         self.verifier = ReceptacleVerifier(config.verifier) if config.verifier is not None else None
-        self.locator = ReceptacleLocator(config.locator) if config.locator is not None else None
+        self.locator = Locator(config.locator) if config.locator is not None else None
+        self.target_locator = Locator(config.target_locator) if config.target_locator is not None else None
 
     @property
     def hold(self) -> tuple[str, ...]:
@@ -285,11 +301,11 @@ class PerceiveActPolicy(nn.Module):
     def locate(self) -> bool:
         """Whether a rollout uses the receptacle locator (settable: ``ohil evaluate primitives
         --no-locate``); a body without one has nothing to set."""
-        return self.locator is not None and self.config.locate
+        return (self.locator is not None or self.target_locator is not None) and self.config.locate
 
     @locate.setter
     def locate(self, value: bool) -> None:
-        if self.locator is None and value:
+        if self.locator is None and self.target_locator is None and value:
             raise UserError("--locate: this body has no receptacle locator (`ohil train locator` adds one)")
         self.config.locate = bool(value)
 
@@ -356,7 +372,7 @@ class PerceiveActPolicy(nn.Module):
                 out = perceive()
             if why is not None:
                 out["verifier"] = why
-        if memory is not None and self.locate:
+        if memory is not None and self.locate and self.locator is not None:
             push = bool(out["estimate"][-1, 7] > 0.5)
             # a pick on the frames that run its scene heads (its release point, then held); a
             # push, with locate_push, on every frame (the first perceived again for its goal)
@@ -371,7 +387,28 @@ class PerceiveActPolicy(nn.Module):
             out["estimate"] = hold_estimate(out["estimate"], memory, self.hold, self.hold_frames)
             kind = out.get("goal_kind_logit")
             out["estimate"] = push_past(out["estimate"], memory, self.push_margin_cm, kind)
+        holding = memory is not None and self.locate and self.target_locator is not None
+        if holding and not memory.get(GRIPPED) and not bool(out["estimate"][-1, 7] > 0.5):
+            out = self._hold_target(out, image, context, memory)
         out["action"] = self.controller.control(state, out["estimate"], memory)
+        if holding and bool(out["action"][-1, -1] > 0):  # its own first close: the target moves from now on
+            memory[GRIPPED] = True
+        return out
+
+    def _hold_target(self, out: dict, image, context, memory: dict) -> dict:
+        """``out`` with a pick's target where the target locator found it on the episode's first
+        frame (kept in ``memory[TARGET]``), on its plane at the object's half height; on that
+        frame also where it was (``located_target``: ``from`` and ``to``, image pixels)."""
+        if TARGET not in memory:
+            p = self.perception
+            ctx = context.expand(len(image), -1) if context.dim() == 1 else context
+            z = p.plane_heights(ctx)[:, 0]
+            start = p.project(torch.cat([out["estimate"][:, :2], z[:, None]], -1))
+            found = self.target_locator.locate(image, start, ctx)
+            memory[TARGET] = p.back_project(found, z)[-1:].clone()
+            out["located_target"] = {"from": start, "to": found}
+        held = memory[TARGET].expand(len(out["estimate"]), -1)
+        out["estimate"] = torch.cat([held, out["estimate"][:, 3:]], -1)
         return out
 
     def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:

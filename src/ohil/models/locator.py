@@ -31,6 +31,11 @@ from ohil.models.layers import run_layers
 from ohil.models.perception import crop
 from ohil.models.verifier import RECEPTACLE_PART
 
+OBJECT_PART = slice(0, 10)
+"""The descriptor's object part (:func:`ohil.learners.conditioned.task_descriptor`)."""
+POINTS = {"receptacle": RECEPTACLE_PART, "target": OBJECT_PART}
+"""What a locator can find, and the part of the descriptor that names it."""
+
 
 @dataclass
 class LocatorConfig:
@@ -44,8 +49,18 @@ class LocatorConfig:
     hidden: int = 128
     passes: int = 2
     """Looks at a rollout's first frame, each centred on the last one's answer."""
+    point: str = "receptacle"
+    """What it finds (:data:`POINTS`): the receptacle's centre at the table top, or a pick's
+    target object's centre."""
+
+    @property
+    def part(self) -> slice:
+        """The descriptor's part that it reads."""
+        return POINTS[self.point]
 
     def __post_init__(self) -> None:
+        if self.point not in POINTS:
+            raise UserError(f"a locator finds one of {sorted(POINTS)}, got {self.point!r}")
         if self.crop < 2 or self.side < 16 or self.side % 8 or self.filters < 1 or self.hidden < 1 or self.passes < 1:
             raise UserError(
                 "a locator needs crop >= 2, side >= 16 and a multiple of 8, filters, hidden and passes >= 1; got "
@@ -53,14 +68,14 @@ class LocatorConfig:
             )
 
 
-class ReceptacleLocator(nn.Module):
-    """(N, 3, side, side) crops and (N, 6) receptacle descriptors -> (N, 2) offsets of the
-    receptacle's centre from each crop's centre, in image pixels."""
+class Locator(nn.Module):
+    """(N, 3, side, side) crops and (N, P) parts of the descriptor (its :attr:`LocatorConfig.part`)
+    -> (N, 2) offsets of the point's centre from each crop's centre, in image pixels."""
 
     def __init__(self, config: LocatorConfig):
         super().__init__()
         self.config = c = config
-        f, d = c.filters, RECEPTACLE_PART.stop - RECEPTACLE_PART.start
+        f, d = c.filters, c.part.stop - c.part.start
         self.convs = nn.Sequential(
             nn.Conv2d(3 + d + 2, f, 3, 1, 1), nn.ReLU(), nn.Conv2d(f, f, 3, 2, 1), nn.ReLU(),
             nn.Conv2d(f, 2 * f, 3, 2, 1), nn.ReLU(), nn.Conv2d(2 * f, 2 * f, 3, 2, 1), nn.ReLU(),
@@ -81,7 +96,7 @@ class ReceptacleLocator(nn.Module):
         """(N, 3, H, W) images, (N, 2) image points, (N, D) descriptors -> (N, 2) offsets, pixels."""
         c = self.config
         crops = crop(images, points[:, None], float(c.crop), c.side)
-        return self(crops, context[:, RECEPTACLE_PART])
+        return self(crops, context[:, c.part])
 
     def locate(self, images: torch.Tensor, points: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """Where the receptacle is: (N, 2) image points, from ``points`` through :attr:`passes` looks."""

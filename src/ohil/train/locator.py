@@ -41,6 +41,8 @@ NEAR_PX = 8.0
 pixels) is not a crop the locator can mend: such scenes train on true-centre crops only and are
 left out of the located errors."""
 _CHUNK = 256
+LOCATORS = {"receptacle": "locator", "target": "target_locator"}
+"""Each point's locator, as the body names it (:class:`~ohil.learners.perception.PerceiveActConfig`)."""
 
 
 @dataclass
@@ -107,12 +109,13 @@ class LocatorTrainable:
         val = _read_stores(cfg.val_scenes, "validation", "--val-scenes") if cfg.val_scenes else []
         check_rendered_like(train + val, env, cfg.body)
         torch.manual_seed(seed)  # the locator's initialisation
-        self.model = PerceiveActPolicy(dataclasses.replace(learner.config, locator=cfg.locator))
+        self.attr = LOCATORS[cfg.locator.point]
+        self.model = PerceiveActPolicy(dataclasses.replace(learner.config, **{self.attr: cfg.locator}))
         new = load_weights(self.model, {**ckpt, "model": learner.state_dict()}, new_ok=True)
-        if any(not k.startswith("locator.") for k in new):  # pragma: no cover - the body's own config
+        if any(not k.startswith(f"{self.attr}.") for k in new):  # pragma: no cover - the body's own config
             raise CheckpointError(f"{cfg.body}: weights {sorted(new)} did not load")
         self.model.requires_grad_(False)
-        self.model.locator.requires_grad_(True)
+        getattr(self.model, self.attr).requires_grad_(True)
         body = self.model.perception.eval()
         self.scale = body.config.image_size[0] / 128
         self.train_data = _concat([self._prepare(s, body) for s in train])
@@ -120,32 +123,50 @@ class LocatorTrainable:
             self.val_data = _concat([self._prepare(s, body) for s in val])
         else:
             self.train_data, self.val_data = split_off_validation(self.train_data, "truth")
+        if not len(self.val_data["truth"]):
+            raise DataError(f"{cfg.val_scenes or cfg.scenes}: no scene with a {cfg.locator.point} to validate on")
         if not len(self.train_data["truth"]):
             raise DataError(f"{cfg.scenes}: too few scenes to train on; generate more")
         self.scene_counts = {"train": len(self.train_data["truth"]), "validation": len(self.val_data["truth"])}
 
     @torch.no_grad()
     def _prepare(self, scenes: dict, body) -> dict:
-        """A store's tensors: the named receptacle's true image point and table position, and the
-        frozen body's own estimate of it on each frame (its point before the release rule)."""
+        """A store's tensors: the point's true image point and position on its plane (the table
+        top for a receptacle, its half height for a target), and the frozen body's own estimate of
+        it on each frame (a receptacle's before the release rule). A target's store keeps only
+        its picks."""
+        from ohil.data.scenes import scene_targets
         from ohil.models.images import images_to_tensor
 
-        context = torch.as_tensor(scenes["descriptor"], dtype=torch.float32)
-        states = torch.as_tensor(scenes["state"], dtype=torch.float32)
+        target = self.cfg.locator.point == "target"
+        if target:
+            where = scene_targets(scenes["path"])
+            rows = np.nonzero(np.isfinite(where[:, 0]))[0]
+            xyz = torch.as_tensor(where[rows])
+        else:
+            rows = np.arange(len(scenes["image"]))
+            xyz = torch.cat(
+                [
+                    torch.as_tensor(scenes["centre"], dtype=torch.float32),
+                    torch.full((len(rows), 1), body.config.receptacle_z),
+                ],
+                -1,
+            )
+        images = scenes["image"][rows]
+        context = torch.as_tensor(scenes["descriptor"][rows], dtype=torch.float32)
+        states = torch.as_tensor(scenes["state"][rows], dtype=torch.float32)
         own = []
         for j in range(0, len(context), _CHUNK):
-            out = body(
-                images_to_tensor(scenes["image"][j : j + _CHUNK]), states[j : j + _CHUNK], context[j : j + _CHUNK]
-            )
-            own.append(out.get("centre", out["estimate"])[:, 3:5])
-        xy = torch.as_tensor(scenes["centre"], dtype=torch.float32)
-        z = torch.full((len(xy), 1), body.config.receptacle_z)
-        truth = body.project(torch.cat([xy, z], -1))
-        own_uv = body.project(torch.cat([torch.cat(own), z], -1))
+            out = body(images_to_tensor(images[j : j + _CHUNK]), states[j : j + _CHUNK], context[j : j + _CHUNK])
+            own.append(out["estimate"][:, :2] if target else out.get("centre", out["estimate"])[:, 3:5])
+        z = xyz[:, 2:]
+        truth = body.project(xyz)
+        own_uv = body.project(torch.cat([torch.cat(own) if own else torch.zeros(0, 2), z], -1))
         return {
-            "image": scenes["image"],
+            "image": images,
             "context": context,
-            "xy": xy,
+            "xy": xyz[:, :2].contiguous(),
+            "z": z[:, 0].contiguous(),
             "truth": truth,
             "own": own_uv,
             "near": (own_uv - truth).norm(dim=-1) < NEAR_PX * self.scale,
@@ -167,6 +188,7 @@ class LocatorTrainable:
             "context": data["context"][idx],
             "points": points,
             "xy": data["xy"][idx],
+            "z": data["z"][idx],
         }
 
     def sample_batch(self, step: int) -> dict:
@@ -174,20 +196,20 @@ class LocatorTrainable:
         idx = np.sort(rng.integers(0, len(self.train_data["truth"]), self.cfg.batch_size))
         return self._batch(self.train_data, idx, self._points(self.train_data, idx, rng))
 
-    def _located_xy(self, model, images, points, context, passes: int = 1) -> torch.Tensor:
-        """(N, K, 2) crop centres -> (N, K, 2) table positions of what the locator finds from them."""
+    def _located_xy(self, model, images, points, context, z, passes: int = 1) -> torch.Tensor:
+        """(N, K, 2) crop centres -> (N, K, 2) positions on each row's plane (at height ``z``,
+        (N,)) of what the locator finds from them."""
         n, k = points.shape[:2]
         flat = points.reshape(n * k, 2)
         imgs = images.repeat_interleave(k, 0)
         ctx = context.repeat_interleave(k, 0)
+        locator = getattr(model, self.attr)
         for _ in range(passes):
-            flat = flat + model.locator.offsets(imgs, flat, ctx)
-        p = model.perception
-        z = torch.full((n * k,), p.config.receptacle_z)
-        return p.back_project(flat, z)[:, :2].reshape(n, k, 2)
+            flat = flat + locator.offsets(imgs, flat, ctx)
+        return model.perception.back_project(flat, z.repeat_interleave(k, 0))[:, :2].reshape(n, k, 2)
 
     def loss(self, model, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
-        found = self._located_xy(model, batch["images"], batch["points"], batch["context"])
+        found = self._located_xy(model, batch["images"], batch["points"], batch["context"], batch["z"])
         err_cm = (found - batch["xy"][:, None]) * 100
         return F.smooth_l1_loss(err_cm, torch.zeros_like(err_cm), beta=0.1), {}
 
@@ -201,13 +223,10 @@ class LocatorTrainable:
             batch = self._batch(data, idx, self._points(data, idx, rng))
             losses.append(self.loss(model, batch)[0] * len(idx))
             own = data["own"][idx][:, None]
-            located.append(
-                self._located_xy(model, batch["images"], own, batch["context"], model.locator.config.passes)[:, 0]
-            )
+            passes = self.cfg.locator.passes
+            located.append(self._located_xy(model, batch["images"], own, batch["context"], batch["z"], passes)[:, 0])
         located = torch.cat(located)
-        p = model.perception
-        z = torch.full((n,), p.config.receptacle_z)
-        before = (p.back_project(data["own"], z)[:, :2] - data["xy"]).abs() * 100
+        before = (model.perception.back_project(data["own"], data["z"])[:, :2] - data["xy"]).abs() * 100
         after = (located - data["xy"]).abs() * 100
         near = data["near"]
         out = {"val_loss": float(sum(losses) / n), "val_near": float(near.float().mean())}
@@ -219,11 +238,11 @@ class LocatorTrainable:
         return out
 
     def config(self) -> dict:
-        """The body's own task config with the locator, and what trained it (under ``locator``)."""
+        """The body's own task config with the locator, and what trained it (under its name)."""
         return {
             **self.body_task,
             "model": to_dict(self.model.config),
-            "locator": {**to_dict(self.cfg), "body_source": self.body_source, "scene_counts": self.scene_counts},
+            self.attr: {**to_dict(self.cfg), "body_source": self.body_source, "scene_counts": self.scene_counts},
         }
 
 
