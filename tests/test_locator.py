@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
@@ -174,3 +175,68 @@ def test_a_pick_holds_the_receptacle_where_the_locator_found_it(refined_body):
     learner.locate = True
     batched = learner.explain({"context": pick}, frames, states)  # no memory: every frame its own
     torch.testing.assert_close(batched["action"], body.explain({"context": pick}, frames, states)["action"])
+
+
+def test_scene_targets_and_a_locator_finds_only_its_own_point(container_scenes):
+    from ohil.data.scenes import read_scenes, scene_targets
+    from ohil.data.store import task_from_json
+    from ohil.learners.perception import PerceiveActConfig
+    from ohil.models.locator import LocatorConfig
+
+    targets = scene_targets(container_scenes / "train.h5")
+    scenes = read_scenes(container_scenes / "train.h5")
+    push = scenes["descriptor"][:, 16] > 0.5
+    assert np.isnan(targets[push]).all() and np.isfinite(targets[~push]).all()
+    import h5py
+
+    with h5py.File(container_scenes / "train.h5") as f:
+        spec = task_from_json(f["data/task"][int(np.nonzero(~push)[0][0])])
+    assert targets[~push][0, 2] == pytest.approx(spec.objects[spec.primitives[0].obj].half_size[2])
+    with pytest.raises(UserError, match="finds one of"):
+        LocatorConfig(point="goal")
+    with pytest.raises(UserError, match="must find the target"):
+        PerceiveActConfig(target_locator=LocatorConfig(point="receptacle"))
+
+
+def test_a_pick_holds_its_located_target_until_the_fingers_first_close(refined_body, monkeypatch):
+    from ohil.learners import load_learner
+    from ohil.learners.perception import PerceiveActPolicy
+    from ohil.models.locator import LocatorConfig
+
+    body, _ = load_learner(refined_body)
+    config = dataclasses.replace(body.config, target_locator=LocatorConfig(crop=8, side=16, passes=1, point="target"))
+    learner = PerceiveActPolicy(config)
+    learner.load_state_dict(body.state_dict(), strict=False)
+    learner.eval()
+    assert learner.locate and learner.locator is None
+    learner.target_locator.forward = _constant([2.0, 1.0])
+    control = learner.controller.control
+    calls = []
+
+    def close_on_third(state, estimate, memory):  # the controller closes the fingers from its third call
+        calls.append(1)
+        action = control(state, estimate, memory).clone()
+        action[:, -1] = 1.0 if len(calls) >= 3 else -1.0
+        return action
+
+    monkeypatch.setattr(learner.controller, "control", close_on_third)
+    torch.manual_seed(0)
+    h, w = body.image_size
+    frames, states = torch.rand(5, 3, h, w), torch.zeros(5, body.config.controller.state_dim)
+    pick = torch.zeros(17)
+    pick[9] = 0.25  # a half height of 2.5 cm
+    plain = _episode(body, pick, frames, states)
+    outs = _episode(learner, pick, frames, states)
+    located = outs[0]["located_target"]
+    torch.testing.assert_close(located["to"], located["from"] + torch.tensor([[2.0, 1.0]]))
+    p = learner.perception
+    held = p.back_project(located["to"], torch.tensor([0.025]))
+    for out in outs[:3]:  # held up to and with the frame whose action closes the fingers
+        torch.testing.assert_close(out["estimate"][:, :3], held)
+    for out, own in zip(outs[3:], plain[3:], strict=True):  # then the perception's own again
+        torch.testing.assert_close(out["estimate"][:, :3], own["estimate"][:, :3])
+    assert all("located_target" not in out for out in outs[1:])
+    push = torch.zeros(17)
+    push[16] = 1.0
+    for a, b in zip(_episode(learner, push, frames, states), _episode(body, push, frames, states), strict=True):
+        torch.testing.assert_close(a["estimate"], b["estimate"])
