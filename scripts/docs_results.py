@@ -124,6 +124,8 @@ TABLES = {
     "(validation textures, seed 3)",
     "perception_table_verifier.md": "What stage 7 with the receptacle verifier sees: errors per coordinate (its "
     "push rows aim 3 cm past a container's goal, and the goal columns carry that margin)",
+    "perception_table_locator.md": "What the verifier body with the receptacle locator sees: errors per "
+    "coordinate (a pick's receptacle located on its first frame; pushes as the verifier body's, 3 cm margin)",
     "ceiling_failures_slot.md": "Stage 7's failed trials against the release-point oracle's on the same trials",
     "failure_traces_release_validation.md": "How stage 6's failed validation picks fail, step by step",
     "failure_traces_release.md": "How stage 6's failed test picks fail, step by step (seed 0)",

@@ -11,6 +11,7 @@
 #                                                       # | slot | slot-rows | push-relabel | push-relabel-rows
 #                                                       # | push-margin | push-relabel-margin | verifier
 #                                                       # | verifier-rows | locator | locator-rows
+#                                                       # | target-locator | target-locator-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -455,6 +456,38 @@ if [[ $STAGE == locator-rows ]]; then
       timed "evaluate_locator_pick_place_seed$seed" evaluate "perception_locator$suffix" pick-place test $seed
     [[ -f results/primitives_perception_locator_margin_push$suffix.json ]] || POLICY=checkpoints/perception_locator.pt \
       timed "evaluate_locator_margin_push_seed$seed" evaluate "perception_locator_margin_push$suffix" push test $seed \
+      --push-margin "$PUSH_MARGIN"
+  done
+fi
+
+# The target locator (STAGE=target-locator, then STAGE=target-locator-rows): the target's depth bias
+# (0.39 cm median on the locator body's test rows) is the per-frame estimate's; the target stands
+# still until the fingers close, so the same kind of locator (`ohil train locator --point target`, on
+# the descriptor's object part, trained on the picks of the same fresh scenes) finds it on the first
+# frame and the body holds that point until its controller first closes the fingers. The locator
+# body with it: checkpoints/perception_target.pt. Its pick rows, validation first, then test; then
+# its pushes (a push never holds a target: tests/test_locator.py).
+if [[ $STAGE == target-locator ]]; then
+  finished runs/target_locator || timed train_target_locator $OHIL train locator --point target \
+    --body checkpoints/perception_locator.pt --scenes $LOCATOR_CONTAINERS128 --scenes $BINS128 \
+    --val-scenes $VAL_LOCATOR_CONTAINERS128 --val-scenes $VAL_BINS128 --steps 3000 --eval-every 500 \
+    --out runs/target_locator $([[ -f runs/target_locator/last.pt ]] && echo --resume)
+  cp runs/target_locator/best.pt checkpoints/perception_target.pt
+  [[ -f results/primitives_perception_target_validation.json ]] || \
+    POLICY=checkpoints/perception_target.pt validation_row _target pick-place
+fi
+if [[ $STAGE == target-locator-rows ]]; then
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    [[ -f results/primitives_perception_target$suffix.json ]] || POLICY=checkpoints/perception_target.pt \
+      timed "evaluate_target_pick_place_seed$seed" evaluate "perception_target$suffix" pick-place test $seed
+  done
+  [[ -f results/primitives_perception_target_margin_push_validation.json ]] || \
+    POLICY=checkpoints/perception_target.pt validation_row _target_margin push --push-margin "$PUSH_MARGIN"
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    [[ -f results/primitives_perception_target_margin_push$suffix.json ]] || POLICY=checkpoints/perception_target.pt \
+      timed "evaluate_target_margin_push_seed$seed" evaluate "perception_target_margin_push$suffix" push test $seed \
       --push-margin "$PUSH_MARGIN"
   done
 fi
