@@ -211,3 +211,24 @@ def refined_body(tiny, tmp_path_factory):
     task = PerceptionTrainable(dataset, BCConfig(steps=2, batch_size=8, shift=0), 0, options)
     train(task, LoopConfig(steps=2, eval_every=2), root / "body")
     return root / "body"
+
+
+def _train_only(task, prefix: str, out) -> dict:
+    """Train ``task`` 3 steps into ``out``: every weight outside ``prefix`` stays bit for bit, some
+    weight under it moves; the loop's summary back."""
+    import torch
+
+    from ohil.train.loop import LoopConfig, train
+
+    before = {k: v.clone() for k, v in task.model.state_dict().items()}
+    summary = train(task, LoopConfig(steps=3, eval_every=3), out)
+    after = task.model.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in after if not k.startswith(prefix))
+    assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith(prefix))
+    return summary
+
+
+@pytest.fixture(scope="session")
+def train_only():
+    """``train_only(task, prefix, out)``: a few steps of a part trained beside a frozen body (checked)."""
+    return _train_only

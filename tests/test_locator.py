@@ -80,13 +80,13 @@ def test_the_perception_takes_a_given_receptacle_before_its_scene_heads(refined_
 
 
 def test_the_trainer_takes_training_scenes_and_only_the_locator_learns(
-    refined_body, container_scenes, make_scenes, tmp_path
+    refined_body, container_scenes, make_scenes, train_only, tmp_path
 ):
+    from ohil.data.scenes import read_scenes
     from ohil.evaluate import primitives as P
     from ohil.learners import load_learner
     from ohil.models.locator import LocatorConfig
     from ohil.train.locator import LocatorTrainable, LocatorTrainConfig
-    from ohil.train.loop import LoopConfig, train
 
     small = LocatorConfig(crop=8, side=16, filters=8, hidden=16)
     with pytest.raises(DataError, match="train textures"):
@@ -102,12 +102,8 @@ def test_the_trainer_takes_training_scenes_and_only_the_locator_learns(
     assert task.scene_counts == {"train": 15, "validation": 4}
     first = task.sample_batch(0)
     assert torch.equal(first["points"], task.sample_batch(0)["points"])  # a pure function of the step
-    before = {k: v.clone() for k, v in task.model.state_dict().items()}
-    summary = train(task, LoopConfig(steps=3, eval_every=3), tmp_path / "run")
+    summary = train_only(task, "locator.", tmp_path / "run")
     assert {"val_x_before_cm", "val_y_after_cm", "val_y_after_p90_cm", "val_near"} <= set(summary["last"])
-    after = task.model.state_dict()
-    assert all(torch.equal(before[k], after[k]) for k in after if not k.startswith("locator."))
-    assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith("locator."))
     learner, _ = load_learner(tmp_path / "run")
     assert learner.locator is not None and learner.locate
     result = P.evaluate_primitives(tmp_path / "run", "pick-place", 1, 1, videos=0, split="validation", locate=False)
@@ -116,6 +112,17 @@ def test_the_trainer_takes_training_scenes_and_only_the_locator_learns(
     assert body.locator is None and not body.locate
     with pytest.raises(UserError, match="no receptacle locator"):
         body.locate = True
+    # a target locator trains on the picks alone, beside the body with its receptacle locator
+    target = LocatorTrainConfig(
+        str(tmp_path / "run"), [str(container_scenes / "train.h5")], [str(container_scenes / "validation.h5")],
+        dataclasses.replace(small, point="target"), batch_size=4,
+    )  # fmt: skip
+    task = LocatorTrainable(target, 0)
+    picks = int((read_scenes(container_scenes / "train.h5")["descriptor"][:, 16] < 0.5).sum())
+    assert task.scene_counts["train"] == picks
+    train_only(task, "target_locator.", tmp_path / "target")
+    learner, _ = load_learner(tmp_path / "target")
+    assert learner.locator is not None and learner.target_locator is not None
 
 
 def _episode(learner, context, frames, states):

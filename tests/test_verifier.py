@@ -59,20 +59,14 @@ def test_the_trainers_take_only_their_own_layout(container_scenes, make_scenes, 
         )
 
 
-def test_only_the_verifier_learns_and_the_body_with_it_loads(refined_body, container_scenes, tmp_path):
+def test_only_the_verifier_learns_and_the_body_with_it_loads(refined_body, container_scenes, train_only, tmp_path):
     from ohil.learners import load_learner
-    from ohil.train.loop import LoopConfig, train
     from ohil.train.verifier import VerifierTrainable, VerifierTrainConfig
 
     cfg = VerifierTrainConfig(str(refined_body), str(container_scenes / "train.h5"),
                               str(container_scenes / "validation.h5"), batch_size=4)  # fmt: skip
-    task = VerifierTrainable(cfg, 0)
-    before = {k: v.clone() for k, v in task.model.state_dict().items()}
-    summary = train(task, LoopConfig(steps=3, eval_every=3), tmp_path / "run")
+    summary = train_only(VerifierTrainable(cfg, 0), "verifier.", tmp_path / "run")
     assert {"val_true_right", "val_map_right", "val_choice_right"} <= set(summary["last"])
-    after = task.model.state_dict()
-    assert all(torch.equal(before[k], after[k]) for k in after if not k.startswith("verifier."))
-    assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith("verifier."))
     learner, _ = load_learner(tmp_path / "run")
     assert learner.verifier is not None and learner.verify
     from ohil.evaluate import primitives as P

@@ -382,6 +382,9 @@ ResumeOption = Annotated[bool, typer.Option(help="Continue the run in --out from
 MinutesOption = Annotated[Optional[float], typer.Option(help="Checkpoint and stop after this long.")]
 SeedOption = Annotated[int, typer.Option(min=0, help="Seed of initialisation, batches and dropout.")]
 ThreadsOption = Annotated[int, typer.Option(help="torch CPU threads.")]
+LrOption = Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")]
+EvalEveryOption = Annotated[int, typer.Option(min=1, help="Validate and checkpoint every this many steps.")]
+OptimiserStepsOption = Annotated[int, typer.Option(min=1, help="Optimiser steps.")]
 DemoEmbodimentOption = Annotated[
     str, typer.Option(help="Whose one-shot demonstrations to adapt from: demonstrator (videos) or robot.")
 ]
@@ -888,10 +891,10 @@ def train_slot(
     crop: Annotated[
         int, typer.Option(min=2, help="The slot look's crop: image pixels each side of each spot's object middle.")
     ] = 10,
-    steps: Annotated[int, typer.Option(min=1, help="Optimiser steps.")] = 1500,
+    steps: OptimiserStepsOption = 1500,
     batch_size: Annotated[int, typer.Option(min=1, help="Scenes per step (four spots each).")] = 256,
-    lr: Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")] = 1e-3,
-    eval_every: Annotated[int, typer.Option(min=1, help="Validate and checkpoint every this many steps.")] = 250,
+    lr: LrOption = 1e-3,
+    eval_every: EvalEveryOption = 250,
     resume: ResumeOption = False,
     max_minutes: MinutesOption = None,
     seed: SeedOption = 0,
@@ -931,10 +934,10 @@ def train_verifier(
     ] = None,
     beta: Annotated[float, typer.Option(min=0.0, help="Weight of the map's own logit beside the verifier's.")] = 2.0,
     candidates: Annotated[int, typer.Option(min=1, help="How many receptacle map peaks compete.")] = 3,
-    steps: Annotated[int, typer.Option(min=1, help="Optimiser steps.")] = 3000,
+    steps: OptimiserStepsOption = 3000,
     batch_size: Annotated[int, typer.Option(min=1, help="Scenes per step.")] = 64,
-    lr: Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")] = 1e-3,
-    eval_every: Annotated[int, typer.Option(min=1, help="Validate and checkpoint every this many steps.")] = 500,
+    lr: LrOption = 1e-3,
+    eval_every: EvalEveryOption = 500,
     resume: ResumeOption = False,
     max_minutes: MinutesOption = None,
     seed: SeedOption = 0,
@@ -986,10 +989,10 @@ def train_locator(
             "target object, held from the first frame until the fingers first close)."
         ),
     ] = "receptacle",
-    steps: Annotated[int, typer.Option(min=1, help="Optimiser steps.")] = 3000,
+    steps: OptimiserStepsOption = 3000,
     batch_size: Annotated[int, typer.Option(min=1, help="Scenes per step.")] = 64,
-    lr: Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")] = 1e-3,
-    eval_every: Annotated[int, typer.Option(min=1, help="Validate and checkpoint every this many steps.")] = 500,
+    lr: LrOption = 1e-3,
+    eval_every: EvalEveryOption = 500,
     resume: ResumeOption = False,
     max_minutes: MinutesOption = None,
     seed: SeedOption = 0,
