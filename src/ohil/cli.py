@@ -998,8 +998,9 @@ def train_locator(
     seed: SeedOption = 0,
     threads: ThreadsOption = 2,
 ) -> None:
-    """A perception body's receptacle locator, trained on fresh scenes' first frames beside the frozen
-    body; writes the whole body with its locator (evaluate it as any perception run)."""
+    """A perception body's locator of a pick's receptacle (or, --point target, its target), trained on
+    fresh scenes' first frames beside the frozen body; writes the whole body with its locator (evaluate
+    it as any perception run)."""
     from ohil.models.locator import LocatorConfig
     from ohil.train.locator import LocatorTrainConfig
     from ohil.train.locator import train_locator as run
