@@ -126,6 +126,7 @@ TABLES = {
     "push rows aim 3 cm past a container's goal, and the goal columns carry that margin)",
     "perception_table_locator.md": "What the verifier body with the receptacle locator sees: errors per "
     "coordinate (a pick's receptacle located on its first frame; pushes as the verifier body's, 3 cm margin)",
+    "locator_validation.md": "The locators on fresh validation scenes' first frames, step by step",
     "perception_table_target.md": "What the locator body with the target locator sees: errors per coordinate "
     "(a pick's target located on its first frame and held until the fingers close)",
     "ceiling_failures_slot.md": "Stage 7's failed trials against the release-point oracle's on the same trials",
