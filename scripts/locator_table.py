@@ -35,7 +35,7 @@ def main() -> None:
         trained = task.get("target_locator") or task.get("locator")
         if trained is None:
             raise SystemExit(f"{path}: no locator was trained into this checkpoint (`ohil train locator`)")
-        point = trained["locator"]["point"]
+        point = trained["locator"].get("point", "receptacle")  # runs before `--point` found receptacles
         history = [h for h in ckpt["history"] if "val_y_after_cm" in h]
         runs.append({"checkpoint": path.as_posix(), "point": point, "trained_by": ckpt["config"]["provenance"],
                      "step": ckpt["step"], "scene_counts": trained["scene_counts"], "history": history})  # fmt: skip
