@@ -207,13 +207,13 @@ def scene_targets(path: str | Path) -> np.ndarray:
     half height (its centre, on the table top); NaN rows for a push (no target). From the
     store's own task specs and placements, so any scene store has them."""
     with store.open_store(Path(path), "scenes") as f:
-        tasks, placements = f["data"]["task"][()], f["data"]["placement"][()]
+        tasks, placements = f["data"]["task"].asstr()[()], f["data"]["placement"].asstr()[()]
     out = np.full((len(tasks), 3), np.nan, np.float32)
     for i, (t, p) in enumerate(zip(tasks, placements, strict=True)):
-        spec = store.task_from_json(t.decode() if isinstance(t, bytes) else t)
+        spec = store.task_from_json(t)
         obj = spec.primitives[0].obj
         if spec.primitives[0].kind == "push" or obj is None:
             continue
-        placed = store.placement_from_json(p.decode() if isinstance(p, bytes) else p)
+        placed = store.placement_from_json(p)
         out[i] = (*placed.objects[obj][:2], spec.objects[obj].half_size[2])
     return out

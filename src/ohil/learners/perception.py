@@ -30,13 +30,13 @@ from ohil.models.perception import Perception, PerceptionConfig
 from ohil.models.verifier import ReceptacleVerifier, VerifierConfig, choose
 
 CONSTANTS = "perception constants"
+"""The episode memory's key for :meth:`ohil.models.perception.Perception.episode_constants`
+(set to None, the episode convolves every channel at every frame, as a step did before them;
+``benchmarks/control_step.py`` times both)."""
 TARGET, GRIPPED = "located target", "gripped"
 """The episode memory's keys for a pick's target as the target locator found it on the first
 frame, and whether the controller has closed the fingers since (then the target is the
 perception's own again, as it moves with the hand)."""
-"""The episode memory's key for :meth:`ohil.models.perception.Perception.episode_constants`
-(set to None, the episode convolves every channel at every frame, as a step did before them;
-``benchmarks/control_step.py`` times both)."""
 
 HOLDABLE = {
     "goal": "a push's goal (the estimate's columns 5:7), which does not move and which the "
@@ -372,12 +372,12 @@ class PerceiveActPolicy(nn.Module):
                 out = perceive()
             if why is not None:
                 out["verifier"] = why
-        if memory is not None and self.locate and self.locator is not None:
-            push = bool(out["estimate"][-1, 7] > 0.5)
-            # a pick on the frames that run its scene heads (its release point, then held); a
-            # push, with locate_push, on every frame (the first perceived again for its goal)
-            if (kwargs["scene"] and not push) or (push and self.config.locate_push):
-                out = self._locate_receptacle(out, image, context, perceive if kwargs["scene"] else None, kwargs)
+        push = bool(out["estimate"][-1, 7] > 0.5)
+        # the receptacle: a pick's on the frames that run its scene heads (its release point, then
+        # held); a push's, with locate_push, on every frame (the first perceived again for its goal)
+        locating = memory is not None and self.locate and self.locator is not None
+        if locating and ((kwargs["scene"] and not push) or (push and self.config.locate_push)):
+            out = self._locate_receptacle(out, image, context, perceive if kwargs["scene"] else None, kwargs)
         if verifying and memory.get("look_at") is not None:
             memory["look_at"] = memory["look_at"].clone()
             memory["look_at"][:, 1] = out["crop_uv"][-1:, 1].detach()
@@ -388,7 +388,7 @@ class PerceiveActPolicy(nn.Module):
             kind = out.get("goal_kind_logit")
             out["estimate"] = push_past(out["estimate"], memory, self.push_margin_cm, kind)
         holding = memory is not None and self.locate and self.target_locator is not None
-        if holding and not memory.get(GRIPPED) and not bool(out["estimate"][-1, 7] > 0.5):
+        if holding and not memory.get(GRIPPED) and not push:
             out = self._hold_target(out, image, context, memory)
         out["action"] = self.controller.control(state, out["estimate"], memory)
         if holding and bool(out["action"][-1, -1] > 0):  # its own first close: the target moves from now on
@@ -400,13 +400,10 @@ class PerceiveActPolicy(nn.Module):
         frame (kept in ``memory[TARGET]``), on its plane at the object's half height; on that
         frame also where it was (``located_target``: ``from`` and ``to``, image pixels)."""
         if TARGET not in memory:
-            p = self.perception
             ctx = context.expand(len(image), -1) if context.dim() == 1 else context
-            z = p.plane_heights(ctx)[:, 0]
-            start = p.project(torch.cat([out["estimate"][:, :2], z[:, None]], -1))
-            found = self.target_locator.locate(image, start, ctx)
-            memory[TARGET] = p.back_project(found, z)[-1:].clone()
-            out["located_target"] = {"from": start, "to": found}
+            z = self.perception.plane_heights(ctx)[:, 0]
+            where, out["located_target"] = self._located(self.target_locator, image, out["estimate"][:, :2], z, ctx)
+            memory[TARGET] = where[-1:].clone()
         held = memory[TARGET].expand(len(out["estimate"]), -1)
         out["estimate"] = torch.cat([held, out["estimate"][:, 3:]], -1)
         return out
@@ -435,21 +432,28 @@ class PerceiveActPolicy(nn.Module):
         image pixels) for a caller that records it. With ``perceive`` the frame is perceived again
         with that receptacle, so that the scene heads read it (a pick's release point, a push's
         displaced goal); without, only the estimate's receptacle columns move."""
-        p = self.perception
         before = out.get("centre", out["estimate"])[:, 3:5]
-        z = torch.full_like(before[:, :1], p.config.receptacle_z)
-        start = p.project(torch.cat([before, z], -1))
+        z = torch.full_like(before[:, 0], self.perception.config.receptacle_z)
         ctx = context.expand(len(image), -1) if context.dim() == 1 else context
-        found = self.locator.locate(image, start, ctx)
-        xy = p.back_project(found, z[:, 0])[:, :2]
+        where, located = self._located(self.locator, image, before, z, ctx)
+        xy = where[:, :2]
         if perceive is not None:
             kwargs["receptacle_at"] = xy
             out = perceive()
             del kwargs["receptacle_at"]
         else:
             out["estimate"] = torch.cat([out["estimate"][:, :3], xy, out["estimate"][:, 5:]], -1)
-        out["located"] = {"from": start, "to": found}
+        out["located"] = located
         return out
+
+    def _located(self, locator, image, xy: torch.Tensor, z: torch.Tensor, context) -> tuple[torch.Tensor, dict]:
+        """Where ``locator`` finds its point from the estimate ``xy`` (N, 2) on the plane at height
+        ``z`` (N,): (N, 3) on that plane, and the image points it looked from and found it at
+        (``from`` and ``to``)."""
+        p = self.perception
+        start = p.project(torch.cat([xy, z[:, None]], -1))
+        found = locator.locate(image, start, context)
+        return p.back_project(found, z), {"from": start, "to": found}
 
     def _scene_held(self, memory: dict | None) -> bool:
         """Whether the episode already holds every column the perception's scene heads write

@@ -1,4 +1,4 @@
-"""The receptacle locator: where, within a pixel, does the receptacle's centre lie?
+"""The locators: where, within a pixel, does a pick's receptacle (or its target) lie?
 
 A pick holds its receptacle (its release point) from the episode's first frame, so that frame's
 estimate stands for the whole episode, and its error is a bias the controller cannot average
@@ -16,7 +16,9 @@ onto the image at the table top) lies from the crop's centre, in image pixels. I
 fresh scenes' first frames (``ohil generate scenes``, ``ohil train locator``), with crops
 centred anywhere within a few pixels of the truth, so that it cannot learn the centre; at a
 rollout's first frame it runs :attr:`LocatorConfig.passes` times, each crop centred where the
-last one put the receptacle.
+last one put the receptacle. The same network on the descriptor's object part
+(``point="target"``, ``ohil train locator --point target``) finds a pick's target, which the body
+then holds until its controller first closes the fingers.
 """
 
 from __future__ import annotations
@@ -86,11 +88,11 @@ class Locator(nn.Module):
         grid = torch.stack([ramp.expand(c.side, c.side), ramp[:, None].expand(c.side, c.side)])
         self.register_buffer("grid", grid, persistent=False)  # u, v from -1 to 1 across the crop
 
-    def forward(self, crops: torch.Tensor, receptacle: torch.Tensor) -> torch.Tensor:
+    def forward(self, crops: torch.Tensor, part: torch.Tensor) -> torch.Tensor:
         n, s = len(crops), crops.shape[-1]
-        x = torch.cat([crops, receptacle[:, :, None, None].expand(-1, -1, s, s), self.grid.expand(n, -1, -1, -1)], 1)
+        x = torch.cat([crops, part[:, :, None, None].expand(-1, -1, s, s), self.grid.expand(n, -1, -1, -1)], 1)
         x = run_layers(self.convs, x)
-        return run_layers(self.head, torch.cat([x.flatten(1), receptacle], -1)) * self.config.crop
+        return run_layers(self.head, torch.cat([x.flatten(1), part], -1)) * self.config.crop
 
     def offsets(self, images: torch.Tensor, points: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) images, (N, 2) image points, (N, D) descriptors -> (N, 2) offsets, pixels."""
@@ -98,8 +100,11 @@ class Locator(nn.Module):
         crops = crop(images, points[:, None], float(c.crop), c.side)
         return self(crops, context[:, c.part])
 
-    def locate(self, images: torch.Tensor, points: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        """Where the receptacle is: (N, 2) image points, from ``points`` through :attr:`passes` looks."""
-        for _ in range(self.config.passes):
+    def locate(
+        self, images: torch.Tensor, points: torch.Tensor, context: torch.Tensor, passes: int | None = None
+    ) -> torch.Tensor:
+        """Where its point is: (N, 2) image points, from ``points`` through ``passes`` looks (None:
+        :attr:`LocatorConfig.passes`, as a rollout looks)."""
+        for _ in range(self.config.passes if passes is None else passes):
             points = points + self.offsets(images, points, context)
         return points

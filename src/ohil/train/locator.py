@@ -1,4 +1,4 @@
-"""A perception body's receptacle locator, trained on fresh scenes (`ohil train locator`).
+"""A perception body's locator of a pick's receptacle or target, trained on fresh scenes (`ohil train locator`).
 
 The locator (:mod:`ohil.models.locator`) looks at a crop of a first frame around a point near
 the receptacle and says where, from the crop's centre, the receptacle's centre lies. This
@@ -83,7 +83,7 @@ def _read_stores(paths: list[str], split: str, option: str) -> list[dict]:
 
 
 class LocatorTrainable:
-    """:class:`~ohil.train.loop.Trainable` of a receptacle locator beside a frozen perception body."""
+    """:class:`~ohil.train.loop.Trainable` of a locator (receptacle or target) beside a frozen perception body."""
 
     def __init__(self, cfg: LocatorTrainConfig, seed: int = 0):
         from ohil.checkpoints import load_weights
@@ -200,12 +200,8 @@ class LocatorTrainable:
         """(N, K, 2) crop centres -> (N, K, 2) positions on each row's plane (at height ``z``,
         (N,)) of what the locator finds from them."""
         n, k = points.shape[:2]
-        flat = points.reshape(n * k, 2)
-        imgs = images.repeat_interleave(k, 0)
-        ctx = context.repeat_interleave(k, 0)
-        locator = getattr(model, self.attr)
-        for _ in range(passes):
-            flat = flat + locator.offsets(imgs, flat, ctx)
+        imgs, ctx = images.repeat_interleave(k, 0), context.repeat_interleave(k, 0)
+        flat = getattr(model, self.attr).locate(imgs, points.reshape(n * k, 2), ctx, passes)
         return model.perception.back_project(flat, z.repeat_interleave(k, 0))[:, :2].reshape(n, k, 2)
 
     def loss(self, model, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
