@@ -247,3 +247,73 @@ def test_a_pick_holds_its_located_target_until_the_fingers_first_close(refined_b
     push[16] = 1.0
     for a, b in zip(_episode(learner, push, frames, states), _episode(body, push, frames, states), strict=True):
         torch.testing.assert_close(a["estimate"], b["estimate"])
+
+
+def test_a_pushes_store_holds_frames_from_within_pushes_where_the_receptacle_then_stands(make_scenes, tmp_path, sim):
+    """``--layout pushes``: a push episode gives up to FRAMES_PER_PUSH frames at distinct steps; each
+    row's centre is where the pushed receptacle stood at that frame (the expert's push moves it), and
+    the episode replays to the same pixels from its recorded task and seed."""
+    from ohil.config import get_preset, to_dict
+    from ohil.data import store
+    from ohil.data.scenes import FRAMES_PER_PUSH, push_frames, read_scenes
+
+    assert make_scenes(tmp_path / "pushes.h5", 10, layout="pushes")["merged"]
+    scenes = read_scenes(tmp_path / "pushes.h5")
+    assert scenes["layout"] == "pushes" and len(scenes["image"]) == 10
+    assert (scenes["descriptor"][:, 16] == 1.0).all()  # pushes only
+    seeds = scenes["seed"].tolist()
+    episodes = [s for i, s in enumerate(seeds) if i == 0 or seeds[i - 1] != s]
+    assert len(episodes) == 3 and max(seeds.count(s) for s in episodes) == FRAMES_PER_PUSH
+    with store.open_store(tmp_path / "pushes.h5", "scenes") as f:
+        tasks = [store.task_from_json(t) for t in f["data/task"][()]]
+    env = sim.make("push", **{**to_dict(get_preset("tiny").env), "texture_split": "train"})
+    rows = [i for i, s in enumerate(seeds) if s == episodes[0]]
+    spec = tasks[rows[0]]
+    again = [(obs, env.receptacle_xy(spec.primitives[0].receptacle)) for obs in push_frames(env, spec, seeds[0], 4)]
+    for i, (obs, centre) in zip(rows, again, strict=True):
+        np.testing.assert_array_equal(obs["image"], scenes["image"][i])
+        np.testing.assert_allclose(scenes["centre"][i], centre, atol=1e-6)
+    hands = scenes["state"][rows, :3]
+    assert np.ptp(hands, axis=0).max() > 0.02  # the hand moves between the kept frames
+    moved = [np.ptp(scenes["centre"][[i for i, s in enumerate(seeds) if s == e]], axis=0).max() for e in episodes]
+    assert max(moved) > 0.005  # somewhere the push has moved its receptacle between kept frames
+
+
+def test_a_push_locator_trains_on_pushes_and_locates_every_push_frame(
+    refined_body, container_scenes, make_scenes, train_only, tmp_path
+):
+    from ohil.data.scenes import read_scenes
+    from ohil.learners import load_learner
+    from ohil.models.locator import LocatorConfig
+    from ohil.train.locator import LocatorTrainable, LocatorTrainConfig
+
+    assert make_scenes(tmp_path / "pushes.h5", 6, layout="pushes")["merged"]
+    cfg = LocatorTrainConfig(
+        str(refined_body), [str(tmp_path / "pushes.h5"), str(container_scenes / "train.h5")],
+        [str(container_scenes / "validation.h5")], LocatorConfig(crop=8, side=16, filters=8, hidden=16, passes=1, point="pushed"),
+        batch_size=4,
+    )  # fmt: skip
+    task = LocatorTrainable(cfg, 0)
+    pushes = int((read_scenes(container_scenes / "train.h5")["descriptor"][:, 16] > 0.5).sum())
+    assert task.scene_counts["train"] == 6 + pushes  # the containers store's picks left out
+    train_only(task, "push_locator.", tmp_path / "run")
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.push_locator is not None and learner.locator is None and learner.locate_push
+    learner.eval()
+    learner.push_locator.forward = _constant([2.0, -1.0])
+    torch.manual_seed(0)
+    h, w = learner.image_size
+    frames, states = torch.rand(3, 3, h, w), torch.zeros(3, learner.config.controller.state_dim)
+    push, pick = torch.zeros(17), torch.zeros(17)
+    push[16] = 1.0
+    p = learner.perception
+    for out in _episode(learner, push, frames, states):  # every frame of a push, from the body's own estimate
+        located = out["located"]
+        torch.testing.assert_close(located["to"], located["from"] + torch.tensor([[2.0, -1.0]]))
+        torch.testing.assert_close(out["estimate"][:, 3:5], p.back_project(located["to"], torch.zeros(1))[:, :2])
+    assert all("located" not in out for out in _episode(learner, pick, frames, states))  # never a pick's
+    body, _ = load_learner(refined_body)
+    learner.locate_push = False  # --no-locate-push: the body's own estimates again
+    for a, b in zip(_episode(learner, push, frames, states), _episode(body, push, frames, states), strict=True):
+        assert "located" not in a
+        torch.testing.assert_close(a["action"], b["action"])

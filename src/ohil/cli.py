@@ -310,13 +310,15 @@ def generate_scenes(
         str,
         typer.Option(
             help="bin: pick & place scenes with a bin (`ohil train slot`); containers: push and pick & "
-            "place scenes with two containers (`ohil train verifier`)."
+            "place scenes with two containers (`ohil train verifier`); pushes: frames from within scripted pushes, "
+            "the pushed receptacle where it stands (`ohil train locator --point pushed`)."
         ),
     ] = "bin",
 ) -> None:
     """First frames of fresh scenes (no expert): with a bin and which of its spots hold objects,
     what `ohil train slot` trains a release-point body's slot head on; or with two containers and
-    where both stand, what `ohil train verifier` trains the receptacle verifier on."""
+    where both stand, what `ohil train verifier` trains the receptacle verifier on; or (--layout
+    pushes) frames from within expert pushes, what `ohil train locator --point pushed` trains on."""
     from ohil.config import get_preset, to_dict
     from ohil.data.generate import Job
     from ohil.data.scenes import SCENES_PER_UNIT, scene_units
@@ -985,8 +987,9 @@ def train_locator(
     point: Annotated[
         str,
         typer.Option(
-            help="What it finds: receptacle (a pick's receptacle, before its release rule) or target (a pick's "
-            "target object, held from the first frame until the fingers first close)."
+            help="What it finds: receptacle (a pick's receptacle, before its release rule), target (a pick's "
+            "target object, held from the first frame until the fingers first close) or pushed (a push's "
+            "receptacle, on every frame; train it on `ohil generate scenes --layout pushes`)."
         ),
     ] = "receptacle",
     steps: OptimiserStepsOption = 3000,
@@ -1293,8 +1296,9 @@ def evaluate_primitives_cmd(
         Optional[bool],
         typer.Option(
             "--locate-push/--no-locate-push",
-            help="A body's receptacle locator also moves a push's receptacle, on every frame (default: the "
-            "checkpoint's own, off).",
+            help="A body locates a push's receptacle, on every frame: with its push locator (`ohil train locator "
+            "--point pushed`), else its pick's receptacle locator (default: the checkpoint's own; a push "
+            "locator's is on).",
         ),
     ] = None,
     settle_steps: Annotated[

@@ -28,6 +28,14 @@ sampler draws them.
 with two containers instead, push and pick & place in turn, for ``ohil train verifier``: there
 ``centre`` is the named container's true centre, ``/data/other`` (N, 2) the other's, and
 ``occupied`` is all False (no bin). A bin store's ``other`` is NaN.
+
+``--layout pushes`` takes its frames from within pushes, not from their first frames: each
+episode is a fresh push task (a bin's or a container's, as the push sampler draws them) that
+the scripted expert performs with DART noise on its reach (:data:`PUSH_PERTURB`), and
+:data:`FRAMES_PER_PUSH` frames at distinct steps drawn uniformly over its plan are kept (the
+first frame among them as often as any other). ``centre`` is where the pushed receptacle
+stands at that frame, the hand beside or behind it: what ``ohil train locator --point pushed``
+trains on. Each row's ``seed`` is its episode's reset seed.
 """
 
 from __future__ import annotations
@@ -47,8 +55,13 @@ SCENE_STREAMS = {"train": 10, "validation": 11, "test": 12}
 """Seed streams of the scenes' units, apart from the demonstrations' (:data:`ohil.data.generate.SEED_RANGES`)."""
 CONTAINER_STREAM_OFFSET = 10
 """Container scenes' streams: :data:`SCENE_STREAMS` plus this (apart from the bin scenes')."""
-LAYOUTS = {"bin": "pick-place", "containers": "containers"}
+LAYOUTS = {"bin": "pick-place", "containers": "containers", "pushes": "pushes"}
 """A store's layout -> the prefix of its units' ``env`` (a bin unit's is its suite, as before)."""
+FRAMES_PER_PUSH = 4
+"""Frames kept from each push episode of a ``pushes`` store (at distinct steps)."""
+PUSH_PERTURB = 0.3
+"""DART noise (action units) on a ``pushes`` episode's executed reach, as the DART demos' (so the
+hand stands where a policy that errs a little puts it, not only on the expert's path)."""
 FIELDS = ("image", "state", "descriptor", "occupied", "centre", "other", "task", "placement", "seed")
 
 
@@ -62,7 +75,7 @@ def scene_units(count: int, split: str, seed: int, layout: str = "bin") -> list:
         raise DataError(f"--scenes must be at least 1, got {count}")
     if layout not in LAYOUTS:
         raise DataError(f"--layout must be one of {sorted(LAYOUTS)}, got {layout!r}")
-    stream = SCENE_STREAMS[split] + (CONTAINER_STREAM_OFFSET if layout == "containers" else 0)
+    stream = SCENE_STREAMS[split] + CONTAINER_STREAM_OFFSET * ("bin", "containers", "pushes").index(layout)
     blocks = -(-count // SCENES_PER_UNIT)
     return [
         Unit(j, f"{LAYOUTS[layout]}:{min(SCENES_PER_UNIT, count - j * SCENES_PER_UNIT)}", derive_seed(seed, stream, j))
@@ -72,7 +85,8 @@ def scene_units(count: int, split: str, seed: int, layout: str = "bin") -> list:
 
 def unit_layout(unit) -> str:
     """The layout a unit's scenes have (from its ``env``)."""
-    return "containers" if unit.env.split(":")[0] == LAYOUTS["containers"] else "bin"
+    prefix = unit.env.split(":")[0]
+    return next((k for k, v in LAYOUTS.items() if v == prefix and k != "bin"), "bin")
 
 
 def bin_scene(unit_seed: int, k: int, split: str):
@@ -100,31 +114,78 @@ def container_scene(unit_seed: int, k: int, split: str):
     raise RuntimeError(f"the {suite} sampler drew no two-container scene in 1000 tries")  # pragma: no cover
 
 
+def push_frames(env, spec, seed: int, frames: int):
+    """Reset ``env`` to the push ``spec`` with ``seed`` and let the expert push, with
+    :data:`PUSH_PERTURB` of DART noise on its reach: yields ``frames`` observations at distinct
+    steps of its plan, drawn uniformly (fewer if the plan is shorter), each as the episode stood
+    before that step's action. A pure function of its arguments."""
+    from ohil.experts import PERTURB_CORRELATION, Expert
+
+    obs, _ = env.reset(seed=seed, options={"task": spec})
+    expert = Expert(env, seed=np.random.SeedSequence([seed, 7]))
+    rng = np.random.default_rng([seed, 19])
+    noise, keep, t = np.zeros(3), None, 0
+    while not expert.done:
+        action, _ = expert.act()
+        if keep is None:  # the plan exists from its first step on
+            length = expert.lengths[0]
+            keep = set(rng.choice(length, min(frames, length), replace=False).tolist())
+        if t in keep:
+            yield obs
+        innovation = rng.normal(size=3) * np.sqrt(1 - PERTURB_CORRELATION**2)
+        noise = PERTURB_CORRELATION * noise + innovation
+        executed = action.copy()
+        executed[:3] = np.clip(action[:3] + PUSH_PERTURB * noise, -1.0, 1.0)
+        render = t + 1 in keep
+        obs, _, _, _, info = env.step(executed, render=render)
+        t += 1
+        if info.get("unstable") or t >= max(keep) + 1:
+            return
+
+
+def _frames(unit, job):
+    """``(suite, spec, reset seed, observation)`` for each scene of ``unit``."""
+    from ohil import sim
+    from ohil.data.generate import _env
+
+    layout = unit_layout(unit)
+    count = int(unit.env.split(":")[1])
+    if layout != "pushes":
+        for k in range(count):
+            if layout == "bin":
+                suite, (spec, seed) = "pick-place", bin_scene(unit.seed, k, job.texture_split)
+            else:
+                suite, spec, seed = container_scene(unit.seed, k, job.texture_split)
+            env = _env(suite, job, "robot")  # one per suite and process (sim.cached_make)
+            yield env, spec, seed, env.reset(seed=seed, options={"task": spec})[0]
+        return
+    env, made, episode = _env("push", job, "robot"), 0, 0
+    while made < count:
+        rng = np.random.default_rng(derive_seed(unit.seed, episode))
+        spec, seed = sim.ENVS["push"](rng, job.texture_split), derive_seed(unit.seed, episode, 1)
+        for obs in push_frames(env, spec, seed, min(FRAMES_PER_PUSH, count - made)):
+            yield env, spec, seed, obs
+            made += 1
+        episode += 1
+
+
 def run_unit(unit, job, path: Path) -> tuple[int, int]:
     """Render ``unit``'s scenes into the part file ``path``; return (frames, 0)."""
-    from ohil.data.generate import _env
     from ohil.learners.conditioned import task_descriptor
     from ohil.sim.tasks import other_container
     from ohil.train.bc import occupied_slots
 
-    layout = unit_layout(unit)
     count = int(unit.env.split(":")[1])
     rows = {k: [] for k in FIELDS}
-    for k in range(count):
-        if layout == "bin":
-            suite, (spec, seed) = "pick-place", bin_scene(unit.seed, k, job.texture_split)
-        else:
-            suite, spec, seed = container_scene(unit.seed, k, job.texture_split)
-        env = _env(suite, job, "robot")  # one per suite and process (sim.cached_make)
-        obs, _ = env.reset(seed=seed, options={"task": spec})
+    for env, spec, seed, obs in _frames(unit, job):
         placement = store.placement_to_json(env.placement)
         named = spec.primitives[0].receptacle
         rows["image"].append(obs["image"])
         rows["state"].append(np.asarray(obs["state"], np.float32))
         rows["descriptor"].append(task_descriptor(spec))
-        rows["occupied"].append(occupied_slots(spec, placement) if layout == "bin" else np.zeros(4, bool))
+        rows["occupied"].append(occupied_slots(spec, placement) if spec.layout == "bin" else np.zeros(4, bool))
         rows["centre"].append(np.asarray(env.receptacle_xy(named), np.float32))
-        other = env.receptacle_xy(other_container(named)) if layout == "containers" else (np.nan, np.nan)
+        other = env.receptacle_xy(other_container(named)) if spec.layout == "containers" else (np.nan, np.nan)
         rows["other"].append(np.asarray(other, np.float32))
         rows["task"].append(store.task_to_json(spec))
         rows["placement"].append(placement)

@@ -144,9 +144,9 @@ def has_verifier(learner) -> bool:
 
 
 def has_locator(learner) -> bool:
-    """Whether a learner's perception body carries a receptacle locator (``ohil train locator``)."""
+    """Whether a learner's perception body carries a locator (``ohil train locator``)."""
     body = getattr(learner, "body", learner)
-    return getattr(body, "locator", None) is not None or getattr(body, "target_locator", None) is not None
+    return any(getattr(body, k, None) is not None for k in ("locator", "target_locator", "push_locator"))
 
 
 def set_body_options(learner, options: dict) -> None:

@@ -102,10 +102,14 @@ class PerceiveActConfig:
     target object's centre in a crop around the body's estimate, and the body holds that point
     until the controller first closes the fingers (the object stands still until then). None: no
     target locator."""
+    push_locator: LocatorConfig | None = None
+    """A push's receptacle locator (``ohil train locator --point pushed``, trained on frames from
+    within expert pushes, which turns ``locate_push`` on). None: none."""
     locate_push: bool = False
-    """Whether the locator also moves a push's receptacle, on every frame (the first frame perceived
-    again, so that a displaced goal reads it; ``ohil evaluate primitives --locate-push``). Off: a
-    push's receptacle is the body's own."""
+    """Whether a push's receptacle is located, on every frame (the first frame perceived again, so
+    that a displaced goal reads it; ``ohil evaluate primitives --locate-push/--no-locate-push``):
+    by the push locator, or on a body without one by the pick's receptacle locator (a pilot: that
+    locator saw no hand beside its receptacle). Off: a push's receptacle is the body's own."""
     controllers: int = 1
     """How many controllers (of ``controller``'s config, trained apart) act as one, the mean of
     their actions (:class:`~ohil.learners.oracle.ControllerEnsemble`): ``ohil train ensemble``
@@ -122,7 +126,9 @@ class PerceiveActConfig:
             self.locator = LocatorConfig(**self.locator)
         if isinstance(self.target_locator, dict):
             self.target_locator = LocatorConfig(**self.target_locator)
-        for name, want in (("locator", "receptacle"), ("target_locator", "target")):
+        if isinstance(self.push_locator, dict):
+            self.push_locator = LocatorConfig(**self.push_locator)
+        for name, want in (("locator", "receptacle"), ("target_locator", "target"), ("push_locator", "pushed")):
             got = getattr(self, name)
             if got is not None and got.point != want:
                 raise UserError(f"{name} must find the {want}, got a locator of the {got.point}")
@@ -246,6 +252,7 @@ class PerceiveActPolicy(nn.Module):
         self.verifier = ReceptacleVerifier(config.verifier) if config.verifier is not None else None
         self.locator = Locator(config.locator) if config.locator is not None else None
         self.target_locator = Locator(config.target_locator) if config.target_locator is not None else None
+        self.push_locator = Locator(config.push_locator) if config.push_locator is not None else None
 
     @property
     def hold(self) -> tuple[str, ...]:
@@ -299,25 +306,29 @@ class PerceiveActPolicy(nn.Module):
 
     @property
     def locate(self) -> bool:
-        """Whether a rollout uses the receptacle locator (settable: ``ohil evaluate primitives
+        """Whether a rollout uses its locators (settable: ``ohil evaluate primitives
         --no-locate``); a body without one has nothing to set."""
-        return (self.locator is not None or self.target_locator is not None) and self.config.locate
+        return self._locators() and self.config.locate
+
+    def _locators(self) -> bool:
+        return any(x is not None for x in (self.locator, self.target_locator, self.push_locator))
 
     @locate.setter
     def locate(self, value: bool) -> None:
-        if self.locator is None and self.target_locator is None and value:
+        if not self._locators() and value:
             raise UserError("--locate: this body has no receptacle locator (`ohil train locator` adds one)")
         self.config.locate = bool(value)
 
     @property
     def locate_push(self) -> bool:
-        """Whether a rollout's locator also moves a push's receptacle (settable: ``ohil evaluate
-        primitives --locate-push``)."""
-        return self.locate and self.config.locate_push
+        """Whether a rollout locates a push's receptacle, on every frame (settable: ``ohil evaluate
+        primitives --locate-push/--no-locate-push``)."""
+        located = self.push_locator is not None or self.locator is not None
+        return self.locate and self.config.locate_push and located
 
     @locate_push.setter
     def locate_push(self, value: bool) -> None:
-        if self.locator is None and value:
+        if self.locator is None and self.push_locator is None and value:
             raise UserError("--locate-push: this body has no receptacle locator (`ohil train locator` adds one)")
         self.config.locate_push = bool(value)
 
@@ -375,9 +386,9 @@ class PerceiveActPolicy(nn.Module):
         push = bool(out["estimate"][-1, 7] > 0.5)
         # the receptacle: a pick's on the frames that run its scene heads (its release point, then
         # held); a push's, with locate_push, on every frame (the first perceived again for its goal)
-        locating = memory is not None and self.locate and self.locator is not None
-        if locating and ((kwargs["scene"] and not push) or (push and self.config.locate_push)):
-            out = self._locate_receptacle(out, image, context, perceive if kwargs["scene"] else None, kwargs)
+        locator = self._receptacle_locator(push) if memory is not None and self.locate else None
+        if locator is not None and (push or kwargs["scene"]):
+            out = self._locate_receptacle(out, image, context, perceive if kwargs["scene"] else None, kwargs, locator)
         if verifying and memory.get("look_at") is not None:
             memory["look_at"] = memory["look_at"].clone()
             memory["look_at"][:, 1] = out["crop_uv"][-1:, 1].detach()
@@ -426,7 +437,16 @@ class PerceiveActPolicy(nn.Module):
         memory["look_at"] = look
         return why
 
-    def _locate_receptacle(self, out: dict, image, context, perceive, kwargs: dict) -> dict:
+    def _receptacle_locator(self, push: bool):
+        """The locator that moves the receptacle's estimate: a pick's (on its scene frames), or with
+        ``locate_push`` a push's (on every frame: the push locator, else the pick's); None: none."""
+        if not push:
+            return self.locator
+        if not self.config.locate_push:
+            return None
+        return self.push_locator if self.push_locator is not None else self.locator
+
+    def _locate_receptacle(self, out: dict, image, context, perceive, kwargs: dict, locator) -> dict:
         """``out`` with its receptacle where the locator finds it, from the receptacle's estimate
         before the release rule (``centre``), and where it was (``located``: ``from`` and ``to``,
         image pixels) for a caller that records it. With ``perceive`` the frame is perceived again
@@ -435,7 +455,7 @@ class PerceiveActPolicy(nn.Module):
         before = out.get("centre", out["estimate"])[:, 3:5]
         z = torch.full_like(before[:, 0], self.perception.config.receptacle_z)
         ctx = context.expand(len(image), -1) if context.dim() == 1 else context
-        where, located = self._located(self.locator, image, before, z, ctx)
+        where, located = self._located(locator, image, before, z, ctx)
         xy = where[:, :2]
         if perceive is not None:
             kwargs["receptacle_at"] = xy

@@ -18,7 +18,10 @@ centred anywhere within a few pixels of the truth, so that it cannot learn the c
 rollout's first frame it runs :attr:`LocatorConfig.passes` times, each crop centred where the
 last one put the receptacle. The same network on the descriptor's object part
 (``point="target"``, ``ohil train locator --point target``) finds a pick's target, which the body
-then holds until its controller first closes the fingers.
+then holds until its controller first closes the fingers. A push's receptacle moves with the hand
+beside it, in no first frame; its locator (``point="pushed"``, ``ohil train locator --point
+pushed``) is trained on frames from within expert pushes (``ohil generate scenes --layout
+pushes``) and runs on every frame of a push.
 """
 
 from __future__ import annotations
@@ -35,8 +38,9 @@ from ohil.models.verifier import RECEPTACLE_PART
 
 OBJECT_PART = slice(0, 10)
 """The descriptor's object part (:func:`ohil.learners.conditioned.task_descriptor`)."""
-POINTS = {"receptacle": RECEPTACLE_PART, "target": OBJECT_PART}
-"""What a locator can find, and the part of the descriptor that names it."""
+POINTS = {"receptacle": RECEPTACLE_PART, "target": OBJECT_PART, "pushed": RECEPTACLE_PART}
+"""What a locator can find, and the part of the descriptor that names it: a pick's receptacle or
+target on its first frame, or a push's receptacle on every frame (the hand beside or behind it)."""
 
 
 @dataclass
@@ -52,8 +56,8 @@ class LocatorConfig:
     passes: int = 2
     """Looks at a rollout's first frame, each centred on the last one's answer."""
     point: str = "receptacle"
-    """What it finds (:data:`POINTS`): the receptacle's centre at the table top, or a pick's
-    target object's centre."""
+    """What it finds (:data:`POINTS`): a pick's receptacle's centre at the table top, a pick's
+    target object's centre, or a push's receptacle's centre at the table top."""
 
     @property
     def part(self) -> slice:

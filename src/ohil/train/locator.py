@@ -1,4 +1,4 @@
-"""A perception body's locator of a pick's receptacle or target, trained on fresh scenes (`ohil train locator`).
+"""A perception body's locator of a point, trained on fresh scenes (`ohil train locator`).
 
 The locator (:mod:`ohil.models.locator`) looks at a crop of a first frame around a point near
 the receptacle and says where, from the crop's centre, the receptacle's centre lies. This
@@ -9,7 +9,10 @@ stands) and trains it on crops centred at two kinds of point per scene: the true
 body's own estimate of the receptacle on that frame moved by a little noise, as the locator meets
 it in a rollout. The loss is the absolute error of the located point, put back on the table,
 in cm, so that a pixel of depth counts for what it costs. Every weight of the body stays bit
-for bit; the written checkpoint is the body with the locator, ready to evaluate.
+for bit; the written checkpoint is the body with the locator, ready to evaluate. The same holds
+for a pick's target (``--point target``: the stores' picks, at the object's half height) and for
+a push's receptacle (``--point pushed``: the stores' pushes, best from within them, ``ohil
+generate scenes --layout pushes``).
 
 It runs through the shared loop (:func:`ohil.train.loop.train`: progress, resume, time budget,
 config beside the run, best.pt by validation loss). One process: the locator is small.
@@ -41,7 +44,7 @@ NEAR_PX = 8.0
 pixels) is not a crop the locator can mend: such scenes train on true-centre crops only and are
 left out of the located errors."""
 _CHUNK = 256
-LOCATORS = {"receptacle": "locator", "target": "target_locator"}
+LOCATORS = {"receptacle": "locator", "target": "target_locator", "pushed": "push_locator"}
 """Each point's locator, as the body names it (:class:`~ohil.learners.perception.PerceiveActConfig`)."""
 
 
@@ -83,7 +86,7 @@ def _read_stores(paths: list[str], split: str, option: str) -> list[dict]:
 
 
 class LocatorTrainable:
-    """:class:`~ohil.train.loop.Trainable` of a locator (receptacle or target) beside a frozen perception body."""
+    """:class:`~ohil.train.loop.Trainable` of a locator (of :data:`LOCATORS`' points) beside a frozen perception body."""
 
     def __init__(self, cfg: LocatorTrainConfig, seed: int = 0):
         from ohil.checkpoints import load_weights
@@ -110,7 +113,8 @@ class LocatorTrainable:
         check_rendered_like(train + val, env, cfg.body)
         torch.manual_seed(seed)  # the locator's initialisation
         self.attr = LOCATORS[cfg.locator.point]
-        self.model = PerceiveActPolicy(dataclasses.replace(learner.config, **{self.attr: cfg.locator}))
+        pushed = {"locate_push": True} if cfg.locator.point == "pushed" else {}  # a push locator is for use
+        self.model = PerceiveActPolicy(dataclasses.replace(learner.config, **{self.attr: cfg.locator}, **pushed))
         new = load_weights(self.model, {**ckpt, "model": learner.state_dict()}, new_ok=True)
         if any(not k.startswith(f"{self.attr}.") for k in new):  # pragma: no cover - the body's own config
             raise CheckpointError(f"{cfg.body}: weights {sorted(new)} did not load")
@@ -134,7 +138,7 @@ class LocatorTrainable:
         """A store's tensors: the point's true image point and position on its plane (the table
         top for a receptacle, its half height for a target), and the frozen body's own estimate of
         it on each frame (a receptacle's before the release rule). A target's store keeps only
-        its picks."""
+        its picks, a pushed receptacle's only its pushes."""
         from ohil.data.scenes import scene_targets
         from ohil.models.images import images_to_tensor
 
@@ -145,9 +149,11 @@ class LocatorTrainable:
             xyz = torch.as_tensor(where[rows])
         else:
             rows = np.arange(len(scenes["image"]))
+            if self.cfg.locator.point == "pushed":
+                rows = rows[scenes["descriptor"][:, -1] > 0.5]  # the push flag
             xyz = torch.cat(
                 [
-                    torch.as_tensor(scenes["centre"], dtype=torch.float32),
+                    torch.as_tensor(scenes["centre"][rows], dtype=torch.float32),
                     torch.full((len(rows), 1), body.config.receptacle_z),
                 ],
                 -1,
