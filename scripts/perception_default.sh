@@ -12,6 +12,7 @@
 #                                                       # | push-margin | push-relabel-margin | verifier
 #                                                       # | verifier-rows | locator | locator-rows
 #                                                       # | target-locator | target-locator-rows
+#                                                       # | push-locator | push-locator-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -489,6 +490,47 @@ if [[ $STAGE == target-locator-rows ]]; then
     [[ -f results/primitives_perception_target_margin_push$suffix.json ]] || POLICY=checkpoints/perception_target.pt \
       timed "evaluate_target_margin_push_seed$seed" evaluate "perception_target_margin_push$suffix" push test $seed \
       --push-margin "$PUSH_MARGIN"
+  done
+fi
+
+# The push locator (STAGE=push-locator, then STAGE=push-locator-rows): a push's receptacle moves, the
+# hand beside or behind it, and its per-episode bias on the target body's test rows is 0.60 / 0.64 cm
+# median, the last coordinate over the 0.3 cm target. The receptacle locator run on every push frame
+# (--locate-push, a pilot) mends its depth but not its x: it never saw a hand beside its receptacle.
+# The same network trained on frames from within expert pushes (`ohil generate scenes --layout
+# pushes`, DART-noised reach, 4 frames an episode, the pushed receptacle where it then stands) and on
+# the containers scenes' push first frames, one look a frame (--passes 1: it runs on every frame of a
+# push), finds a push's receptacle on every frame (`ohil train locator --point pushed`). The target
+# body with it: checkpoints/perception_push.pt. Its push rows, validation first, then test; then its
+# picks (a pick never runs the push locator: tests/test_locator.py).
+PUSHES128=data/pushes_scenes_train_128.h5
+VAL_PUSHES128=data/pushes_scenes_validation_128.h5
+if [[ $STAGE == push-locator ]]; then
+  [[ -f $PUSHES128 ]] || timed pushes_scenes_train $OHIL generate scenes --preset default --image-size 128 \
+    --split train --layout pushes --scenes 6000 --workers 2 --out $PUSHES128
+  [[ -f $VAL_PUSHES128 ]] || timed pushes_scenes_validation $OHIL generate scenes --preset default --image-size 128 \
+    --split validation --layout pushes --scenes 1000 --workers 2 --out $VAL_PUSHES128
+  finished runs/push_locator || timed train_push_locator $OHIL train locator --point pushed --passes 1 \
+    --body checkpoints/perception_target.pt --scenes $PUSHES128 --scenes $LOCATOR_CONTAINERS128 \
+    --val-scenes $VAL_PUSHES128 --steps 3000 --eval-every 500 \
+    --out runs/push_locator $([[ -f runs/push_locator/last.pt ]] && echo --resume)
+  cp runs/push_locator/best.pt checkpoints/perception_push.pt
+  [[ -f results/primitives_perception_push_margin_push_validation.json ]] || \
+    POLICY=checkpoints/perception_push.pt validation_row _push_margin push --push-margin "$PUSH_MARGIN"
+fi
+if [[ $STAGE == push-locator-rows ]]; then
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    [[ -f results/primitives_perception_push_margin_push$suffix.json ]] || POLICY=checkpoints/perception_push.pt \
+      timed "evaluate_push_margin_push_seed$seed" evaluate "perception_push_margin_push$suffix" push test $seed \
+      --push-margin "$PUSH_MARGIN"
+  done
+  [[ -f results/primitives_perception_push_validation.json ]] || \
+    POLICY=checkpoints/perception_push.pt validation_row _push pick-place
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    [[ -f results/primitives_perception_push$suffix.json ]] || POLICY=checkpoints/perception_push.pt \
+      timed "evaluate_push_pick_place_seed$seed" evaluate "perception_push$suffix" pick-place test $seed
   done
 fi
 
