@@ -1,9 +1,10 @@
 """The locators' validation history, read from the checkpoints that carry them.
 
     .venv/bin/python scripts/locator_table.py checkpoints/perception_locator.pt checkpoints/perception_target.pt \
-        --out results/locator_validation.json
+        checkpoints/perception_push.pt --out results/locator_validation.json
 
-Each ``ohil train locator`` run validates on fresh validation-texture scenes' first frames: the
+Each ``ohil train locator`` run validates on fresh validation-texture scenes (first frames; a push
+locator's, frames from within pushes, ``ohil generate scenes --layout pushes``): the
 median error of the body's own estimate of the point (``before``) and of the located point
 (``after``, with its 90th percentile), in cm. A checkpoint keeps the history of the run that made
 it (up to its step); this writes those rows, with the command and revision that trained each.
@@ -32,7 +33,8 @@ def main() -> None:
     for path in a.checkpoints:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
         task = ckpt["config"]["task"]
-        trained = task.get("target_locator") or task.get("locator")
+        # a body trained from another keeps its locators' configs; the history is the last run's
+        trained = next((task[k] for k in ("push_locator", "target_locator", "locator") if task.get(k)), None)
         if trained is None:
             raise SystemExit(f"{path}: no locator was trained into this checkpoint (`ohil train locator`)")
         point = trained["locator"].get("point", "receptacle")  # runs before `--point` found receptacles
@@ -47,7 +49,8 @@ def main() -> None:
                 f"{h['val_y_after_cm']:.2f} | {h['val_y_after_p90_cm']:.2f} | {h['val_near']:.3f} |"
             )
     note = (
-        "Median errors in cm on the validation scenes' first frames (x across, y depth), from the body's own "
+        "Median errors in cm on the validation scenes' frames (first frames; pushed: frames from within pushes; "
+        "x across, y depth), from the body's own "
         "estimate (before) and located (after); near: the share of scenes whose estimate was within 8 pixels "
         "(the others' errors are left out); bold: the step each checkpoint keeps."
     )

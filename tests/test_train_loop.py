@@ -45,7 +45,9 @@ def test_a_run_and_its_checkpoints_record_the_command_and_revision_that_made_the
     train(Toy(), LoopConfig(steps=2, eval_every=2, seed=3), tmp_path / "run")
     recorded = json.loads((tmp_path / "run" / "config.json").read_text())["provenance"]
     assert recorded["git_rev"] == git_rev() and recorded["seed"] == 3 and recorded["command"]
-    assert load_checkpoint(tmp_path / "run" / "best.pt")["config"]["provenance"] == recorded
+    best, last = load_checkpoint(tmp_path / "run" / "best.pt"), load_checkpoint(tmp_path / "run" / "last.pt")
+    assert best["config"]["provenance"] == recorded
+    assert "optimizer" in last and "optimizer" not in best  # best.pt evaluates; last.pt resumes
 
 
 def test_existing_run_needs_resume(tmp_path):

@@ -4,7 +4,8 @@ A model's training is described by a :class:`Trainable` (how to sample the globa
 of a step, the loss, the validation metrics); :func:`train` does everything else:
 
 - a progress bar with rate and ETA, TensorBoard scalars and a ``metrics.jsonl`` log;
-- validation every ``eval_every`` steps, ``best.pt`` by validation loss;
+- validation every ``eval_every`` steps, ``best.pt`` by validation loss (for evaluation and
+  ``--init``, so without the optimiser's state: resume reads ``last.pt``);
 - atomic checkpoints (temporary file, then rename) holding the resolved config, the model
   kind, the optimiser and every random state; the last ``keep_last`` are kept;
 - ``resume=True`` continues a killed run from ``last.pt`` exactly where it stopped;
@@ -260,7 +261,7 @@ def train(
         if val is not None and val < best:
             best = val
             state["best_val"] = best
-            atomic_save(state, out / "best.pt")
+            atomic_save({k: v for k, v in state.items() if k != "optimizer"}, out / "best.pt")
         atomic_save(state, last)
 
     started = time.monotonic()
