@@ -1,7 +1,7 @@
 """The locators' validation history, read from the checkpoints that carry them.
 
     .venv/bin/python scripts/locator_table.py checkpoints/perception_locator.pt checkpoints/perception_target.pt \
-        checkpoints/perception_push.pt --out results/locator_validation.json
+        checkpoints/perception_pushed.pt --out results/locator_validation.json
 
 Each ``ohil train locator`` run validates on fresh validation-texture scenes (first frames; a push
 locator's, frames from within pushes, ``ohil generate scenes --layout pushes``): the

@@ -501,7 +501,7 @@ fi
 # pushes`, DART-noised reach, 4 frames an episode, the pushed receptacle where it then stands) and on
 # the containers scenes' push first frames, one look a frame (--passes 1: it runs on every frame of a
 # push), finds a push's receptacle on every frame (`ohil train locator --point pushed`). The target
-# body with it: checkpoints/perception_push.pt. Its push rows, validation first, then test; then its
+# body with it: checkpoints/perception_pushed.pt. Its push rows, validation first, then test; then its
 # picks (a pick never runs the push locator: tests/test_locator.py).
 PUSHES128=data/pushes_scenes_train_128.h5
 VAL_PUSHES128=data/pushes_scenes_validation_128.h5
@@ -514,23 +514,23 @@ if [[ $STAGE == push-locator ]]; then
     --body checkpoints/perception_target.pt --scenes $PUSHES128 --scenes $LOCATOR_CONTAINERS128 \
     --val-scenes $VAL_PUSHES128 --steps 3000 --eval-every 500 \
     --out runs/push_locator $([[ -f runs/push_locator/last.pt ]] && echo --resume)
-  cp runs/push_locator/best.pt checkpoints/perception_push.pt
-  [[ -f results/primitives_perception_push_margin_push_validation.json ]] || \
-    POLICY=checkpoints/perception_push.pt validation_row _push_margin push --push-margin "$PUSH_MARGIN"
+  cp runs/push_locator/best.pt checkpoints/perception_pushed.pt
+  [[ -f results/primitives_perception_pushed_margin_push_validation.json ]] || \
+    POLICY=checkpoints/perception_pushed.pt validation_row _pushed_margin push --push-margin "$PUSH_MARGIN"
 fi
 if [[ $STAGE == push-locator-rows ]]; then
   for seed in 0 2; do
     suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_push_margin_push$suffix.json ]] || POLICY=checkpoints/perception_push.pt \
-      timed "evaluate_push_margin_push_seed$seed" evaluate "perception_push_margin_push$suffix" push test $seed \
+    [[ -f results/primitives_perception_pushed_margin_push$suffix.json ]] || POLICY=checkpoints/perception_pushed.pt \
+      timed "evaluate_pushed_margin_push_seed$seed" evaluate "perception_pushed_margin_push$suffix" push test $seed \
       --push-margin "$PUSH_MARGIN"
   done
-  [[ -f results/primitives_perception_push_validation.json ]] || \
-    POLICY=checkpoints/perception_push.pt validation_row _push pick-place
+  [[ -f results/primitives_perception_pushed_validation.json ]] || \
+    POLICY=checkpoints/perception_pushed.pt validation_row _pushed pick-place
   for seed in 0 2; do
     suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_push$suffix.json ]] || POLICY=checkpoints/perception_push.pt \
-      timed "evaluate_push_pick_place_seed$seed" evaluate "perception_push$suffix" pick-place test $seed
+    [[ -f results/primitives_perception_pushed$suffix.json ]] || POLICY=checkpoints/perception_pushed.pt \
+      timed "evaluate_pushed_pick_place_seed$seed" evaluate "perception_pushed$suffix" pick-place test $seed
   done
 fi
 

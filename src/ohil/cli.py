@@ -1027,7 +1027,7 @@ def _locator_report(summary: dict) -> str:
     last = summary["last"] or {}
     nan = float("nan")
     return (
-        "validation, the point's median error from the body's own first-frame estimate, cm: "
+        "validation, the point's median error from the body's own estimate on the validation frames, cm: "
         f"x {last.get('val_x_before_cm', nan):.2f} -> {last.get('val_x_after_cm', nan):.2f}, "
         f"y {last.get('val_y_before_cm', nan):.2f} -> {last.get('val_y_after_cm', nan):.2f} "
         f"(scenes whose estimate is near it: {last.get('val_near', nan):.3f})"
