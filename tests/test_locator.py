@@ -17,7 +17,7 @@ from ohil.errors import UserError
 def _constant(offset):
     """A stand-in for the locator's network: the same offset for every crop."""
     offset = torch.as_tensor(offset, dtype=torch.float32)
-    return lambda crops, receptacle: offset.expand(len(crops), 2)
+    return lambda crops, part, constants=None: offset.expand(len(crops), 2)
 
 
 def test_each_look_starts_where_the_last_one_put_the_receptacle():
@@ -32,6 +32,25 @@ def test_each_look_starts_where_the_last_one_put_the_receptacle():
     torch.testing.assert_close(found, torch.tensor([[13.0, 8.5], [23.0, 3.5]]))
     with pytest.raises(UserError, match="multiple of 8"):
         LocatorConfig(side=20)
+
+
+def test_a_locators_episode_constants_change_only_the_float_rounding():
+    """A rollout's locator convolves only the crop's channels and adds what the part and coordinate
+    channels give (computed once an episode): the same offsets within float rounding, and a new
+    context makes new constants."""
+    from ohil.models.locator import Locator, LocatorConfig
+
+    torch.manual_seed(0)
+    locator = Locator(LocatorConfig(crop=8, side=16, filters=8, hidden=16, passes=2)).eval()
+    images, points = torch.rand(2, 3, 32, 32), torch.tensor([[12.0, 14.0], [20.0, 9.0]])
+    constants = {}
+    with torch.no_grad():
+        for _ in range(2):
+            context = torch.rand(2, 17)
+            plain = locator.locate(images, points, context)
+            torch.testing.assert_close(locator.locate(images, points, context, constants=constants), plain)
+            assert torch.equal(constants["context"], context)  # made again for the new context
+            torch.testing.assert_close(locator.locate(images, points, context, constants=constants), plain)
 
 
 def test_the_locator_learns_a_point_off_its_crops_centre():

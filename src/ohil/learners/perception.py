@@ -455,7 +455,9 @@ class PerceiveActPolicy(nn.Module):
         before = out.get("centre", out["estimate"])[:, 3:5]
         z = torch.full_like(before[:, 0], self.perception.config.receptacle_z)
         ctx = context.expand(len(image), -1) if context.dim() == 1 else context
-        where, located = self._located(locator, image, before, z, ctx)
+        held = kwargs.get("constants")  # the episode's; the locator's own beside the perception's
+        constants = None if held is None else held.setdefault(f"locator {id(locator)}", {})
+        where, located = self._located(locator, image, before, z, ctx, constants)
         xy = where[:, :2]
         if perceive is not None:
             kwargs["receptacle_at"] = xy
@@ -466,13 +468,16 @@ class PerceiveActPolicy(nn.Module):
         out["located"] = located
         return out
 
-    def _located(self, locator, image, xy: torch.Tensor, z: torch.Tensor, context) -> tuple[torch.Tensor, dict]:
+    def _located(
+        self, locator, image, xy: torch.Tensor, z: torch.Tensor, context, constants: dict | None = None
+    ) -> tuple[torch.Tensor, dict]:
         """Where ``locator`` finds its point from the estimate ``xy`` (N, 2) on the plane at height
         ``z`` (N,): (N, 3) on that plane, and the image points it looked from and found it at
-        (``from`` and ``to``)."""
+        (``from`` and ``to``). ``constants``: the episode's dict for this locator
+        (:meth:`~ohil.models.locator.Locator.locate`)."""
         p = self.perception
         start = p.project(torch.cat([xy, z[:, None]], -1))
-        found = locator.locate(image, start, context)
+        found = locator.locate(image, start, context, constants=constants)
         return p.back_project(found, z), {"from": start, "to": found}
 
     def _scene_held(self, memory: dict | None) -> bool:

@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ohil.errors import UserError
@@ -92,23 +93,71 @@ class Locator(nn.Module):
         grid = torch.stack([ramp.expand(c.side, c.side), ramp[:, None].expand(c.side, c.side)])
         self.register_buffer("grid", grid, persistent=False)  # u, v from -1 to 1 across the crop
 
-    def forward(self, crops: torch.Tensor, part: torch.Tensor) -> torch.Tensor:
-        n, s = len(crops), crops.shape[-1]
-        x = torch.cat([crops, part[:, :, None, None].expand(-1, -1, s, s), self.grid.expand(n, -1, -1, -1)], 1)
-        x = run_layers(self.convs, x)
+    def forward(self, crops: torch.Tensor, part: torch.Tensor, constants: dict | None = None) -> torch.Tensor:
+        """``constants`` (from :meth:`episode_constants` for these parts): the first conv reads
+        the crop's three channels alone and adds what the part and coordinate channels give,
+        every conv in channels-last memory (a rollout's frames; only the float rounding changes)."""
+        s = crops.shape[-1]
+        if constants is None:
+            x = torch.cat([crops, self._constant_channels(part, s)], 1)
+            x = run_layers(self.convs, x)
+        else:
+            first, *later = [m for m in self.convs if type(m) is nn.Conv2d]  # each followed by a ReLU
+            x = crops.contiguous(memory_format=torch.channels_last)
+            x = F.relu(F.conv2d(x, constants["weight"], None, first.stride, first.padding) + constants["first"])
+            for conv, weight in zip(later, constants["weights"], strict=True):
+                x = F.relu(F.conv2d(x, weight, conv.bias, conv.stride, conv.padding))
         return run_layers(self.head, torch.cat([x.flatten(1), part], -1)) * self.config.crop
 
-    def offsets(self, images: torch.Tensor, points: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        """(N, 3, H, W) images, (N, 2) image points, (N, D) descriptors -> (N, 2) offsets, pixels."""
+    def _constant_channels(self, part: torch.Tensor, s: int) -> torch.Tensor:
+        """(N, P + 2, s, s): the input channels after the crop's (the part, the coordinates)."""
+        return torch.cat([part[:, :, None, None].expand(-1, -1, s, s), self.grid.expand(len(part), -1, -1, -1)], 1)
+
+    def episode_constants(self, context: torch.Tensor) -> dict:
+        """What the first conv computes from the channels that stay the same while ``context``
+        (N, D) does (its part of the descriptor, the coordinate channels), bias included, and the
+        convs' weights in channels-last memory: :meth:`forward`'s ``constants`` for a rollout,
+        whose every frame has the same context. The weights are read now."""
+        convs = [m for m in self.convs if type(m) is nn.Conv2d]
+        first, s = convs[0], self.config.side
+
+        def last(t: torch.Tensor) -> torch.Tensor:
+            return t.contiguous(memory_format=torch.channels_last)
+
+        channels = self._constant_channels(context[:, self.config.part], s)
+        return {
+            "context": context,
+            "weight": last(first.weight[:, :3]),
+            "first": last(F.conv2d(channels, first.weight[:, 3:], first.bias, first.stride, first.padding)),
+            "weights": [last(m.weight) for m in convs[1:]],
+        }
+
+    def offsets(
+        self, images: torch.Tensor, points: torch.Tensor, context: torch.Tensor, constants: dict | None = None
+    ) -> torch.Tensor:
+        """(N, 3, H, W) images, (N, 2) image points, (N, D) descriptors -> (N, 2) offsets, pixels
+        (``constants``: as in :meth:`forward`, for these descriptors)."""
         c = self.config
         crops = crop(images, points[:, None], float(c.crop), c.side)
-        return self(crops, context[:, c.part])
+        return self(crops, context[:, c.part], constants)
 
     def locate(
-        self, images: torch.Tensor, points: torch.Tensor, context: torch.Tensor, passes: int | None = None
+        self,
+        images: torch.Tensor,
+        points: torch.Tensor,
+        context: torch.Tensor,
+        passes: int | None = None,
+        constants: dict | None = None,
     ) -> torch.Tensor:
         """Where its point is: (N, 2) image points, from ``points`` through ``passes`` looks (None:
-        :attr:`LocatorConfig.passes`, as a rollout looks)."""
+        :attr:`LocatorConfig.passes`, as a rollout looks). ``constants``: a rollout's dict,
+        empty on its first frame, which this call fills with :meth:`episode_constants` (again if
+        the context changed) and later calls read."""
+        if constants is not None:
+            held = constants.get("context")
+            if held is None or held.shape != context.shape or not torch.equal(held, context):
+                constants.clear()
+                constants.update(self.episode_constants(context))
         for _ in range(self.config.passes if passes is None else passes):
-            points = points + self.offsets(images, points, context)
+            points = points + self.offsets(images, points, context, constants)
         return points
