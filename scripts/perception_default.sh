@@ -585,11 +585,22 @@ perception_table() {  # perception_table TAG OUT: what perception$TAG's six rows
     "results/primitives_perception$1_push_validation.json" "results/primitives_perception$1_push.json" \
     "results/primitives_perception$1_push_seed2.json" --out "$2" > /dev/null
 }
+margin_table() {  # margin_table TAG OUT: the same, its pushes run with --push-margin
+  $PY scripts/perception_table.py "results/primitives_perception$1_validation.json" \
+    "results/primitives_perception$1.json" "results/primitives_perception$1_seed2.json" \
+    "results/primitives_perception$1_margin_push_validation.json" "results/primitives_perception$1_margin_push.json" \
+    "results/primitives_perception$1_margin_push_seed2.json" --out "$2" > /dev/null
+}
 if [[ $STAGE == all || $STAGE == table ]]; then
   perception_table "" results/perception_table.json
   for tag in _trained _ensemble _sharp _relabel _release _slot; do
     if [[ -f results/primitives_perception${tag}_push_seed2.json ]]; then
       perception_table $tag "results/perception_table$tag.json"
+    fi
+  done
+  for tag in _verifier _locator _target _pushed; do
+    if [[ -f results/primitives_perception${tag}_margin_push_seed2.json ]]; then
+      margin_table $tag "results/perception_table$tag.json"
     fi
   done
   primitives_table
