@@ -126,9 +126,14 @@ TABLES = {
     "push rows aim 3 cm past a container's goal, and the goal columns carry that margin)",
     "perception_table_locator.md": "What the verifier body with the receptacle locator sees: errors per "
     "coordinate (a pick's receptacle located on its first frame; pushes as the verifier body's, 3 cm margin)",
-    "locator_validation.md": "The locators on fresh validation scenes' first frames, step by step",
+    "locator_validation.md": "The locators on fresh validation scenes (first frames; the push locator: frames "
+    "from within pushes), step by step",
     "perception_table_target.md": "What the locator body with the target locator sees: errors per coordinate "
     "(a pick's target located on its first frame and held until the fingers close)",
+    "perception_table_pushed.md": "What the target body with the push locator sees: errors per coordinate (a "
+    "push's receptacle located on every frame; pushes 3 cm past a container's goal, which the goal columns carry)",
+    "rerun_check_pushed.md": "The push locator body's validation rows rerun with the locators' episode constants, "
+    "trial by trial",
     "ceiling_failures_slot.md": "Stage 7's failed trials against the release-point oracle's on the same trials",
     "failure_traces_release_validation.md": "How stage 6's failed validation picks fail, step by step",
     "failure_traces_release.md": "How stage 6's failed test picks fail, step by step (seed 0)",

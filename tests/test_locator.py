@@ -332,6 +332,18 @@ def test_a_push_locator_trains_on_pushes_and_locates_every_push_frame(
         torch.testing.assert_close(out["estimate"][:, 3:5], p.back_project(located["to"], torch.zeros(1))[:, :2])
     assert all("located" not in out for out in _episode(learner, pick, frames, states))  # never a pick's
     body, _ = load_learner(refined_body)
+    frames, states = torch.rand(5, 3, h, w), torch.zeros(5, learner.config.controller.state_dim)
+    learner.locate_every = 3  # frames 0 and 3 located; the others the body's own plus the last offset
+    own = [out["estimate"][:, 3:5] for out in _episode(body, push, frames, states)]
+    outs = _episode(learner, push, frames, states)
+    assert ["located" in out for out in outs] == [True, False, False, True, False]
+    for i, out in enumerate(outs):
+        last = 0 if i < 3 else 3
+        offset = outs[last]["estimate"][:, 3:5] - own[last]
+        torch.testing.assert_close(out["estimate"][:, 3:5], own[i] + offset)
+    with pytest.raises(UserError, match="--locate-every"):
+        learner.locate_every = 0
+    learner.locate_every = 1
     learner.locate_push = False  # --no-locate-push: the body's own estimates again
     for a, b in zip(_episode(learner, push, frames, states), _episode(body, push, frames, states), strict=True):
         assert "located" not in a

@@ -1301,6 +1301,14 @@ def evaluate_primitives_cmd(
             "locator's is on).",
         ),
     ] = None,
+    locate_every: Annotated[
+        Optional[int],
+        typer.Option(
+            min=1,
+            help="A push's receptacle is located on every N-th frame (the first, then every N-th), the frames "
+            "between moved by the last located offset (default: the checkpoint's own, 1).",
+        ),
+    ] = None,
     settle_steps: Annotated[
         int,
         typer.Option(
@@ -1349,6 +1357,7 @@ def evaluate_primitives_cmd(
             verify=verify,
             locate=locate,
             locate_push=locate_push,
+            locate_every=locate_every,
         )
     save_json(out, {**origin, **result})
     for row in result["rows"].values():

@@ -133,6 +133,7 @@ BODY_OPTIONS = {
     "verify": ("--verify/--no-verify", "has no receptacle verifier"),
     "locate": ("--locate/--no-locate", "has no receptacle locator"),
     "locate_push": ("--locate-push/--no-locate-push", "has no receptacle locator"),
+    "locate_every": ("--locate-every", "has no receptacle locator"),
 }
 """The perception body's rollout settings an evaluation may override: the learner's attribute,
 the option that sets it and what a learner without it lacks (for the error)."""
@@ -386,14 +387,15 @@ def evaluate_primitives(
     verify: bool | None = None,
     locate: bool | None = None,
     locate_push: bool | None = None,
+    locate_every: int | None = None,
 ) -> dict:
     """Every row's success over ``tasks`` held-out subtasks x ``trials`` placements; with
     ``workers > 1`` the subtasks are spread over processes (one torch thread each). ``hold``
     overrides what a perception body holds for the episode, ``hold_frames`` from how many first
     frames, ``track`` how it follows its points and ``push_margin`` how far past its goal a push
     aims, in cm, ``verify`` and ``locate`` whether a body's receptacle verifier and locator are
-    used, ``locate_push`` whether the locator moves a push's receptacle too (None: the
-    checkpoint's own); ``controller`` (an ``ohil train oracle`` checkpoint)
+    used, ``locate_push`` whether the locator moves a push's receptacle too and ``locate_every``
+    on every how-many-th frame (None: the checkpoint's own); ``controller`` (an ``ohil train oracle`` checkpoint)
     acts in place of the body's own controller. A success must hold for ``settle`` steps
     after the primitive first counts as done."""
     if settle < 0:
@@ -411,6 +413,7 @@ def evaluate_primitives(
         "verify": verify,
         "locate": locate,
         "locate_push": locate_push,
+        "locate_every": locate_every,
     }
     if workers <= 1:
         _worker_init(policy_run, suite, split, torch.get_num_threads(), controller=controller, body=body)
@@ -477,6 +480,7 @@ def evaluate_primitives(
         **({"push_margin_cm": learner.push_margin_cm} if getattr(learner, "push_margin_cm", 0) else {}),
         **({"verify": learner.verify} if has_verifier(learner) else {}),
         **({"locate": learner.locate, "locate_push": learner.locate_push} if has_locator(learner) else {}),
+        **({"locate_every": learner.locate_every} if getattr(learner, "locate_every", 1) > 1 else {}),
         **({"controller": _WORKER["controller"]} if _WORKER["controller"] is not None else {}),
         "env_config": options,
         "training_step": ckpt["step"],
@@ -548,6 +552,8 @@ def options_label(result: dict) -> str:
         parts.append("--no-locate")
     if result.get("locate_push"):
         parts.append("--locate-push")
+    if result.get("locate_every", 1) > 1:
+        parts.append(f"--locate-every {result['locate_every']}")
     return f" ({', '.join(parts)})" if parts else ""
 
 

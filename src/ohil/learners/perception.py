@@ -33,6 +33,9 @@ CONSTANTS = "perception constants"
 """The episode memory's key for :meth:`ohil.models.perception.Perception.episode_constants`
 (set to None, the episode convolves every channel at every frame, as a step did before them;
 ``benchmarks/control_step.py`` times both)."""
+PUSH_FRAMES, PUSH_OFFSET = "push frames", "push offset"
+"""The episode memory's keys for the push frames seen so far (from 0) and the last located
+offset of a push's receptacle from the body's own estimate (:attr:`PerceiveActConfig.locate_every`)."""
 TARGET, GRIPPED = "located target", "gripped"
 """The episode memory's keys for a pick's target as the target locator found it on the first
 frame, and whether the controller has closed the fingers since (then the target is the
@@ -105,6 +108,11 @@ class PerceiveActConfig:
     push_locator: LocatorConfig | None = None
     """A push's receptacle locator (``ohil train locator --point pushed``, trained on frames from
     within expert pushes, which turns ``locate_push`` on). None: none."""
+    locate_every: int = 1
+    """A push's receptacle is located on every this-many-th frame (the first, then every
+    ``locate_every``-th); on the frames between, the body's own estimate moved by the last located
+    offset (``ohil evaluate primitives --locate-every``): a push locator's cost a frame divided by
+    this. 1: every frame."""
     locate_push: bool = False
     """Whether a push's receptacle is located, on every frame (the first frame perceived again, so
     that a displaced goal reads it; ``ohil evaluate primitives --locate-push/--no-locate-push``):
@@ -134,6 +142,7 @@ class PerceiveActConfig:
                 raise UserError(f"{name} must find the {want}, got a locator of the {got.point}")
         self.locate = bool(self.locate)
         self.locate_push = bool(self.locate_push)
+        self.locate_every = check_locate_every(self.locate_every)
         if self.verifier is not None and (not self.perception.refine or self.perception.refine_points < 2):
             raise UserError("a receptacle verifier needs a second look on the receptacle (--refine, --refine-points 2)")
         self.verify = bool(self.verify)
@@ -148,6 +157,14 @@ class PerceiveActConfig:
             raise UserError(f"controllers must be at least 1, got {self.controllers}")
         if self.controllers > 1 and (self.controller.clock or self.controller.chunk > 1):
             raise UserError("an ensemble of controllers takes one-action controllers only (no grip clock, no chunks)")
+
+
+def check_locate_every(frames) -> int:
+    """``frames`` as how often a push's receptacle is located (>= 1, a whole number); a one-line
+    error otherwise."""
+    if int(frames) != frames or frames < 1:
+        raise UserError(f"--locate-every {frames}: a push's receptacle is located every N frames, N >= 1 (whole)")
+    return int(frames)
 
 
 def check_track(sd, perception: PerceptionConfig) -> float:
@@ -333,6 +350,16 @@ class PerceiveActPolicy(nn.Module):
         self.config.locate_push = bool(value)
 
     @property
+    def locate_every(self) -> int:
+        """How often a rollout locates a push's receptacle, in frames (settable: ``ohil evaluate
+        primitives --locate-every``)."""
+        return self.config.locate_every
+
+    @locate_every.setter
+    def locate_every(self, value: int) -> None:
+        self.config.locate_every = check_locate_every(value)
+
+    @property
     def image_size(self) -> tuple[int, int]:
         return self.config.perception.image_size
 
@@ -388,7 +415,9 @@ class PerceiveActPolicy(nn.Module):
         # held); a push's, with locate_push, on every frame (the first perceived again for its goal)
         locator = self._receptacle_locator(push) if memory is not None and self.locate else None
         if locator is not None and (push or kwargs["scene"]):
-            out = self._locate_receptacle(out, image, context, perceive if kwargs["scene"] else None, kwargs, locator)
+            out = self._locate_receptacle(
+                out, image, context, perceive if kwargs["scene"] else None, kwargs, locator, memory if push else None
+            )
         if verifying and memory.get("look_at") is not None:
             memory["look_at"] = memory["look_at"].clone()
             memory["look_at"][:, 1] = out["crop_uv"][-1:, 1].detach()
@@ -446,19 +475,31 @@ class PerceiveActPolicy(nn.Module):
             return None
         return self.push_locator if self.push_locator is not None else self.locator
 
-    def _locate_receptacle(self, out: dict, image, context, perceive, kwargs: dict, locator) -> dict:
+    def _locate_receptacle(
+        self, out: dict, image, context, perceive, kwargs: dict, locator, memory: dict | None = None
+    ) -> dict:
         """``out`` with its receptacle where the locator finds it, from the receptacle's estimate
         before the release rule (``centre``), and where it was (``located``: ``from`` and ``to``,
         image pixels) for a caller that records it. With ``perceive`` the frame is perceived again
         with that receptacle, so that the scene heads read it (a pick's release point, a push's
-        displaced goal); without, only the estimate's receptacle columns move."""
+        displaced goal); without, only the estimate's receptacle columns move. With a push's
+        ``memory`` and :attr:`locate_every` > 1, the frames between located ones move the
+        receptacle by the last located offset (``memory[PUSH_OFFSET]``)."""
         before = out.get("centre", out["estimate"])[:, 3:5]
+        if memory is not None:
+            frame = memory[PUSH_FRAMES] = memory.get(PUSH_FRAMES, -1) + 1
+            if frame % self.config.locate_every and PUSH_OFFSET in memory:
+                xy = before + memory[PUSH_OFFSET]
+                out["estimate"] = torch.cat([out["estimate"][:, :3], xy, out["estimate"][:, 5:]], -1)
+                return out
         z = torch.full_like(before[:, 0], self.perception.config.receptacle_z)
         ctx = context.expand(len(image), -1) if context.dim() == 1 else context
         held = kwargs.get("constants")  # the episode's; the locator's own beside the perception's
         constants = None if held is None else held.setdefault(f"locator {id(locator)}", {})
         where, located = self._located(locator, image, before, z, ctx, constants)
         xy = where[:, :2]
+        if memory is not None:
+            memory[PUSH_OFFSET] = (xy - before)[-1:].detach().clone()
         if perceive is not None:
             kwargs["receptacle_at"] = xy
             out = perceive()
@@ -554,6 +595,7 @@ class OneShotOnBody(nn.Module):
     verify = _body_setting("verify")
     locate = _body_setting("locate")
     locate_push = _body_setting("locate_push")
+    locate_every = _body_setting("locate_every")
 
     def begin(self, params: Params) -> Params:
         return self.body.begin(params)
