@@ -517,6 +517,13 @@ if [[ $STAGE == push-locator ]]; then
   cp runs/push_locator/best.pt checkpoints/perception_pushed.pt
   [[ -f results/primitives_perception_pushed_margin_push_validation.json ]] || \
     POLICY=checkpoints/perception_pushed.pt validation_row _pushed_margin push --push-margin "$PUSH_MARGIN"
+  # a pilot: the push locator on every third frame only (its cost a frame a third), the frames between
+  # moved by the last located offset
+  mkdir -p results/locator_pilots
+  pilot=results/locator_pilots/primitives_pushed_margin3_every3_validation.json
+  [[ -f $pilot ]] || timed evaluate_pushed_every3_push_validation $OHIL evaluate primitives \
+    --policy checkpoints/perception_pushed.pt --suite push --split validation --seed 1 --tasks 20 --trials 3 \
+    --workers 2 --video-tasks 0 --preset default --push-margin "$PUSH_MARGIN" --locate-every 3 --out $pilot
 fi
 if [[ $STAGE == push-locator-rows ]]; then
   for seed in 0 2; do
