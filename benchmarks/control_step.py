@@ -54,10 +54,15 @@ def main() -> None:
         help="any: a pick & place reset told a zero descriptor (the timings so far); container-push: the first "
         "two-container push task of the training textures, told its descriptor (where a receptacle verifier acts)",
     )
+    ap.add_argument(
+        "--locate-every", type=int, help="a push's receptacle located every N frames (default: the body's own)"
+    )
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     torch.set_num_threads(1)
     learner, _ = load_learner(a.policy)
+    if a.locate_every is not None:
+        learner.locate_every = a.locate_every
     h, w = learner.image_size
     if a.scene == "any":
         env = sim.make("pick-place", image_size=(h, w))
@@ -123,7 +128,8 @@ def main() -> None:
             (f"PYTHONPATH=<a checkout of {origin['git_rev'][:7]}>/src " if elsewhere else "")
             + f"python benchmarks/control_step.py --policy {a.policy} --out {a.out}"
             + (f" --repeats {a.repeats}" if a.repeats != 300 else "")
-            + (f" --scene {a.scene}" if a.scene != "any" else ""),
+            + (f" --scene {a.scene}" if a.scene != "any" else "")
+            + (f" --locate-every {a.locate_every}" if a.locate_every is not None else ""),
         ),
         **({"benchmark_git_rev": _rev(here)} if elsewhere else {}),
         "threads": 1,
@@ -135,6 +141,7 @@ def main() -> None:
         "first_frame": summary(first),
         "every_frame_no_memory": summary(t["every_frame"]),
         "holds": list(getattr(learner, "hold", ())),
+        **({"locate_every": learner.locate_every} if hasattr(learner, "locate_every") else {}),
         "end_to_end_conditioned": summary(end_to_end),
         "simulator_step_with_render": summary(stepped),
         "ratio_to_without_episode_constants_median": round(float(np.median(ours) / np.median(t["plain"])), 3),
