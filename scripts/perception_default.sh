@@ -532,6 +532,14 @@ if [[ $STAGE == push-locator-rows ]]; then
       timed "evaluate_pushed_margin_push_seed$seed" evaluate "perception_pushed_margin_push$suffix" push test $seed \
       --push-margin "$PUSH_MARGIN"
   done
+  # the pilot's setting (--locate-every 3: the same 60/60 validation pushes at a third of the push
+  # locator's cost a frame), its test rows once
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    [[ -f results/primitives_perception_pushed_every3_margin_push$suffix.json ]] || \
+      POLICY=checkpoints/perception_pushed.pt timed "evaluate_pushed_every3_margin_push_seed$seed" evaluate \
+      "perception_pushed_every3_margin_push$suffix" push test $seed --push-margin "$PUSH_MARGIN" --locate-every 3
+  done
   [[ -f results/primitives_perception_pushed_validation.json ]] || \
     POLICY=checkpoints/perception_pushed.pt validation_row _pushed pick-place
   for seed in 0 2; do
