@@ -132,6 +132,8 @@ TABLES = {
     "(a pick's target located on its first frame and held until the fingers close)",
     "perception_table_pushed.md": "What the target body with the push locator sees: errors per coordinate (a "
     "push's receptacle located on every frame; pushes 3 cm past a container's goal, which the goal columns carry)",
+    "perception_table_pushed_every3.md": "The same with the push locator on every third frame (--locate-every 3; "
+    "validation: the pilot)",
     "rerun_check_pushed.md": "The push locator body's validation rows rerun with the locators' episode constants, "
     "trial by trial",
     "ceiling_failures_slot.md": "Stage 7's failed trials against the release-point oracle's on the same trials",
