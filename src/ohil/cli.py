@@ -1288,7 +1288,7 @@ def evaluate_primitives_cmd(
         Optional[bool],
         typer.Option(
             "--locate/--no-locate",
-            help="A perception body with a receptacle locator (`ohil train locator`) uses it, or not; default: "
+            help="A perception body with locators (`ohil train locator`) uses them, or not; default: "
             "the checkpoint's own.",
         ),
     ] = None,

@@ -144,7 +144,8 @@ def push_frames(env, spec, seed: int, frames: int):
 
 
 def _frames(unit, job):
-    """``(suite, spec, reset seed, observation)`` for each scene of ``unit``."""
+    """``(env, spec, reset seed, observation)`` for each scene of ``unit``: a fresh scene's first
+    frame (bin and container layouts), or frames from within pushes (``pushes``)."""
     from ohil import sim
     from ohil.data.generate import _env
 

@@ -114,8 +114,8 @@ class PerceiveActConfig:
     offset (``ohil evaluate primitives --locate-every``): a push locator's cost a frame divided by
     this. 1: every frame."""
     locate_push: bool = False
-    """Whether a push's receptacle is located, on every frame (the first frame perceived again, so
-    that a displaced goal reads it; ``ohil evaluate primitives --locate-push/--no-locate-push``):
+    """Whether a push's receptacle is located, on every frame (or every :attr:`locate_every`-th; the
+    first frame perceived again, so that a displaced goal reads it; ``ohil evaluate primitives --locate-push/--no-locate-push``):
     by the push locator, or on a body without one by the pick's receptacle locator (a pilot: that
     locator saw no hand beside its receptacle). Off: a push's receptacle is the body's own."""
     controllers: int = 1
