@@ -54,7 +54,8 @@ SCENES_PER_UNIT = 100
 SCENE_STREAMS = {"train": 10, "validation": 11, "test": 12}
 """Seed streams of the scenes' units, apart from the demonstrations' (:data:`ohil.data.generate.SEED_RANGES`)."""
 CONTAINER_STREAM_OFFSET = 10
-"""Container scenes' streams: :data:`SCENE_STREAMS` plus this (apart from the bin scenes')."""
+"""A layout's streams: :data:`SCENE_STREAMS` plus this times the layout's place in :data:`LAYOUTS`
+(bin 0, containers 1, pushes 2: each apart from the others')."""
 LAYOUTS = {"bin": "pick-place", "containers": "containers", "pushes": "pushes"}
 """A store's layout -> the prefix of its units' ``env`` (a bin unit's is its suite, as before)."""
 FRAMES_PER_PUSH = 4
@@ -75,7 +76,7 @@ def scene_units(count: int, split: str, seed: int, layout: str = "bin") -> list:
         raise DataError(f"--scenes must be at least 1, got {count}")
     if layout not in LAYOUTS:
         raise DataError(f"--layout must be one of {sorted(LAYOUTS)}, got {layout!r}")
-    stream = SCENE_STREAMS[split] + CONTAINER_STREAM_OFFSET * ("bin", "containers", "pushes").index(layout)
+    stream = SCENE_STREAMS[split] + CONTAINER_STREAM_OFFSET * list(LAYOUTS).index(layout)
     blocks = -(-count // SCENES_PER_UNIT)
     return [
         Unit(j, f"{LAYOUTS[layout]}:{min(SCENES_PER_UNIT, count - j * SCENES_PER_UNIT)}", derive_seed(seed, stream, j))
@@ -86,7 +87,7 @@ def scene_units(count: int, split: str, seed: int, layout: str = "bin") -> list:
 def unit_layout(unit) -> str:
     """The layout a unit's scenes have (from its ``env``)."""
     prefix = unit.env.split(":")[0]
-    return next((k for k, v in LAYOUTS.items() if v == prefix and k != "bin"), "bin")
+    return next((k for k, v in LAYOUTS.items() if v == prefix), "bin")
 
 
 def bin_scene(unit_seed: int, k: int, split: str):

@@ -11,7 +11,7 @@ goes through its own call, so hooks still fire.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import torch
 import torch.nn.functional as F
@@ -37,3 +37,18 @@ def run_layers(layers: Iterable[nn.Module], x: torch.Tensor) -> torch.Tensor:
         else:
             x = m(x)
     return x
+
+
+def channels_last(t: torch.Tensor) -> torch.Tensor:
+    """``t`` in channels-last memory (a rollout's convs run faster so on a CPU)."""
+    return t.contiguous(memory_format=torch.channels_last)
+
+
+def refresh_constants(constants: dict, context: torch.Tensor, make: Callable[[torch.Tensor], dict]) -> None:
+    """Fill a rollout's ``constants`` with ``make(context)`` unless they were made for this very
+    ``context`` (its ``"context"`` entry): empty on an episode's first frame, and made again if
+    the context changes."""
+    held = constants.get("context")
+    if held is None or held.shape != context.shape or not torch.equal(held, context):
+        constants.clear()
+        constants.update(make(context))

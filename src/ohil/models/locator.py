@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ohil.errors import UserError
-from ohil.models.layers import run_layers
+from ohil.models.layers import channels_last, refresh_constants, run_layers
 from ohil.models.perception import crop
 from ohil.models.verifier import RECEPTACLE_PART
 
@@ -103,7 +103,7 @@ class Locator(nn.Module):
             x = run_layers(self.convs, x)
         else:
             first, *later = [m for m in self.convs if type(m) is nn.Conv2d]  # each followed by a ReLU
-            x = crops.contiguous(memory_format=torch.channels_last)
+            x = channels_last(crops)
             x = F.relu(F.conv2d(x, constants["weight"], None, first.stride, first.padding) + constants["first"])
             for conv, weight in zip(later, constants["weights"], strict=True):
                 x = F.relu(F.conv2d(x, weight, conv.bias, conv.stride, conv.padding))
@@ -119,11 +119,7 @@ class Locator(nn.Module):
         convs' weights in channels-last memory: :meth:`forward`'s ``constants`` for a rollout,
         whose every frame has the same context. The weights are read now."""
         convs = [m for m in self.convs if type(m) is nn.Conv2d]
-        first, s = convs[0], self.config.side
-
-        def last(t: torch.Tensor) -> torch.Tensor:
-            return t.contiguous(memory_format=torch.channels_last)
-
+        first, s, last = convs[0], self.config.side, channels_last
         channels = self._constant_channels(context[:, self.config.part], s)
         return {
             "context": context,
@@ -154,10 +150,7 @@ class Locator(nn.Module):
         empty on its first frame, which this call fills with :meth:`episode_constants` (again if
         the context changed) and later calls read."""
         if constants is not None:
-            held = constants.get("context")
-            if held is None or held.shape != context.shape or not torch.equal(held, context):
-                constants.clear()
-                constants.update(self.episode_constants(context))
+            refresh_constants(constants, context, self.episode_constants)
         for _ in range(self.config.passes if passes is None else passes):
             points = points + self.offsets(images, points, context, constants)
         return points

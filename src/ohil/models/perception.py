@@ -45,7 +45,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from ohil.errors import UserError
-from ohil.models.layers import run_layers
+from ohil.models.layers import channels_last, refresh_constants, run_layers
 from ohil.sim.tasks import INSIDE_SLOTS
 
 HEATMAPS = ("object", "receptacle", "goal")
@@ -432,7 +432,7 @@ class Perception(nn.Module):
         if tuple(images.shape[-2:]) != self.config.trunk_size:
             images = area_resize(images, self.config.trunk_size)
         if constants is not None:  # channels-last, as the constants are (the convs are faster so)
-            images = images.contiguous(memory_format=torch.channels_last)
+            images = channels_last(images)
         for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
             if constants is not None:
                 if i == 0:
@@ -487,10 +487,7 @@ class Perception(nn.Module):
         c = self.config
         conv = self.convs[0]
         h, w = c.trunk_size
-
-        def last(t: torch.Tensor) -> torch.Tensor:
-            return t.contiguous(memory_format=torch.channels_last)
-
+        last = channels_last
         out = {
             "context": context,
             "trunk_weight": last(conv.weight[:, :3]),
@@ -552,7 +549,7 @@ class Perception(nn.Module):
         crops = crop(images, centres, float(c.refine), side)  # (N * K, 3, s, s)
         if constants is not None and k == c.refine_points:
             first, later = self.refiner[0], iter(constants["crop_weights"])
-            crops = crops.contiguous(memory_format=torch.channels_last)
+            crops = channels_last(crops)
             x = F.conv2d(crops, constants["crop_weight"], None, first.stride, first.padding) + constants["crop"]
             for m in tuple(self.refiner)[1:]:
                 if type(m) is nn.Conv2d:
@@ -610,10 +607,7 @@ class Perception(nn.Module):
         if context.dim() == 1:
             context = context.expand(n, -1)
         if constants is not None:
-            held = constants.get("context")
-            if held is None or held.shape != context.shape or not torch.equal(held, context):
-                constants.clear()
-                constants.update(self.episode_constants(context))
+            refresh_constants(constants, context, self.episode_constants)
         x = self.trunk(images, context, constants)
         logits = self.heads(x)
         if c.window:
