@@ -133,6 +133,18 @@ test_rows() {  # test_rows TAG [ARGS...]
     timed "evaluate$1_push_seed$seed" evaluate "perception$1_push$suffix" push test $seed "${@:2}"
   done
 }
+# The test rows of one body's row NAME (perception_*) on SUITE, once: each seed's row that is not yet
+# written (POLICY the body; further arguments go to evaluate), timed as evaluate_<NAME less
+# perception_>[_pick_place]_seed<SEED>.
+missing_test_rows() {  # missing_test_rows NAME SUITE [ARGS...]
+  local seed suffix stage
+  stage="evaluate_${1#perception_}$([[ $2 == pick-place ]] && echo _pick_place || echo "")"
+  for seed in 0 2; do
+    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
+    [[ -f results/primitives_$1$suffix.json ]] || \
+      timed "${stage}_seed$seed" evaluate "$1$suffix" "$2" test $seed "${@:3}"
+  done
+}
 
 if [[ $STAGE == ensemble-trained ]]; then
   train_member() {  # train_member SEED ORACLE
@@ -311,11 +323,7 @@ fi
 # A push never reads the slot head (its receptacle and goal are stage 6's bit for bit, tested:
 # test_a_push_never_reads_the_slot_head), so stage 7's push rows are stage 6's and are not run again.
 if [[ $STAGE == slot-rows ]]; then
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_slot$suffix.json ]] || POLICY=checkpoints/perception_slot.pt \
-      timed "evaluate_slot_pick_place_seed$seed" evaluate "perception_slot$suffix" pick-place test $seed
-  done
+  POLICY=checkpoints/perception_slot.pt missing_test_rows perception_slot pick-place
 fi
 
 # Stage 8 (STAGE=push-relabel, then STAGE=push-relabel-rows): pushes relabelled. Stage 7's failed
@@ -353,12 +361,8 @@ fi
 PUSH_MARGIN=${PUSH_MARGIN:-3}
 if [[ $STAGE == push-margin ]]; then
   POLICY=checkpoints/perception_slot.pt validation_row _slot_margin push --push-margin "$PUSH_MARGIN"
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_slot_margin_push$suffix.json ]] || POLICY=checkpoints/perception_slot.pt \
-      timed "evaluate_slot_margin_push_seed$seed" evaluate "perception_slot_margin_push$suffix" push test $seed \
-      --push-margin "$PUSH_MARGIN"
-  done
+  POLICY=checkpoints/perception_slot.pt missing_test_rows perception_slot_margin_push push \
+    --push-margin "$PUSH_MARGIN"
 fi
 
 # Stage 8 aiming past a container's goal (STAGE=push-relabel-margin): stage 8's relabelled pushes cut
@@ -369,12 +373,8 @@ if [[ $STAGE == push-relabel-margin ]]; then
   [[ -f results/primitives_perception_push_relabel_margin_push_validation.json ]] || \
     POLICY=checkpoints/perception_push_relabel.pt validation_row _push_relabel_margin push --push-margin "$PUSH_MARGIN"
   if [[ ${TEST:-0} == 1 ]]; then
-    for seed in 0 2; do
-      suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-      [[ -f results/primitives_perception_push_relabel_margin_push$suffix.json ]] || \
-        POLICY=checkpoints/perception_push_relabel.pt timed "evaluate_push_relabel_margin_push_seed$seed" \
-        evaluate "perception_push_relabel_margin_push$suffix" push test $seed --push-margin "$PUSH_MARGIN"
-    done
+    POLICY=checkpoints/perception_push_relabel.pt missing_test_rows perception_push_relabel_margin_push push \
+      --push-margin "$PUSH_MARGIN"
   fi
 fi
 
@@ -409,14 +409,9 @@ if [[ $STAGE == verifier ]]; then
     --workers 2 --video-tasks 0 --preset default --push-margin "$PUSH_MARGIN" --out $pilot
 fi
 if [[ $STAGE == verifier-rows ]]; then
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_verifier_margin_push$suffix.json ]] || POLICY=checkpoints/perception_verifier.pt \
-      timed "evaluate_verifier_margin_push_seed$seed" evaluate "perception_verifier_margin_push$suffix" push test $seed \
-      --push-margin "$PUSH_MARGIN"
-    [[ -f results/primitives_perception_verifier$suffix.json ]] || POLICY=checkpoints/perception_verifier.pt \
-      timed "evaluate_verifier_pick_place_seed$seed" evaluate "perception_verifier$suffix" pick-place test $seed
-  done
+  POLICY=checkpoints/perception_verifier.pt missing_test_rows perception_verifier_margin_push push \
+    --push-margin "$PUSH_MARGIN"
+  POLICY=checkpoints/perception_verifier.pt missing_test_rows perception_verifier pick-place
 fi
 
 # The receptacle locator (STAGE=locator, then STAGE=locator-rows): a pick holds its receptacle (the
@@ -451,14 +446,9 @@ if [[ $STAGE == locator ]]; then
     POLICY=checkpoints/perception_locator.pt validation_row _locator_margin push --push-margin "$PUSH_MARGIN"
 fi
 if [[ $STAGE == locator-rows ]]; then
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_locator$suffix.json ]] || POLICY=checkpoints/perception_locator.pt \
-      timed "evaluate_locator_pick_place_seed$seed" evaluate "perception_locator$suffix" pick-place test $seed
-    [[ -f results/primitives_perception_locator_margin_push$suffix.json ]] || POLICY=checkpoints/perception_locator.pt \
-      timed "evaluate_locator_margin_push_seed$seed" evaluate "perception_locator_margin_push$suffix" push test $seed \
-      --push-margin "$PUSH_MARGIN"
-  done
+  POLICY=checkpoints/perception_locator.pt missing_test_rows perception_locator pick-place
+  POLICY=checkpoints/perception_locator.pt missing_test_rows perception_locator_margin_push push \
+    --push-margin "$PUSH_MARGIN"
 fi
 
 # The target locator (STAGE=target-locator, then STAGE=target-locator-rows): the target's depth bias
@@ -478,19 +468,11 @@ if [[ $STAGE == target-locator ]]; then
     POLICY=checkpoints/perception_target.pt validation_row _target pick-place
 fi
 if [[ $STAGE == target-locator-rows ]]; then
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_target$suffix.json ]] || POLICY=checkpoints/perception_target.pt \
-      timed "evaluate_target_pick_place_seed$seed" evaluate "perception_target$suffix" pick-place test $seed
-  done
+  POLICY=checkpoints/perception_target.pt missing_test_rows perception_target pick-place
   [[ -f results/primitives_perception_target_margin_push_validation.json ]] || \
     POLICY=checkpoints/perception_target.pt validation_row _target_margin push --push-margin "$PUSH_MARGIN"
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_target_margin_push$suffix.json ]] || POLICY=checkpoints/perception_target.pt \
-      timed "evaluate_target_margin_push_seed$seed" evaluate "perception_target_margin_push$suffix" push test $seed \
-      --push-margin "$PUSH_MARGIN"
-  done
+  POLICY=checkpoints/perception_target.pt missing_test_rows perception_target_margin_push push \
+    --push-margin "$PUSH_MARGIN"
 fi
 
 # The push locator (STAGE=push-locator, then STAGE=push-locator-rows): a push's receptacle moves, the
@@ -526,27 +508,15 @@ if [[ $STAGE == push-locator ]]; then
     --workers 2 --video-tasks 0 --preset default --push-margin "$PUSH_MARGIN" --locate-every 3 --out $pilot
 fi
 if [[ $STAGE == push-locator-rows ]]; then
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_pushed_margin_push$suffix.json ]] || POLICY=checkpoints/perception_pushed.pt \
-      timed "evaluate_pushed_margin_push_seed$seed" evaluate "perception_pushed_margin_push$suffix" push test $seed \
-      --push-margin "$PUSH_MARGIN"
-  done
+  POLICY=checkpoints/perception_pushed.pt missing_test_rows perception_pushed_margin_push push \
+    --push-margin "$PUSH_MARGIN"
   # the pilot's setting (--locate-every 3: the same 60/60 validation pushes at a third of the push
   # locator's cost a frame), its test rows once
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_pushed_every3_margin_push$suffix.json ]] || \
-      POLICY=checkpoints/perception_pushed.pt timed "evaluate_pushed_every3_margin_push_seed$seed" evaluate \
-      "perception_pushed_every3_margin_push$suffix" push test $seed --push-margin "$PUSH_MARGIN" --locate-every 3
-  done
+  POLICY=checkpoints/perception_pushed.pt missing_test_rows perception_pushed_every3_margin_push push \
+    --push-margin "$PUSH_MARGIN" --locate-every 3
   [[ -f results/primitives_perception_pushed_validation.json ]] || \
     POLICY=checkpoints/perception_pushed.pt validation_row _pushed pick-place
-  for seed in 0 2; do
-    suffix=$([[ $seed == 0 ]] && echo "" || echo "_seed$seed")
-    [[ -f results/primitives_perception_pushed$suffix.json ]] || POLICY=checkpoints/perception_pushed.pt \
-      timed "evaluate_pushed_pick_place_seed$seed" evaluate "perception_pushed$suffix" pick-place test $seed
-  done
+  POLICY=checkpoints/perception_pushed.pt missing_test_rows perception_pushed pick-place
 fi
 
 # Drops: no drop stage. Most of stage 7's failed picks are drops (results/drop_probe_*.md), but at pilot
