@@ -13,6 +13,7 @@
 #                                                       # | verifier-rows | locator | locator-rows
 #                                                       # | target-locator | target-locator-rows
 #                                                       # | push-locator | push-locator-rows
+#                                                       # | one-run | one-run-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -517,6 +518,79 @@ if [[ $STAGE == push-locator-rows ]]; then
   [[ -f results/primitives_perception_pushed_validation.json ]] || \
     POLICY=checkpoints/perception_pushed.pt validation_row _pushed pick-place
   POLICY=checkpoints/perception_pushed.pt missing_test_rows perception_pushed pick-place
+fi
+
+# One run from nothing (STAGE=one-run, then STAGE=one-run-rows): the staged road above (stages 1-7, the
+# verifier and the three locators) takes about 3 hours of training after the DART data, three times
+# the issue's 60 minutes. Here the final body's recipe runs once from nothing on the 128x128 DART
+# stores and the scene stores the locators already use, each part's steps cut to fit: four
+# release-point oracles (two at a time, one thread each), the perception from nothing with every
+# option of stage 6 (ONE_BODY_STEPS), four controllers on its estimates (ONE_MEMBER_STEPS each) and
+# their composition, then beside that body, frozen, a slot look on the bin scenes, the verifier on
+# the two-container scenes and the receptacle, target and push locators (ONE_LOCATOR_STEPS each)
+# -> checkpoints/perception_one_run.pt. Every part's wall time goes to ONE_TIMES, and their sum is
+# the recipe's cost. Its rows (the reported settings: pushes --push-margin 3 --locate-every 3),
+# validation first, then test.
+ONE=runs/one_run
+ONE_TIMES=${ONE_TIMES:-results/perception_one_run_times.json}
+ONE_BODY_STEPS=${ONE_BODY_STEPS:-4500}
+ONE_MEMBER_STEPS=${ONE_MEMBER_STEPS:-500}
+ONE_SLOT_STEPS=${ONE_SLOT_STEPS:-750}
+ONE_VERIFIER_STEPS=${ONE_VERIFIER_STEPS:-1500}
+ONE_LOCATOR_STEPS=${ONE_LOCATOR_STEPS:-1000}
+ONE_BODY=checkpoints/perception_one_run.pt
+resumed() { [[ -f $1/last.pt ]] && echo --resume; return 0; }
+all_finished() { for s in 0 1 2 3; do finished "$1_s$s" || return 1; done; }  # all_finished RUN_PREFIX
+if [[ $STAGE == one-run ]]; then
+  mkdir -p $ONE
+  one_oracle() {  # one_oracle SEED
+    finished $ONE/oracle_s$1 || $OHIL train oracle --data $DATA128 --preset default --release-point --seed "$1" \
+      --threads 1 --out $ONE/oracle_s$1 $(resumed $ONE/oracle_s$1) > $ONE/oracle_s$1.log 2>&1
+  }
+  one_oracles() { (one_oracle 0; one_oracle 2) & (one_oracle 1; one_oracle 3) & wait; }
+  all_finished $ONE/oracle || TIMES=$ONE_TIMES timed oracles one_oracles
+  # shellcheck disable=SC2086
+  finished $ONE/body || TIMES=$ONE_TIMES timed body $OHIL train conditioned --data $DATA128 --preset default \
+    --validation-data $VAL_DATA128 --controller $ONE/oracle_s0/best.pt --controller-mode frozen $RELEASE \
+    --relabel 0.5 --goal-frames still --push-share 0.5 --steps "$ONE_BODY_STEPS" --lr-schedule cosine \
+    --eval-every 500 --out $ONE/body $(resumed $ONE/body)
+  one_member() {  # one_member SEED
+    # shellcheck disable=SC2086
+    finished $ONE/controller_s$1 || $OHIL train conditioned --data $DATA128 --preset default \
+      --validation-data $VAL_DATA128 --init $ONE/body/last.pt --controller $ONE/oracle_s$1/best.pt \
+      --controller-mode estimates --controller-start 0 --freeze-perception $RELEASE --steps "$ONE_MEMBER_STEPS" \
+      --lr-schedule cosine --eval-every 250 --threads 1 --seed "$1" --out $ONE/controller_s$1 \
+      $(resumed $ONE/controller_s$1) > $ONE/controller_s$1.log 2>&1
+  }
+  one_members() { (one_member 0; one_member 2) & (one_member 1; one_member 3) & wait; }
+  all_finished $ONE/controller || TIMES=$ONE_TIMES timed controllers one_members
+  [[ -f $ONE/composed.pt ]] || TIMES=$ONE_TIMES timed ensemble $OHIL train ensemble --body $ONE/body/last.pt \
+    --controllers $ONE/controller_s0,$ONE/controller_s1,$ONE/controller_s2,$ONE/controller_s3 --out $ONE/composed.pt
+  finished $ONE/slot || TIMES=$ONE_TIMES timed slot $OHIL train slot --body $ONE/composed.pt --scenes $BINS128 \
+    --val-scenes $VAL_BINS128 --crop "$SLOT_CROP" --steps "$ONE_SLOT_STEPS" --eval-every 250 --out $ONE/slot \
+    $(resumed $ONE/slot)
+  finished $ONE/verifier || TIMES=$ONE_TIMES timed verifier $OHIL train verifier --body $ONE/slot/best.pt \
+    --scenes $LOCATOR_CONTAINERS128 --val-scenes $VAL_LOCATOR_CONTAINERS128 --steps "$ONE_VERIFIER_STEPS" \
+    --eval-every 500 --out $ONE/verifier $(resumed $ONE/verifier)
+  finished $ONE/locator || TIMES=$ONE_TIMES timed locator $OHIL train locator --body $ONE/verifier/best.pt \
+    --scenes $LOCATOR_CONTAINERS128 --scenes $BINS128 --val-scenes $VAL_LOCATOR_CONTAINERS128 \
+    --val-scenes $VAL_BINS128 --steps "$ONE_LOCATOR_STEPS" --eval-every 500 --out $ONE/locator $(resumed $ONE/locator)
+  finished $ONE/target_locator || TIMES=$ONE_TIMES timed target_locator $OHIL train locator --point target \
+    --body $ONE/locator/best.pt --scenes $LOCATOR_CONTAINERS128 --scenes $BINS128 \
+    --val-scenes $VAL_LOCATOR_CONTAINERS128 --val-scenes $VAL_BINS128 --steps "$ONE_LOCATOR_STEPS" --eval-every 500 \
+    --out $ONE/target_locator $(resumed $ONE/target_locator)
+  finished $ONE/push_locator || TIMES=$ONE_TIMES timed push_locator $OHIL train locator --point pushed --passes 1 \
+    --body $ONE/target_locator/best.pt --scenes $PUSHES128 --scenes $LOCATOR_CONTAINERS128 \
+    --val-scenes $VAL_PUSHES128 --steps "$ONE_LOCATOR_STEPS" --eval-every 500 --out $ONE/push_locator \
+    $(resumed $ONE/push_locator)
+  cp $ONE/push_locator/best.pt $ONE_BODY
+  POLICY=$ONE_BODY validation_row _one_run pick-place
+  POLICY=$ONE_BODY validation_row _one_run_every3_margin push --push-margin "$PUSH_MARGIN" --locate-every 3
+fi
+if [[ $STAGE == one-run-rows ]]; then
+  POLICY=$ONE_BODY missing_test_rows perception_one_run pick-place
+  POLICY=$ONE_BODY missing_test_rows perception_one_run_every3_margin_push push --push-margin "$PUSH_MARGIN" \
+    --locate-every 3
 fi
 
 # Drops: no drop stage. Most of stage 7's failed picks are drops (results/drop_probe_*.md), but at pilot
