@@ -644,11 +644,11 @@ perception_table() {  # perception_table TAG OUT: what perception$TAG's six rows
     "results/primitives_perception$1_push_validation.json" "results/primitives_perception$1_push.json" \
     "results/primitives_perception$1_push_seed2.json" --out "$2" > /dev/null
 }
-margin_table() {  # margin_table TAG OUT: the same, its pushes run with --push-margin
+margin_table() {  # margin_table TAG OUT [PUSH_TAG]: the same, its pushes run with --push-margin (rows PUSH_TAG)
+  local push=results/primitives_perception${3:-$1}_margin_push
   $PY scripts/perception_table.py "results/primitives_perception$1_validation.json" \
     "results/primitives_perception$1.json" "results/primitives_perception$1_seed2.json" \
-    "results/primitives_perception$1_margin_push_validation.json" "results/primitives_perception$1_margin_push.json" \
-    "results/primitives_perception$1_margin_push_seed2.json" --out "$2" > /dev/null
+    "${push}_validation.json" "$push.json" "${push}_seed2.json" --out "$2" > /dev/null
 }
 if [[ $STAGE == all || $STAGE == table ]]; then
   perception_table "" results/perception_table.json
@@ -662,6 +662,11 @@ if [[ $STAGE == all || $STAGE == table ]]; then
       margin_table $tag "results/perception_table$tag.json"
     fi
   done
+  if [[ -f results/primitives_perception_one_run_every3_margin_push_seed2.json ]]; then
+    margin_table _one_run results/perception_table_one_run.json _one_run_every3
+  fi
+  [[ ! -f $ONE_TIMES ]] || $PY scripts/one_run_cost.py "$ONE_TIMES" --data-times results/perception_times.json \
+    --out results/perception_one_run_cost.json > /dev/null
   primitives_table
   $PY scripts/docs_results.py
 fi

@@ -3,7 +3,8 @@
     .venv/bin/python scripts/pipeline_times.py --out results/pipeline.json results/*_times.json
 
 Each argument is a ``*_times.json`` that a script's ``timed`` stages wrote (``scripts/timed.sh``).
-A stage named ``data_*`` is data generation, ``train_*`` or ``pilot_*`` training, and any other
+A stage named ``data_*`` or ``*scenes_*`` is data generation, ``train_*`` or ``pilot_*`` training
+(as is every stage of a ``*_one_run_times.json``, which times training parts only), and any other
 an evaluation. Training stages that ran before their script timed them (their times are in
 ``checkpoints/README.md`` only) are listed under ``not_timed``, so that a sum is never read as
 the whole when it is not.
@@ -27,10 +28,11 @@ CHECKPOINT_STAGES = {
 """The checkpoints the tables rely on and the stage (times file, name) that trains each."""
 
 
-def kind(stage: str) -> str:
-    if stage.startswith("data"):
+def kind(stage: str, times: str = "") -> str:
+    """A stage's kind from its name (and the name of the times file that holds it)."""
+    if stage.startswith("data") or "scenes_" in stage:
         return "data"
-    if stage.startswith(("train", "pilot")):
+    if stage.startswith(("train", "pilot")) or times.endswith("_one_run_times.json"):
         return "training"
     return "evaluation"
 
@@ -49,8 +51,8 @@ def main() -> None:
             continue  # a part not run yet
         record = json.loads(path.read_text())
         for name, s in record["stages"].items():
-            stages.append({"times": path.name, "stage": name, "kind": kind(name), **s})
-            sums[kind(name)] += s["seconds"]
+            stages.append({"times": path.name, "stage": name, "kind": kind(name, path.name), **s})
+            sums[kind(name, path.name)] += s["seconds"]
             seen.add((path.name, name))
     not_timed = [
         {"checkpoint": f"checkpoints/{ck}", "stage": name, "times": times}

@@ -128,3 +128,49 @@ def test_a_rerun_is_compared_trial_by_trial_and_refused_for_other_trials():
     assert c["max_perception_error_difference_cm"] == pytest.approx(0.05)  # not the frame count's 1
     with pytest.raises(ValueError, match="different trials"):
         rerun.compare(old, new[:2])
+
+
+def test_the_one_run_cost_sums_its_parts_and_times_only_the_stores_a_script_timed(tmp_path, monkeypatch):
+    """``scripts/one_run_cost.py``: the training total is the sum of the parts' recorded seconds; a
+    store a part reads gets the generation time of the data stage whose ``--out`` it is, and a store
+    that no script timed gets none (never a made-up one)."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location("one_run_cost", ROOT / "scripts/one_run_cost.py")
+    cost = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cost)
+    times, data, out = tmp_path / "run_times.json", tmp_path / "data_times.json", tmp_path / "cost.json"
+    stage = {"git_rev": "0123456789abcdef"}
+    times.write_text(json.dumps({"stages": {
+        "body": {**stage, "seconds": 600, "command": "ohil train conditioned --data d/a.h5 --validation-data d/v.h5"},
+        "locator": {**stage, "seconds": 90, "command": "ohil train locator --scenes d/s.h5 --val-scenes d/sv.h5"},
+    }}))  # fmt: skip
+    data.write_text(json.dumps({"stages": {
+        "data_a": {**stage, "seconds": 800, "command": "ohil generate primitives --split train --out d/a.h5"},
+        "scenes": {**stage, "seconds": 40, "command": "ohil generate scenes --out d/s.h5 --workers 2"},
+        "evaluate_x": {**stage, "seconds": 9, "command": "ohil evaluate primitives --out d/sv.h5"},
+    }}))  # fmt: skip
+    monkeypatch.setattr(
+        sys, "argv", ["scripts/one_run_cost.py", str(times), "--data-times", str(data), "--out", str(out)]
+    )
+    cost.main()
+    result = json.loads(out.read_text())
+    assert result["training_seconds"] == 690
+    assert {k: v and v["seconds"] for k, v in result["stores"].items()} == {
+        "d/a.h5": 800, "d/v.h5": None, "d/s.h5": 40, "d/sv.h5": None,
+    }  # fmt: skip
+    assert "| **all, one after another** | **690** | **11.5** | |" in out.with_suffix(".md").read_text()
+
+
+def test_pipeline_times_sorts_scene_stores_into_data_and_a_one_run_into_training():
+    """``scripts/pipeline_times.py``: a scene store's generation is data (not an evaluation), and
+    every part of a one run's times file is training, whatever its name."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("pipeline_times", ROOT / "scripts/pipeline_times.py")
+    times = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(times)
+    assert times.kind("pushes_scenes_train") == times.kind("data_dart") == "data"
+    assert times.kind("train_locator") == times.kind("body", "perception_one_run_times.json") == "training"
+    assert times.kind("body", "perception_times.json") == times.kind("evaluate_x") == "evaluation"
