@@ -13,7 +13,7 @@
 #                                                       # | verifier-rows | locator | locator-rows
 #                                                       # | target-locator | target-locator-rows
 #                                                       # | push-locator | push-locator-rows
-#                                                       # | one-run | one-run-rows
+#                                                       # | scenes | one-run | one-run-rows
 #
 # Reported rows run once per final checkpoint, at SEEDS (default "0 2") on test textures;
 # pilots and choices use the validation textures (--split validation, seed 1).
@@ -429,7 +429,7 @@ BINS128=data/bin_scenes_train_128.h5
 VAL_BINS128=data/bin_scenes_validation_128.h5
 LOCATOR_CONTAINERS128=data/containers_scenes_train_128.h5
 VAL_LOCATOR_CONTAINERS128=data/containers_scenes_validation_128.h5
-if [[ $STAGE == locator ]]; then
+locator_scenes() {  # the bin and two-container scene stores the locators train and validate on, once
   for layout in containers bin; do
     [[ -f data/${layout}_scenes_train_128.h5 ]] || timed "${layout}_scenes_train" $OHIL generate scenes --preset default \
       --image-size 128 --split train --layout $layout --scenes 5000 --workers 2 --out data/${layout}_scenes_train_128.h5
@@ -437,6 +437,9 @@ if [[ $STAGE == locator ]]; then
       --preset default --image-size 128 --split validation --layout $layout --scenes 500 --workers 2 \
       --out data/${layout}_scenes_validation_128.h5
   done
+}
+[[ $STAGE != locator && $STAGE != scenes && $STAGE != one-run ]] || locator_scenes
+if [[ $STAGE == locator ]]; then
   finished runs/locator || timed train_locator $OHIL train locator --body checkpoints/perception_verifier.pt \
     --scenes $LOCATOR_CONTAINERS128 --scenes $BINS128 --val-scenes $VAL_LOCATOR_CONTAINERS128 --val-scenes $VAL_BINS128 \
     --steps 3000 --eval-every 500 --out runs/locator $([[ -f runs/locator/last.pt ]] && echo --resume)
@@ -488,11 +491,13 @@ fi
 # picks (a pick never runs the push locator: tests/test_locator.py).
 PUSHES128=data/pushes_scenes_train_128.h5
 VAL_PUSHES128=data/pushes_scenes_validation_128.h5
-if [[ $STAGE == push-locator ]]; then
+if [[ $STAGE == push-locator || $STAGE == scenes || $STAGE == one-run ]]; then  # its frames from within pushes, once
   [[ -f $PUSHES128 ]] || timed pushes_scenes_train $OHIL generate scenes --preset default --image-size 128 \
     --split train --layout pushes --scenes 6000 --workers 2 --out $PUSHES128
   [[ -f $VAL_PUSHES128 ]] || timed pushes_scenes_validation $OHIL generate scenes --preset default --image-size 128 \
     --split validation --layout pushes --scenes 1000 --workers 2 --out $VAL_PUSHES128
+fi
+if [[ $STAGE == push-locator ]]; then
   finished runs/push_locator || timed train_push_locator $OHIL train locator --point pushed --passes 1 \
     --body checkpoints/perception_target.pt --scenes $PUSHES128 --scenes $LOCATOR_CONTAINERS128 \
     --val-scenes $VAL_PUSHES128 --steps 3000 --eval-every 500 \
@@ -541,7 +546,8 @@ ONE_LOCATOR_STEPS=${ONE_LOCATOR_STEPS:-1000}
 ONE_BODY=checkpoints/perception_one_run.pt
 resumed() { [[ -f $1/last.pt ]] && echo --resume; return 0; }
 all_finished() { for s in 0 1 2 3; do finished "$1_s$s" || return 1; done; }  # all_finished RUN_PREFIX
-if [[ $STAGE == one-run ]]; then
+if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if missing (data: perception_times.json)
+  [[ -f $DATA128 && -f $VAL_DATA128 ]] || { echo "no $DATA128 or $VAL_DATA128: run STAGE=data128 first" >&2; exit 1; }
   mkdir -p $ONE
   one_oracle() {  # one_oracle SEED
     finished $ONE/oracle_s$1 || $OHIL train oracle --data $DATA128 --preset default --release-point --seed "$1" \
