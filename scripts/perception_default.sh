@@ -536,14 +536,20 @@ fi
 # -> checkpoints/perception_one_run.pt. Every part's wall time goes to ONE_TIMES, and their sum is
 # the recipe's cost. Its rows (the reported settings: pushes --push-margin 3 --locate-every 3),
 # validation first, then test.
-ONE=runs/one_run
-ONE_TIMES=${ONE_TIMES:-results/perception_one_run_times.json}
+# ONE_NAME=one_run_long (run after one_run's 45 minutes missed the pick target by 2 trials of 120):
+# the budget's rest to the perception (6,000 steps) and the locators (1,300 each).
+ONE_NAME=${ONE_NAME:-one_run}
+if [[ $ONE_NAME == one_run_long ]]; then
+  ONE_BODY_STEPS=${ONE_BODY_STEPS:-6000} ONE_LOCATOR_STEPS=${ONE_LOCATOR_STEPS:-1300}
+fi
+ONE=runs/$ONE_NAME
+ONE_TIMES=${ONE_TIMES:-results/perception_${ONE_NAME}_times.json}
 ONE_BODY_STEPS=${ONE_BODY_STEPS:-4500}
 ONE_MEMBER_STEPS=${ONE_MEMBER_STEPS:-500}
 ONE_SLOT_STEPS=${ONE_SLOT_STEPS:-750}
 ONE_VERIFIER_STEPS=${ONE_VERIFIER_STEPS:-1500}
 ONE_LOCATOR_STEPS=${ONE_LOCATOR_STEPS:-1000}
-ONE_BODY=checkpoints/perception_one_run.pt
+ONE_BODY=checkpoints/perception_$ONE_NAME.pt
 resumed() { [[ -f $1/last.pt ]] && echo --resume; return 0; }
 all_finished() { for s in 0 1 2 3; do finished "$1_s$s" || return 1; done; }  # all_finished RUN_PREFIX
 if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if missing (data: perception_times.json)
@@ -590,12 +596,12 @@ if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if mis
     --val-scenes $VAL_PUSHES128 --steps "$ONE_LOCATOR_STEPS" --eval-every 500 --out $ONE/push_locator \
     $(resumed $ONE/push_locator)
   cp $ONE/push_locator/best.pt $ONE_BODY
-  POLICY=$ONE_BODY validation_row _one_run pick-place
-  POLICY=$ONE_BODY validation_row _one_run_every3_margin push --push-margin "$PUSH_MARGIN" --locate-every 3
+  POLICY=$ONE_BODY validation_row _$ONE_NAME pick-place
+  POLICY=$ONE_BODY validation_row _${ONE_NAME}_every3_margin push --push-margin "$PUSH_MARGIN" --locate-every 3
 fi
 if [[ $STAGE == one-run-rows ]]; then
-  POLICY=$ONE_BODY missing_test_rows perception_one_run pick-place
-  POLICY=$ONE_BODY missing_test_rows perception_one_run_every3_margin_push push --push-margin "$PUSH_MARGIN" \
+  POLICY=$ONE_BODY missing_test_rows perception_$ONE_NAME pick-place
+  POLICY=$ONE_BODY missing_test_rows perception_${ONE_NAME}_every3_margin_push push --push-margin "$PUSH_MARGIN" \
     --locate-every 3
 fi
 
@@ -668,11 +674,17 @@ if [[ $STAGE == all || $STAGE == table ]]; then
       margin_table $tag "results/perception_table$tag.json"
     fi
   done
-  if [[ -f results/primitives_perception_one_run_every3_margin_push_seed2.json ]]; then
-    margin_table _one_run results/perception_table_one_run.json _one_run_every3
-  fi
-  [[ ! -f $ONE_TIMES ]] || $PY scripts/one_run_cost.py "$ONE_TIMES" --data-times results/perception_times.json \
-    --out results/perception_one_run_cost.json > /dev/null
+  for one in one_run one_run_long; do
+    if [[ -f results/primitives_perception_${one}_every3_margin_push_seed2.json ]]; then
+      margin_table _$one "results/perception_table_$one.json" "_${one}_every3"
+      r=results/primitives_perception_$one o=results/primitives_oracle_release_held
+      $PY scripts/ceiling_failures.py --perception "$r.json" "${r}_seed2.json" "${r}_every3_margin_push.json" \
+        "${r}_every3_margin_push_seed2.json" --oracle $o.json ${o}_seed2.json ${o}_push.json ${o}_push_seed2.json \
+        --out "results/ceiling_failures_$one.json" > /dev/null
+    fi
+    [[ ! -f results/perception_${one}_times.json ]] || $PY scripts/one_run_cost.py "results/perception_${one}_times.json" \
+      --data-times results/perception_times.json --out "results/perception_${one}_cost.json" > /dev/null
+  done
   primitives_table
   $PY scripts/docs_results.py
 fi

@@ -4,7 +4,7 @@
 
 Each argument is a ``*_times.json`` that a script's ``timed`` stages wrote (``scripts/timed.sh``).
 A stage named ``data_*`` or ``*scenes_*`` is data generation, ``train_*`` or ``pilot_*`` training
-(as is every stage of a ``*_one_run_times.json``, which times training parts only), and any other
+(as is every stage of a ``*_one_run*_times.json``, which times training parts only), and any other
 an evaluation. Training stages that ran before their script timed them (their times are in
 ``checkpoints/README.md`` only) are listed under ``not_timed``, so that a sum is never read as
 the whole when it is not.
@@ -32,7 +32,7 @@ def kind(stage: str, times: str = "") -> str:
     """A stage's kind from its name (and the name of the times file that holds it)."""
     if stage.startswith("data") or "scenes_" in stage:
         return "data"
-    if stage.startswith(("train", "pilot")) or times.endswith("_one_run_times.json"):
+    if stage.startswith(("train", "pilot")) or "_one_run" in times:
         return "training"
     return "evaluation"
 
