@@ -139,13 +139,8 @@ TABLES = {
     "perception_table_one_run.md": "What the body trained in one run from nothing sees: errors per coordinate "
     "(pushes --push-margin 3 --locate-every 3)",
     "perception_one_run_cost.md": "What one run from nothing costs: each part's wall time, and the data it reads",
-    "ceiling_failures_one_run.md": "The one run's failed trials against the release-point oracle's on the same "
-    "trials",
-    "perception_table_one_run_long.md": "What the longer one run (the budget's 60 minutes) sees: errors per "
-    "coordinate (pushes --push-margin 3 --locate-every 3)",
+    "ceiling_failures_one_run.md": "The one run's failed trials against the release-point oracle's on the same trials",
     "perception_one_run_long_cost.md": "What the longer one run costs: each part's wall time, and the data it reads",
-    "ceiling_failures_one_run_long.md": "The longer one run's failed trials against the release-point oracle's on "
-    "the same trials",
     "ceiling_failures_slot.md": "Stage 7's failed trials against the release-point oracle's on the same trials",
     "failure_traces_release_validation.md": "How stage 6's failed validation picks fail, step by step",
     "failure_traces_release.md": "How stage 6's failed test picks fail, step by step (seed 0)",
