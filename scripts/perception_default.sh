@@ -51,6 +51,9 @@ if [[ $STAGE == data128 ]]; then
 fi
 
 finished() { [[ -f $1/summary.json ]] && grep -q '"finished": true' "$1/summary.json"; }
+all_finished() { local s; for s in 0 1 2 3; do finished "$1_s$s" || return 1; done; }  # all_finished RUN_PREFIX: seeds 0-3
+resumed() { [[ -f $1/last.pt ]] && echo --resume; return 0; }  # resumed RUN: --resume if RUN has a last.pt
+two_at_a_time() { ("$1" 0; "$1" 2) & ("$1" 1; "$1" 3) & wait; }  # two_at_a_time FN: FN SEED for seeds 0-3
 
 # Stage 1, the first look: the perception with the oracle rung on DART data as its controller
 # (checkpoints/oracle_state_dart.pt, made by scripts/ladder_default.sh), frozen, validated on
@@ -187,8 +190,7 @@ composed() {  # composed TAG BODY FLAGS [ORACLE_PREFIX]: the members start from 
     (member 1 "${oracle}_s1.pt"; member 3 "${oracle}_s3.pt") &
     wait
   }
-  members_finished() { for s in 0 1 2 3; do finished runs/perception${tag}_controller_s$s || return 1; done; }
-  members_finished || timed "train_perception${tag}_controllers" members
+  all_finished "runs/perception${tag}_controller" || timed "train_perception${tag}_controllers" members
   members=runs/perception${tag}_controller_s0
   for s in 1 2 3; do members=$members,runs/perception${tag}_controller_s$s; done
   timed "train_perception${tag}_ensemble" $OHIL train ensemble --body "$body" --controllers "$members" \
@@ -550,8 +552,6 @@ ONE_SLOT_STEPS=${ONE_SLOT_STEPS:-750}
 ONE_VERIFIER_STEPS=${ONE_VERIFIER_STEPS:-1500}
 ONE_LOCATOR_STEPS=${ONE_LOCATOR_STEPS:-1000}
 ONE_BODY=checkpoints/perception_$ONE_NAME.pt
-resumed() { [[ -f $1/last.pt ]] && echo --resume; return 0; }
-all_finished() { for s in 0 1 2 3; do finished "$1_s$s" || return 1; done; }  # all_finished RUN_PREFIX
 if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if missing (data: perception_times.json)
   [[ -f $DATA128 && -f $VAL_DATA128 ]] || { echo "no $DATA128 or $VAL_DATA128: run STAGE=data128 first" >&2; exit 1; }
   mkdir -p $ONE
@@ -559,7 +559,7 @@ if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if mis
     finished $ONE/oracle_s$1 || $OHIL train oracle --data $DATA128 --preset default --release-point --seed "$1" \
       --threads 1 --out $ONE/oracle_s$1 $(resumed $ONE/oracle_s$1) > $ONE/oracle_s$1.log 2>&1
   }
-  one_oracles() { (one_oracle 0; one_oracle 2) & (one_oracle 1; one_oracle 3) & wait; }
+  one_oracles() { two_at_a_time one_oracle; }
   all_finished $ONE/oracle || TIMES=$ONE_TIMES timed oracles one_oracles
   # shellcheck disable=SC2086
   finished $ONE/body || TIMES=$ONE_TIMES timed body $OHIL train conditioned --data $DATA128 --preset default \
@@ -574,7 +574,7 @@ if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if mis
       --lr-schedule cosine --eval-every 250 --threads 1 --seed "$1" --out $ONE/controller_s$1 \
       $(resumed $ONE/controller_s$1) > $ONE/controller_s$1.log 2>&1
   }
-  one_members() { (one_member 0; one_member 2) & (one_member 1; one_member 3) & wait; }
+  one_members() { two_at_a_time one_member; }
   all_finished $ONE/controller || TIMES=$ONE_TIMES timed controllers one_members
   [[ -f $ONE/composed.pt ]] || TIMES=$ONE_TIMES timed ensemble $OHIL train ensemble --body $ONE/body/last.pt \
     --controllers $ONE/controller_s0,$ONE/controller_s1,$ONE/controller_s2,$ONE/controller_s3 --out $ONE/composed.pt

@@ -51,8 +51,9 @@ def main() -> None:
             continue  # a part not run yet
         record = json.loads(path.read_text())
         for name, s in record["stages"].items():
-            stages.append({"times": path.name, "stage": name, "kind": kind(name, path.name), **s})
-            sums[kind(name, path.name)] += s["seconds"]
+            k = kind(name, path.name)
+            stages.append({"times": path.name, "stage": name, "kind": k, **s})
+            sums[k] += s["seconds"]
             seen.add((path.name, name))
     not_timed = [
         {"checkpoint": f"checkpoints/{ck}", "stage": name, "times": times}
