@@ -7,6 +7,10 @@ more scenes can be scored than closed-loop trials. Truth is used to score only.
 
     .venv/bin/python scripts/identity_probe.py checkpoints/perception.pt --split validation --seed 1 \
         --scenes 600 --out results/identity_probe_validation.json
+
+``--episode`` perceives the frame as a rollout's first (``begin``: an episode memory), so that a
+body's verifiers and locators run and the estimate is what its controller acts on (a target
+locator's held point); without it, the body's own per-frame estimate.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ ON_OBJECT_M = 0.03
 COLOUR_BINS = ((0.0, 0.2), (0.2, 0.3), (0.3, 0.4), (0.4, 10.0))
 
 
-def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> list[dict]:
+def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float, episode: bool = False) -> list[dict]:
     learner, ckpt = load_learner(policy)
     if "task" not in learner.reads or not hasattr(learner, "explain"):
         raise SystemExit(f"{policy}: a told perception body is needed (kind {learner.kind!r})")
@@ -47,6 +51,8 @@ def probe(policy: str, split: str, seed: int, scenes: int, miss_cm: float) -> li
         spec = sim.ENVS["pick-place"](rng, split)
         obs, _ = env.reset(seed=derive_seed(seed, PROBE_STREAM, i, 1), options={"task": spec})
         params = learner.adapt_to(None, task_descriptor(spec))
+        if episode:
+            params = learner.begin(params)
         image, state = observation_tensors(obs)
         with torch.no_grad():
             full = learner.explain(params, image, state)["estimate"][0].numpy()
@@ -129,12 +135,13 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=600)
     ap.add_argument("--miss-cm", type=float, default=3.0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--episode", action="store_true", help="the frame as a rollout's first (verifiers, locators)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     rows, lines = {}, []
     for policy in a.policy:
-        records = probe(policy, a.split, a.seed, a.scenes, a.miss_cm)
+        records = probe(policy, a.split, a.seed, a.scenes, a.miss_cm, a.episode)
         rows[policy] = {"summary": summary(records), "scenes": records}
         s = rows[policy]["summary"]
         bins = ", ".join(f"{v['misses']}/{v['scenes']}" for v in s["by_colour_distance"].values())
@@ -151,7 +158,9 @@ def main() -> None:
             )
             + " |"
         )
-    result = {**script_provenance(a.seed, None), "split": a.split, "miss_cm": a.miss_cm, "policies": rows}
+    result = {
+        **script_provenance(a.seed, None), "split": a.split, "miss_cm": a.miss_cm, "episode": a.episode, "policies": rows
+    }  # fmt: skip
     head = (
         f"| policy | split | seed | hidden by the arm: missed / scenes | target seen: scenes | target missed (> {a.miss_cm:g} cm on the table) | of them on another object | "
         "missed by colour distance to the most alike object 0-0.2, 0.2-0.3, 0.3-0.4, > 0.4 | "
@@ -164,6 +173,12 @@ def main() -> None:
         "First frames of fresh pick & place scenes (a reset, no rollout), the target's estimate against the truth. "
         f"Scenes whose target the arm hides by more than {HIDDEN:.0%} are counted apart; the rest of the columns "
         "are the scenes whose target is seen."
+        + (
+            " Each frame perceived as a rollout's first (`--episode`): the body's verifiers and locators run, and the "
+            "estimate is what its controller acts on."
+            if a.episode
+            else ""
+        )
     )
     print(write_result(Path(a.out), result, head + "\n".join(lines) + "\n", note))
 

@@ -551,7 +551,14 @@ ONE_MEMBER_STEPS=${ONE_MEMBER_STEPS:-500}
 ONE_SLOT_STEPS=${ONE_SLOT_STEPS:-750}
 ONE_VERIFIER_STEPS=${ONE_VERIFIER_STEPS:-1500}
 ONE_LOCATOR_STEPS=${ONE_LOCATOR_STEPS:-1000}
+ONE_TARGET_VERIFIER_STEPS=${ONE_TARGET_VERIFIER_STEPS:-1500}
 ONE_BODY=checkpoints/perception_$ONE_NAME.pt
+ONE_VERIFIED=checkpoints/perception_${ONE_NAME}_verified.pt
+one_validation_rows() {  # one_validation_rows BODY NAME: its pick and push (the reported settings) validation rows, once
+  [[ -f results/primitives_perception_$2_validation.json ]] || POLICY=$1 validation_row "_$2" pick-place
+  [[ -f results/primitives_perception_$2_every3_margin_push_validation.json ]] || \
+    POLICY=$1 validation_row "_${2}_every3_margin" push --push-margin "$PUSH_MARGIN" --locate-every 3
+}
 if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if missing (data: perception_times.json)
   [[ -f $DATA128 && -f $VAL_DATA128 ]] || { echo "no $DATA128 or $VAL_DATA128: run STAGE=data128 first" >&2; exit 1; }
   mkdir -p $ONE
@@ -596,13 +603,24 @@ if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if mis
     --val-scenes $VAL_PUSHES128 --steps "$ONE_LOCATOR_STEPS" --eval-every 500 --out $ONE/push_locator \
     $(resumed $ONE/push_locator)
   cp $ONE/push_locator/best.pt $ONE_BODY
-  POLICY=$ONE_BODY validation_row _$ONE_NAME pick-place
-  POLICY=$ONE_BODY validation_row _${ONE_NAME}_every3_margin push --push-margin "$PUSH_MARGIN" --locate-every 3
+  one_validation_rows $ONE_BODY $ONE_NAME
+  # The target verifier (added after one_run's test rows, 10 of whose 14 failed picks had the wrong
+  # object or container; results/identity_probe_verified.md): beside the same frozen body, on the
+  # picks of the bin and two-container scenes, its choice among the target map's peaks starts the
+  # target locator -> checkpoints/perception_${ONE_NAME}_verified.pt
+  finished $ONE/target_verifier || TIMES=$ONE_TIMES timed target_verifier $OHIL train verifier --point target \
+    --body $ONE/push_locator/best.pt --scenes $LOCATOR_CONTAINERS128 --scenes $BINS128 \
+    --val-scenes $VAL_LOCATOR_CONTAINERS128 --val-scenes $VAL_BINS128 --steps "$ONE_TARGET_VERIFIER_STEPS" \
+    --eval-every 500 --out $ONE/target_verifier $(resumed $ONE/target_verifier)
+  cp $ONE/target_verifier/best.pt $ONE_VERIFIED
+  one_validation_rows $ONE_VERIFIED ${ONE_NAME}_verified
 fi
 if [[ $STAGE == one-run-rows ]]; then
-  POLICY=$ONE_BODY missing_test_rows perception_$ONE_NAME pick-place
-  POLICY=$ONE_BODY missing_test_rows perception_${ONE_NAME}_every3_margin_push push --push-margin "$PUSH_MARGIN" \
-    --locate-every 3
+  for name in $ONE_NAME ${ONE_NAME}_verified; do
+    body=checkpoints/perception_$name.pt
+    POLICY=$body missing_test_rows perception_$name pick-place
+    POLICY=$body missing_test_rows perception_${name}_every3_margin_push push --push-margin "$PUSH_MARGIN" --locate-every 3
+  done
 fi
 
 # Drops: no drop stage. Most of stage 7's failed picks are drops (results/drop_probe_*.md), but at pilot
@@ -674,7 +692,7 @@ if [[ $STAGE == all || $STAGE == table ]]; then
       margin_table $tag "results/perception_table$tag.json"
     fi
   done
-  for one in one_run one_run_long; do
+  for one in one_run one_run_long one_run_verified; do
     if [[ -f results/primitives_perception_${one}_every3_margin_push_seed2.json ]]; then
       margin_table _$one "results/perception_table_$one.json" "_${one}_every3"
       r=results/primitives_perception_$one o=results/primitives_oracle_release_held

@@ -148,3 +148,128 @@ def test_the_first_frame_choice_moves_the_receptacle_and_the_window_follows_it(r
     untouched, _ = _episode_estimates(learner, context, frames, states)
     for a, b in zip(untouched, plain, strict=True):
         torch.testing.assert_close(a["action"], b["action"])
+
+
+def test_scene_others_are_a_picks_other_table_objects(container_scenes, sim):
+    from ohil.data import store
+    from ohil.data.scenes import read_scenes, scene_others, scene_targets
+
+    path = container_scenes / "train.h5"
+    others, targets = scene_others(path), scene_targets(path)
+    push = read_scenes(path)["descriptor"][:, 16] > 0.5
+    assert np.isnan(others[push]).all()
+    with store.open_store(path, "scenes") as f:
+        tasks, placements = f["data"]["task"].asstr()[()], f["data"]["placement"].asstr()[()]
+    for i in np.nonzero(~push)[0]:
+        spec, placed = store.task_from_json(tasks[i]), store.placement_from_json(placements[i])
+        table = [j for j in range(len(spec.objects)) if j not in spec.preplaced]
+        rows = others[i][np.isfinite(others[i, :, 0])]
+        assert len(rows) == len(table) - 1  # every table object but the target
+        assert not np.isclose(rows[:, :2], targets[i, :2]).all(-1).any()
+        for x, y, z in rows:  # each stands where it was placed, at its half height
+            j = next(j for j in table if np.allclose(placed.objects[j][:2], (x, y)))
+            assert z == pytest.approx(spec.objects[j].half_size[2])
+
+
+def _target_body(refined_body, tmp_path):
+    """The tiny body with an untrained target locator (what a target verifier needs), as a checkpoint."""
+    from ohil.checkpoints import atomic_save, load_checkpoint
+    from ohil.config import to_dict
+    from ohil.learners import load_learner
+    from ohil.learners.perception import PerceiveActPolicy
+    from ohil.models.locator import LocatorConfig
+
+    body, _ = load_learner(refined_body)
+    small = LocatorConfig(crop=8, side=16, filters=8, hidden=16, passes=1, point="target")
+    learner = PerceiveActPolicy(dataclasses.replace(body.config, target_locator=small))
+    learner.load_state_dict(body.state_dict(), strict=False)
+    ckpt = load_checkpoint(refined_body)
+    ckpt["config"]["task"]["model"] = to_dict(learner.config)
+    ckpt["model"] = learner.state_dict()
+    path = tmp_path / "target_body.pt"
+    atomic_save({k: v for k, v in ckpt.items() if k not in ("path", "sha256")}, path)
+    return path
+
+
+def test_a_target_verifier_trains_on_picks_of_either_layout_and_only_it_learns(
+    refined_body, container_scenes, make_scenes, train_only, tmp_path
+):
+    from ohil.checkpoints import CheckpointError
+    from ohil.learners import load_learner
+    from ohil.models.verifier import VerifierConfig
+    from ohil.train.verifier import VerifierTrainable, VerifierTrainConfig
+
+    small = VerifierConfig(crop=6, side=16, filters=8, point="target")
+    scenes = [str(container_scenes / "train.h5")]
+    with pytest.raises(CheckpointError, match="no target locator"):
+        VerifierTrainable(VerifierTrainConfig(str(refined_body), scenes, verifier=small))
+    body = _target_body(refined_body, tmp_path)
+    assert make_scenes(tmp_path / "pushes.h5", 2, layout="pushes")["merged"]
+    with pytest.raises(DataError, match="--layout bin"):
+        VerifierTrainable(VerifierTrainConfig(str(body), [str(tmp_path / "pushes.h5")], verifier=small))
+    assert make_scenes(tmp_path / "bin.h5", 3, layout="bin")["merged"]
+    cfg = VerifierTrainConfig(str(body), [*scenes, str(tmp_path / "bin.h5")], [str(container_scenes / "validation.h5")],
+                              small, batch_size=4)  # fmt: skip
+    task = VerifierTrainable(cfg, 0)
+    from ohil.data.scenes import read_scenes
+
+    picks = int((read_scenes(container_scenes / "train.h5")["descriptor"][:, 16] < 0.5).sum())
+    assert task.scene_counts["train"] == picks + 3  # a bin store's scenes are all picks
+    batch = task.sample_batch(0)
+    assert torch.equal(batch["points"], task.sample_batch(0)["points"])  # a pure function of the step
+    assert batch["labels"][:, 0].eq(1).all() and batch["labels"][:, 1].eq(0).all()
+    summary = train_only(task, "target_verifier.", tmp_path / "run")
+    assert {"val_true_right", "val_map_right", "val_choice_right"} <= set(summary["last"])
+    learner, _ = load_learner(tmp_path / "run")
+    assert learner.target_verifier is not None and learner.verifier is None and learner.verify
+    with pytest.raises(UserError, match="must check the target"):
+        dataclasses.replace(learner.config, target_verifier=VerifierConfig())
+    with pytest.raises(UserError, match="starts the target locator"):
+        dataclasses.replace(learner.config, target_locator=None)
+
+
+def test_a_target_verifiers_choice_starts_the_target_locator_on_a_picks_first_frame(refined_body, tmp_path):
+    """A target verifier that prefers the target map's second peak: the target locator starts
+    there, on the target's plane; where it prefers the map's own peak, or with --no-verify, the
+    body acts as without it; a push never asks it."""
+    from ohil.learners import load_learner
+    from ohil.learners.perception import PerceiveActPolicy
+    from ohil.models.verifier import VerifierConfig, map_peaks
+
+    body, _ = load_learner(_target_body(refined_body, tmp_path))
+    learner = PerceiveActPolicy(dataclasses.replace(body.config, target_verifier=VerifierConfig(point="target",
+                                                                                                beta=0.0)))  # fmt: skip
+    learner.load_state_dict(body.state_dict(), strict=False)
+    learner.eval()
+    torch.manual_seed(0)
+    h, w = body.image_size
+    frames, states = torch.rand(3, 3, h, w), torch.zeros(3, body.config.controller.state_dim)
+    pick = torch.zeros(17)
+    pick[9] = 0.25  # a half height of 2.5 cm
+    maps = body.perception.heatmap_logits(frames[:1], pick[None])[:, 0]
+    peaks, _ = map_peaks(maps, (h, w), 3, 2)
+
+    def prefer(k):
+        return lambda images, points, ctx: -(points - peaks[0, k]).norm(dim=-1)
+
+    learner.target_verifier.score = prefer(1)
+    outs, _ = _episode_estimates(learner, pick, frames, states)
+    plain, _ = _episode_estimates(body, pick, frames, states)
+    assert int(outs[0]["target_verifier"]["chosen"][0]) == 1
+    start = outs[0]["located_target"]["from"]
+    torch.testing.assert_close(start, peaks[0, 1:2], atol=1e-3, rtol=0)  # on the plane, back to the same pixel
+    assert not torch.allclose(outs[0]["estimate"][:, :3], plain[0]["estimate"][:, :3])
+    learner.target_verifier.score = prefer(0)  # the map's own peak: the body's own start
+    same, _ = _episode_estimates(learner, pick, frames, states)
+    learner.verify = False
+    off, _ = _episode_estimates(learner, pick, frames, states)
+    for a, b, c in zip(same, off, plain, strict=True):
+        torch.testing.assert_close(a["action"], c["action"])
+        torch.testing.assert_close(b["action"], c["action"])
+    learner.verify = True
+    learner.target_verifier.score = None  # would fail if called
+    push = torch.zeros(17)
+    push[16] = 1.0
+    for a, b in zip(_episode_estimates(learner, push, frames, states)[0], _episode_estimates(body, push, frames,
+                                                                                             states)[0], strict=True):  # fmt: skip
+        torch.testing.assert_close(a["action"], b["action"])

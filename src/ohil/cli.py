@@ -925,17 +925,29 @@ def _slot_report(summary: dict) -> str:
 def train_verifier(
     body: Annotated[Path, typer.Option(help="A told perception body (`train conditioned`), kept frozen.")],
     scenes: Annotated[
-        Path, typer.Option(help="Training-texture two-container scenes (`ohil generate scenes --layout containers`).")
+        list[Path],
+        typer.Option(
+            help="Training-texture scene stores: two-container ones (`ohil generate scenes --layout containers`) "
+            "for the receptacle, bin or two-container ones for the target; repeat it."
+        ),
     ],
     out: RunOption,
     val_scenes: Annotated[
-        Optional[Path],
+        Optional[list[Path]],
+        typer.Option(help="Validation-texture scene stores that choose best.pt (default: the last tenth of --scenes)."),
+    ] = None,
+    point: Annotated[
+        str,
         typer.Option(
-            help="Validation-texture two-container scenes that choose best.pt (default: the last tenth of --scenes)."
+            help="What it checks: receptacle (which container a push or a pick names) or target (which of a "
+            "pick's objects; the target locator starts from its choice: the body needs one)."
         ),
+    ] = "receptacle",
+    crop: Annotated[
+        Optional[int], typer.Option(min=2, help="Half width of its crop, image pixels (default: 16, a target's 10).")
     ] = None,
     beta: Annotated[float, typer.Option(min=0.0, help="Weight of the map's own logit beside the verifier's.")] = 2.0,
-    candidates: Annotated[int, typer.Option(min=1, help="How many receptacle map peaks compete.")] = 3,
+    candidates: Annotated[int, typer.Option(min=1, help="How many map peaks compete.")] = 3,
     steps: OptimiserStepsOption = 3000,
     batch_size: Annotated[int, typer.Option(min=1, help="Scenes per step.")] = 64,
     lr: LrOption = 1e-3,
@@ -945,27 +957,33 @@ def train_verifier(
     seed: SeedOption = 0,
     threads: ThreadsOption = 2,
 ) -> None:
-    """A perception body's receptacle verifier, trained on fresh two-container scenes' first frames
-    beside the frozen body; writes the whole body with its verifier (evaluate it as any perception run)."""
+    """A perception body's receptacle verifier (or, --point target, its target verifier), trained on
+    fresh scenes' first frames beside the frozen body; writes the whole body with its verifier
+    (evaluate it as any perception run)."""
     from ohil.models.verifier import VerifierConfig
     from ohil.train.loop import LoopConfig
     from ohil.train.verifier import VerifierTrainConfig
     from ohil.train.verifier import train_verifier as run
 
     with _user_errors():
+        crop = crop if crop is not None else TARGET_VERIFIER_CROP if point == "target" else VerifierConfig.crop
         cfg = VerifierTrainConfig(
-            str(body), str(scenes), None if val_scenes is None else str(val_scenes),
-            VerifierConfig(candidates=candidates, beta=beta), batch_size,
+            str(body), [str(s) for s in scenes], [str(s) for s in val_scenes] if val_scenes else None,
+            VerifierConfig(crop=crop, candidates=candidates, beta=beta, point=point), batch_size,
         )  # fmt: skip
     loop = LoopConfig.capped(steps, lr, eval_every, seed)
     _train(lambda: run(cfg, loop, out, resume, max_minutes), steps, threads, out, _verifier_report)
 
 
+TARGET_VERIFIER_CROP = 10
+"""A target verifier's default crop half width (image pixels): an object, not its neighbours."""
+
+
 def _verifier_report(summary: dict) -> str:
     last = summary["last"] or {}
     return (
-        f"validation: named container told apart at the true centres {last.get('val_true_right', float('nan')):.3f}; "
-        f"first frames whose receptacle is the named container: map's peak {last.get('val_map_right', float('nan')):.3f}, "
+        f"validation: the named one told apart at the true centres {last.get('val_true_right', float('nan')):.3f}; "
+        f"first frames whose peak is the named one: map's own {last.get('val_map_right', float('nan')):.3f}, "
         f"verifier's choice {last.get('val_choice_right', float('nan')):.3f}"
     )
 

@@ -280,3 +280,32 @@ def scene_targets(path: str | Path) -> np.ndarray:
         placed = store.placement_from_json(p)
         out[i] = (*placed.objects[obj][:2], spec.objects[obj].half_size[2])
     return out
+
+
+def scene_others(path: str | Path) -> np.ndarray:
+    """(N, M, 3) each pick scene's other objects on the table, where they stand (as
+    :func:`scene_targets`: x and y as placed, half height), M the most any scene has; NaN rows
+    pad them, and a push's are all NaN. Objects pre-placed in a receptacle are left out (a pick
+    never targets them). To train the target verifier on the distractors a pick's map can peak on."""
+    with store.open_store(Path(path), "scenes") as f:
+        tasks, placements = f["data"]["task"].asstr()[()], f["data"]["placement"].asstr()[()]
+    rows = []
+    for t, p in zip(tasks, placements, strict=True):
+        spec = store.task_from_json(t)
+        first = spec.primitives[0]
+        if first.kind == "push" or first.obj is None:
+            rows.append([])
+            continue
+        placed = store.placement_from_json(p)
+        rows.append(
+            [
+                (*placed.objects[j][:2], spec.objects[j].half_size[2])
+                for j in range(len(spec.objects))
+                if j != first.obj and j not in spec.preplaced
+            ]
+        )
+    out = np.full((len(rows), max([len(r) for r in rows] + [1]), 3), np.nan, np.float32)
+    for i, r in enumerate(rows):
+        if r:
+            out[i, : len(r)] = r
+    return out

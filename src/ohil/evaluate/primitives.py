@@ -140,8 +140,10 @@ the option that sets it and what a learner without it lacks (for the error)."""
 
 
 def has_verifier(learner) -> bool:
-    """Whether a learner's perception body carries a receptacle verifier (``ohil train verifier``)."""
-    return getattr(getattr(learner, "body", learner), "verifier", None) is not None
+    """Whether a learner's perception body carries a verifier (``ohil train verifier``), of the
+    receptacle or of the target."""
+    body = getattr(learner, "body", learner)
+    return any(getattr(body, name, None) is not None for name in ("verifier", "target_verifier"))
 
 
 def has_locator(learner) -> bool:

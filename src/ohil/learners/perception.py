@@ -27,7 +27,7 @@ from ohil.learners.conditioned import DESCRIPTOR_DIM, told_descriptor
 from ohil.learners.oracle import ControllerEnsemble, OracleConfig, OracleStatePolicy
 from ohil.models.locator import Locator, LocatorConfig
 from ohil.models.perception import Perception, PerceptionConfig
-from ohil.models.verifier import ReceptacleVerifier, VerifierConfig, choose
+from ohil.models.verifier import MAPS, Verifier, VerifierConfig, choose
 
 CONSTANTS = "perception constants"
 """The episode memory's key for :meth:`ohil.models.perception.Perception.episode_constants`
@@ -92,7 +92,8 @@ class PerceiveActConfig:
     among the receptacle map's peaks the one that shows the container the descriptor names, and
     the second look follows that one for the episode. None: no verifier."""
     verify: bool = True
-    """Whether a body with a verifier uses it (``ohil evaluate primitives --no-verify``: off)."""
+    """Whether a body with a verifier uses it, and its target verifier (``ohil evaluate primitives
+    --no-verify``: off)."""
     locator: LocatorConfig | None = None
     """A receptacle locator (``ohil train locator``; :mod:`ohil.models.locator`): on a pick's
     first frame (whenever the scene heads run), it moves the receptacle's estimate to where a
@@ -105,6 +106,11 @@ class PerceiveActConfig:
     target object's centre in a crop around the body's estimate, and the body holds that point
     until the controller first closes the fingers (the object stands still until then). None: no
     target locator."""
+    target_verifier: VerifierConfig | None = None
+    """A target verifier (``ohil train verifier --point target``; needs a target locator): on a
+    pick's first frame it chooses among the target map's peaks the one that shows the object the
+    descriptor names, and the target locator starts from it (from the body's own estimate where
+    that is the map's own peak). None: none."""
     push_locator: LocatorConfig | None = None
     """A push's receptacle locator (``ohil train locator --point pushed``, trained on frames from
     within expert pushes, which turns ``locate_push`` on). None: none."""
@@ -130,6 +136,8 @@ class PerceiveActConfig:
             self.controller = OracleConfig(**self.controller)
         if isinstance(self.verifier, dict):
             self.verifier = VerifierConfig(**self.verifier)
+        if isinstance(self.target_verifier, dict):
+            self.target_verifier = VerifierConfig(**self.target_verifier)
         if isinstance(self.locator, dict):
             self.locator = LocatorConfig(**self.locator)
         if isinstance(self.target_locator, dict):
@@ -143,6 +151,14 @@ class PerceiveActConfig:
         self.locate = bool(self.locate)
         self.locate_push = bool(self.locate_push)
         self.locate_every = check_locate_every(self.locate_every)
+        for name, want in (("verifier", "receptacle"), ("target_verifier", "target")):
+            got = getattr(self, name)
+            if got is not None and got.point != want:
+                raise UserError(f"{name} must check the {want}, got a verifier of the {got.point}")
+        if self.target_verifier is not None and self.target_locator is None:
+            raise UserError(
+                "a target verifier starts the target locator: train one first (`ohil train locator --point target`)"
+            )
         if self.verifier is not None and (not self.perception.refine or self.perception.refine_points < 2):
             raise UserError("a receptacle verifier needs a second look on the receptacle (--refine, --refine-points 2)")
         self.verify = bool(self.verify)
@@ -266,7 +282,8 @@ class PerceiveActPolicy(nn.Module):
         self.perception = Perception(config.perception)
         members = [OracleStatePolicy(config.controller) for _ in range(config.controllers)]
         self.controller = members[0] if len(members) == 1 else ControllerEnsemble(members)
-        self.verifier = ReceptacleVerifier(config.verifier) if config.verifier is not None else None
+        self.verifier = Verifier(config.verifier) if config.verifier is not None else None
+        self.target_verifier = Verifier(config.target_verifier) if config.target_verifier is not None else None
         self.locator = Locator(config.locator) if config.locator is not None else None
         self.target_locator = Locator(config.target_locator) if config.target_locator is not None else None
         self.push_locator = Locator(config.push_locator) if config.push_locator is not None else None
@@ -311,13 +328,16 @@ class PerceiveActPolicy(nn.Module):
 
     @property
     def verify(self) -> bool:
-        """Whether a rollout uses the receptacle verifier (settable: ``ohil evaluate primitives
-        --no-verify``); a body without one has nothing to set."""
-        return self.verifier is not None and self.config.verify
+        """Whether a rollout uses its verifiers, the receptacle's and the target's (settable:
+        ``ohil evaluate primitives --no-verify``); a body without one has nothing to set."""
+        return self._verifiers() and self.config.verify
+
+    def _verifiers(self) -> bool:
+        return self.verifier is not None or self.target_verifier is not None
 
     @verify.setter
     def verify(self, value: bool) -> None:
-        if self.verifier is None and value:
+        if not self._verifiers() and value:
             raise UserError("--verify: this body has no receptacle verifier (`ohil train verifier` adds one)")
         self.config.verify = bool(value)
 
@@ -391,7 +411,7 @@ class PerceiveActPolicy(nn.Module):
         kwargs = {"track": track, "track_sd": self.track_sd, "scene": not self._scene_held(memory)}
         if memory is not None:  # the episode's context through the first convs once (None: every frame)
             kwargs["constants"] = memory.setdefault(CONSTANTS, {})
-        verifying = memory is not None and self.verify
+        verifying = memory is not None and self.verify and self.verifier is not None
         if verifying and memory.get("look_at") is not None:
             kwargs.update(look_at=memory["look_at"].expand(len(image), -1, -1), look_within=self.verifier.config.window)
 
@@ -442,11 +462,24 @@ class PerceiveActPolicy(nn.Module):
         if TARGET not in memory:
             ctx = context.expand(len(image), -1) if context.dim() == 1 else context
             z = self.perception.plane_heights(ctx)[:, 0]
-            where, out["located_target"] = self._located(self.target_locator, image, out["estimate"][:, :2], z, ctx)
+            start = out["estimate"][:, :2]
+            if self.target_verifier is not None and self.config.verify:
+                start, out["target_verifier"] = self._choose_target(out, image, ctx, z)
+            where, out["located_target"] = self._located(self.target_locator, image, start, z, ctx)
             memory[TARGET] = where[-1:].clone()
         held = memory[TARGET].expand(len(out["estimate"]), -1)
         out["estimate"] = torch.cat([held, out["estimate"][:, 3:]], -1)
         return out
+
+    def _choose_target(self, out: dict, image, context, z) -> tuple[torch.Tensor, dict]:
+        """Where the target locator starts on a pick's first frame: the target verifier's pick
+        among the target map's peaks, on the target's plane (the body's own estimate where the
+        pick is the map's own peak), and what decided (:func:`~ohil.models.verifier.choose`)."""
+        logits = out["logits"][:, MAPS["target"]]
+        picked, why = choose(self.target_verifier, image, logits, context, self.perception.config.image_size)
+        at = self.perception.back_project(picked, z)[:, :2]
+        own = (why["chosen"] == 0)[:, None]
+        return torch.where(own, out["estimate"][:, :2], at), why
 
     def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:
         return self.explain(params, image, state)["action"]
@@ -603,6 +636,16 @@ class OneShotOnBody(nn.Module):
     @torch.no_grad()
     def explain(self, params: Params, image, state) -> dict[str, torch.Tensor]:
         return self.body.explain(params, image, state)
+
+    def _choose_target(self, out: dict, image, context, z) -> tuple[torch.Tensor, dict]:
+        """Where the target locator starts on a pick's first frame: the target verifier's pick
+        among the target map's peaks, on the target's plane (the body's own estimate where the
+        pick is the map's own peak), and what decided (:func:`~ohil.models.verifier.choose`)."""
+        logits = out["logits"][:, MAPS["target"]]
+        picked, why = choose(self.target_verifier, image, logits, context, self.perception.config.image_size)
+        at = self.perception.back_project(picked, z)[:, :2]
+        own = (why["chosen"] == 0)[:, None]
+        return torch.where(own, out["estimate"][:, :2], at), why
 
     def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:
         return self.explain(params, image, state)["action"]

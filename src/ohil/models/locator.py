@@ -35,10 +35,8 @@ from torch import nn
 from ohil.errors import UserError
 from ohil.models.layers import channels_last, refresh_constants, run_layers
 from ohil.models.perception import crop
-from ohil.models.verifier import RECEPTACLE_PART
+from ohil.models.verifier import OBJECT_PART, RECEPTACLE_PART
 
-OBJECT_PART = slice(0, 10)
-"""The descriptor's object part (:func:`ohil.learners.conditioned.task_descriptor`)."""
 POINTS = {"receptacle": RECEPTACLE_PART, "target": OBJECT_PART, "pushed": RECEPTACLE_PART}
 """What a locator can find, and the part of the descriptor that names it: a pick's receptacle or
 target on its first frame, or a push's receptacle on every frame (the hand beside or behind it)."""

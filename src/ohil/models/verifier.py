@@ -1,4 +1,4 @@
-"""The receptacle verifier: which of a scene's containers does the told descriptor name?
+"""The verifiers: which of a scene's containers (or objects) does the told descriptor name?
 
 On held-out textures the perception's receptacle map sometimes peaks on the other container of
 a two-container scene (the one beside where the hand starts, or the one whose texture stands
@@ -15,6 +15,12 @@ scored by the verifier's logit plus :attr:`VerifierConfig.beta` times the map's 
 there; the best one is where the receptacle is looked for from then on, within
 :attr:`VerifierConfig.window` pixels of where it was found a frame before
 (:func:`window_mask`).
+
+The same network on the descriptor's object part (``point="target"``, ``ohil train verifier
+--point target``) checks a pick's target: on the first frame the target map's peaks compete
+the same way, and the target locator starts from the winner (the body's own estimate where
+the winner is the map's own peak), so that a map that peaks on another object of the scene is
+overruled where the named object is among its next peaks.
 """
 
 from __future__ import annotations
@@ -30,6 +36,12 @@ from ohil.models.perception import crop, map_pixel_centres
 
 RECEPTACLE_PART = slice(10, 16)
 """The descriptor's receptacle part (:func:`ohil.learners.conditioned.task_descriptor`)."""
+OBJECT_PART = slice(0, 10)
+"""The descriptor's object part (:func:`ohil.learners.conditioned.task_descriptor`)."""
+PARTS = {"receptacle": RECEPTACLE_PART, "target": OBJECT_PART}
+"""What a verifier can check, and the descriptor part that names it."""
+MAPS = {"receptacle": 1, "target": 0}
+"""Each point's heat map (its channel of :meth:`ohil.models.perception.Perception.heatmap_logits`)."""
 
 
 @dataclass
@@ -49,9 +61,14 @@ class VerifierConfig:
     """Weight of the map's own logit beside the verifier's."""
     window: float = 12.0
     """After the first frame, the receptacle is looked for within this many image pixels of
-    where it was found a frame before."""
+    where it was found a frame before (a receptacle verifier's; a target's starts the target
+    locator once)."""
+    point: str = "receptacle"
+    """What it checks (:data:`PARTS`): the receptacle a push or a pick names, or a pick's target."""
 
     def __post_init__(self) -> None:
+        if self.point not in PARTS:
+            raise UserError(f"a verifier checks one of {sorted(PARTS)}, got {self.point!r}")
         if self.crop < 2 or self.side < 8 or self.candidates < 1 or self.window <= 0:
             raise UserError(
                 f"a verifier needs crop >= 2, side >= 8, candidates >= 1 and window > 0; got crop {self.crop}, "
@@ -59,31 +76,33 @@ class VerifierConfig:
             )
 
 
-class ReceptacleVerifier(nn.Module):
-    """(N, 3, side, side) crops and (N, 6) receptacle descriptors -> (N,) logits (> 0: the named one)."""
+class Verifier(nn.Module):
+    """(N, 3, side, side) crops and (N, d) descriptor parts (the point's, :data:`PARTS`) -> (N,)
+    logits (> 0: the crop shows the named container or object)."""
 
     def __init__(self, config: VerifierConfig):
         super().__init__()
         self.config = config
-        f, d = config.filters, RECEPTACLE_PART.stop - RECEPTACLE_PART.start
+        self.part = PARTS[config.point]
+        f, d = config.filters, self.part.stop - self.part.start
         self.convs = nn.Sequential(
             nn.Conv2d(3 + d, f, 3, 2, 1), nn.ReLU(), nn.Conv2d(f, f, 3, 2, 1), nn.ReLU(),
             nn.Conv2d(f, 2 * f, 3, 2, 1), nn.ReLU(),
         )  # fmt: skip
         self.head = nn.Sequential(nn.Linear(4 * f + d, 64), nn.ReLU(), nn.Linear(64, 1))
 
-    def forward(self, crops: torch.Tensor, receptacle: torch.Tensor) -> torch.Tensor:
+    def forward(self, crops: torch.Tensor, named: torch.Tensor) -> torch.Tensor:
         s = crops.shape[-1]
-        x = torch.cat([crops, receptacle[:, :, None, None].expand(-1, -1, s, s)], 1)
+        x = torch.cat([crops, named[:, :, None, None].expand(-1, -1, s, s)], 1)
         x = run_layers(self.convs, x)
-        return run_layers(self.head, torch.cat([x.mean((2, 3)), x.amax((2, 3)), receptacle], -1)).squeeze(-1)
+        return run_layers(self.head, torch.cat([x.mean((2, 3)), x.amax((2, 3)), named], -1)).squeeze(-1)
 
     def score(self, images: torch.Tensor, points: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) images, (N, K, 2) image points, (N, D) descriptors -> (N, K) logits."""
         c = self.config
         n, k = points.shape[:2]
         crops = crop(images, points, float(c.crop), c.side)
-        return self(crops, context[:, RECEPTACLE_PART].repeat_interleave(k, 0)).reshape(n, k)
+        return self(crops, context[:, self.part].repeat_interleave(k, 0)).reshape(n, k)
 
 
 def map_peaks(
@@ -118,8 +137,9 @@ def window_mask(logits: torch.Tensor, size: tuple[int, int], centres: torch.Tens
     return logits.masked_fill(far, float("-inf"))
 
 
-def choose(verifier: ReceptacleVerifier, images, logits_map, context, size) -> tuple[torch.Tensor, dict]:
-    """Where the receptacle is on a first frame: (N, 2) image points, the best of the map's peaks
+def choose(verifier: Verifier, images, logits_map, context, size) -> tuple[torch.Tensor, dict]:
+    """Where the verifier's point (a receptacle, a target) is on a first frame, ``logits_map`` its
+    heat map (N, h, w): (N, 2) image points, the best of the map's peaks
     by verifier logit + beta x map logit, and what decided (``points``, ``verifier``, ``map``,
     ``chosen``) for a caller that records it."""
     c = verifier.config
