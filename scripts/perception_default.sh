@@ -605,7 +605,7 @@ if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if mis
   cp $ONE/push_locator/best.pt $ONE_BODY
   one_validation_rows $ONE_BODY $ONE_NAME
   # The target verifier (added after one_run's test rows, 10 of whose 14 failed picks had the wrong
-  # object or container; results/identity_probe_verified.md): beside the same frozen body, on the
+  # object or container; results/identity_probe_one_run_verified.md): beside the same frozen body, on the
   # picks of the bin and two-container scenes, its choice among the target map's peaks starts the
   # target locator -> checkpoints/perception_${ONE_NAME}_verified.pt
   finished $ONE/target_verifier || TIMES=$ONE_TIMES timed target_verifier $OHIL train verifier --point target \
@@ -614,6 +614,11 @@ if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if mis
     --eval-every 500 --out $ONE/target_verifier $(resumed $ONE/target_verifier)
   cp $ONE/target_verifier/best.pt $ONE_VERIFIED
   one_validation_rows $ONE_VERIFIED ${ONE_NAME}_verified
+  # what it changes on 2,000 fresh validation first frames, perceived as a rollout's first (the
+  # verifiers and locators run): the held target, against the body without it and the staged body
+  probe=results/identity_probe_${ONE_NAME}_verified.json
+  [[ -f $probe ]] || $PY scripts/identity_probe.py $ONE_BODY $ONE_VERIFIED checkpoints/perception_pushed.pt --episode \
+    --split validation --seed 3 --scenes 2000 --threads 2 --out $probe
 fi
 if [[ $STAGE == one-run-rows ]]; then
   for name in $ONE_NAME ${ONE_NAME}_verified; do
