@@ -141,6 +141,12 @@ TABLES = {
     "perception_one_run_cost.md": "What one run from nothing costs: each part's wall time, and the data it reads",
     "ceiling_failures_one_run.md": "The one run's failed trials against the release-point oracle's on the same trials",
     "perception_one_run_long_cost.md": "What the longer one run costs: each part's wall time, and the data it reads",
+    "identity_probe_one_run_verified.md": "The target verifier on 2,000 fresh validation first frames, perceived "
+    "as a rollout's first: the held target missed, with and without it (and the staged body)",
+    "perception_table_one_run_verified.md": "What the one run's body with its target verifier sees: errors per "
+    "coordinate (pushes --push-margin 3 --locate-every 3)",
+    "ceiling_failures_one_run_verified.md": "The one run with its target verifier: failed trials against the "
+    "release-point oracle's on the same trials",
     "ceiling_failures_slot.md": "Stage 7's failed trials against the release-point oracle's on the same trials",
     "failure_traces_release_validation.md": "How stage 6's failed validation picks fail, step by step",
     "failure_traces_release.md": "How stage 6's failed test picks fail, step by step (seed 0)",

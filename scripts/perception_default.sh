@@ -540,10 +540,16 @@ fi
 # validation first, then test.
 # ONE_NAME=one_run_long (run after one_run's 45 minutes missed the pick target by 2 trials of 120):
 # the budget's rest to the perception (6,000 steps) and the locators (1,300 each).
+# ONE_NAME=one_run_seed1 (run after one_run's verified rows): the whole recipe again from nothing with
+# the target verifier, every part at other seeds (ONE_SEED=1: the oracles' and controllers' 4-7, the
+# rest's 1), to see how much of the first run's rows a fresh run keeps; its rows are the verified body's.
 ONE_NAME=${ONE_NAME:-one_run}
 if [[ $ONE_NAME == one_run_long ]]; then
   ONE_BODY_STEPS=${ONE_BODY_STEPS:-6000} ONE_LOCATOR_STEPS=${ONE_LOCATOR_STEPS:-1300}
 fi
+[[ $ONE_NAME != one_run_seed1 ]] || ONE_SEED=${ONE_SEED:-1}
+ONE_SEED=${ONE_SEED:-0}
+one_seed() { echo $((4 * ONE_SEED + $1)); }  # one_seed MEMBER: an oracle's or a controller's seed
 ONE=runs/$ONE_NAME
 ONE_TIMES=${ONE_TIMES:-results/perception_${ONE_NAME}_times.json}
 ONE_BODY_STEPS=${ONE_BODY_STEPS:-4500}
@@ -563,7 +569,7 @@ if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if mis
   [[ -f $DATA128 && -f $VAL_DATA128 ]] || { echo "no $DATA128 or $VAL_DATA128: run STAGE=data128 first" >&2; exit 1; }
   mkdir -p $ONE
   one_oracle() {  # one_oracle SEED
-    finished $ONE/oracle_s$1 || $OHIL train oracle --data $DATA128 --preset default --release-point --seed "$1" \
+    finished $ONE/oracle_s$1 || $OHIL train oracle --data $DATA128 --preset default --release-point --seed "$(one_seed "$1")" \
       --threads 1 --out $ONE/oracle_s$1 $(resumed $ONE/oracle_s$1) > $ONE/oracle_s$1.log 2>&1
   }
   one_oracles() { two_at_a_time one_oracle; }
@@ -572,13 +578,13 @@ if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if mis
   finished $ONE/body || TIMES=$ONE_TIMES timed body $OHIL train conditioned --data $DATA128 --preset default \
     --validation-data $VAL_DATA128 --controller $ONE/oracle_s0/best.pt --controller-mode frozen $RELEASE \
     --relabel 0.5 --goal-frames still --push-share 0.5 --steps "$ONE_BODY_STEPS" --lr-schedule cosine \
-    --eval-every 500 --out $ONE/body $(resumed $ONE/body)
+    --eval-every 500 --seed "$ONE_SEED" --out $ONE/body $(resumed $ONE/body)
   one_member() {  # one_member SEED
     # shellcheck disable=SC2086
     finished $ONE/controller_s$1 || $OHIL train conditioned --data $DATA128 --preset default \
       --validation-data $VAL_DATA128 --init $ONE/body/last.pt --controller $ONE/oracle_s$1/best.pt \
       --controller-mode estimates --controller-start 0 --freeze-perception $RELEASE --steps "$ONE_MEMBER_STEPS" \
-      --lr-schedule cosine --eval-every 250 --threads 1 --seed "$1" --out $ONE/controller_s$1 \
+      --lr-schedule cosine --eval-every 250 --threads 1 --seed "$(one_seed "$1")" --out $ONE/controller_s$1 \
       $(resumed $ONE/controller_s$1) > $ONE/controller_s$1.log 2>&1
   }
   one_members() { two_at_a_time one_member; }
@@ -586,24 +592,26 @@ if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if mis
   [[ -f $ONE/composed.pt ]] || TIMES=$ONE_TIMES timed ensemble $OHIL train ensemble --body $ONE/body/last.pt \
     --controllers $ONE/controller_s0,$ONE/controller_s1,$ONE/controller_s2,$ONE/controller_s3 --out $ONE/composed.pt
   finished $ONE/slot || TIMES=$ONE_TIMES timed slot $OHIL train slot --body $ONE/composed.pt --scenes $BINS128 \
-    --val-scenes $VAL_BINS128 --crop "$SLOT_CROP" --steps "$ONE_SLOT_STEPS" --eval-every 250 --out $ONE/slot \
+    --val-scenes $VAL_BINS128 --crop "$SLOT_CROP" --steps "$ONE_SLOT_STEPS" --eval-every 250 --seed "$ONE_SEED" --out $ONE/slot \
     $(resumed $ONE/slot)
   finished $ONE/verifier || TIMES=$ONE_TIMES timed verifier $OHIL train verifier --body $ONE/slot/best.pt \
     --scenes $LOCATOR_CONTAINERS128 --val-scenes $VAL_LOCATOR_CONTAINERS128 --steps "$ONE_VERIFIER_STEPS" \
-    --eval-every 500 --out $ONE/verifier $(resumed $ONE/verifier)
+    --eval-every 500 --seed "$ONE_SEED" --out $ONE/verifier $(resumed $ONE/verifier)
   finished $ONE/locator || TIMES=$ONE_TIMES timed locator $OHIL train locator --body $ONE/verifier/best.pt \
     --scenes $LOCATOR_CONTAINERS128 --scenes $BINS128 --val-scenes $VAL_LOCATOR_CONTAINERS128 \
-    --val-scenes $VAL_BINS128 --steps "$ONE_LOCATOR_STEPS" --eval-every 500 --out $ONE/locator $(resumed $ONE/locator)
+    --val-scenes $VAL_BINS128 --steps "$ONE_LOCATOR_STEPS" --eval-every 500 --seed "$ONE_SEED" --out $ONE/locator $(resumed $ONE/locator)
   finished $ONE/target_locator || TIMES=$ONE_TIMES timed target_locator $OHIL train locator --point target \
     --body $ONE/locator/best.pt --scenes $LOCATOR_CONTAINERS128 --scenes $BINS128 \
     --val-scenes $VAL_LOCATOR_CONTAINERS128 --val-scenes $VAL_BINS128 --steps "$ONE_LOCATOR_STEPS" --eval-every 500 \
-    --out $ONE/target_locator $(resumed $ONE/target_locator)
+    --seed "$ONE_SEED" --out $ONE/target_locator $(resumed $ONE/target_locator)
   finished $ONE/push_locator || TIMES=$ONE_TIMES timed push_locator $OHIL train locator --point pushed --passes 1 \
     --body $ONE/target_locator/best.pt --scenes $PUSHES128 --scenes $LOCATOR_CONTAINERS128 \
-    --val-scenes $VAL_PUSHES128 --steps "$ONE_LOCATOR_STEPS" --eval-every 500 --out $ONE/push_locator \
+    --val-scenes $VAL_PUSHES128 --steps "$ONE_LOCATOR_STEPS" --eval-every 500 --seed "$ONE_SEED" --out $ONE/push_locator \
     $(resumed $ONE/push_locator)
-  cp $ONE/push_locator/best.pt $ONE_BODY
-  one_validation_rows $ONE_BODY $ONE_NAME
+  if [[ $ONE_NAME != one_run_seed1 ]]; then  # one_run_seed1: the verified body alone
+    cp $ONE/push_locator/best.pt $ONE_BODY
+    one_validation_rows $ONE_BODY $ONE_NAME
+  fi
   # The target verifier (added after one_run's test rows, 10 of whose 14 failed picks had the wrong
   # object or container; results/identity_probe_one_run_verified.md): beside the same frozen body, on the
   # picks of the bin and two-container scenes, its choice among the target map's peaks starts the
@@ -611,17 +619,18 @@ if [[ $STAGE == one-run ]]; then  # the scene stores above are made first if mis
   finished $ONE/target_verifier || TIMES=$ONE_TIMES timed target_verifier $OHIL train verifier --point target \
     --body $ONE/push_locator/best.pt --scenes $LOCATOR_CONTAINERS128 --scenes $BINS128 \
     --val-scenes $VAL_LOCATOR_CONTAINERS128 --val-scenes $VAL_BINS128 --steps "$ONE_TARGET_VERIFIER_STEPS" \
-    --eval-every 500 --out $ONE/target_verifier $(resumed $ONE/target_verifier)
+    --eval-every 500 --seed "$ONE_SEED" --out $ONE/target_verifier $(resumed $ONE/target_verifier)
   cp $ONE/target_verifier/best.pt $ONE_VERIFIED
   one_validation_rows $ONE_VERIFIED ${ONE_NAME}_verified
   # what it changes on 2,000 fresh validation first frames, perceived as a rollout's first (the
   # verifiers and locators run): the held target, against the body without it and the staged body
   probe=results/identity_probe_${ONE_NAME}_verified.json
-  [[ -f $probe ]] || $PY scripts/identity_probe.py $ONE_BODY $ONE_VERIFIED checkpoints/perception_pushed.pt --episode \
+  [[ $ONE_NAME != one_run || -f $probe ]] || $PY scripts/identity_probe.py $ONE_BODY $ONE_VERIFIED checkpoints/perception_pushed.pt --episode \
     --split validation --seed 3 --scenes 2000 --threads 2 --out $probe
 fi
 if [[ $STAGE == one-run-rows ]]; then
-  for name in $ONE_NAME ${ONE_NAME}_verified; do
+  for name in $ONE_NAME ${ONE_NAME}_verified; do  # each body with validation rows
+    [[ -f results/primitives_perception_${name}_validation.json ]] || continue
     body=checkpoints/perception_$name.pt
     POLICY=$body missing_test_rows perception_$name pick-place
     POLICY=$body missing_test_rows perception_${name}_every3_margin_push push --push-margin "$PUSH_MARGIN" --locate-every 3
@@ -697,7 +706,7 @@ if [[ $STAGE == all || $STAGE == table ]]; then
       margin_table $tag "results/perception_table$tag.json"
     fi
   done
-  for one in one_run one_run_long one_run_verified; do
+  for one in one_run one_run_long one_run_verified one_run_seed1_verified; do
     if [[ -f results/primitives_perception_${one}_every3_margin_push_seed2.json ]]; then
       margin_table _$one "results/perception_table_$one.json" "_${one}_every3"
       r=results/primitives_perception_$one o=results/primitives_oracle_release_held
@@ -705,6 +714,8 @@ if [[ $STAGE == all || $STAGE == table ]]; then
         "${r}_every3_margin_push_seed2.json" --oracle $o.json ${o}_seed2.json ${o}_push.json ${o}_push_seed2.json \
         --out "results/ceiling_failures_$one.json" > /dev/null
     fi
+  done
+  for one in one_run one_run_long one_run_seed1; do
     [[ ! -f results/perception_${one}_times.json ]] || $PY scripts/one_run_cost.py "results/perception_${one}_times.json" \
       --data-times results/perception_times.json --out "results/perception_${one}_cost.json" > /dev/null
   done
