@@ -637,16 +637,6 @@ class OneShotOnBody(nn.Module):
     def explain(self, params: Params, image, state) -> dict[str, torch.Tensor]:
         return self.body.explain(params, image, state)
 
-    def _choose_target(self, out: dict, image, context, z) -> tuple[torch.Tensor, dict]:
-        """Where the target locator starts on a pick's first frame: the target verifier's pick
-        among the target map's peaks, on the target's plane (the body's own estimate where the
-        pick is the map's own peak), and what decided (:func:`~ohil.models.verifier.choose`)."""
-        logits = out["logits"][:, MAPS["target"]]
-        picked, why = choose(self.target_verifier, image, logits, context, self.perception.config.image_size)
-        at = self.perception.back_project(picked, z)[:, :2]
-        own = (why["chosen"] == 0)[:, None]
-        return torch.where(own, out["estimate"][:, :2], at), why
-
     def act(self, params: Params, image, state, privileged=None) -> torch.Tensor:
         return self.explain(params, image, state)["action"]
 

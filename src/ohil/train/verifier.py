@@ -86,7 +86,7 @@ def _check_store(store: dict, split: str, option: str, point: str) -> None:
     if store["texture_split"] != split:
         raise DataError(
             f"{store['path']}: scenes on the {store['texture_split']!r} textures; {option} takes the {split} "
-            f"textures (`ohil generate scenes --layout containers --split {split}`)"
+            f"textures (`ohil generate scenes --layout {store['layout']} --split {split}`)"
         )
 
 
@@ -115,6 +115,11 @@ class VerifierTrainable:
         self.body_source = {"path": str(ckpt["path"]), "sha256": ckpt.get("sha256"), "step": ckpt.get("step")}
         env = env_config_of(ckpt)
         self.point = cfg.verifier.point
+        if self.point == "target" and learner.config.target_locator is None:
+            raise CheckpointError(
+                f"{cfg.body}: no target locator; the target verifier starts it, so train one first "
+                "(`ohil train locator --point target`)"
+            )
         train = [read_scenes(p) for p in cfg.scenes]
         val = [read_scenes(p) for p in cfg.val_scenes] if cfg.val_scenes else []
         for s in train:
@@ -122,11 +127,6 @@ class VerifierTrainable:
         for s in val:
             _check_store(s, "validation", "--val-scenes", self.point)
         check_rendered_like(train + val, env, cfg.body)
-        if self.point == "target" and learner.config.target_locator is None:
-            raise CheckpointError(
-                f"{cfg.body}: no target locator; the target verifier starts it, so train one first "
-                "(`ohil train locator --point target`)"
-            )
         torch.manual_seed(seed)  # the verifier's initialisation
         self.attr = VERIFIERS[self.point]
         self.model = PerceiveActPolicy(dataclasses.replace(learner.config, **{self.attr: cfg.verifier}))
