@@ -147,6 +147,11 @@ TABLES = {
     "coordinate (pushes --push-margin 3 --locate-every 3)",
     "ceiling_failures_one_run_verified.md": "The one run with its target verifier: failed trials against the "
     "release-point oracle's on the same trials",
+    "perception_table_one_run_seed1_verified.md": "The same recipe again from nothing at other seeds (a "
+    "replicate): errors per coordinate",
+    "ceiling_failures_one_run_seed1_verified.md": "The replicate's failed trials against the release-point "
+    "oracle's on the same trials",
+    "perception_one_run_seed1_cost.md": "What the replicate one run costs: each part's wall time, and the data it reads",
     "ceiling_failures_slot.md": "Stage 7's failed trials against the release-point oracle's on the same trials",
     "failure_traces_release_validation.md": "How stage 6's failed validation picks fail, step by step",
     "failure_traces_release.md": "How stage 6's failed test picks fail, step by step (seed 0)",

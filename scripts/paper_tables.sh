@@ -30,5 +30,5 @@ bash scripts/told_compound.sh
 bash scripts/one_shot_compound.sh
 $PY scripts/pipeline_times.py --out results/pipeline.json results/ladder_times.json results/segmentation_times.json \
   results/perception_times.json results/perception_one_run_times.json \
-  results/perception_one_run_long_times.json results/one_shot_times.json results/told_compound_times.json \
+  results/perception_one_run_long_times.json results/perception_one_run_seed1_times.json results/one_shot_times.json results/told_compound_times.json \
   results/one_shot_compound_times.json
