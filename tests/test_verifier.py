@@ -150,12 +150,12 @@ def test_the_first_frame_choice_moves_the_receptacle_and_the_window_follows_it(r
         torch.testing.assert_close(a["action"], b["action"])
 
 
-def test_scene_others_are_a_picks_other_table_objects(container_scenes, sim):
+def test_scene_objects_are_a_picks_target_and_other_table_objects(container_scenes, sim):
     from ohil.data import store
-    from ohil.data.scenes import read_scenes, scene_others, scene_targets
+    from ohil.data.scenes import read_scenes, scene_objects
 
     path = container_scenes / "train.h5"
-    others, targets = scene_others(path), scene_targets(path)
+    targets, others = scene_objects(path)
     push = read_scenes(path)["descriptor"][:, 16] > 0.5
     assert np.isnan(others[push]).all()
     with store.open_store(path, "scenes") as f:

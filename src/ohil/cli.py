@@ -966,17 +966,12 @@ def train_verifier(
     from ohil.train.verifier import train_verifier as run
 
     with _user_errors():
-        crop = crop if crop is not None else TARGET_VERIFIER_CROP if point == "target" else VerifierConfig.crop
         cfg = VerifierTrainConfig(
             str(body), [str(s) for s in scenes], [str(s) for s in val_scenes] if val_scenes else None,
             VerifierConfig(crop=crop, candidates=candidates, beta=beta, point=point), batch_size,
         )  # fmt: skip
     loop = LoopConfig.capped(steps, lr, eval_every, seed)
     _train(lambda: run(cfg, loop, out, resume, max_minutes), steps, threads, out, _verifier_report)
-
-
-TARGET_VERIFIER_CROP = 10
-"""A target verifier's default crop half width (image pixels): an object, not its neighbours."""
 
 
 def _verifier_report(summary: dict) -> str:

@@ -269,43 +269,31 @@ def scene_targets(path: str | Path) -> np.ndarray:
     """(N, 3) each scene's pick target, where it stands: the object's x and y as placed, and its
     half height (its centre, on the table top); NaN rows for a push (no target). From the
     store's own task specs and placements, so any scene store has them."""
+    return scene_objects(path)[0]
+
+
+def scene_objects(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Each pick scene's objects on the table, where they stand (x and y as placed, half height),
+    from the store's own task specs and placements: (N, 3) the target (:func:`scene_targets`) and
+    (N, M, 3) the others, M the most any scene has, NaN rows padding them; a push's rows are all
+    NaN. Objects pre-placed in a receptacle are left out (a pick never targets them). The others
+    are the distractors the target verifier trains on."""
     with store.open_store(Path(path), "scenes") as f:
         tasks, placements = f["data"]["task"].asstr()[()], f["data"]["placement"].asstr()[()]
-    out = np.full((len(tasks), 3), np.nan, np.float32)
+    targets = np.full((len(tasks), 3), np.nan, np.float32)
+    rows = []
     for i, (t, p) in enumerate(zip(tasks, placements, strict=True)):
         spec = store.task_from_json(t)
         obj = spec.primitives[0].obj
         if spec.primitives[0].kind == "push" or obj is None:
-            continue
-        placed = store.placement_from_json(p)
-        out[i] = (*placed.objects[obj][:2], spec.objects[obj].half_size[2])
-    return out
-
-
-def scene_others(path: str | Path) -> np.ndarray:
-    """(N, M, 3) each pick scene's other objects on the table, where they stand (as
-    :func:`scene_targets`: x and y as placed, half height), M the most any scene has; NaN rows
-    pad them, and a push's are all NaN. Objects pre-placed in a receptacle are left out (a pick
-    never targets them). To train the target verifier on the distractors a pick's map can peak on."""
-    with store.open_store(Path(path), "scenes") as f:
-        tasks, placements = f["data"]["task"].asstr()[()], f["data"]["placement"].asstr()[()]
-    rows = []
-    for t, p in zip(tasks, placements, strict=True):
-        spec = store.task_from_json(t)
-        first = spec.primitives[0]
-        if first.kind == "push" or first.obj is None:
             rows.append([])
             continue
         placed = store.placement_from_json(p)
-        rows.append(
-            [
-                (*placed.objects[j][:2], spec.objects[j].half_size[2])
-                for j in range(len(spec.objects))
-                if j != first.obj and j not in spec.preplaced
-            ]
-        )
-    out = np.full((len(rows), max([len(r) for r in rows] + [1]), 3), np.nan, np.float32)
+        stands = {j: (*placed.objects[j][:2], spec.objects[j].half_size[2]) for j in range(len(spec.objects))}
+        targets[i] = stands[obj]
+        rows.append([xyz for j, xyz in stands.items() if j != obj and j not in spec.preplaced])
+    others = np.full((len(rows), max([len(r) for r in rows] + [1]), 3), np.nan, np.float32)
     for i, r in enumerate(rows):
         if r:
-            out[i, : len(r)] = r
-    return out
+            others[i, : len(r)] = r
+    return targets, others

@@ -493,7 +493,9 @@ class PerceiveActPolicy(nn.Module):
         if not _container(out):
             return None
         ctx = context.reshape(-1, context.shape[-1])[-1:]
-        picked, why = choose(self.verifier, image[-1:], out["logits"][-1:, 1], ctx, self.perception.config.image_size)
+        picked, why = choose(
+            self.verifier, image[-1:], out["logits"][-1:, MAPS["receptacle"]], ctx, self.perception.config.image_size
+        )
         look = torch.full((1, self.perception.config.refine_points, 2), float("nan"))
         look[:, 1] = picked
         memory["look_at"] = look

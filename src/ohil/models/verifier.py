@@ -32,7 +32,7 @@ from torch import nn
 
 from ohil.errors import UserError
 from ohil.models.layers import run_layers
-from ohil.models.perception import crop, map_pixel_centres
+from ohil.models.perception import HEATMAPS, crop, map_pixel_centres
 
 RECEPTACLE_PART = slice(10, 16)
 """The descriptor's receptacle part (:func:`ohil.learners.conditioned.task_descriptor`)."""
@@ -40,16 +40,19 @@ OBJECT_PART = slice(0, 10)
 """The descriptor's object part (:func:`ohil.learners.conditioned.task_descriptor`)."""
 PARTS = {"receptacle": RECEPTACLE_PART, "target": OBJECT_PART}
 """What a verifier can check, and the descriptor part that names it."""
-MAPS = {"receptacle": 1, "target": 0}
+MAPS = {"receptacle": HEATMAPS.index("receptacle"), "target": HEATMAPS.index("object")}
 """Each point's heat map (its channel of :meth:`ohil.models.perception.Perception.heatmap_logits`)."""
+CROPS = {"receptacle": 16, "target": 10}
+"""Each point's default crop half width (image pixels): a container, or an object and not its neighbours."""
 
 
 @dataclass
 class VerifierConfig:
     """The verifier's network and the rule that uses it."""
 
-    crop: int = 16
-    """Half width of its crop, in image pixels (of the body's frames)."""
+    crop: int | None = None
+    """Half width of its crop, in image pixels (of the body's frames); None: its point's
+    (:data:`CROPS`)."""
     side: int = 32
     """The crop is resampled to ``side`` x ``side``."""
     filters: int = 32
@@ -69,6 +72,8 @@ class VerifierConfig:
     def __post_init__(self) -> None:
         if self.point not in PARTS:
             raise UserError(f"a verifier checks one of {sorted(PARTS)}, got {self.point!r}")
+        if self.crop is None:
+            self.crop = CROPS[self.point]
         if self.crop < 2 or self.side < 8 or self.candidates < 1 or self.window <= 0:
             raise UserError(
                 f"a verifier needs crop >= 2, side >= 8, candidates >= 1 and window > 0; got crop {self.crop}, "

@@ -66,23 +66,11 @@ class LocatorTrainConfig:
     def __post_init__(self) -> None:
         if isinstance(self.locator, dict):
             self.locator = LocatorConfig(**self.locator)
-        self.scenes = [str(s) for s in ([self.scenes] if isinstance(self.scenes, str | Path) else self.scenes)]
+        from ohil.train.slot import store_paths
+
+        self.scenes = store_paths(self.scenes)
         if self.val_scenes is not None:
-            vals = [self.val_scenes] if isinstance(self.val_scenes, str | Path) else self.val_scenes
-            self.val_scenes = [str(s) for s in vals] or None
-
-
-def _read_stores(paths: list[str], split: str, option: str) -> list[dict]:
-    from ohil.data.scenes import read_scenes
-
-    stores = [read_scenes(p) for p in paths]
-    for s in stores:
-        if s["texture_split"] != split:
-            raise DataError(
-                f"{s['path']}: scenes on the {s['texture_split']!r} textures; {option} takes the {split} textures "
-                f"(`ohil generate scenes --split {split}`)"
-            )
-    return stores
+            self.val_scenes = store_paths(self.val_scenes) or None
 
 
 class LocatorTrainable:
@@ -92,7 +80,7 @@ class LocatorTrainable:
         from ohil.checkpoints import load_weights
         from ohil.learners import env_config_of, load_learner
         from ohil.learners.perception import PerceiveActPolicy
-        from ohil.train.slot import check_rendered_like, split_off_validation
+        from ohil.train.slot import check_rendered_like, concat_stores, read_stores, split_off_validation
 
         if cfg.batch_size < 1:
             raise UserError(f"--batch-size must be at least 1, got {cfg.batch_size}")
@@ -108,8 +96,8 @@ class LocatorTrainable:
         self.body_task = ckpt["config"]["task"]
         self.body_source = {"path": str(ckpt["path"]), "sha256": ckpt.get("sha256"), "step": ckpt.get("step")}
         env = env_config_of(ckpt)
-        train = _read_stores(cfg.scenes, "train", "--scenes")
-        val = _read_stores(cfg.val_scenes, "validation", "--val-scenes") if cfg.val_scenes else []
+        train = read_stores(cfg.scenes, "train", "--scenes")
+        val = read_stores(cfg.val_scenes, "validation", "--val-scenes") if cfg.val_scenes else []
         check_rendered_like(train + val, env, cfg.body)
         torch.manual_seed(seed)  # the locator's initialisation
         self.attr = LOCATORS[cfg.locator.point]
@@ -122,9 +110,9 @@ class LocatorTrainable:
         getattr(self.model, self.attr).requires_grad_(True)
         body = self.model.perception.eval()
         self.scale = body.config.image_size[0] / 128
-        self.train_data = _concat([self._prepare(s, body) for s in train])
+        self.train_data = concat_stores([self._prepare(s, body) for s in train])
         if val:
-            self.val_data = _concat([self._prepare(s, body) for s in val])
+            self.val_data = concat_stores([self._prepare(s, body) for s in val])
         else:
             self.train_data, self.val_data = split_off_validation(self.train_data, "truth")
         if not len(self.val_data["truth"]):
@@ -246,14 +234,6 @@ class LocatorTrainable:
             "model": to_dict(self.model.config),
             self.attr: {**to_dict(self.cfg), "body_source": self.body_source, "scene_counts": self.scene_counts},
         }
-
-
-def _concat(parts: list[dict]) -> dict:
-    out = {}
-    for k in parts[0]:
-        vals = [p[k] for p in parts]
-        out[k] = np.concatenate(vals) if isinstance(vals[0], np.ndarray) else torch.cat(vals)
-    return out
 
 
 def train_locator(

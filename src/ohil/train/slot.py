@@ -75,6 +75,41 @@ def check_rendered_like(stores, env: dict, body: str) -> None:
             )
 
 
+def store_paths(value) -> list[str]:
+    """A trainer config's scene stores (one path or several) as a list of strings."""
+    return [str(s) for s in ([value] if isinstance(value, str | Path) else value)]
+
+
+def read_stores(paths: list[str], split: str, option: str) -> list[dict]:
+    """The scene stores ``paths`` in memory (:func:`ohil.data.scenes.read_scenes`), each on the
+    ``split`` textures, or a clear :class:`DataError` that names the option ``option``."""
+    from ohil.data.scenes import read_scenes
+
+    stores = [read_scenes(p) for p in paths]
+    for s in stores:
+        if s["texture_split"] != split:
+            raise DataError(
+                f"{s['path']}: scenes on the {s['texture_split']!r} textures; {option} takes the {split} textures "
+                f"(`ohil generate scenes --split {split}`)"
+            )
+    return stores
+
+
+def concat_stores(parts: list[dict], pad: tuple[str, ...] = ()) -> dict:
+    """Several stores' prepared arrays and tensors (one dict each, the same keys) as one; the
+    tensors named in ``pad`` ((N, M, ...), M per store) padded with NaN to the widest store's M."""
+    out = {}
+    for k in parts[0]:
+        vals = [p[k] for p in parts]
+        if k in pad:
+            width = max(v.shape[1] for v in vals)
+            vals = [
+                torch.cat([v, v.new_full((len(v), width - v.shape[1], *v.shape[2:]), float("nan"))], 1) for v in vals
+            ]
+        out[k] = np.concatenate(vals) if isinstance(vals[0], np.ndarray) else torch.cat(vals)
+    return out
+
+
 def split_off_validation(data: dict, key: str) -> tuple[dict, dict]:
     """``data`` (arrays of one length, that of ``data[key]``) as training and validation parts,
     the last :data:`VAL_SHARE` of its rows (at least one) validating."""

@@ -66,13 +66,14 @@ class VerifierTrainConfig:
     def __post_init__(self) -> None:
         if isinstance(self.verifier, dict):
             self.verifier = VerifierConfig(**self.verifier)
-        self.scenes = [str(s) for s in ([self.scenes] if isinstance(self.scenes, str | Path) else self.scenes)]
+        from ohil.train.slot import store_paths
+
+        self.scenes = store_paths(self.scenes)
         if self.val_scenes is not None:
-            vals = [self.val_scenes] if isinstance(self.val_scenes, str | Path) else self.val_scenes
-            self.val_scenes = [str(s) for s in vals] or None
+            self.val_scenes = store_paths(self.val_scenes) or None
 
 
-def _check_store(store: dict, split: str, option: str, point: str) -> None:
+def _check_layout(store: dict, point: str) -> None:
     if point == "receptacle" and store["layout"] != "containers":
         raise DataError(
             f"{store['path']}: {store['layout']} scenes; the verifier trains on two-container scenes "
@@ -83,11 +84,6 @@ def _check_store(store: dict, split: str, option: str, point: str) -> None:
             f"{store['path']}: {store['layout']} scenes; the target verifier trains on the picks of first frames "
             "(`ohil generate scenes --layout bin` or `--layout containers`)"
         )
-    if store["texture_split"] != split:
-        raise DataError(
-            f"{store['path']}: scenes on the {store['texture_split']!r} textures; {option} takes the {split} "
-            f"textures (`ohil generate scenes --layout {store['layout']} --split {split}`)"
-        )
 
 
 class VerifierTrainable:
@@ -95,10 +91,9 @@ class VerifierTrainable:
 
     def __init__(self, cfg: VerifierTrainConfig, seed: int = 0):
         from ohil.checkpoints import load_weights
-        from ohil.data.scenes import read_scenes
         from ohil.learners import env_config_of, load_learner
         from ohil.learners.perception import PerceiveActPolicy
-        from ohil.train.slot import check_rendered_like, split_off_validation
+        from ohil.train.slot import check_rendered_like, concat_stores, read_stores, split_off_validation
 
         if cfg.batch_size < 1:
             raise UserError(f"--batch-size must be at least 1, got {cfg.batch_size}")
@@ -120,12 +115,10 @@ class VerifierTrainable:
                 f"{cfg.body}: no target locator; the target verifier starts it, so train one first "
                 "(`ohil train locator --point target`)"
             )
-        train = [read_scenes(p) for p in cfg.scenes]
-        val = [read_scenes(p) for p in cfg.val_scenes] if cfg.val_scenes else []
-        for s in train:
-            _check_store(s, "train", "--scenes", self.point)
-        for s in val:
-            _check_store(s, "validation", "--val-scenes", self.point)
+        train = read_stores(cfg.scenes, "train", "--scenes")
+        val = read_stores(cfg.val_scenes, "validation", "--val-scenes") if cfg.val_scenes else []
+        for s in train + val:
+            _check_layout(s, self.point)
         check_rendered_like(train + val, env, cfg.body)
         torch.manual_seed(seed)  # the verifier's initialisation
         self.attr = VERIFIERS[self.point]
@@ -137,11 +130,11 @@ class VerifierTrainable:
         getattr(self.model, self.attr).requires_grad_(True)
         body = learner.perception.eval()
         self.scale = body.config.image_size[0] / 128
-        self.train_data = _concat([self._prepare(s, body) for s in train])
+        self.train_data = concat_stores([self._prepare(s, body) for s in train], pad=("centre",))
         if not val:
             self.train_data, self.val_data = split_off_validation(self.train_data, "centre")
         else:
-            self.val_data = _concat([self._prepare(s, body) for s in val])
+            self.val_data = concat_stores([self._prepare(s, body) for s in val], pad=("centre",))
         if not len(self.val_data["centre"]):
             raise DataError(f"{cfg.val_scenes or cfg.scenes}: no scene with a {self.point} to validate on")
         if not len(self.train_data["centre"]):
@@ -154,20 +147,18 @@ class VerifierTrainable:
         container; a pick's other objects on the table, NaN where a scene has fewer), and the
         frozen body's map peaks (points and logits) on each frame. A target's store keeps only
         its picks."""
-        from ohil.data.scenes import scene_others, scene_targets
+        from ohil.data.scenes import scene_objects
         from ohil.models.images import images_to_tensor
 
         c = self.cfg.verifier
         if self.point == "target":
-            where = scene_targets(scenes["path"])
-            rows = np.nonzero(np.isfinite(where[:, 0]))[0]
-            xyz = torch.cat(
-                [torch.as_tensor(where[rows])[:, None], torch.as_tensor(scene_others(scenes["path"])[rows])], 1
-            )
-        else:
-            rows = np.arange(len(scenes["image"]))
+            target, others = scene_objects(scenes["path"])
+            rows = np.nonzero(np.isfinite(target[:, 0]))[0]
+            xyz = torch.cat([torch.as_tensor(target[rows])[:, None], torch.as_tensor(others[rows])], 1)
+        else:  # every scene (a slice: no copy of the frames)
+            rows = slice(None)
             xy = torch.stack([torch.as_tensor(scenes["centre"]), torch.as_tensor(scenes["other"])], 1).float()
-            xyz = torch.cat([xy, torch.full((len(rows), 2, 1), body.config.receptacle_z)], -1)
+            xyz = torch.cat([xy, torch.full((len(xy), 2, 1), body.config.receptacle_z)], -1)
         images = scenes["image"][rows]
         context = torch.as_tensor(scenes["descriptor"][rows], dtype=torch.float32)
         size = body.config.image_size
@@ -263,18 +254,6 @@ class VerifierTrainable:
 def _weighted_bce(logits: torch.Tensor, labels: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     per = F.binary_cross_entropy_with_logits(logits, labels, reduction="none")
     return (per * weights).sum() / weights.sum().clamp_min(1.0)
-
-
-def _concat(parts: list[dict]) -> dict:
-    """The stores' tensors as one, the others' columns padded with NaN to the widest store's."""
-    width = max(p["centre"].shape[1] for p in parts)
-    out = {}
-    for k in parts[0]:
-        vals = [p[k] for p in parts]
-        if k == "centre":
-            vals = [F.pad(v, (0, 0, 0, width - v.shape[1]), value=float("nan")) for v in vals]
-        out[k] = np.concatenate(vals) if isinstance(vals[0], np.ndarray) else torch.cat(vals)
-    return out
 
 
 def train_verifier(
